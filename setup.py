@@ -1,0 +1,31 @@
+"""Build script for the spine_control ament_python package."""
+
+from glob import glob
+
+from setuptools import find_packages, setup
+
+PACKAGE = 'spine_control'
+
+# Executables, as `ros2 run spine_control <name>` finds them in lib/spine_control.
+CONSOLE_SCRIPTS = [
+    'spine_analyze = spine_control.analyze:main',
+]
+
+setup(
+    name=PACKAGE,
+    version='0.1.0',
+    packages=find_packages(include=['spine_control*', 'spine_sim*', 'spine_hw_bridge*']),
+    data_files=[
+        ('share/ament_index/resource_index/packages', ['resource/' + PACKAGE]),
+        ('share/' + PACKAGE, ['package.xml']),
+        ('share/' + PACKAGE + '/config', sorted(glob('config/*'))),
+    ],
+    install_requires=['setuptools'],
+    zip_safe=True,
+    maintainer='spine_control maintainers',
+    maintainer_email='spine-control@example.org',
+    description='ROS 2 control stack for the Ku and Banerjee electromechanical spine.',
+    license='Apache-2.0',
+    tests_require=['pytest'],
+    entry_points={'console_scripts': CONSOLE_SCRIPTS},
+)

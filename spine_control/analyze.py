@@ -1,0 +1,3 @@
+"""Placeholder."""
+def main(args=None):
+    return 0
