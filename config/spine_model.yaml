@@ -7,7 +7,11 @@
 link_length_m: 0.042            # L, paper Sec. II-B
 com_distance_m: 0.02208         # lc, paper Sec. II-B
 module_mass_kg: 0.31            # m, paper Sec. II-B
-link_inertia_kgm2: 1.4e-4       # ESTIMATE: rotational inertia about a module's COM, inferred from Eq. (3)
+# ESTIMATE: rotational inertia of a module about its COM (the paper's Creo value is not
+# printed). Inferred from Eq. (3)/(4) by spine_control.core.dynamics.fit_link_inertia: 1.52e-4
+# minimises the worst Eq. (3) cell error (7.2e-5 kg m^2; no value reaches the printed digits,
+# +/-5e-5) and gives Eq. (4) within 0.02 pp. Values in [1.38e-4, 1.579e-4] meet 1e-4 / 0.05 pp.
+link_inertia_kgm2: 1.52e-4
 gravity_mps2: 9.81
 
 # Module 6 (the top I-core, carried by joint 6 which is held at 0).

@@ -82,7 +82,7 @@ class SpineParams:
     link_length_m: float = 0.042
     com_distance_m: float = 0.02208
     module_mass_kg: float = 0.31
-    link_inertia_kgm2: float = 1.4e-4
+    link_inertia_kgm2: float = 1.52e-4
     gravity_mps2: float = 9.81
     top_core_mass_kg: float = 0.04
     top_core_com_distance_m: float = 0.01
@@ -161,7 +161,8 @@ def _springs_from_mapping(data: Any) -> SpringSpec:
         raise ConfigError(f'springs: expected a mapping, got {data!r}')
     unknown = set(data) - _SPRING_KEYS
     if unknown:
-        raise ConfigError(f'springs.{sorted(unknown)[0]}: unknown key (known: {sorted(_SPRING_KEYS)})')
+        first = sorted(unknown)[0]
+        raise ConfigError(f'springs.{first}: unknown key (known: {sorted(_SPRING_KEYS)})')
     kwargs: dict[str, Any] = {}
     for key in ('spring_1_rate_lbs_per_in', 'spring_2_rate_lbs_per_in'):
         if key in data:
@@ -183,7 +184,8 @@ def params_from_mapping(data: Any, source: str = '<mapping>') -> SpineParams:
             the source and the field name.
     """
     if not isinstance(data, Mapping):
-        raise ConfigError(f'{source}: expected a YAML mapping at top level, got {type(data).__name__}')
+        kind = type(data).__name__
+        raise ConfigError(f'{source}: expected a YAML mapping at top level, got {kind}')
     known = _POSITIVE | _NON_NEGATIVE | {'springs'}
     kwargs: dict[str, Any] = {}
     try:

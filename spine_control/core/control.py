@@ -1,0 +1,361 @@
+"""Joint-space position control of the spine: the paper's Eq. (7), ROS-free.
+
+For every actuated joint k (1..5, bottom to top) the commanded actuator torque is
+
+    τ_k = Kp_k·θe_k + Kd_k·θ̇e_k + g_k(θ) + K_k·θ_k  [+ (M·θ̈_ref)_k]
+
+with θe = θ_ref − θ and θ̇e = θ̇_ref − θ̇. The gravity term g(θ) (Eq. 5) and the spring
+term K·θ are evaluated at the *measured* θ; the spring term cancels the passive torsion
+spring, which pulls the joint back with −K·θ. The bracketed inertial feed-forward is not in
+the paper and is off by default. The sum is limited to ±torque_limit_nm (1.5 N·m, where
+the actuator core starts to saturate).
+
+Units: angles are deviations from straight in rad (the paper writes Eq. 7 in degrees, so its
+K in N·m/deg is K·180/π in N·m/rad here), rates in rad/s, accelerations in rad/s², torques
+in N·m, Kp in N·m/rad, Kd in N·m·s/rad.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Sequence
+from dataclasses import dataclass, field
+from typing import Protocol, runtime_checkable
+
+import numpy as np
+from numpy.typing import ArrayLike, NDArray
+
+from spine_control.core.params import N_JOINTS
+
+FloatArray = NDArray[np.float64]
+
+DEFAULT_TORQUE_LIMIT_NM = 1.5
+"""Actuator torque limit of the paper (Sec. II-D), N·m."""
+
+
+@runtime_checkable
+class DynamicsModel(Protocol):
+    """What the controller needs from a spine model (e.g. ``dynamics.PaperModel``)."""
+
+    def mass_matrix(self) -> FloatArray:
+        """Joint-space mass matrix M, kg·m², shape (5, 5)."""
+        ...
+
+    def gravity(self, theta: FloatArray) -> FloatArray:
+        """Torque g(θ) that balances gravity at deviations θ (rad), N·m, shape (5,)."""
+        ...
+
+
+def _readonly(array: FloatArray) -> FloatArray:
+    array.setflags(write=False)
+    return array
+
+
+def as_joint_vector(name: str, value: ArrayLike) -> FloatArray:
+    """Return ``value`` as a finite float vector of shape (5,), as a new array.
+
+    Raises:
+        ValueError: naming ``name`` (and the joint) if the value is not 5 finite numbers.
+    """
+    try:
+        array = np.array(value, dtype=float)
+    except (TypeError, ValueError):
+        raise ValueError(f'{name}: expected {N_JOINTS} numbers, got {value!r}') from None
+    if array.shape != (N_JOINTS,):
+        raise ValueError(f'{name}: expected shape ({N_JOINTS},), got {array.shape}')
+    bad = np.flatnonzero(~np.isfinite(array))
+    if bad.size:
+        index = int(bad[0])
+        raise ValueError(
+            f'{name}[{index}] (joint {index + 1}): must be finite, got {array[index]!r}'
+        )
+    return array
+
+
+def _gain_tuple(name: str, value: Sequence[float]) -> tuple[float, ...]:
+    if isinstance(value, str | bytes) or not isinstance(value, Sequence | np.ndarray):
+        raise ValueError(f'{name}: expected a sequence of {N_JOINTS} gains, got {value!r}')
+    if len(value) != N_JOINTS:
+        raise ValueError(f'{name}: expected {N_JOINTS} gains (joints 1..5), got {len(value)}')
+    out = []
+    for index, item in enumerate(value):
+        if isinstance(item, bool) or not isinstance(item, int | float | np.floating | np.integer):
+            raise ValueError(
+                f'{name}[{index}] (joint {index + 1}): expected a number, got {item!r}'
+            )
+        number = float(item)
+        if not math.isfinite(number) or number < 0.0:
+            raise ValueError(
+                f'{name}[{index}] (joint {index + 1}): must be finite and >= 0, got {number!r}'
+            )
+        out.append(number)
+    return tuple(out)
+
+
+@dataclass(frozen=True)
+class Gains:
+    """PD gains of joints 1..5.
+
+    Attributes:
+        kp: proportional gains, N·m/rad, five finite values >= 0.
+        kd: derivative gains, N·m·s/rad, five finite values >= 0.
+
+    Raises:
+        ValueError: on construction, naming the field and joint of the first bad value.
+    """
+
+    kp: tuple[float, ...]
+    kd: tuple[float, ...]
+
+    def __post_init__(self) -> None:
+        object.__setattr__(self, 'kp', _gain_tuple('kp', self.kp))
+        object.__setattr__(self, 'kd', _gain_tuple('kd', self.kd))
+
+    @classmethod
+    def uniform(cls, kp: float, kd: float) -> Gains:
+        """The same ``kp`` (N·m/rad) and ``kd`` (N·m·s/rad) on every joint."""
+        return cls(kp=(kp,) * N_JOINTS, kd=(kd,) * N_JOINTS)
+
+    def scaled(self, kp_factor: float = 1.0, kd_factor: float = 1.0) -> Gains:
+        """These gains multiplied by dimensionless factors (validated like any gains)."""
+        return Gains(
+            kp=tuple(kp_factor * value for value in self.kp),
+            kd=tuple(kd_factor * value for value in self.kd),
+        )
+
+    @property
+    def kp_array(self) -> FloatArray:
+        """``kp`` as a read-only array, N·m/rad, shape (5,)."""
+        return _readonly(np.array(self.kp))
+
+    @property
+    def kd_array(self) -> FloatArray:
+        """``kd`` as a read-only array, N·m·s/rad, shape (5,)."""
+        return _readonly(np.array(self.kd))
+
+
+DEFAULT_GAINS = Gains(
+    kp=(5.0, 3.7, 2.4, 1.25, 0.4),
+    kd=(0.03, 0.022, 0.014, 0.0075, 0.0024),
+)
+"""Default PD gains for the real machine (joints 1..5), N·m/rad and N·m·s/rad.
+
+Structure: Kp_k ∝ Σ_j M_kj, the row sums of the paper's mass matrix (Eq. 3), i.e. the
+in-phase swing torque each joint carries per rad/s² — this makes the all-joints swing an
+eigenmode of the closed loop and gives every joint the same relative swing error — and
+Kd = 6 ms · Kp.
+
+Why so low. The limit is the stability of the *coupled* chain under a sampled, delayed loop,
+not torque or noise. With the Eq. 3 matrix the inertia a joint sees while the others move
+freely is only 1/(M⁻¹)_kk ≈ 0.6e-3 kg·m² at joint 1 and ≈ 1e-4 kg·m² at joints 2..5 (the
+modes of M span 4.5e-5 .. 4.2e-2 kg·m²), far below the 0.024 kg·m² of joint 1 alone, and
+spring compensation cancels the delay-free physical springs, so all stiffness comes from the
+delayed Kp. A discrete-time model of the Eq. 3 chain (zero-order hold, backward-difference
+velocity, 1 ms transport delay, no pin damping) is stable with these gains at 500 Hz and at
+1 kHz, but only with small margins: doubling Kp, or Kd1 ≈ 0.15, or 1.5 ms delay at 500 Hz makes
+it unstable. The slowest mode (the swing, ≈ 10 rad/s) is lightly damped (decay ≈ 0.2 s⁻¹);
+real pin friction helps. Encoder noise of 0.01 deg rms moves the torque by < 0.02 N·m.
+
+Consequence (reported, not hidden): PD alone — the paper's Eq. 7 — cannot meet the 3 deg /
+1 Hz, RMS error < 5 % target under that delay: the swing needs ≈ 0.12 N·m of inertial torque
+at joint 1, and the stiffness that would produce it from a 5 % error (Kp1 ≳ 45 N·m/rad) is
+not stabilisable; these gains leave ≈ 64 % (swing) / ≈ 30 % (π/3) RMS error. Enable
+``ControlOptions(inertial_feedforward=True)`` (τ_ff = M·θ̈_ref) for that target: the model
+supplies the inertial torque and the PD corrects model error. With a plant inertia 5 % off
+the model the steady-state error is ≈ 1.6 % (1 kHz) / 3.1 % (500 Hz); the lightly damped
+swing mode still rings from the start-up ramp for seconds, and the RMS over seconds 6..8 of a
+simulated swing is 3.3..4.9 % (test_control.py) — inside the target, with little margin.
+Scale all gains together with :meth:`Gains.scaled` when retuning for a faster loop or less
+delay.
+"""
+
+
+@dataclass(frozen=True)
+class ControlOptions:
+    """Switches of the control law.
+
+    Attributes:
+        gravity_compensation: add g(θ) at the measured θ.
+        spring_compensation: add K·θ at the measured θ.
+        inertial_feedforward: add M·θ̈_ref (not in the paper; off by default).
+        torque_limit_nm: symmetric actuator torque limit, N·m, finite and > 0.
+    """
+
+    gravity_compensation: bool = True
+    spring_compensation: bool = True
+    inertial_feedforward: bool = False
+    torque_limit_nm: float = DEFAULT_TORQUE_LIMIT_NM
+
+    def __post_init__(self) -> None:
+        limit = self.torque_limit_nm
+        if isinstance(limit, bool) or not isinstance(limit, int | float):
+            raise ValueError(f'torque_limit_nm: expected a number, got {limit!r}')
+        if not math.isfinite(limit) or limit <= 0.0:
+            raise ValueError(f'torque_limit_nm: must be finite and > 0, got {limit!r}')
+        object.__setattr__(self, 'torque_limit_nm', float(limit))
+
+
+@dataclass(frozen=True)
+class ControlOutput:
+    """One evaluation of the control law. Every array has shape (5,), is read-only, N·m.
+
+    ``torque_unlimited = feedback + gravity + spring + feedforward`` exactly; ``torque`` is
+    it clipped to ±torque_limit_nm; ``limited[k]`` is True where the clip changed joint k.
+    A disabled term is all zeros.
+    """
+
+    torque: FloatArray
+    torque_unlimited: FloatArray
+    limited: NDArray[np.bool_]
+    feedback: FloatArray
+    gravity: FloatArray
+    spring: FloatArray
+    feedforward: FloatArray = field(repr=False)
+
+    @property
+    def any_limited(self) -> bool:
+        """True when at least one joint's torque was clipped."""
+        return bool(self.limited.any())
+
+
+class JointController:
+    """The paper's per-joint PD with gravity and spring compensation (Eq. 7).
+
+    Args:
+        model: any :class:`DynamicsModel`; ``gravity`` is called on every
+            :meth:`compute` (when enabled), ``mass_matrix`` once here (the paper's constant-M
+            approximation, Eq. 2).
+        spring_rates_nm_per_rad: torsion spring rate K of joints 1..5, N·m/rad, finite >= 0
+            (e.g. ``SpineParams().spring_rates_nm_per_rad``).
+        gains: PD gains; :data:`DEFAULT_GAINS` when omitted.
+        options: :class:`ControlOptions`; defaults when omitted.
+
+    Raises:
+        ValueError: on bad spring rates, a mass matrix that is not finite (5, 5), or a
+            ``gains`` that is not a :class:`Gains`.
+    """
+
+    def __init__(
+        self,
+        model: DynamicsModel,
+        spring_rates_nm_per_rad: ArrayLike,
+        gains: Gains = DEFAULT_GAINS,
+        options: ControlOptions | None = None,
+    ) -> None:
+        springs = as_joint_vector('spring_rates_nm_per_rad', spring_rates_nm_per_rad)
+        negative = np.flatnonzero(springs < 0.0)
+        if negative.size:
+            index = int(negative[0])
+            raise ValueError(
+                f'spring_rates_nm_per_rad[{index}] (joint {index + 1}): must be >= 0, '
+                f'got {springs[index]!r}'
+            )
+        mass = np.array(model.mass_matrix(), dtype=float)
+        if mass.shape != (N_JOINTS, N_JOINTS) or not np.all(np.isfinite(mass)):
+            raise ValueError(
+                f'model.mass_matrix(): expected a finite ({N_JOINTS}, {N_JOINTS}) matrix, '
+                f'got shape {mass.shape}'
+            )
+        self._model = model
+        self._springs = _readonly(springs)
+        self._mass = _readonly(mass)
+        self._options = options if options is not None else ControlOptions()
+        self._gains = self._check_gains(gains)
+
+    @staticmethod
+    def _check_gains(gains: object) -> Gains:
+        if not isinstance(gains, Gains):
+            raise ValueError(f'gains: expected a Gains, got {type(gains).__name__}')
+        return gains
+
+    @property
+    def gains(self) -> Gains:
+        """The PD gains in use."""
+        return self._gains
+
+    @property
+    def options(self) -> ControlOptions:
+        """The control-law switches in use."""
+        return self._options
+
+    @property
+    def spring_rates_nm_per_rad(self) -> FloatArray:
+        """Spring rates K of joints 1..5, N·m/rad (read-only)."""
+        return self._springs
+
+    @property
+    def mass_matrix(self) -> FloatArray:
+        """The constant mass matrix used for feed-forward, kg·m² (read-only)."""
+        return self._mass
+
+    def set_gains(self, gains: Gains) -> None:
+        """Replace the gains in place (validated first; the old gains stay on error)."""
+        self._gains = self._check_gains(gains)
+
+    def with_gains(self, gains: Gains) -> JointController:
+        """A new controller identical to this one but with ``gains``."""
+        return JointController(self._model, self._springs, self._check_gains(gains), self._options)
+
+    def with_options(self, options: ControlOptions) -> JointController:
+        """A new controller identical to this one but with ``options``."""
+        return JointController(self._model, self._springs, self._gains, options)
+
+    def compute(
+        self,
+        theta: ArrayLike,
+        dtheta: ArrayLike,
+        theta_ref: ArrayLike,
+        dtheta_ref: ArrayLike,
+        ddtheta_ref: ArrayLike | None = None,
+    ) -> ControlOutput:
+        """Evaluate Eq. 7 (plus the optional feed-forward) once.
+
+        Args:
+            theta: measured joint deviations from straight, rad, (5,).
+            dtheta: measured joint rates, rad/s, (5,).
+            theta_ref: reference positions, rad, (5,).
+            dtheta_ref: reference rates, rad/s, (5,).
+            ddtheta_ref: reference accelerations, rad/s², (5,); used only by the inertial
+                feed-forward, where ``None`` counts as zero acceleration.
+
+        Raises:
+            ValueError: naming the argument (and joint) that is not 5 finite numbers, or
+                ``model.gravity`` if the model returns something else.
+        """
+        theta_v = as_joint_vector('theta', theta)
+        dtheta_v = as_joint_vector('dtheta', dtheta)
+        theta_ref_v = as_joint_vector('theta_ref', theta_ref)
+        dtheta_ref_v = as_joint_vector('dtheta_ref', dtheta_ref)
+        ddtheta_ref_v = (
+            as_joint_vector('ddtheta_ref', ddtheta_ref) if ddtheta_ref is not None else None
+        )
+        options = self._options
+        gains = self._gains
+
+        feedback = gains.kp_array * (theta_ref_v - theta_v) + gains.kd_array * (
+            dtheta_ref_v - dtheta_v
+        )
+        zeros = np.zeros(N_JOINTS)
+        gravity = (
+            as_joint_vector('model.gravity', self._model.gravity(theta_v))
+            if options.gravity_compensation
+            else zeros.copy()
+        )
+        spring = self._springs * theta_v if options.spring_compensation else zeros.copy()
+        if options.inertial_feedforward and ddtheta_ref_v is not None:
+            feedforward = self._mass @ ddtheta_ref_v
+        else:
+            feedforward = zeros.copy()
+
+        unlimited = feedback + gravity + spring + feedforward
+        limit = options.torque_limit_nm
+        torque = np.clip(unlimited, -limit, limit)
+        return ControlOutput(
+            torque=_readonly(torque),
+            torque_unlimited=_readonly(unlimited),
+            limited=_readonly(np.abs(unlimited) > limit),
+            feedback=_readonly(feedback),
+            gravity=_readonly(gravity),
+            spring=_readonly(spring),
+            feedforward=_readonly(feedforward),
+        )

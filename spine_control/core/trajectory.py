@@ -1,0 +1,664 @@
+"""Reference trajectories for joints 1..5, ROS-free.
+
+Every generator implements :class:`Trajectory`: ``sample(t)`` returns a
+:class:`TrajectoryPoint` (positions rad, velocities rad/s, accelerations rad/s², each (5,),
+angles as deviations from straight), ``end_time`` (s, or ``None`` while it runs until
+stopped) and ``is_finished(t)`` (``t >= end_time``). Times are absolute seconds on the
+caller's clock (ROS time in the nodes).
+
+Sampling contract (all generators, tested):
+
+- before ``start_time``: the start state is held — start positions, zero velocity and
+  acceleration;
+- from ``start_time`` to ``end_time``: the motion, continuous in position and velocity
+  (WaveMotion and SetpointMove are C², with zero velocity and acceleration at both ends);
+- at a waypoint's time (``start_time + time_from_start``): exactly that waypoint's
+  positions (and velocities/accelerations where given); segments are half-open
+  [t_i, t_{i+1});
+- at and after ``end_time``: the final positions held with zero velocity and acceleration.
+
+Sampled positions never leave ±``position_limit_rad`` (default the ±4.5 deg joint range):
+inputs beyond it are refused with :class:`TrajectoryError`, and each generator is built so
+that it cannot overshoot (WaveMotion blends convexly; SetpointMove and waypoint splines are
+checked on a fine grid).
+
+Wave convention: joint k (k = 1..5, bottom to top) follows
+``A·sin(2π·f·(t − t0) − (k − 1)·φ)``. φ = 0 is the in-phase swing; φ > 0 (the paper's π/3)
+makes each joint lag the one below it, so joint 1 leads and the wave travels up the spine.
+"""
+
+from __future__ import annotations
+
+import math
+from abc import ABC, abstractmethod
+from collections.abc import Sequence
+from dataclasses import dataclass
+
+import numpy as np
+from numpy.typing import ArrayLike, NDArray
+
+from spine_control.core.params import N_JOINTS
+
+FloatArray = NDArray[np.float64]
+
+DEFAULT_POSITION_LIMIT_RAD = math.radians(4.5)
+"""Mechanical joint range of the paper (±4.5 deg), rad."""
+
+DEFAULT_MAX_FREQUENCY_HZ = 2.0
+"""Highest wave frequency accepted by default, Hz (the paper's simulated 2 Hz motions)."""
+
+DEFAULT_MAX_VELOCITY_RAD_S = 0.2
+"""Peak joint speed of a SetpointMove whose duration is derived, rad/s (≈ 11.5 deg/s)."""
+
+DEFAULT_MAX_DECELERATION_RAD_S2 = 2.0
+"""Deceleration that sizes a stop, rad/s² (about the 3 deg / 1 Hz swing's peak)."""
+
+MIN_MOVE_DURATION_S = 0.05
+"""Shortest derived SetpointMove / stop, s."""
+
+_RANGE_TOLERANCE_RAD = 1e-9
+_CHECK_SAMPLES_PER_SEGMENT = 64
+
+
+class TrajectoryError(ValueError):
+    """A trajectory request is invalid. The message starts with the offending field."""
+
+
+@dataclass(frozen=True)
+class TrajectoryPoint:
+    """Reference state of joints 1..5 at one instant (read-only arrays of shape (5,)).
+
+    Attributes:
+        positions: rad, deviations from straight.
+        velocities: rad/s.
+        accelerations: rad/s².
+    """
+
+    positions: FloatArray
+    velocities: FloatArray
+    accelerations: FloatArray
+
+    def __post_init__(self) -> None:
+        for name in ('positions', 'velocities', 'accelerations'):
+            array = _vector(name, getattr(self, name))
+            array.setflags(write=False)
+            object.__setattr__(self, name, array)
+
+    @classmethod
+    def at_rest(cls, positions: ArrayLike) -> TrajectoryPoint:
+        """``positions`` with zero velocity and acceleration."""
+        return cls(np.asarray(positions, float), np.zeros(N_JOINTS), np.zeros(N_JOINTS))
+
+
+class Trajectory(ABC):
+    """Common interface of the reference generators."""
+
+    @abstractmethod
+    def sample(self, t: float) -> TrajectoryPoint:
+        """Reference at absolute time ``t`` (s); defined for every finite ``t``."""
+
+    @property
+    @abstractmethod
+    def end_time(self) -> float | None:
+        """Time (s) from which the final state is held, or ``None`` if open-ended."""
+
+    def is_finished(self, t: float) -> bool:
+        """True at and after :attr:`end_time`."""
+        end = self.end_time
+        return end is not None and t >= end
+
+
+# --------------------------------------------------------------------------- validation
+
+
+def _vector(name: str, value: ArrayLike, n: int = N_JOINTS) -> FloatArray:
+    try:
+        array = np.array(value, dtype=float)
+    except (TypeError, ValueError):
+        raise TrajectoryError(f'{name}: expected {n} numbers, got {value!r}') from None
+    if array.shape != (n,):
+        raise TrajectoryError(
+            f'{name}: expected {n} values (joints 1..{n}), got shape {array.shape}'
+        )
+    bad = np.flatnonzero(~np.isfinite(array))
+    if bad.size:
+        i = int(bad[0])
+        raise TrajectoryError(f'{name}[{i}] (joint {i + 1}): must be finite, got {array[i]!r}')
+    return array
+
+
+def _scalar(
+    name: str, value: float, *, minimum: float | None = None, strict: bool = False
+) -> float:
+    if isinstance(value, bool) or not isinstance(value, int | float | np.floating | np.integer):
+        raise TrajectoryError(f'{name}: expected a number, got {value!r}')
+    number = float(value)
+    if not math.isfinite(number):
+        raise TrajectoryError(f'{name}: must be finite, got {number!r}')
+    if minimum is not None and (number <= minimum if strict else number < minimum):
+        relation = '>' if strict else '>='
+        raise TrajectoryError(f'{name}: must be {relation} {minimum}, got {number!r}')
+    return number
+
+
+def _limit(value: float) -> float:
+    return _scalar('position_limit_rad', value, minimum=0.0, strict=True)
+
+
+def _check_range(name: str, positions: FloatArray, limit: float) -> None:
+    over = np.flatnonzero(np.abs(positions) > limit + _RANGE_TOLERANCE_RAD)
+    if over.size:
+        i = int(over[0])
+        raise TrajectoryError(
+            f'{name}[{i}] (joint {i + 1}): {math.degrees(positions[i]):.3f} deg is beyond the '
+            f'joint range ±{math.degrees(limit):.3f} deg'
+        )
+
+
+# ------------------------------------------------------------------------ smooth shapes
+
+
+def _smoothstep(x: float) -> tuple[float, float, float]:
+    """Quintic 10x³ − 15x⁴ + 6x⁵ clamped to [0, 1], with its 1st and 2nd derivative in x."""
+    if x <= 0.0:
+        return 0.0, 0.0, 0.0
+    if x >= 1.0:
+        return 1.0, 0.0, 0.0
+    x2 = x * x
+    return (
+        x2 * x * (10.0 + x * (-15.0 + 6.0 * x)),
+        30.0 * x2 * (1.0 - x) ** 2,
+        60.0 * x * (1.0 - x) * (1.0 - 2.0 * x),
+    )
+
+
+def _quintic_coefficients(
+    p0: FloatArray,
+    v0: FloatArray,
+    a0: FloatArray,
+    p1: FloatArray,
+    v1: FloatArray,
+    a1: FloatArray,
+    duration: float,
+) -> FloatArray:
+    """Coefficients c[0..5] (rows) of p(τ) = Σ c_i τ^i matching both end states."""
+    t = duration
+    c0, c1, c2 = p0, v0, a0 / 2.0
+    d_p = p1 - (c0 + c1 * t + c2 * t * t)
+    d_v = v1 - (c1 + 2.0 * c2 * t)
+    d_a = a1 - 2.0 * c2
+    c3 = (10.0 * d_p - 4.0 * d_v * t + 0.5 * d_a * t * t) / t**3
+    c4 = (-15.0 * d_p + 7.0 * d_v * t - d_a * t * t) / t**4
+    c5 = (6.0 * d_p - 3.0 * d_v * t + 0.5 * d_a * t * t) / t**5
+    return np.vstack([c0, c1, c2, c3, c4, c5])
+
+
+def _cubic_coefficients(
+    p0: FloatArray, v0: FloatArray, p1: FloatArray, v1: FloatArray, duration: float
+) -> FloatArray:
+    t = duration
+    c2 = (3.0 * (p1 - p0) - (2.0 * v0 + v1) * t) / t**2
+    c3 = (2.0 * (p0 - p1) + (v0 + v1) * t) / t**3
+    zero = np.zeros_like(p0)
+    return np.vstack([p0, v0, c2, c3, zero, zero])
+
+
+def _linear_coefficients(p0: FloatArray, p1: FloatArray, duration: float) -> FloatArray:
+    zero = np.zeros_like(p0)
+    return np.vstack([p0, (p1 - p0) / duration, zero, zero, zero, zero])
+
+
+def _evaluate(coefficients: FloatArray, tau: float) -> TrajectoryPoint:
+    c = coefficients
+    p = c[0] + tau * (c[1] + tau * (c[2] + tau * (c[3] + tau * (c[4] + tau * c[5]))))
+    v = c[1] + tau * (2.0 * c[2] + tau * (3.0 * c[3] + tau * (4.0 * c[4] + tau * 5.0 * c[5])))
+    a = 2.0 * c[2] + tau * (6.0 * c[3] + tau * (12.0 * c[4] + tau * 20.0 * c[5]))
+    return TrajectoryPoint(p, v, a)
+
+
+def _polynomial_extremes(coefficients: FloatArray, duration: float) -> FloatArray:
+    """Largest |p(τ)| per joint over τ ∈ [0, duration], on a fine grid plus both ends."""
+    tau = np.linspace(0.0, duration, _CHECK_SAMPLES_PER_SEGMENT + 1)
+    powers = np.vander(tau, 6, increasing=True)
+    return np.max(np.abs(powers @ coefficients), axis=0)
+
+
+def _check_polynomial_range(
+    name: str, coefficients: FloatArray, duration: float, limit: float
+) -> None:
+    extremes = _polynomial_extremes(coefficients, duration)
+    over = np.flatnonzero(extremes > limit + _RANGE_TOLERANCE_RAD)
+    if over.size:
+        i = int(over[0])
+        raise TrajectoryError(
+            f'{name}[{i}] (joint {i + 1}): the interpolated motion reaches '
+            f'{math.degrees(extremes[i]):.3f} deg, beyond the joint range '
+            f'±{math.degrees(limit):.3f} deg'
+        )
+
+
+# ----------------------------------------------------------------------------- motions
+
+
+class WaveMotion(Trajectory):
+    """Sinusoidal undulation started and stopped smoothly from rest.
+
+    Joint k (k = 1..5) follows ``A·sin(2π f (t − t0) − (k − 1)·φ)`` times a C² envelope.
+    Positions are ``(1 − u)·p0 + u·d·carrier`` where u (ramp-up) and d (ramp-down) are quintic
+    smoothsteps over ``ramp_time``; both are convex weights, so |position| ≤ max(|p0|, A) and
+    position, velocity and acceleration are continuous everywhere. The wave starts at ``p0``
+    (``start_positions``, at rest) and ends straight (zero) at rest.
+
+    Args:
+        amplitude_rad: A, rad, in [0, position_limit_rad]. 0 just blends p0 to straight.
+        frequency_hz: f, Hz, in (0, max_frequency_hz].
+        phase_shift_rad: φ, rad, finite; 0 in-phase swing, π/3 the paper's phase shift.
+        cycles: carrier periods from ``start_time`` to the end, >= 0 (may be fractional);
+            0 runs until :meth:`stop`. The ramps lie inside these periods.
+        start_time: t0, s.
+        start_positions: p0, rad, (5,), within range; zeros when omitted.
+        ramp_time: envelope ramp duration, s, > 0; one period (1/f) when omitted. For a
+            finite motion shorter than two ramps it is shortened to half the motion.
+        position_limit_rad: joint range, rad, > 0.
+        max_frequency_hz: highest accepted frequency, Hz, > 0.
+
+    Raises:
+        TrajectoryError: naming the field for any invalid argument.
+    """
+
+    def __init__(
+        self,
+        amplitude_rad: float,
+        frequency_hz: float,
+        phase_shift_rad: float = 0.0,
+        cycles: float = 0.0,
+        start_time: float = 0.0,
+        start_positions: ArrayLike | None = None,
+        *,
+        ramp_time: float | None = None,
+        position_limit_rad: float = DEFAULT_POSITION_LIMIT_RAD,
+        max_frequency_hz: float = DEFAULT_MAX_FREQUENCY_HZ,
+    ) -> None:
+        limit = _limit(position_limit_rad)
+        max_f = _scalar('max_frequency_hz', max_frequency_hz, minimum=0.0, strict=True)
+        amplitude = _scalar('amplitude_rad', amplitude_rad, minimum=0.0)
+        if amplitude > limit + _RANGE_TOLERANCE_RAD:
+            raise TrajectoryError(
+                f'amplitude_rad: {math.degrees(amplitude):.3f} deg is beyond the joint range '
+                f'±{math.degrees(limit):.3f} deg'
+            )
+        frequency = _scalar('frequency_hz', frequency_hz, minimum=0.0, strict=True)
+        if frequency > max_f:
+            raise TrajectoryError(f'frequency_hz: must be <= {max_f} Hz, got {frequency!r}')
+        self._phase = _scalar('phase_shift_rad', phase_shift_rad)
+        cycles_v = _scalar('cycles', cycles, minimum=0.0)
+        self._t0 = _scalar('start_time', start_time)
+        p0 = (
+            np.zeros(N_JOINTS)
+            if start_positions is None
+            else _vector('start_positions', start_positions)
+        )
+        _check_range('start_positions', p0, limit)
+        ramp = (
+            1.0 / frequency
+            if ramp_time is None
+            else _scalar('ramp_time', ramp_time, minimum=0.0, strict=True)
+        )
+        if cycles_v > 0.0:
+            ramp = min(ramp, 0.5 * cycles_v / frequency)
+
+        self._amplitude = amplitude
+        self._frequency = frequency
+        self._omega = 2.0 * math.pi * frequency
+        self._cycles = cycles_v
+        self._p0 = p0
+        self._ramp = ramp
+        self._lags = np.arange(N_JOINTS) * self._phase
+        self._cancelled = False
+        self._down_start: float | None = (
+            self._t0 + cycles_v / frequency - ramp if cycles_v > 0.0 else None
+        )
+
+    @property
+    def amplitude_rad(self) -> float:
+        """A, rad."""
+        return self._amplitude
+
+    @property
+    def frequency_hz(self) -> float:
+        """f, Hz."""
+        return self._frequency
+
+    @property
+    def phase_shift_rad(self) -> float:
+        """φ, rad (joint k lags joint 1 by (k − 1)·φ)."""
+        return self._phase
+
+    @property
+    def cycles(self) -> float:
+        """Requested number of carrier periods (0 = until stopped)."""
+        return self._cycles
+
+    @property
+    def start_time(self) -> float:
+        """t0, s."""
+        return self._t0
+
+    @property
+    def ramp_time(self) -> float:
+        """Effective envelope ramp duration, s."""
+        return self._ramp
+
+    @property
+    def end_time(self) -> float | None:
+        if self._cancelled:
+            return self._t0
+        if self._down_start is None:
+            return None
+        return max(self._down_start, self._t0) + self._ramp
+
+    def stop(self, t: float) -> float:
+        """Request a smooth stop that begins at time ``t`` (s); returns the new end time.
+
+        The envelope ramps down over ``ramp_time`` from ``t``; a stop later than an already
+        scheduled ramp-down changes nothing. A stop at or before ``start_time`` cancels the
+        motion: the start positions are held. ``t`` should not precede the last sampled time,
+        or the reference already sent would jump.
+        """
+        t = _scalar('t', t)
+        if t <= self._t0:
+            self._cancelled = True
+        elif self._down_start is None or t < self._down_start:
+            self._down_start = t
+        end = self.end_time
+        assert end is not None
+        return end
+
+    def sample(self, t: float) -> TrajectoryPoint:
+        if self._cancelled or t <= self._t0:
+            return TrajectoryPoint.at_rest(self._p0)
+        tau = t - self._t0
+        r = self._ramp
+        u, du, ddu = _smoothstep(tau / r)
+        du, ddu = du / r, ddu / (r * r)
+        if self._down_start is None:
+            d, dd, ddd = 1.0, 0.0, 0.0
+        else:
+            s, ds, dds = _smoothstep((t - self._down_start) / r)
+            d, dd, ddd = 1.0 - s, -ds / r, -dds / (r * r)
+        envelope = u * d
+        d_envelope = du * d + u * dd
+        dd_envelope = ddu * d + 2.0 * du * dd + u * ddd
+
+        angle = self._omega * tau - self._lags
+        carrier = self._amplitude * np.sin(angle)
+        d_carrier = self._amplitude * self._omega * np.cos(angle)
+        dd_carrier = -self._omega**2 * carrier
+
+        positions = (1.0 - u) * self._p0 + envelope * carrier
+        velocities = -du * self._p0 + d_envelope * carrier + envelope * d_carrier
+        accelerations = (
+            -ddu * self._p0
+            + dd_envelope * carrier
+            + 2.0 * d_envelope * d_carrier
+            + envelope * dd_carrier
+        )
+        return TrajectoryPoint(positions, velocities, accelerations)
+
+
+class SetpointMove(Trajectory):
+    """Quintic move from a (possibly moving) start state to target positions, then hold.
+
+    The profile matches the start positions and velocities with zero start acceleration and
+    arrives with zero velocity and acceleration at ``start_time + duration``.
+
+    Args:
+        start_positions: rad, (5,), within range.
+        start_velocities: rad/s, (5,).
+        target_positions: rad, (5,), within range.
+        start_time: s.
+        duration: s, > 0; when omitted, the shortest duration (>= MIN_MOVE_DURATION_S) whose
+            rest-to-rest peak speed 1.875·|Δ|/T stays within ``max_velocity``.
+        max_velocity: rad/s, > 0 (only used to derive the duration).
+        position_limit_rad: joint range, rad, > 0.
+
+    Raises:
+        TrajectoryError: naming the field for invalid input, or ``target_positions`` when the
+            profile (e.g. because of a large start velocity) would leave the joint range.
+    """
+
+    def __init__(
+        self,
+        start_positions: ArrayLike,
+        start_velocities: ArrayLike,
+        target_positions: ArrayLike,
+        start_time: float,
+        duration: float | None = None,
+        max_velocity: float = DEFAULT_MAX_VELOCITY_RAD_S,
+        *,
+        position_limit_rad: float = DEFAULT_POSITION_LIMIT_RAD,
+    ) -> None:
+        limit = _limit(position_limit_rad)
+        p0 = _vector('start_positions', start_positions)
+        v0 = _vector('start_velocities', start_velocities)
+        p1 = _vector('target_positions', target_positions)
+        _check_range('start_positions', p0, limit)
+        _check_range('target_positions', p1, limit)
+        self._t0 = _scalar('start_time', start_time)
+        v_max = _scalar('max_velocity', max_velocity, minimum=0.0, strict=True)
+        if duration is None:
+            # 1.875 = peak of the quintic smoothstep's derivative.
+            duration = max(MIN_MOVE_DURATION_S, 1.875 * float(np.max(np.abs(p1 - p0))) / v_max)
+        self._duration = _scalar('duration', duration, minimum=0.0, strict=True)
+        zero = np.zeros(N_JOINTS)
+        self._coefficients = _quintic_coefficients(p0, v0, zero, p1, zero, zero, self._duration)
+        _check_polynomial_range('target_positions', self._coefficients, self._duration, limit)
+        self._start = TrajectoryPoint.at_rest(p0)
+        self._target = TrajectoryPoint.at_rest(p1)
+
+    @property
+    def duration(self) -> float:
+        """Length of the move, s."""
+        return self._duration
+
+    @property
+    def target_positions(self) -> FloatArray:
+        """Held positions after the move, rad."""
+        return self._target.positions
+
+    @property
+    def end_time(self) -> float:
+        return self._t0 + self._duration
+
+    def sample(self, t: float) -> TrajectoryPoint:
+        if t < self._t0:
+            return self._start
+        if t >= self.end_time:
+            return self._target
+        return _evaluate(self._coefficients, t - self._t0)
+
+
+class Hold(Trajectory):
+    """Hold ``positions`` (rad, (5,), within range) at rest forever; finished at once."""
+
+    def __init__(
+        self, positions: ArrayLike, *, position_limit_rad: float = DEFAULT_POSITION_LIMIT_RAD
+    ) -> None:
+        p = _vector('positions', positions)
+        _check_range('positions', p, _limit(position_limit_rad))
+        self._point = TrajectoryPoint.at_rest(p)
+
+    @property
+    def end_time(self) -> float:
+        return -math.inf
+
+    def sample(self, t: float) -> TrajectoryPoint:
+        return self._point
+
+
+@dataclass(frozen=True)
+class Waypoint:
+    """One point of a :class:`WaypointTrajectory` (like trajectory_msgs/JointTrajectoryPoint).
+
+    Attributes:
+        time_from_start: s after the trajectory's start time, >= 0.
+        positions: rad, (5,).
+        velocities: rad/s, (5,) or None.
+        accelerations: rad/s², (5,) or None (requires velocities).
+    """
+
+    time_from_start: float
+    positions: ArrayLike
+    velocities: ArrayLike | None = None
+    accelerations: ArrayLike | None = None
+
+
+class WaypointTrajectory(Trajectory):
+    """Waypoints interpolated with joint_trajectory_controller semantics.
+
+    The first segment runs from ``start_state`` at ``start_time`` to the first point. The
+    fields given decide the spline, the same for every segment (all points must give the same
+    fields): positions only → linear (velocity = the segment's slope, zero acceleration);
+    positions + velocities → cubic Hermite; + accelerations → quintic. ``start_state``
+    supplies the start velocity/acceleration. A first point at ``time_from_start == 0``
+    replaces the start state (no first segment). Before ``start_time`` the start positions
+    are held at rest; at and after the last point its positions are held at rest.
+
+    Args:
+        points: at least one :class:`Waypoint`; strictly increasing ``time_from_start``.
+        start_time: s.
+        start_state: the current reference state; positions within range.
+        position_limit_rad: joint range, rad, > 0.
+
+    Raises:
+        TrajectoryError: naming ``points[i].<field>`` (or ``start_state``) for NaN/inf, wrong
+            lengths, inconsistent fields, non-increasing times, positions beyond the range,
+            or splines that overshoot the range between points.
+    """
+
+    def __init__(
+        self,
+        points: Sequence[Waypoint],
+        start_time: float,
+        start_state: TrajectoryPoint,
+        *,
+        position_limit_rad: float = DEFAULT_POSITION_LIMIT_RAD,
+    ) -> None:
+        limit = _limit(position_limit_rad)
+        self._t0 = _scalar('start_time', start_time)
+        if not isinstance(start_state, TrajectoryPoint):
+            raise TrajectoryError(f'start_state: expected a TrajectoryPoint, got {start_state!r}')
+        _check_range('start_state.positions', start_state.positions, limit)
+        if len(points) == 0:
+            raise TrajectoryError('points: at least one point is required')
+        has_velocities = points[0].velocities is not None
+        has_accelerations = points[0].accelerations is not None
+
+        times: list[float] = []
+        states: list[TrajectoryPoint] = []
+        zero = np.zeros(N_JOINTS)
+        for i, point in enumerate(points):
+            name = f'points[{i}]'
+            t = _scalar(f'{name}.time_from_start', point.time_from_start, minimum=0.0)
+            if times and t <= times[-1]:
+                raise TrajectoryError(
+                    f'{name}.time_from_start: must be > the previous point\'s {times[-1]}, got {t}'
+                )
+            if (point.velocities is not None) != has_velocities:
+                raise TrajectoryError(
+                    f'{name}.velocities: every point must give velocities or none'
+                )
+            if (point.accelerations is not None) != has_accelerations:
+                raise TrajectoryError(
+                    f'{name}.accelerations: every point must give accelerations or none'
+                )
+            if has_accelerations and not has_velocities:
+                raise TrajectoryError(f'{name}.accelerations: given without velocities')
+            p = _vector(f'{name}.positions', point.positions)
+            _check_range(f'{name}.positions', p, limit)
+            v = _vector(f'{name}.velocities', point.velocities) if has_velocities else zero
+            a = _vector(f'{name}.accelerations', point.accelerations) if has_accelerations else zero
+            times.append(t)
+            states.append(TrajectoryPoint(p, v, a))
+
+        if times[0] > 0.0:
+            times.insert(0, 0.0)
+            states.insert(0, start_state)
+        self._times = np.array(times)
+        self._states = states
+        self._segments: list[FloatArray] = []
+        for i in range(len(times) - 1):
+            a, b, dt = states[i], states[i + 1], times[i + 1] - times[i]
+            if has_accelerations:
+                c = _quintic_coefficients(
+                    a.positions, a.velocities, a.accelerations,
+                    b.positions, b.velocities, b.accelerations, dt,
+                )
+            elif has_velocities:
+                c = _cubic_coefficients(a.positions, a.velocities, b.positions, b.velocities, dt)
+            else:
+                c = _linear_coefficients(a.positions, b.positions, dt)
+            point_index = i + len(points) - (len(times) - 1)
+            _check_polynomial_range(f'points[{point_index}].positions', c, dt, limit)
+            self._segments.append(c)
+        self._before = TrajectoryPoint.at_rest(start_state.positions)
+        self._after = TrajectoryPoint.at_rest(states[-1].positions)
+
+    @property
+    def start_time(self) -> float:
+        """s."""
+        return self._t0
+
+    @property
+    def end_time(self) -> float:
+        return self._t0 + float(self._times[-1])
+
+    def sample(self, t: float) -> TrajectoryPoint:
+        tau = t - self._t0
+        if tau < 0.0:
+            return self._before
+        if tau >= self._times[-1]:
+            return self._after
+        i = int(np.searchsorted(self._times, tau, side='right')) - 1
+        return _evaluate(self._segments[i], tau - float(self._times[i]))
+
+
+_STOP_PEAK_DECEL_FACTOR = 1.5
+"""Peak |acceleration|·T/|v0| of the quintic from v0 to rest at displacement v0·T/2."""
+
+
+def stop_from(
+    state: TrajectoryPoint,
+    t: float,
+    max_deceleration: float = DEFAULT_MAX_DECELERATION_RAD_S2,
+    *,
+    position_limit_rad: float = DEFAULT_POSITION_LIMIT_RAD,
+) -> SetpointMove:
+    """Decelerate from the sampled reference ``state`` at time ``t`` (s) to rest, then hold.
+
+    Each joint comes to rest at ``p + v·T/2`` — the quintic from velocity v with that
+    displacement is monotonic, so it never overshoots its rest point. T is the shortest
+    duration (>= MIN_MOVE_DURATION_S) whose peak deceleration stays within
+    ``max_deceleration`` (rad/s², > 0). Joints that would come to rest beyond the range make
+    T shorter — staying in range wins over the deceleration limit; a joint so close to the
+    limit that T would drop below MIN_MOVE_DURATION_S is held where it is (it is at the hard
+    stop). Positions slightly beyond the range (measurement noise) are clamped into it first.
+
+    Raises:
+        TrajectoryError: naming the field for non-finite input or a bad ``max_deceleration``.
+    """
+    limit = _limit(position_limit_rad)
+    decel = _scalar('max_deceleration', max_deceleration, minimum=0.0, strict=True)
+    t = _scalar('t', t)
+    p = np.clip(_vector('state.positions', state.positions), -limit, limit)
+    v = _vector('state.velocities', state.velocities).copy()
+    duration = max(MIN_MOVE_DURATION_S, _STOP_PEAK_DECEL_FACTOR * float(np.max(np.abs(v))) / decel)
+    gap = np.where(v > 0.0, limit - p, limit + p)
+    speed = np.abs(v)
+    with np.errstate(divide='ignore', invalid='ignore'):
+        fit = np.where(speed > 0.0, 2.0 * gap / speed, np.inf)
+    v[fit < MIN_MOVE_DURATION_S] = 0.0
+    fit[fit < MIN_MOVE_DURATION_S] = np.inf
+    duration = min(duration, float(np.min(fit)))
+    target = np.clip(p + 0.5 * v * duration, -limit, limit)
+    return SetpointMove(p, v, target, t, duration=duration, position_limit_rad=limit)

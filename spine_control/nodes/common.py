@@ -1,0 +1,285 @@
+"""Shared plumbing of the spine nodes: message conversion, parameters, diagnostics, staleness.
+
+Everything here is thin glue between ROS messages and the ROS-free core; no control logic.
+"""
+
+from __future__ import annotations
+
+import math
+import time
+from collections.abc import Callable, Iterable, Sequence
+from dataclasses import dataclass
+from typing import Any
+
+import numpy as np
+from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
+from rcl_interfaces.msg import (
+    FloatingPointRange,
+    IntegerRange,
+    ParameterDescriptor,
+    SetParametersResult,
+)
+from rclpy.node import Node
+from rclpy.parameter import Parameter
+from rclpy.qos import QoSProfile, ReliabilityPolicy
+from sensor_msgs.msg import JointState
+from std_msgs.msg import Float64MultiArray, MultiArrayDimension
+
+from spine_control.core.allocation import COIL_LAYOUT
+from spine_control.core.params import N_JOINTS
+
+JOINT_NAMES: tuple[str, ...] = tuple(f'joint_{index}' for index in range(1, N_JOINTS + 1))
+"""Actuated joints, bottom to top, in the order of every array on the wire."""
+
+CONTROL_QOS = QoSProfile(depth=10, reliability=ReliabilityPolicy.RELIABLE)
+"""QoS of every spine topic: reliable, volatile, depth 10, i.e. what ``ros2 topic pub`` and
+``ros2 bag record`` use by default, so the command-line tools interoperate."""
+
+
+class MessageError(ValueError):
+    """An incoming message is refused; the text names the field and what is wrong."""
+
+
+def finite_vector(values: Iterable[float], length: int, field: str) -> np.ndarray:
+    """Return ``values`` as a float array after checking its length and finiteness.
+
+    Raises:
+        MessageError: naming ``field`` when the length differs or an element is NaN/inf.
+    """
+    array = np.asarray(list(values), dtype=float)
+    if array.shape != (length,):
+        raise MessageError(f'{field}: expected {length} values, got {array.size}')
+    bad = np.flatnonzero(~np.isfinite(array))
+    if bad.size:
+        raise MessageError(f'{field}[{bad[0]}]: not a finite number ({array[bad[0]]})')
+    return array
+
+
+@dataclass(frozen=True)
+class JointArrays:
+    """A JointState in joint order (joint_1..joint_5); absent fields are ``None``."""
+
+    position: np.ndarray
+    velocity: np.ndarray | None
+    effort: np.ndarray | None
+
+
+def joint_state_to_arrays(
+    msg: JointState, joint_names: Sequence[str] = JOINT_NAMES, *, require_all: bool = True
+) -> JointArrays:
+    """Reorder a JointState (any joint order) into arrays indexed like ``joint_names``.
+
+    Unknown names, duplicates, missing joints (when ``require_all``), length mismatches and
+    non-finite values raise :class:`MessageError` naming the field. Joints not named in a
+    partial message (``require_all=False``) come back as NaN for the caller to fill in.
+    """
+    names = list(msg.name)
+    if len(set(names)) != len(names):
+        raise MessageError(f'name: duplicate joint names in {names}')
+    unknown = [name for name in names if name not in joint_names]
+    if unknown:
+        raise MessageError(f'name: unknown joint {unknown[0]!r} (known: {", ".join(joint_names)})')
+    if require_all and len(names) != len(joint_names):
+        missing = [name for name in joint_names if name not in names]
+        raise MessageError(f'name: missing joint {missing[0]!r}')
+    index = [joint_names.index(name) for name in names]
+
+    def reorder(values: Sequence[float], field: str, optional: bool) -> np.ndarray | None:
+        if optional and len(values) == 0:
+            return None
+        given = finite_vector(values, len(names), field)
+        out = np.full(len(joint_names), np.nan)
+        out[index] = given
+        return out
+
+    position = reorder(msg.position, 'position', optional=False)
+    assert position is not None
+    return JointArrays(
+        position=position,
+        velocity=reorder(msg.velocity, 'velocity', optional=True),
+        effort=reorder(msg.effort, 'effort', optional=True),
+    )
+
+
+def make_joint_state(
+    stamp: Any,
+    position: Sequence[float],
+    velocity: Sequence[float] | None = None,
+    effort: Sequence[float] | None = None,
+    joint_names: Sequence[str] = JOINT_NAMES,
+) -> JointState:
+    """Build a JointState in joint order with the given header stamp."""
+    msg = JointState()
+    msg.header.stamp = stamp
+    msg.name = list(joint_names)
+    msg.position = [float(value) for value in position]
+    msg.velocity = [float(value) for value in velocity] if velocity is not None else []
+    msg.effort = [float(value) for value in effort] if effort is not None else []
+    return msg
+
+
+def make_array(values: Sequence[float], labels: Sequence[str]) -> Float64MultiArray:
+    """A Float64MultiArray with one dimension whose label lists the element names."""
+    msg = Float64MultiArray()
+    msg.layout.dim = [
+        MultiArrayDimension(label=','.join(labels), size=len(labels), stride=len(labels))
+    ]
+    msg.data = [float(value) for value in values]
+    return msg
+
+
+TORQUE_LABELS = JOINT_NAMES
+COIL_LABELS: tuple[str, ...] = tuple(COIL_LAYOUT)
+
+
+# --------------------------------------------------------------------------- parameters
+
+
+def float_range(low: float, high: float) -> list[FloatingPointRange]:
+    return [FloatingPointRange(from_value=float(low), to_value=float(high), step=0.0)]
+
+
+def int_range(low: int, high: int) -> list[IntegerRange]:
+    return [IntegerRange(from_value=int(low), to_value=int(high), step=1)]
+
+
+def declare(
+    node: Node,
+    name: str,
+    default: Any,
+    description: str,
+    *,
+    value_range: tuple[float, float] | None = None,
+    read_only: bool = False,
+) -> Any:
+    """Declare a parameter with a description and range; return its (validated) value.
+
+    rclpy enforces ``value_range`` for scalars on ``ros2 param set``; list parameters are
+    checked element-wise by :func:`check_ranges` from the node's set-parameters callback.
+    """
+    descriptor = ParameterDescriptor(description=description, read_only=read_only)
+    if value_range is not None:
+        low, high = value_range
+        if isinstance(default, bool):
+            pass
+        elif isinstance(default, int):
+            descriptor.integer_range = int_range(int(low), int(high))
+        elif isinstance(default, float):
+            descriptor.floating_point_range = float_range(low, high)
+        else:
+            descriptor.additional_constraints = f'each element in [{low}, {high}]'
+    return node.declare_parameter(name, default, descriptor).value
+
+
+def check_ranges(
+    parameters: Sequence[Parameter],
+    ranges: dict[str, tuple[float, float]],
+    lengths: dict[str, int] | None = None,
+) -> SetParametersResult:
+    """Validate list parameters element-wise (finite, in range, right length).
+
+    Returns a failed :class:`SetParametersResult` whose ``reason`` names the parameter and
+    element; rclpy then refuses the whole set and keeps the old values.
+    """
+    lengths = lengths or {}
+    for parameter in parameters:
+        value = parameter.value
+        if parameter.name in lengths and (
+            not isinstance(value, list | tuple) or len(value) != lengths[parameter.name]
+        ):
+            size = len(value) if isinstance(value, list | tuple) else 1
+            return SetParametersResult(
+                successful=False,
+                reason=f'{parameter.name}: expected {lengths[parameter.name]} values, got {size}',
+            )
+        if parameter.name not in ranges:
+            continue
+        low, high = ranges[parameter.name]
+        values = value if isinstance(value, list | tuple) else [value]
+        for index, item in enumerate(values):
+            is_number = isinstance(item, int | float) and not isinstance(item, bool)
+            if not is_number or not math.isfinite(item):
+                return SetParametersResult(
+                    successful=False, reason=f'{parameter.name}[{index}]: not a finite number'
+                )
+            if not low <= item <= high:
+                return SetParametersResult(
+                    successful=False,
+                    reason=f'{parameter.name}[{index}]: {item} outside [{low}, {high}]',
+                )
+    return SetParametersResult(successful=True)
+
+
+# --------------------------------------------------------------------------- health
+
+
+class StaleInput:
+    """Tracks the age of an input on the steady (monotonic) clock.
+
+    Steady time is used on purpose, also under ``use_sim_time``: a paused or dead simulator
+    stops ``/clock``, and the safety stop must still fire.
+    """
+
+    def __init__(self, timeout_s: float, clock: Callable[[], float] = time.monotonic) -> None:
+        self.timeout_s = timeout_s
+        self._clock = clock
+        self._last: float | None = None
+
+    def mark(self) -> None:
+        """Record that a good message has just arrived."""
+        self._last = self._clock()
+
+    def age_s(self) -> float:
+        """Seconds since the last good message; infinity before the first one."""
+        return math.inf if self._last is None else self._clock() - self._last
+
+    @property
+    def is_stale(self) -> bool:
+        return self.age_s() > self.timeout_s
+
+
+class Diagnostics:
+    """Publishes one DiagnosticStatus for the node on ``/diagnostics`` at a fixed rate.
+
+    Call :meth:`update` from callbacks with the current level, message and key values; the
+    periodic publish keeps the last update, so it reflects the node's state even when idle.
+    """
+
+    OK = DiagnosticStatus.OK
+    WARN = DiagnosticStatus.WARN
+    ERROR = DiagnosticStatus.ERROR
+    STALE = DiagnosticStatus.STALE
+
+    def __init__(self, node: Node, hardware_id: str = 'spine', period_s: float = 0.5) -> None:
+        self._node = node
+        self._hardware_id = hardware_id
+        self._publisher = node.create_publisher(DiagnosticArray, '/diagnostics', 10)
+        self._level = DiagnosticStatus.OK
+        self._message = 'starting'
+        self._values: dict[str, str] = {}
+        self._timer = node.create_timer(period_s, self.publish)
+
+    def update(self, level: bytes | int, message: str, **values: Any) -> None:
+        self._level = level if isinstance(level, bytes) else bytes([level])
+        self._message = message
+        self._values.update({key: _format_value(value) for key, value in values.items()})
+
+    def publish(self) -> None:
+        status = DiagnosticStatus(
+            level=self._level,
+            name=f'{self._node.get_fully_qualified_name()}',
+            message=self._message,
+            hardware_id=self._hardware_id,
+            values=[KeyValue(key=key, value=value) for key, value in sorted(self._values.items())],
+        )
+        array = DiagnosticArray(status=[status])
+        array.header.stamp = self._node.get_clock().now().to_msg()
+        self._publisher.publish(array)
+
+
+def _format_value(value: Any) -> str:
+    if isinstance(value, float):
+        return f'{value:.6g}'
+    if isinstance(value, np.ndarray | list | tuple):
+        return '[' + ', '.join(_format_value(item) for item in value) + ']'
+    return str(value)

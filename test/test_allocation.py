@@ -1,0 +1,261 @@
+"""Tests of the torque-to-current allocation (Fig. 6, Eq. 6)."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+from hypothesis import assume, given, settings
+from hypothesis import strategies as st
+
+from spine_control.core.actuator import TorqueMap, default_torque_map
+from spine_control.core.allocation import (
+    COIL_LAYOUT,
+    TORQUE_DEAD_BAND_NM,
+    allocate,
+    flatten_currents,
+    unflatten_currents,
+)
+from spine_control.core.params import N_JOINTS
+
+RANGE_RAD = math.radians(4.5)
+MAP = default_torque_map()
+
+finite = st.floats(allow_nan=False, allow_infinity=False)
+joint_vectors = st.lists(finite, min_size=N_JOINTS, max_size=N_JOINTS)
+in_range_angles = st.floats(-RANGE_RAD, RANGE_RAD)
+
+
+# --- safety properties over every finite input ------------------------------------------------
+
+
+@settings(max_examples=500, deadline=None)
+@given(
+    torque=joint_vectors,
+    theta=joint_vectors,
+    current_limit=st.floats(0.01, 10.0),
+    torque_limit=st.floats(0.01, 10.0),
+)
+def test_allocation_is_always_safe(torque, theta, current_limit, torque_limit):
+    result = allocate(
+        torque, theta, MAP, current_limit_a=current_limit, torque_limit_nm=torque_limit
+    )
+    currents = result.currents
+    assert currents.shape == (N_JOINTS, 2)
+    assert np.all(np.isfinite(currents))
+    assert np.all(currents >= 0.0)
+    assert np.all(currents <= current_limit)
+    assert np.all((currents[:, 0] == 0.0) | (currents[:, 1] == 0.0)), 'both coils driven'
+    assert np.all(np.abs(result.commanded_torque) <= torque_limit)
+    # The coil follows the torque sign.
+    torque = np.asarray(torque)
+    assert np.all(currents[torque < 0.0, 0] == 0.0)
+    assert np.all(currents[torque > 0.0, 1] == 0.0)
+    # Limit flags say what happened.
+    np.testing.assert_array_equal(result.torque_limited, np.abs(torque) > torque_limit)
+    assert np.all(currents.max(axis=1)[result.current_limited] == current_limit)
+
+
+@settings(max_examples=300, deadline=None)
+@given(torque=joint_vectors, theta=st.lists(in_range_angles, min_size=5, max_size=5))
+def test_eq6_holds_whenever_no_limit_is_hit(torque, theta):
+    """Unlimited joints satisfy Eq. (6) exactly: tau_c(theta, 1 A)·i² = |tau|."""
+    result = allocate(torque, theta, MAP)
+    current = result.currents.max(axis=1)
+    torque = np.asarray(torque)
+    coil = np.where(torque > 0.0, 1, 2)
+    for j in range(N_JOINTS):
+        if result.current_limited[j] or abs(torque[j]) < TORQUE_DEAD_BAND_NM:
+            continue
+        unit = float(MAP.unit_current_torque(int(coil[j]), theta[j]))
+        assert unit * current[j] ** 2 == pytest.approx(abs(result.commanded_torque[j]), rel=1e-9)
+
+
+# --- the round trip through the map -----------------------------------------------------------
+
+MIN_RESOLVED_CURRENT_A = 5.0 * float(np.max(np.diff(MAP.currents_a)))
+"""Below ~5 current steps, linear interpolation of a square law errs by more than 1 %."""
+
+
+def _in_square_law_cell(torque_map: TorqueMap, coil: int, theta: float, current: float) -> bool:
+    """True when the map cell around (theta, current) is exactly ∝ i² at its four corners.
+
+    Judged from the map's own data (not the model): each corner must equal its angle's 1 A
+    value times the corner current squared (to the CSV's 6 digits). Cells that straddle or lie
+    beyond the saturation knee fail this.
+    """
+    assert torque_map.mirrored
+    grid = torque_map.coil1
+    theta1 = min(max(theta if coil == 1 else -theta, grid.angles_rad[0]), grid.angles_rad[-1])
+    row = np.searchsorted(grid.angles_rad, theta1, 'right') - 1
+    row = int(np.clip(row, 0, grid.angles_rad.size - 2))
+    col = np.searchsorted(grid.currents_a, current, 'right') - 1
+    col = int(np.clip(col, 0, grid.currents_a.size - 2))
+    unit = grid.unit_current_column()
+    for r in (row, row + 1):
+        for c in (col, col + 1):
+            square_law = unit[r] * grid.currents_a[c] ** 2
+            if not math.isclose(grid.torque_nm[r, c], square_law, rel_tol=1e-5, abs_tol=1e-9):
+                return False
+    return True
+
+
+@settings(max_examples=400, deadline=None)
+@given(
+    theta=in_range_angles,
+    magnitude=st.floats(1e-3, 1.5),
+    negative=st.booleans(),
+)
+def test_map_of_allocation_returns_the_torque_in_the_unsaturated_region(theta, magnitude, negative):
+    """Evaluating the produced current through the same map gives the torque back within 1 %.
+
+    Eq. (6) uses the 1 A curve with a square law, ``tau = tau(theta, 1 A)·i²``. The map equals
+    that only where the torque really is ∝ i², i.e. below the saturation knee (above it the
+    map's torque grows linearly in i and Eq. (6) under-drives: a known limitation the paper
+    avoids with the 3 A / 1.5 N·m limits). Two further facts shape the property:
+
+    - in angle both the 1 A curve and the map interpolate linearly between the same grid
+      angles, so they agree exactly at any angle;
+    - in current the map interpolates linearly between grid currents, while the truth is
+      quadratic; the chord's relative error is at most (Δi / 2i)², which is ≤ 1 % only for
+      i ≥ 5·Δi (1.25 A on the shipped 0.25 A grid). Below that the map itself, not the
+      allocator, is the error source.
+
+    So the property is asserted for unlimited allocations whose current is resolved by the
+    grid and whose map cell is square-law at all four corners.
+    """
+    torque = -magnitude if negative else magnitude
+    commanded = np.full(N_JOINTS, torque)
+    angles = np.full(N_JOINTS, theta)
+    result = allocate(commanded, angles, MAP)
+    coil = 2 if negative else 1
+    current = float(result.currents[0, coil - 1])
+    assume(not result.current_limited[0])
+    assume(current >= MIN_RESOLVED_CURRENT_A)
+    assume(_in_square_law_cell(MAP, coil, theta, current))
+    produced = float(MAP.torque(coil, theta, current))
+    assert produced == pytest.approx(torque, rel=0.01)
+
+
+def test_round_trip_is_exact_at_grid_currents_even_at_low_current():
+    """At a grid current the map's chord error vanishes, so the round trip is exact up to the
+    CSV's 6 significant digits (torque rel. 5e-7, hence current rel. 1e-5 is ample)."""
+    for theta in np.radians([-4.5, -2.0, 0.0, 3.0, 4.5]):
+        for current in (0.25, 0.5, 1.0, 1.5):
+            for coil in (1, 2):
+                torque = float(MAP.torque(coil, theta, current))
+                result = allocate(np.full(N_JOINTS, torque), np.full(N_JOINTS, theta), MAP)
+                assert result.currents[0, coil - 1] == pytest.approx(current, rel=1e-5)
+
+
+# --- plain unit tests -------------------------------------------------------------------------
+
+
+def test_positive_torque_drives_coil_1_negative_drives_coil_2():
+    result = allocate([0.2, -0.2, 0.0, 0.05, -0.05], np.zeros(5), MAP)
+    assert np.all(result.currents[[0, 3], 0] > 0.0)
+    assert np.all(result.currents[[0, 3], 1] == 0.0)
+    assert np.all(result.currents[[1, 4], 1] > 0.0)
+    assert np.all(result.currents[[1, 4], 0] == 0.0)
+    # At straight the coils are mirror images: equal currents for opposite torques.
+    assert result.currents[0, 0] == pytest.approx(result.currents[1, 1])
+
+
+@pytest.mark.parametrize('torque', [0.0, -0.0, 1e-12, -1e-9, 0.5 * TORQUE_DEAD_BAND_NM])
+def test_zero_and_near_zero_torque_gives_zero_current(torque):
+    result = allocate(np.full(5, torque), np.radians([-6.0, -4.5, 0.0, 4.5, 6.0]), MAP)
+    np.testing.assert_array_equal(result.currents, np.zeros((5, 2)))
+    assert not result.current_limited.any()
+    assert not result.torque_limited.any()
+
+
+def test_dead_band_edge_and_custom_dead_band():
+    at_edge = allocate(np.full(5, TORQUE_DEAD_BAND_NM), np.zeros(5), MAP)
+    assert np.all(at_edge.currents[:, 0] > 0.0)
+    wide = allocate(np.full(5, 0.01), np.zeros(5), MAP, dead_band_nm=0.02)
+    np.testing.assert_array_equal(wide.currents, np.zeros((5, 2)))
+
+
+def test_range_ends_clamp_the_look_up_angle():
+    edge = allocate(np.full(5, 0.3), np.full(5, RANGE_RAD), MAP)
+    for beyond in (math.radians(4.6), math.radians(10.0), 1e6):
+        past = allocate(np.full(5, 0.3), np.full(5, beyond), MAP)
+        np.testing.assert_array_equal(past.currents, edge.currents)
+        past_low = allocate(np.full(5, -0.3), np.full(5, -beyond), MAP)
+        np.testing.assert_array_equal(past_low.currents[:, 1], edge.currents[:, 0])
+    # At +4.5 deg coil 1 has its smallest gap: 0.3 N·m needs little current.
+    expected = math.sqrt(0.3 / float(MAP.unit_current_torque(1, RANGE_RAD)))
+    assert edge.currents[0, 0] == pytest.approx(expected)
+    assert edge.currents[0, 0] < 1.0
+
+
+def test_current_limit_at_the_weak_end():
+    """At -4.5 deg coil 1's 1 A torque is ≈ 0.019 N·m: 1 N·m would need > 7 A, so 3 A."""
+    result = allocate(np.full(5, 1.0), np.full(5, -RANGE_RAD), MAP)
+    assert np.all(result.current_limited)
+    np.testing.assert_array_equal(result.currents[:, 0], np.full(5, 3.0))
+    lower = allocate(np.full(5, 1.0), np.full(5, -RANGE_RAD), MAP, current_limit_a=2.0)
+    np.testing.assert_array_equal(lower.currents[:, 0], np.full(5, 2.0))
+
+
+def test_torque_limit_clamps_before_conversion():
+    result = allocate([2.0, -5.0, 1.5, -1.0, 1e300], np.full(5, RANGE_RAD / 2), MAP)
+    np.testing.assert_array_equal(result.commanded_torque, [1.5, -1.5, 1.5, -1.0, 1.5])
+    np.testing.assert_array_equal(result.torque_limited, [True, True, False, False, True])
+    limited = allocate(np.full(5, 1.5), np.full(5, RANGE_RAD / 2), MAP)
+    assert result.currents[0, 0] == limited.currents[0, 0]
+    assert result.currents[4, 0] == limited.currents[0, 0]
+
+
+@pytest.mark.parametrize('field', ['torque_nm', 'theta'])
+@pytest.mark.parametrize('bad', [math.nan, math.inf, -math.inf])
+def test_non_finite_input_is_refused_naming_joint_and_field(field, bad):
+    values = {'torque_nm': np.full(5, 0.1), 'theta': np.zeros(5)}
+    values[field][2] = bad
+    with pytest.raises(ValueError, match=rf'{field}: joint 3 is not finite'):
+        allocate(values['torque_nm'], values['theta'], MAP)
+
+
+def test_bad_shapes_and_limits_are_refused():
+    with pytest.raises(ValueError, match='differ in shape'):
+        allocate(np.zeros(5), np.zeros(4), MAP)
+    with pytest.raises(ValueError, match='1-D'):
+        allocate(np.zeros((5, 1)), np.zeros((5, 1)), MAP)
+    with pytest.raises(ValueError, match='current_limit_a'):
+        allocate(np.zeros(5), np.zeros(5), MAP, current_limit_a=0.0)
+    with pytest.raises(ValueError, match='torque_limit_nm'):
+        allocate(np.zeros(5), np.zeros(5), MAP, torque_limit_nm=math.nan)
+
+
+def test_allocation_arrays_are_read_only():
+    result = allocate(np.full(5, 0.1), np.zeros(5), MAP)
+    with pytest.raises(ValueError):
+        result.currents[0, 0] = 9.0
+
+
+# --- wire layout ------------------------------------------------------------------------------
+
+
+def test_coil_layout_labels():
+    assert len(COIL_LAYOUT) == 2 * N_JOINTS
+    assert COIL_LAYOUT[:3] == ('j1c1', 'j1c2', 'j2c1')
+    assert COIL_LAYOUT[-1] == f'j{N_JOINTS}c2'
+    assert len(set(COIL_LAYOUT)) == len(COIL_LAYOUT)
+
+
+@given(st.lists(st.floats(0.0, 3.0), min_size=10, max_size=10))
+def test_flatten_and_unflatten_are_inverse_and_follow_the_labels(values):
+    currents = unflatten_currents(values)
+    assert currents.shape == (N_JOINTS, 2)
+    assert flatten_currents(currents) == values
+    for index, label in enumerate(COIL_LAYOUT):
+        joint, coil = int(label[1]), int(label[3])
+        assert currents[joint - 1, coil - 1] == values[index]
+
+
+def test_flatten_rejects_bad_shapes():
+    with pytest.raises(ValueError, match=r'\(5, 2\)'):
+        flatten_currents(np.zeros((2, 5)))
+    with pytest.raises(ValueError, match='10 values'):
+        unflatten_currents([0.0] * 9)

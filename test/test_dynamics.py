@@ -1,0 +1,301 @@
+"""Paper model, exact chain model and the MuJoCo chain built from the same parameters."""
+
+from __future__ import annotations
+
+import math
+import xml.etree.ElementTree as ET
+
+import mujoco
+import numpy as np
+import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
+from hypothesis.extra.numpy import arrays
+
+from spine_control.core.dynamics import (
+    PAPER_MASS_MATRIX,
+    PAPER_RELATIVE_ERROR_PERCENT,
+    DynamicsModel,
+    ExactModel,
+    PaperModel,
+    fit_link_inertia,
+    relative_error_percent,
+)
+from spine_control.core.params import N_JOINTS, SpineParams, load_spine_params
+from spine_sim.chain_model import ChainGeometry, build_mjcf
+
+PARAMS = load_spine_params()
+RANGE = math.radians(4.5)
+
+
+def _vectors(bound: float):
+    return arrays(np.float64, N_JOINTS, elements=st.floats(-bound, bound))
+
+
+angles = _vectors(RANGE)
+velocities = _vectors(10.0)
+accelerations = _vectors(200.0)
+
+
+def _potential_energy(model: ExactModel, theta: np.ndarray) -> float:
+    masses = np.array([body.mass_kg for body in model.bodies])
+    return float(model.params.gravity_mps2 * masses @ model.com_positions(theta)[:, 1])
+
+
+# --- Eq. (3) and Eq. (4) --------------------------------------------------------------------
+
+
+def test_exact_model_reproduces_eq3_at_zero_configuration():
+    mass = ExactModel(PARAMS).mass_matrix(np.zeros(N_JOINTS))
+    assert np.abs(mass - PAPER_MASS_MATRIX).max() <= 1e-4
+
+
+@pytest.mark.parametrize('sign', [+1.0, -1.0])
+def test_exact_model_reproduces_eq4_with_all_joints_at_range(sign):
+    error = relative_error_percent(ExactModel(PARAMS), np.full(N_JOINTS, sign * RANGE))
+    assert np.abs(error - PAPER_RELATIVE_ERROR_PERCENT).max() <= 0.05
+
+
+def test_configured_inertia_is_the_fitted_one_and_meets_both_tolerances():
+    fit = fit_link_inertia(PARAMS)
+    assert fit.feasible_interval_kgm2 is not None
+    low, high = fit.feasible_interval_kgm2
+    assert low <= PARAMS.link_inertia_kgm2 <= high
+    assert PARAMS.link_inertia_kgm2 == pytest.approx(fit.best_kgm2, abs=1e-6)
+    assert fit.eq3_max_error_kgm2 <= 1e-4 and fit.eq4_max_error_pp <= 0.05
+
+
+def test_inertia_outside_the_fitted_interval_fails_eq3():
+    fit = fit_link_inertia(PARAMS)
+    low, high = fit.feasible_interval_kgm2
+    for inertia in (0.9 * low, 1.1 * high):
+        model = ExactModel(SpineParams(link_inertia_kgm2=inertia))
+        error3 = np.abs(model.mass_matrix(np.zeros(N_JOINTS)) - PAPER_MASS_MATRIX).max()
+        error4 = np.abs(
+            relative_error_percent(model, np.full(N_JOINTS, RANGE)) - PAPER_RELATIVE_ERROR_PERCENT
+        ).max()
+        assert error3 > 1e-4 or error4 > 0.05
+
+
+def test_paper_constants_are_read_only_and_symmetric():
+    assert np.array_equal(PAPER_MASS_MATRIX, PAPER_MASS_MATRIX.T)
+    assert np.array_equal(PAPER_RELATIVE_ERROR_PERCENT, PAPER_RELATIVE_ERROR_PERCENT.T)
+    with pytest.raises(ValueError):
+        PAPER_MASS_MATRIX[0, 0] = 1.0
+
+
+# --- Paper model ----------------------------------------------------------------------------
+
+
+def test_paper_model_uses_printed_mass_matrix_and_eq2():
+    model = PaperModel(PARAMS)
+    assert np.array_equal(model.mass_matrix(), PAPER_MASS_MATRIX)
+    theta, ddtheta = np.full(N_JOINTS, 0.03), np.arange(1.0, 6.0)
+    tau = model.inverse_dynamics(theta, np.ones(N_JOINTS), ddtheta)
+    np.testing.assert_allclose(tau, PAPER_MASS_MATRIX @ ddtheta + model.gravity(theta))
+    assert model.mass_matrix(np.zeros((3, N_JOINTS))).shape == (3, N_JOINTS, N_JOINTS)
+
+
+def test_paper_gravity_written_out_for_joint_5_and_joint_1():
+    theta = np.array([0.01, -0.02, 0.03, 0.04, -0.05])
+    phi = math.pi / 2 + np.cumsum(theta)
+    m, g, big_l, lc = 0.31, 9.81, 0.042, 0.02208
+    tau = PaperModel(PARAMS).gravity(theta)
+    assert tau[4] == pytest.approx(m * g * lc * math.cos(phi[4]), rel=1e-12)
+    expected_1 = m * g * sum(((4 - k) * big_l + lc) * math.cos(phi[k]) for k in range(5))
+    assert tau[0] == pytest.approx(expected_1, rel=1e-12)
+
+
+@given(angles)
+def test_paper_gravity_equals_exact_point_mass_gravity(theta):
+    np.testing.assert_allclose(
+        PaperModel(PARAMS).gravity(theta), ExactModel(PARAMS).gravity(theta), atol=1e-14
+    )
+
+
+def test_gravity_sign_counter_clockwise_tilt_needs_clockwise_torque():
+    tau = PaperModel(PARAMS).gravity(np.full(N_JOINTS, RANGE))
+    assert np.all(tau < 0.0)
+    np.testing.assert_allclose(PaperModel(PARAMS).gravity(np.zeros(N_JOINTS)), 0.0, atol=1e-15)
+
+
+def test_paper_model_rejects_bad_shapes_and_matrices():
+    model = PaperModel(PARAMS)
+    with pytest.raises(ValueError, match='theta'):
+        model.gravity(np.zeros(4))
+    with pytest.raises(ValueError, match='positive definite'):
+        PaperModel(PARAMS, mass_matrix=-np.eye(N_JOINTS))
+
+
+def test_both_models_satisfy_the_protocol():
+    assert isinstance(PaperModel(PARAMS), DynamicsModel)
+    assert isinstance(ExactModel(PARAMS), DynamicsModel)
+
+
+# --- Exact model: internal consistency ------------------------------------------------------
+
+
+@pytest.mark.parametrize('top_core', [False, True])
+@settings(max_examples=30)
+@given(theta=angles)
+def test_exact_gravity_is_gradient_of_potential_energy(top_core, theta):
+    model = ExactModel(PARAMS, include_top_core=top_core)
+    step = 1e-6
+    gradient = [
+        (_potential_energy(model, theta + step * e) - _potential_energy(model, theta - step * e))
+        / (2 * step)
+        for e in np.eye(N_JOINTS)
+    ]
+    np.testing.assert_allclose(model.gravity(theta), gradient, atol=1e-8)
+
+
+@settings(max_examples=30)
+@given(theta=angles, dtheta=velocities)
+def test_coriolis_satisfies_energy_identity(theta, dtheta):
+    # Passivity: θ̇ᵀ c(θ, θ̇) = ½ θ̇ᵀ Ṁ θ̇ with Ṁ = dM/dθ · θ̇.
+    model = ExactModel(PARAMS, include_top_core=True)
+    step = 1e-5
+    mass_dot = (
+        model.mass_matrix(theta + step * dtheta) - model.mass_matrix(theta - step * dtheta)
+    ) / (2 * step)
+    assert dtheta @ model.coriolis(theta, dtheta) == pytest.approx(
+        0.5 * dtheta @ mass_dot @ dtheta, rel=1e-6, abs=1e-8
+    )
+
+
+def test_coriolis_is_quadratic_in_velocity_and_vanishes_at_rest():
+    model = ExactModel(PARAMS, include_top_core=True)
+    theta, dtheta = np.full(N_JOINTS, 0.05), np.array([1.0, -2.0, 0.5, 3.0, -1.0])
+    c = model.coriolis(theta, dtheta)
+    assert np.abs(c).max() > 1e-5
+    np.testing.assert_allclose(model.coriolis(theta, 2.0 * dtheta), 4.0 * c, rtol=1e-12)
+    np.testing.assert_allclose(model.coriolis(theta, np.zeros(N_JOINTS)), 0.0, atol=1e-18)
+
+
+@given(theta=angles, dtheta=velocities, ddtheta=accelerations)
+def test_forward_dynamics_inverts_inverse_dynamics(theta, dtheta, ddtheta):
+    model = ExactModel(PARAMS, include_top_core=True)
+    tau = model.inverse_dynamics(theta, dtheta, ddtheta)
+    np.testing.assert_allclose(model.forward_dynamics(theta, dtheta, tau), ddtheta, atol=1e-8)
+
+
+def test_batch_evaluation_matches_single_samples():
+    rng = np.random.default_rng(3)
+    theta = rng.uniform(-RANGE, RANGE, (4, 3, N_JOINTS))
+    dtheta = rng.uniform(-5, 5, (4, 3, N_JOINTS))
+    ddtheta = rng.uniform(-50, 50, (4, 3, N_JOINTS))
+    model = ExactModel(PARAMS, include_top_core=True)
+    batch = model.inverse_dynamics(theta, dtheta, ddtheta)
+    assert batch.shape == (4, 3, N_JOINTS)
+    for index in np.ndindex(4, 3):
+        np.testing.assert_allclose(
+            batch[index], model.inverse_dynamics(theta[index], dtheta[index], ddtheta[index])
+        )
+
+
+def test_top_core_adds_its_mass_to_every_joint():
+    theta = np.full(N_JOINTS, RANGE)
+    with_core = ExactModel(PARAMS, include_top_core=True)
+    without = ExactModel(PARAMS)
+    assert np.all(np.abs(with_core.gravity(theta)) > np.abs(without.gravity(theta)))
+    extra = with_core.mass_matrix(np.zeros(N_JOINTS)) - without.mass_matrix(np.zeros(N_JOINTS))
+    # Joint 5 sees the core at distance L + d from its axis plus the core's own inertia.
+    arm = PARAMS.link_length_m + PARAMS.top_core_com_distance_m
+    assert extra[4, 4] == pytest.approx(
+        PARAMS.top_core_mass_kg * arm**2 + PARAMS.top_core_inertia_kgm2, rel=1e-12
+    )
+
+
+# --- MuJoCo cross-check ---------------------------------------------------------------------
+
+
+def _mujoco(top_core: bool, **options) -> tuple[mujoco.MjModel, mujoco.MjData]:
+    model = mujoco.MjModel.from_xml_string(build_mjcf(PARAMS, include_top_core=top_core, **options))
+    return model, mujoco.MjData(model)
+
+
+def _mj_inverse(model, data, theta, dtheta, ddtheta) -> np.ndarray:
+    data.qpos[:], data.qvel[:], data.qacc[:] = theta, dtheta, ddtheta
+    mujoco.mj_inverse(model, data)
+    return data.qfrc_inverse.copy()
+
+
+@pytest.mark.parametrize('top_core', [False, True])
+@settings(max_examples=60, deadline=None)
+@given(theta=angles, dtheta=velocities, ddtheta=accelerations)
+def test_exact_model_matches_mujoco_inverse_dynamics(top_core, theta, dtheta, ddtheta):
+    mj_model, mj_data = _mujoco(top_core)
+    expected = _mj_inverse(mj_model, mj_data, theta, dtheta, ddtheta)
+    actual = ExactModel(PARAMS, include_top_core=top_core).inverse_dynamics(theta, dtheta, ddtheta)
+    np.testing.assert_allclose(actual, expected, rtol=0.0, atol=1e-6)
+
+
+@pytest.mark.parametrize('top_core', [False, True])
+@settings(max_examples=30, deadline=None)
+@given(theta=angles, dtheta=velocities)
+def test_exact_coriolis_and_mass_matrix_match_mujoco(top_core, theta, dtheta):
+    mj_model, mj_data = _mujoco(top_core)
+    mj_model.opt.gravity[:] = 0.0
+    mj_data.qpos[:], mj_data.qvel[:] = theta, dtheta
+    mujoco.mj_forward(mj_model, mj_data)
+    full = np.zeros((N_JOINTS, N_JOINTS))
+    mujoco.mj_fullM(mj_model, mj_data, full)
+    model = ExactModel(PARAMS, include_top_core=top_core)
+    np.testing.assert_allclose(model.coriolis(theta, dtheta), mj_data.qfrc_bias, atol=1e-9)
+    np.testing.assert_allclose(model.mass_matrix(theta), full, atol=1e-12)
+
+
+def test_positive_angle_is_counter_clockwise_in_mujoco():
+    mj_model, mj_data = _mujoco(True)
+    theta = np.array([RANGE, 0.0, 0.0, 0.0, 0.0])
+    mj_data.qpos[:] = theta
+    mujoco.mj_forward(mj_model, mj_data)
+    # World x-z plane = paper x-y plane: a counter-clockwise tilt moves the top towards −x.
+    exact_coms = ExactModel(PARAMS, include_top_core=True).com_positions(theta)
+    mj_coms = mj_data.xipos[1:]
+    assert mj_coms[4, 0] < 0.0
+    np.testing.assert_allclose(mj_coms[:, [0, 2]], exact_coms, atol=1e-12)
+
+
+def test_mujoco_springs_and_damping_add_k_theta_and_b_dtheta():
+    mj_model, mj_data = _mujoco(True, springs=True, damping=True)
+    theta, dtheta, ddtheta = np.full(N_JOINTS, 0.04), np.full(N_JOINTS, 0.5), np.zeros(N_JOINTS)
+    rigid = ExactModel(PARAMS, include_top_core=True).inverse_dynamics(theta, dtheta, ddtheta)
+    expected = (
+        rigid + PARAMS.spring_rates_nm_per_rad * theta + PARAMS.pin_damping_nms_per_rad * dtheta
+    )
+    np.testing.assert_allclose(_mj_inverse(mj_model, mj_data, theta, dtheta, ddtheta), expected)
+
+
+# --- MJCF builder ---------------------------------------------------------------------------
+
+
+def test_mjcf_joint_names_limits_and_explicit_inertia():
+    xml = build_mjcf(PARAMS, joint_limits=True, timestep=1e-3)
+    mj_model = mujoco.MjModel.from_xml_string(xml)
+    names = [mj_model.joint(i).name for i in range(mj_model.njnt)]
+    assert names == [f'joint_{i}' for i in range(1, 6)]
+    assert mj_model.opt.timestep == pytest.approx(1e-3)
+    np.testing.assert_allclose(mj_model.jnt_range, [[-RANGE, RANGE]] * N_JOINTS)
+    assert np.all(mj_model.jnt_limited)
+    assert mj_model.body_mass.sum() == pytest.approx(5 * 0.31 + PARAMS.top_core_mass_kg)
+    for inertial in ET.fromstring(xml).iter('inertial'):
+        assert {'pos', 'mass', 'diaginertia'} <= set(inertial.attrib)
+
+
+def test_mjcf_defaults_have_no_passive_forces():
+    mj_model, _ = _mujoco(False)
+    assert mj_model.nbody == 1 + N_JOINTS
+    assert np.all(mj_model.jnt_stiffness == 0.0) and np.all(mj_model.dof_damping == 0.0)
+    assert not np.any(mj_model.jnt_limited)
+    with pytest.raises(ValueError, match='timestep'):
+        build_mjcf(PARAMS, timestep=0.0)
+
+
+def test_chain_geometry_describes_the_urdf_tree():
+    geometry = ChainGeometry.from_params(PARAMS)
+    assert geometry.actuated_joint_names == tuple(f'joint_{i}' for i in range(1, 6))
+    assert [b.parent for b in geometry.bodies][:2] == ['base_module', 'link_1']
+    assert geometry.bodies[-1].joint_name == 'joint_6'
+    assert geometry.bodies[-1].joint_type == 'fixed'
+    assert len(ChainGeometry.from_params(PARAMS, include_top_core=False).bodies) == N_JOINTS
