@@ -8,6 +8,12 @@ PACKAGE = 'spine_control'
 
 # Executables, as `ros2 run spine_control <name>` finds them in lib/spine_control.
 CONSOLE_SCRIPTS = [
+    'trajectory_generator = spine_control.nodes.trajectory_generator:main',
+    'joint_controller = spine_control.nodes.joint_controller:main',
+    'current_allocator = spine_control.nodes.current_allocator:main',
+    'sim_plant = spine_sim.sim_plant_node:main',
+    'spine_bringup = spine_control.bringup:main',
+    'spine_demo = spine_control.demo:main',
     'spine_analyze = spine_control.analyze:main',
 ]
 
@@ -18,7 +24,8 @@ setup(
     data_files=[
         ('share/ament_index/resource_index/packages', ['resource/' + PACKAGE]),
         ('share/' + PACKAGE, ['package.xml']),
-        ('share/' + PACKAGE + '/config', sorted(glob('config/*'))),
+        ('share/' + PACKAGE + '/config', sorted(glob('config/*.*'))),
+        ('share/' + PACKAGE + '/urdf', sorted(glob('urdf/*'))),
     ],
     install_requires=['setuptools'],
     zip_safe=True,

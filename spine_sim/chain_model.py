@@ -32,6 +32,21 @@ MODULE_DEPTH_Y_M = 0.03
 DEFAULT_TIMESTEP_S = 5e-4
 """Default MuJoCo integration step, s: two steps per 1 kHz control cycle."""
 
+JOINT_VELOCITY_LIMIT_RAD_S = 2.0
+"""Joint speed limit written to the URDF, rad/s. Not enforced anywhere; informative. About
+twice the fastest reference the paper considers (4.5 deg at 2 Hz peaks at 0.99 rad/s)."""
+
+HARD_STOP_SOLIMP = (0.999, 0.9999, 0.001)
+"""MuJoCo ``solimplimit`` of the hard stops: impedance 0.999 → 0.9999 over 1 mrad. With the
+stiff ``solreflimit`` of :func:`build_mjcf`, joints held against their stops by 2.5 N·m each
+(about the strongest coil at 3 A) sink in by ≤ 0.0014 deg at rest (measured, MuJoCo 3.4; the
+MuJoCo defaults give 0.5 deg). A fast impact overshoots by about one integration step of
+travel before it is stopped."""
+
+HARD_STOP_TIMECONST_STEPS = 2.0
+"""Hard-stop constraint time constant in integration steps (MuJoCo's own lower bound is 2
+steps); critically damped, so the stop neither rings nor bounces noticeably."""
+
 Vector3 = tuple[float, float, float]
 
 
@@ -79,6 +94,9 @@ class ChainGeometry:
         joint_range_rad: half-range of joints 1..5, rad.
         spring_rates_nm_per_rad: torsion spring rate of joints 1..5 (Table I), N·m/rad.
         damping_nms_per_rad: viscous pin damping of joints 1..5, N·m·s/rad.
+        joint_effort_limit_nm: actuator torque limit of joints 1..5 (URDF ``effort``), N·m.
+        joint_velocity_limit_rad_s: URDF ``velocity`` limit of joints 1..5, rad/s
+            (:data:`JOINT_VELOCITY_LIMIT_RAD_S`).
     """
 
     base_size_m: Vector3
@@ -86,6 +104,8 @@ class ChainGeometry:
     joint_range_rad: float
     spring_rates_nm_per_rad: tuple[float, ...]
     damping_nms_per_rad: float
+    joint_effort_limit_nm: float = 1.5
+    joint_velocity_limit_rad_s: float = JOINT_VELOCITY_LIMIT_RAD_S
 
     @property
     def actuated_joint_names(self) -> tuple[str, ...]:
@@ -137,6 +157,7 @@ class ChainGeometry:
             joint_range_rad=params.joint_range_rad,
             spring_rates_nm_per_rad=tuple(float(k) for k in params.spring_rates_nm_per_rad),
             damping_nms_per_rad=params.pin_damping_nms_per_rad,
+            joint_effort_limit_nm=params.torque_limit_nm,
         )
 
 
@@ -152,6 +173,7 @@ def build_mjcf(
     damping: bool = False,
     joint_limits: bool = False,
     timestep: float = DEFAULT_TIMESTEP_S,
+    limit_solref: tuple[float, float] | None = None,
 ) -> str:
     """MuJoCo MJCF XML of the spine chain.
 
@@ -164,6 +186,10 @@ def build_mjcf(
         damping: give joints 1..5 the pin damping ``pin_damping_nms_per_rad``.
         joint_limits: limit joints 1..5 to ±``joint_range_deg`` (hard stops).
         timestep: integration step, s.
+        limit_solref: MuJoCo ``solreflimit`` ``(timeconst_s, dampratio)`` of the hard stops;
+            ``None`` gives the stiffest MuJoCo allows, ``(2·timestep, 1)`` (critically
+            damped), with :data:`HARD_STOP_SOLIMP`. MuJoCo's default (0.02 s) would let a
+            joint sink ≈ 0.5 deg into its stop under the strong coil.
 
     Returns:
         The XML text; load with ``mujoco.MjModel.from_xml_string``. Joints are named
@@ -172,6 +198,10 @@ def build_mjcf(
     """
     if not (math.isfinite(timestep) and timestep > 0.0):
         raise ValueError(f'timestep: must be a positive number of seconds, got {timestep!r}')
+    if limit_solref is None:
+        limit_solref = (HARD_STOP_TIMECONST_STEPS * timestep, 1.0)
+    if len(limit_solref) != 2 or not all(math.isfinite(v) and v > 0.0 for v in limit_solref):
+        raise ValueError(f'limit_solref: expected two positive numbers, got {limit_solref!r}')
     geometry = ChainGeometry.from_params(params, include_top_core=include_top_core)
     lines = [
         '<mujoco model="spine">',
@@ -205,7 +235,12 @@ def build_mjcf(
                 attributes.append(f'damping="{geometry.damping_nms_per_rad!r}"')
             if joint_limits:
                 limit = geometry.joint_range_rad
-                attributes += ['limited="true"', f'range="{-limit!r} {limit!r}"']
+                attributes += [
+                    'limited="true"',
+                    f'range="{-limit!r} {limit!r}"',
+                    f'solreflimit="{_vec(limit_solref)}"',
+                    f'solimplimit="{_vec(HARD_STOP_SOLIMP)}"',
+                ]
             lines.append(f'{indent}  <joint {" ".join(attributes)}/>')
         lines.append(
             f'{indent}  <inertial pos="{_vec(body.com_m)}" mass="{body.mass_kg!r}"'

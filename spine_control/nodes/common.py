@@ -5,10 +5,12 @@ Everything here is thin glue between ROS messages and the ROS-free core; no cont
 
 from __future__ import annotations
 
+import array
 import math
 import time
 from collections.abc import Callable, Iterable, Sequence
 from dataclasses import dataclass
+from pathlib import Path
 from typing import Any
 
 import numpy as np
@@ -19,6 +21,7 @@ from rcl_interfaces.msg import (
     ParameterDescriptor,
     SetParametersResult,
 )
+from rclpy.clock import Clock, ClockType
 from rclpy.node import Node
 from rclpy.parameter import Parameter
 from rclpy.qos import QoSProfile, ReliabilityPolicy
@@ -184,6 +187,8 @@ def check_ranges(
     lengths = lengths or {}
     for parameter in parameters:
         value = parameter.value
+        if isinstance(value, array.array):  # array parameters set via the service arrive so
+            value = list(value)
         if parameter.name in lengths and (
             not isinstance(value, list | tuple) or len(value) != lengths[parameter.name]
         ):
@@ -250,14 +255,22 @@ class Diagnostics:
     ERROR = DiagnosticStatus.ERROR
     STALE = DiagnosticStatus.STALE
 
-    def __init__(self, node: Node, hardware_id: str = 'spine', period_s: float = 0.5) -> None:
+    def __init__(
+        self,
+        node: Node,
+        hardware_id: str = 'spine',
+        period_s: float = 0.5,
+        refresh: Callable[[], None] | None = None,
+    ) -> None:
         self._node = node
         self._hardware_id = hardware_id
         self._publisher = node.create_publisher(DiagnosticArray, '/diagnostics', 10)
         self._level = DiagnosticStatus.OK
         self._message = 'starting'
         self._values: dict[str, str] = {}
-        self._timer = node.create_timer(period_s, self.publish)
+        self._refresh = refresh
+        # Steady clock: diagnostics keep flowing when /clock stops (a dead simulator).
+        self._timer = node.create_timer(period_s, self.publish, clock=steady_clock())
 
     def update(self, level: bytes | int, message: str, **values: Any) -> None:
         self._level = level if isinstance(level, bytes) else bytes([level])
@@ -265,6 +278,13 @@ class Diagnostics:
         self._values.update({key: _format_value(value) for key, value in values.items()})
 
     def publish(self) -> None:
+        """Publish the current status; calls ``refresh`` first (if given) to update it.
+
+        ``refresh`` lets a node keep cheap counters in its hot path and format them only here,
+        at the diagnostics rate, instead of on every message.
+        """
+        if self._refresh is not None:
+            self._refresh()
         status = DiagnosticStatus(
             level=self._level,
             name=f'{self._node.get_fully_qualified_name()}',
@@ -283,3 +303,75 @@ def _format_value(value: Any) -> str:
     if isinstance(value, np.ndarray | list | tuple):
         return '[' + ', '.join(_format_value(item) for item in value) + ']'
     return str(value)
+
+
+def steady_clock() -> Clock:
+    """A steady (monotonic) clock for watchdog timers: it runs on also under ``use_sim_time``."""
+    return Clock(clock_type=ClockType.STEADY_TIME)
+
+
+def stamp_to_seconds(stamp: Any) -> float:
+    """A builtin_interfaces/Time as float seconds."""
+    return stamp.sec + stamp.nanosec * 1e-9
+
+
+class ParameterError(ValueError):
+    """A parameter value is refused at start; the text names the parameter and the range."""
+
+
+def run_node(
+    factory: Callable[[], Node],
+    args: Sequence[str] | None,
+    description: str,
+    epilog: str = '',
+) -> int:
+    """The shared ``main`` of the spine nodes; returns the process exit code.
+
+    Parses ``--help`` with argparse before ROS starts (everything else goes to rclpy), builds
+    the node with ``factory``, spins until SIGINT/SIGTERM (rclpy's default signal handlers)
+    and shuts down cleanly (exit 0). A parameter refused at start (out of range, wrong
+    length, unreadable file) is logged with its reason and gives exit code 2.
+    """
+    import argparse
+    import sys
+
+    import rclpy
+    from rclpy.exceptions import (
+        InvalidParameterTypeException,
+        InvalidParameterValueException,
+        ParameterException,
+    )
+    from rclpy.executors import ExternalShutdownException
+
+    argv = list(sys.argv if args is None else args)
+    parser = argparse.ArgumentParser(
+        prog=Path(argv[0]).name if argv else None,
+        description=description,
+        epilog=epilog,
+        formatter_class=argparse.RawDescriptionHelpFormatter,
+    )
+    # Only the arguments before --ros-args are ours; ROS arguments go to rclpy untouched.
+    ros_start = argv.index('--ros-args') if '--ros-args' in argv else len(argv)
+    _, remaining = parser.parse_known_args(argv[1:ros_start])
+    remaining += argv[ros_start:]
+    node: Node | None = None
+    code = 0
+    try:
+        rclpy.init(args=[argv[0] if argv else 'node', *remaining])
+        node = factory()
+        rclpy.spin(node)
+    except (KeyboardInterrupt, ExternalShutdownException):
+        pass
+    except (
+        ParameterError,
+        InvalidParameterValueException,
+        InvalidParameterTypeException,
+        ParameterException,
+    ) as error:
+        print(f'[ERROR] parameter refused: {error}', file=sys.stderr)
+        code = 2
+    finally:
+        if node is not None:
+            node.destroy_node()
+        rclpy.try_shutdown()
+    return code

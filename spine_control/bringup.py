@@ -1,0 +1,681 @@
+"""Launchless bringup of the simulated spine graph (executable ``spine_bringup``).
+
+Starts ``trajectory_generator``, ``joint_controller``, ``current_allocator`` and ``sim_plant``
+either as separate processes (default; each ``python -m <module> --ros-args -r __ns:=/spine
+--params-file config/spine.yaml ...``) or all in one process and one executor
+(``--single-process``), waits until every node is in the ROS graph and the plant publishes
+``joint_states``, prints where everything is and what to try next, and on Ctrl-C / SIGTERM
+stops every child (SIGINT, then SIGTERM, then SIGKILL; each child in its own process group).
+If a child dies on its own, it says which one and stops the rest with a non-zero exit code.
+
+:class:`SpineGraph` is the reusable part (the demo, the system tests and the benchmark start
+the graph through it); :class:`~spine_control.process_group.ProcessGroup` does the process
+management.
+
+Lockstep mode (``--mode lockstep``) advances the plant by one control period per received
+current command, so simulated time runs as fast as the graph does, not at wall-clock pace:
+every node must then follow ``/clock``, and ``use_sim_time`` is switched on for the three
+control nodes automatically.
+"""
+
+from __future__ import annotations
+
+import argparse
+import contextlib
+import importlib
+import math
+import os
+import shlex
+import signal
+import sys
+import tempfile
+import time
+from collections.abc import Callable, Mapping, Sequence
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any, Literal
+
+from spine_control.process_group import ChildExited, ProcessGroup, describe_returncode
+
+NODE_MODULES: dict[str, str] = {
+    'trajectory_generator': 'spine_control.nodes.trajectory_generator',
+    'joint_controller': 'spine_control.nodes.joint_controller',
+    'current_allocator': 'spine_control.nodes.current_allocator',
+    'sim_plant': 'spine_sim.sim_plant_node',
+}
+"""Node name → Python module (with a ``main()`` and one rclpy Node subclass) of the graph, in
+start order: the plant last, so the loop closes once everyone listens."""
+
+CONTROL_NODES: tuple[str, ...] = ('trajectory_generator', 'joint_controller', 'current_allocator')
+"""Nodes that follow ``/clock`` when ``use_sim_time`` is on (the plant publishes it)."""
+
+DEFAULT_NAMESPACE = '/spine'
+Mode = Literal['paced', 'lockstep']
+ExecutorKind = Literal['single', 'multi', 'events']
+
+ParameterValue = bool | int | float | str | Sequence[bool] | Sequence[int] | Sequence[float]
+
+
+def default_params_file() -> Path:
+    """``config/spine.yaml`` of the package (installed share/ or the source tree)."""
+    from spine_control.resources import config_path
+
+    return config_path('spine.yaml')
+
+
+def format_parameter(value: ParameterValue) -> str:
+    """A parameter value as the YAML text of ``-p name:=value`` (floats keep their dot)."""
+    if isinstance(value, bool):
+        return 'true' if value else 'false'
+    if isinstance(value, int):
+        return str(value)
+    if isinstance(value, float):
+        if not math.isfinite(value):
+            return {math.inf: '.inf', -math.inf: '-.inf'}.get(value, '.nan')
+        return repr(value)
+    if isinstance(value, str):
+        safe = value and all(ch.isalnum() or ch in '_-./' for ch in value)
+        return value if safe and value not in ('true', 'false') else repr(value)
+    return '[' + ', '.join(format_parameter(item) for item in value) + ']'
+
+
+@dataclass
+class GraphConfig:
+    """How to bring the simulated graph up.
+
+    Attributes:
+        params_files: ``--params-file`` YAML files, later ones override earlier ones;
+            ``config/spine.yaml`` when empty.
+        namespace: namespace of every node (``/spine``).
+        mode: ``sim_plant`` mode, 'paced' (wall-time steps) or 'lockstep'.
+        use_sim_time: control nodes follow ``/clock`` (forced on in lockstep mode).
+        rate_hz: ``sim_plant`` step rate override, Hz, integer (the YAML value when ``None``).
+        single_process: all nodes in one process and one executor.
+        executor: executor of the single-process mode: 'single' (SingleThreadedExecutor),
+            'multi' (MultiThreadedExecutor) or 'events' (rclpy.experimental.EventsExecutor).
+        domain_id: ROS_DOMAIN_ID of the children (inherited when ``None``).
+        node_parameters: extra parameters per node name, e.g.
+            ``{'joint_controller': {'gravity_compensation': False}}``.
+        nodes: which nodes to start (all four by default).
+        log_dir: write each child's output to ``<log_dir>/<name>.log`` instead of the
+            terminal.
+    """
+
+    params_files: list[Path] = field(default_factory=list)
+    namespace: str = DEFAULT_NAMESPACE
+    mode: Mode = 'paced'
+    use_sim_time: bool = False
+    rate_hz: int | None = None
+    single_process: bool = False
+    executor: ExecutorKind = 'single'
+    domain_id: int | None = None
+    node_parameters: dict[str, dict[str, ParameterValue]] = field(default_factory=dict)
+    nodes: tuple[str, ...] = tuple(NODE_MODULES)
+    log_dir: Path | None = None
+
+    def __post_init__(self) -> None:
+        if self.mode not in ('paced', 'lockstep'):
+            raise ValueError(f"mode: expected 'paced' or 'lockstep', got {self.mode!r}")
+        if not self.namespace.startswith('/'):
+            self.namespace = '/' + self.namespace
+        named = (*self.nodes, *self.node_parameters)
+        unknown = [name for name in named if name not in NODE_MODULES]
+        if unknown:
+            raise ValueError(f'unknown node {unknown[0]!r} (known: {", ".join(NODE_MODULES)})')
+        if self.domain_id is not None and not 0 <= self.domain_id <= 232:
+            raise ValueError(f'domain_id: must be in [0, 232], got {self.domain_id}')
+        if not self.params_files:
+            self.params_files = [default_params_file()]
+        self.params_files = [Path(path).resolve() for path in self.params_files]
+        for path in self.params_files:
+            if not path.is_file():
+                raise ValueError(f'params file not found: {path}')
+
+    @property
+    def sim_time(self) -> bool:
+        """Whether the control nodes follow ``/clock`` (always in lockstep mode)."""
+        return self.use_sim_time or self.mode == 'lockstep'
+
+    def parameters_of(self, name: str) -> dict[str, ParameterValue]:
+        """Every parameter this bringup sets on node ``name`` on top of the YAML files."""
+        values: dict[str, ParameterValue] = {}
+        if name in CONTROL_NODES and self.sim_time:
+            values['use_sim_time'] = True
+        if name == 'sim_plant':
+            values['mode'] = self.mode
+            if self.rate_hz is not None:
+                values['rate_hz'] = int(self.rate_hz)
+        values.update(self.node_parameters.get(name, {}))
+        return values
+
+
+class SpineGraph:
+    """The simulated graph as supervised processes (see the module docstring).
+
+    Args:
+        config: what to start.
+        env: base environment of the children (``os.environ`` when omitted); the config's
+            ``domain_id`` and ``PYTHONUNBUFFERED=1`` are added.
+    """
+
+    def __init__(self, config: GraphConfig, env: Mapping[str, str] | None = None) -> None:
+        self.config = config
+        child_env = dict(os.environ if env is None else env)
+        if config.domain_id is not None:
+            child_env['ROS_DOMAIN_ID'] = str(config.domain_id)
+        child_env['PYTHONUNBUFFERED'] = '1'
+        self.group = ProcessGroup(child_env, log_dir=config.log_dir)
+        self._tmp: tempfile.TemporaryDirectory[str] | None = None
+
+    @property
+    def env(self) -> dict[str, str]:
+        """Environment of the children."""
+        return self.group.env
+
+    @property
+    def domain_id(self) -> int:
+        """ROS domain the graph runs in."""
+        return int(self.env.get('ROS_DOMAIN_ID', '0') or 0)
+
+    def node_argv(self, name: str) -> list[str]:
+        """Command line of node ``name`` as a separate process."""
+        argv = [sys.executable, '-m', NODE_MODULES[name], '--ros-args']
+        argv += ['-r', f'__ns:={self.config.namespace}']
+        for path in self.config.params_files:
+            argv += ['--params-file', str(path)]
+        for key, value in self.config.parameters_of(name).items():
+            argv += ['-p', f'{key}:={format_parameter(value)}']
+        return argv
+
+    def single_process_argv(self) -> list[str]:
+        """Command line of the one child that runs every node (``--single-process``)."""
+        argv = [sys.executable, '-m', 'spine_control.bringup', '--single-process', '--quiet']
+        argv += ['--namespace', self.config.namespace, '--mode', self.config.mode]
+        argv += ['--executor', self.config.executor]
+        for path in self.config.params_files:
+            argv += ['--params-file', str(path)]
+        extra = self._overrides_file(include_generated=False)
+        if extra is not None:
+            argv += ['--params-file', str(extra)]
+        if self.config.use_sim_time:
+            argv.append('--use-sim-time')
+        if self.config.rate_hz is not None:
+            argv += ['--rate-hz', str(int(self.config.rate_hz))]
+        argv += ['--nodes', *self.config.nodes]
+        return argv
+
+    def _overrides_file(self, *, include_generated: bool = True) -> Path | None:
+        """A params YAML with the per-node parameters (fully qualified node keys)."""
+        sections: dict[str, dict[str, ParameterValue]] = {}
+        for name in self.config.nodes:
+            values = (
+                self.config.parameters_of(name)
+                if include_generated
+                else dict(self.config.node_parameters.get(name, {}))
+            )
+            if values:
+                sections[f'{self.config.namespace}/{name}'] = values
+        if not sections:
+            return None
+        if self._tmp is None:
+            self._tmp = tempfile.TemporaryDirectory(prefix='spine_bringup_')
+        path = Path(self._tmp.name) / 'overrides.yaml'
+        path.write_text(params_yaml(sections))
+        return path
+
+    # ------------------------------------------------------------------ lifecycle
+
+    def start(self) -> None:
+        """Start every configured node (or the single-process child)."""
+        if self.config.single_process:
+            self.group.start('spine_graph', self.single_process_argv())
+            return
+        for name in self.config.nodes:
+            self.start_node(name)
+
+    def start_node(self, name: str) -> None:
+        """Start (or restart, after it exited) node ``name`` as its own process."""
+        if self.config.single_process:
+            raise RuntimeError('single-process mode: nodes cannot be started one by one')
+        self.group.start(name, self.node_argv(name))
+
+    def kill_node(self, name: str, signum: int = signal.SIGKILL) -> None:
+        """Send ``signum`` to node ``name`` (fault injection) and wait for it to exit."""
+        self.group.signal(name, signum, expected=True)
+        process = self.group[name].process
+        try:
+            process.wait(timeout=10.0)
+        except Exception:
+            self.group.signal(name, signal.SIGKILL, expected=True)
+            process.wait(timeout=5.0)
+
+    def wait_ready(
+        self,
+        ready: Callable[[], bool] | None = None,
+        timeout_s: float = 30.0,
+        settle_s: float = 0.2,
+    ) -> None:
+        """Wait until ``ready()`` (e.g. :meth:`GraphProbe.ready`) while watching the children.
+
+        Raises:
+            ChildExited: a node exited (e.g. refused its parameters).
+            TimeoutError: not ready in time.
+        """
+        self.group.wait_ready(ready, timeout_s, settle_s=settle_s)
+
+    def check(self) -> None:
+        """Raise :class:`ChildExited` if a node exited unexpectedly."""
+        self.group.check()
+
+    def stop(self) -> dict[str, int | None]:
+        """Stop every child; returns their exit codes."""
+        codes = self.group.stop_all()
+        if self._tmp is not None:
+            self._tmp.cleanup()
+            self._tmp = None
+        return codes
+
+    def __enter__(self) -> SpineGraph:
+        return self
+
+    def __exit__(self, *exc_info: object) -> None:
+        self.stop()
+
+
+def params_yaml(sections: Mapping[str, Mapping[str, ParameterValue]]) -> str:
+    """``node: ros__parameters: {...}`` YAML text for ``sections`` (node key → parameters)."""
+    lines = []
+    for node, values in sections.items():
+        lines += [f'{node}:', '  ros__parameters:']
+        lines += [f'    {key}: {format_parameter(value)}' for key, value in values.items()]
+    return '\n'.join(lines) + '\n'
+
+
+# ---------------------------------------------------------------------- ROS helpers
+
+
+class GraphProbe:
+    """An rclpy node in its own context that tells when the graph is up.
+
+    Ready means: every expected node is in the ROS graph under the namespace and at least one
+    ``joint_states`` message arrived (so the plant runs and its topics are matched).
+
+    Args:
+        namespace: the graph's namespace.
+        nodes: node names to wait for.
+        domain_id: ROS domain (``ROS_DOMAIN_ID`` of this process when ``None``).
+    """
+
+    def __init__(
+        self,
+        namespace: str = DEFAULT_NAMESPACE,
+        nodes: Sequence[str] = tuple(NODE_MODULES),
+        domain_id: int | None = None,
+    ) -> None:
+        import rclpy
+        from rclpy.executors import SingleThreadedExecutor
+        from rclpy.signals import SignalHandlerOptions
+        from sensor_msgs.msg import JointState
+
+        from spine_control.nodes.common import CONTROL_QOS
+
+        self.namespace = namespace
+        self.expected = tuple(nodes)
+        self.context = rclpy.Context()
+        init_kwargs: dict[str, Any] = {'context': self.context}
+        if domain_id is not None:
+            init_kwargs['domain_id'] = domain_id
+        rclpy.init(signal_handler_options=SignalHandlerOptions.NO, **init_kwargs)
+        self.node = rclpy.create_node(
+            'spine_bringup_probe',
+            namespace=namespace,
+            context=self.context,
+            start_parameter_services=False,
+        )
+        self.states_received = 0
+        self._subscription = self.node.create_subscription(
+            JointState, 'joint_states', self._on_state, CONTROL_QOS
+        )
+        self.executor = SingleThreadedExecutor(context=self.context)
+        self.executor.add_node(self.node)
+
+    def _on_state(self, _msg: object) -> None:
+        self.states_received += 1
+
+    def missing_nodes(self) -> list[str]:
+        """Expected nodes not (yet) in the graph."""
+        present = {
+            (ns.rstrip('/') or '/', name) for name, ns in self.node.get_node_names_and_namespaces()
+        }
+        want = self.namespace.rstrip('/') or '/'
+        return [name for name in self.expected if (want, name) not in present]
+
+    def ready(self) -> bool:
+        """Spin briefly; True once all nodes are present and a joint state arrived."""
+        self.executor.spin_once(timeout_sec=0.01)
+        return self.states_received > 0 and not self.missing_nodes()
+
+    def close(self) -> None:
+        """Destroy the node and shut the probe's context down."""
+        self.executor.shutdown()
+        self.node.destroy_node()
+        self.context.try_shutdown()
+
+
+def node_classes(names: Sequence[str]) -> dict[str, type]:
+    """The rclpy Node subclass of each node module (one class per module, by contract)."""
+    from rclpy.node import Node
+
+    classes = {}
+    for name in names:
+        module = importlib.import_module(NODE_MODULES[name])
+        found = [
+            obj
+            for obj in vars(module).values()
+            if isinstance(obj, type) and issubclass(obj, Node) and obj.__module__ == module.__name__
+        ]
+        if len(found) != 1:
+            raise RuntimeError(
+                f'{module.__name__}: expected exactly one rclpy Node subclass, found '
+                f'{[cls.__name__ for cls in found]}'
+            )
+        classes[name] = found[0]
+    return classes
+
+
+def run_single_process(config: GraphConfig, *, quiet: bool = False) -> int:
+    """Run every configured node in this process in one executor until SIGINT/SIGTERM.
+
+    The params files and ``__ns`` remap are global arguments of the process's rclpy context,
+    so every node receives its own section (and ``/**``) of the YAML files; the per-node
+    extras of :meth:`GraphConfig.parameters_of` become ``parameter_overrides``.
+
+    Returns:
+        0 after a clean shutdown, 1 when a node could not be built (e.g. a bad parameter).
+    """
+    import rclpy
+    from rclpy.executors import (
+        ExternalShutdownException,
+        MultiThreadedExecutor,
+        SingleThreadedExecutor,
+    )
+    from rclpy.parameter import Parameter
+
+    args = ['spine_bringup', '--ros-args', '-r', f'__ns:={config.namespace}']
+    for path in config.params_files:
+        args += ['--params-file', str(path)]
+    init_kwargs: dict[str, Any] = {}
+    if config.domain_id is not None:
+        init_kwargs['domain_id'] = config.domain_id
+    rclpy.init(args=args, **init_kwargs)
+    nodes = []
+    executor: Any = None
+    try:
+        try:
+            classes = node_classes(config.nodes)
+            for name in config.nodes:
+                overrides = [
+                    Parameter(key, value=_parameter_value(value))
+                    for key, value in config.parameters_of(name).items()
+                ]
+                nodes.append(classes[name](parameter_overrides=overrides))
+        except (SystemExit, Exception) as error:
+            print(f'[spine_bringup] could not start the graph: {error}', file=sys.stderr)
+            return 1
+        if config.executor == 'multi':
+            executor = MultiThreadedExecutor()
+        elif config.executor == 'events':
+            from rclpy.experimental import EventsExecutor
+
+            executor = EventsExecutor()
+        else:
+            executor = SingleThreadedExecutor()
+        for node in nodes:
+            executor.add_node(node)
+        if not quiet:
+            print(
+                f'[spine_bringup] single process (pid {os.getpid()}), {config.executor} executor: '
+                + ', '.join(node.get_fully_qualified_name() for node in nodes),
+                flush=True,
+            )
+        with contextlib.suppress(KeyboardInterrupt, ExternalShutdownException):
+            executor.spin()
+        return 0
+    finally:
+        if executor is not None:
+            executor.shutdown()
+        for node in nodes:
+            node.destroy_node()
+        rclpy.try_shutdown()
+
+
+def _parameter_value(value: ParameterValue) -> Any:
+    if isinstance(value, list | tuple):
+        return list(value)
+    return value
+
+
+# ---------------------------------------------------------------------- command line
+
+
+def try_next_text(config: GraphConfig, domain_id: int | None) -> str:
+    """The 'what to try next' block of the banner (copy-paste ready)."""
+    ns = config.namespace.rstrip('/')
+    env = f'ROS_DOMAIN_ID={domain_id} ' if domain_id else ''
+    lines = [
+        'Try (in another terminal with ROS 2 sourced):',
+        '  # 3 deg, 1 Hz in-phase swing, 5 cycles',
+        '  # (data: [amplitude_rad, frequency_hz, phase_shift_rad, cycles]; cycles 0 = until stop)',
+        f'  {env}ros2 topic pub --once {ns}/motion_command std_msgs/msg/Float64MultiArray '
+        '"{data: [0.0524, 1.0, 0.0, 5.0]}"',
+        "  # the paper's pi/3 phase-shifted motion, until stopped",
+        f'  {env}ros2 topic pub --once {ns}/motion_command std_msgs/msg/Float64MultiArray '
+        '"{data: [0.0524, 1.0, 1.0472, 0.0]}"',
+        '  # decelerate and hold',
+        f'  {env}ros2 service call {ns}/trajectory_generator/stop std_srvs/srv/Trigger',
+        f'  {env}ros2 topic echo {ns}/joint_states',
+        f'  {env}ros2 topic echo /diagnostics',
+        f'  {env}ros2 bag record -o spine_run {ns}/joint_states {ns}/joint_reference '
+        f'{ns}/joint_torque_command {ns}/coil_current_command {ns}/coil_currents /diagnostics',
+        '  # or without a ROS install: spine_demo (runs the paper experiment and reports)',
+    ]
+    return '\n'.join(lines)
+
+
+def build_parser() -> argparse.ArgumentParser:
+    parser = argparse.ArgumentParser(
+        prog='spine_bringup',
+        description=(
+            'Start the simulated spine graph (trajectory_generator, joint_controller, '
+            'current_allocator, sim_plant) without ros2 launch. Separate processes by '
+            'default; Ctrl-C stops all of them.'
+        ),
+        epilog=(
+            'Topics (namespace /spine): motion_command, joint_trajectory, setpoint (in), '
+            'joint_reference, joint_states, joint_torque_command, coil_current_command, '
+            'coil_currents, /diagnostics, /clock. Service: trajectory_generator/stop. '
+            'Exit status: 0 after Ctrl-C/SIGTERM, 1 if a node failed.'
+        ),
+    )
+    parser.add_argument(
+        '--params-file',
+        action='append',
+        type=Path,
+        default=None,
+        metavar='YAML',
+        help='ros__parameters YAML (repeatable; later files win). Default: config/spine.yaml',
+    )
+    parser.add_argument('--namespace', default=DEFAULT_NAMESPACE, help='node namespace (/spine)')
+    parser.add_argument(
+        '--mode',
+        choices=('paced', 'lockstep'),
+        default='paced',
+        help='sim_plant mode: paced to wall time (default) or lockstep (implies --use-sim-time)',
+    )
+    parser.add_argument(
+        '--use-sim-time', action='store_true', help='control nodes follow /clock from sim_plant'
+    )
+    parser.add_argument('--rate-hz', type=int, default=None, help='sim_plant step rate, Hz')
+    parser.add_argument(
+        '--single-process', action='store_true', help='run all nodes in this process'
+    )
+    parser.add_argument(
+        '--executor',
+        choices=('single', 'multi', 'events'),
+        default='single',
+        help='executor of --single-process: SingleThreaded (default), MultiThreaded, Events',
+    )
+    parser.add_argument(
+        '--domain-id', type=int, default=None, help='ROS_DOMAIN_ID (default: inherited)'
+    )
+    parser.add_argument(
+        '--nodes', nargs='+', choices=tuple(NODE_MODULES), default=list(NODE_MODULES),
+        help='start only these nodes (default: all four)',
+    )
+    parser.add_argument(
+        '--log-dir', type=Path, default=None, help='write each node\'s output to DIR/<node>.log'
+    )
+    parser.add_argument(
+        '--ready-timeout', type=float, default=30.0, help='seconds to wait for the graph (30)'
+    )
+    parser.add_argument(
+        '--keep-going',
+        action='store_true',
+        help='if a node dies, report it but keep the others running',
+    )
+    parser.add_argument('--quiet', action='store_true', help='no banner')
+    return parser
+
+
+def config_from_args(args: argparse.Namespace) -> GraphConfig:
+    return GraphConfig(
+        params_files=list(args.params_file or []),
+        namespace=args.namespace,
+        mode=args.mode,
+        use_sim_time=args.use_sim_time,
+        rate_hz=args.rate_hz,
+        single_process=args.single_process,
+        executor=args.executor,
+        domain_id=args.domain_id,
+        nodes=tuple(args.nodes),
+        log_dir=args.log_dir,
+    )
+
+
+class _StopRequest:
+    """SIGINT/SIGTERM → a flag the supervision loop polls (children are stopped in order)."""
+
+    def __init__(self) -> None:
+        self.signum: int | None = None
+        self._previous = {
+            signum: signal.signal(signum, self._handle)
+            for signum in (signal.SIGINT, signal.SIGTERM)
+        }
+
+    def _handle(self, signum: int, _frame: object) -> None:
+        self.signum = signum
+
+    def restore(self) -> None:
+        for signum, handler in self._previous.items():
+            signal.signal(signum, handler)
+
+
+def supervise(config: GraphConfig, *, ready_timeout_s: float, keep_going: bool, quiet: bool) -> int:
+    """Start the separate-process graph, print the banner, watch it until asked to stop."""
+    stop = _StopRequest()
+    graph = SpineGraph(config)
+    probe: GraphProbe | None = None
+    code = 0
+    try:
+        graph.start()
+        probe = GraphProbe(config.namespace, config.nodes, graph.domain_id)
+        deadline = time.monotonic() + ready_timeout_s
+        while not probe.ready():
+            graph.check()
+            if stop.signum is not None:
+                return 0
+            if time.monotonic() > deadline:
+                missing = probe.missing_nodes()
+                print(
+                    f'[spine_bringup] graph not ready after {ready_timeout_s:.0f} s '
+                    f'(missing nodes: {missing or "none"}, joint_states received: '
+                    f'{probe.states_received})',
+                    file=sys.stderr,
+                )
+                return 1
+        if not quiet:
+            print(banner(graph), flush=True)
+        while stop.signum is None:
+            probe.executor.spin_once(timeout_sec=0.2)
+            exited = graph.group.poll()
+            for name, returncode in exited:
+                graph.group[name].expected_exit = True
+                print(
+                    f'[spine_bringup] {name} exited unexpectedly '
+                    f'({describe_returncode(returncode)})',
+                    file=sys.stderr,
+                    flush=True,
+                )
+                code = 1
+            if exited and not keep_going:
+                print('[spine_bringup] stopping the other nodes', file=sys.stderr)
+                break
+            if keep_going and not graph.group.running():
+                break
+        return code
+    except ChildExited as error:
+        print(f'[spine_bringup] {error}', file=sys.stderr)
+        return 1
+    finally:
+        if probe is not None:
+            probe.close()
+        codes = graph.stop()
+        stop.restore()
+        left = graph.group.running()
+        if not quiet:
+            summary = ', '.join(
+                f'{name}: {"?" if rc is None else describe_returncode(rc)}'
+                for name, rc in codes.items()
+            )
+            print(f'[spine_bringup] stopped ({summary}); still running: {left or "nothing"}')
+
+
+def banner(graph: SpineGraph) -> str:
+    """Where everything is (PIDs, namespace, domain, params files) and what to try next."""
+    config = graph.config
+    lines = ['', '[spine_bringup] simulated spine graph is up']
+    for name, pid in graph.group.pids().items():
+        lines.append(f'  {name:<22} pid {pid:<8} {shlex.join(graph.group[name].argv[1:4])}')
+    lines += [
+        f'  namespace       {config.namespace}',
+        f'  ROS_DOMAIN_ID   {graph.domain_id}',
+        f'  params files    {", ".join(str(path) for path in config.params_files)}',
+        f'  plant mode      {config.mode}'
+        + ('  (control nodes on /clock)' if config.sim_time else ''),
+    ]
+    if config.log_dir is not None:
+        lines.append(f'  logs            {config.log_dir}/<node>.log')
+    lines += ['', try_next_text(config, graph.domain_id), '', 'Ctrl-C stops every node.']
+    return '\n'.join(lines)
+
+
+def main(args: Sequence[str] | None = None) -> int:
+    """Entry point of ``spine_bringup``."""
+    parser = build_parser()
+    options = parser.parse_args(args)
+    try:
+        config = config_from_args(options)
+    except ValueError as error:
+        parser.error(str(error))
+    if options.single_process:
+        return run_single_process(config, quiet=options.quiet)
+    return supervise(
+        config,
+        ready_timeout_s=options.ready_timeout,
+        keep_going=options.keep_going,
+        quiet=options.quiet,
+    )
+
+
+if __name__ == '__main__':
+    sys.exit(main())

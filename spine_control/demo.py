@@ -1,0 +1,701 @@
+"""The main job (executable ``spine_demo``): the paper's experiment on the simulated spine.
+
+Brings the simulated graph up (:class:`~spine_control.bringup.SpineGraph`; lockstep by
+default, so the run is deterministic in simulated time and as fast as the graph runs), then
+an in-process observer node performs Ku & Banerjee's Sec. IV experiment by publishing
+``motion_command``: the 3 deg / 1 Hz in-phase swing, rest, then the π/3 phase-shifted
+motion. It records ``joint_states``, ``joint_reference``, ``joint_torque_command``,
+``coil_current_command``, ``coil_currents`` and ``/diagnostics``, prints progress, and at
+the end a summary per motion: per-joint RMS and peak tracking error after the start ramp
+(deg and % of the amplitude), peak coil currents and which limits were hit (3 A, 1.5 N·m,
+±4.5 deg hard stop, stale input). The raw series go to ``output/demo_run.npz``.
+
+Exit status: 0 when the graph ran the experiment (1 with ``--strict`` if a target was
+missed), 2 when the graph failed (a node died, did not come up, or stopped publishing).
+"""
+
+from __future__ import annotations
+
+import argparse
+import contextlib
+import json
+import math
+import signal
+import sys
+import threading
+import time
+from collections.abc import Sequence
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from spine_control.bringup import GraphConfig, GraphProbe, ParameterValue, SpineGraph
+from spine_control.core import metrics
+from spine_control.core.allocation import COIL_LAYOUT
+from spine_control.core.params import N_JOINTS
+from spine_control.process_group import ChildExited
+
+TARGET_RMS_PERCENT = 5.0
+"""Issue target: per-joint RMS tracking error after the start ramp, % of the amplitude."""
+
+STALE_WORDS = ('stale', 'timeout', 'timed out')
+"""A diagnostics message at ERROR level containing one of these counts as a stale input."""
+
+
+@dataclass(frozen=True)
+class Motion:
+    """One wave of the experiment (a ``motion_command``).
+
+    Attributes:
+        name: label in the report.
+        amplitude_rad: rad.
+        frequency_hz: Hz.
+        phase_shift_rad: rad (0 in-phase swing, π/3 the paper's phase shift).
+        cycles: periods (> 0).
+        ramp_cycles: envelope ramp of the trajectory generator, periods (its
+            ``ramp_cycles`` parameter, 1 by default).
+    """
+
+    name: str
+    amplitude_rad: float
+    frequency_hz: float
+    phase_shift_rad: float
+    cycles: float
+    ramp_cycles: float = 1.0
+
+    @property
+    def command(self) -> list[float]:
+        """The ``motion_command`` payload."""
+        return [self.amplitude_rad, self.frequency_hz, self.phase_shift_rad, self.cycles]
+
+    @property
+    def duration_s(self) -> float:
+        """Length of the motion, ramps included, s."""
+        return self.cycles / self.frequency_hz
+
+    def window(self, start_s: float) -> tuple[float, float]:
+        """Full-amplitude part of the motion started at ``start_s``, s."""
+        return metrics.wave_window(
+            start_s, self.frequency_hz, self.cycles, self.ramp_cycles / self.frequency_hz
+        )
+
+
+def paper_motions(
+    amplitude_deg: float = 3.0,
+    frequency_hz: float = 1.0,
+    cycles: float = 5.0,
+    ramp_cycles: float = 1.0,
+) -> list[Motion]:
+    """The experiment of the paper (Sec. IV, Fig. 15): in-phase swing, then π/3."""
+    amplitude = math.radians(amplitude_deg)
+    return [
+        Motion('in-phase swing', amplitude, frequency_hz, 0.0, cycles, ramp_cycles),
+        Motion('pi/3 phase-shifted', amplitude, frequency_hz, math.pi / 3.0, cycles, ramp_cycles),
+    ]
+
+
+# ---------------------------------------------------------------------- observer
+
+
+def _stamp_s(stamp: Any) -> float:
+    return stamp.sec + stamp.nanosec * 1e-9
+
+
+class GraphRecorder:
+    """An observer rclpy node (own context) that records the graph's topics.
+
+    Samples without a header stamp (the Float64MultiArray topics) are tagged with the stamp
+    of the latest ``joint_states`` received before them — the state they answer (commands)
+    or accompany (measured currents) — and every sample with its arrival time on the steady
+    clock (``time.monotonic``).
+
+    Args:
+        namespace: the graph's namespace.
+        domain_id: ROS domain (``ROS_DOMAIN_ID`` of this process when ``None``).
+        depth: subscription queue depth (a deep queue so a busy observer loses nothing).
+        node_name: name of the observer node.
+    """
+
+    def __init__(
+        self,
+        namespace: str = '/spine',
+        domain_id: int | None = None,
+        depth: int = 1000,
+        node_name: str = 'spine_demo_observer',
+        topics: Sequence[str] | None = None,
+    ) -> None:
+        import rclpy
+        from diagnostic_msgs.msg import DiagnosticArray
+        from rclpy.executors import SingleThreadedExecutor
+        from rclpy.qos import QoSProfile, ReliabilityPolicy
+        from rclpy.signals import SignalHandlerOptions
+        from sensor_msgs.msg import JointState
+        from std_msgs.msg import Float64MultiArray
+
+        from spine_control.nodes.common import CONTROL_QOS
+
+        self.context = rclpy.Context()
+        init_kwargs: dict[str, Any] = {'context': self.context}
+        if domain_id is not None:
+            init_kwargs['domain_id'] = domain_id
+        rclpy.init(signal_handler_options=SignalHandlerOptions.NO, **init_kwargs)
+        self.node = rclpy.create_node(
+            node_name, namespace=namespace, context=self.context, start_parameter_services=False
+        )
+        qos = QoSProfile(depth=depth, reliability=ReliabilityPolicy.RELIABLE)
+        self.lock = threading.Lock()
+        self.recording = True
+        self.sim_time_s = math.nan
+        self.states = 0
+        self.state_t: list[float] = []
+        self.state_arrival: list[float] = []
+        self.state_position: list[Sequence[float]] = []
+        self.state_velocity: list[Sequence[float]] = []
+        self.state_effort: list[Sequence[float]] = []
+        self.ref_t: list[float] = []
+        self.ref_position: list[Sequence[float]] = []
+        self.ref_velocity: list[Sequence[float]] = []
+        self.torque_t: list[float] = []
+        self.torque_arrival: list[float] = []
+        self.torque: list[Sequence[float]] = []
+        self.command_t: list[float] = []
+        self.command_arrival: list[float] = []
+        self.command: list[Sequence[float]] = []
+        self.current_t: list[float] = []
+        self.current: list[Sequence[float]] = []
+        self.diagnostics: list[tuple[float, float, str, int, str, dict[str, str]]] = []
+        subscriptions = {
+            'joint_states': (JointState, self._on_state, qos),
+            'joint_reference': (JointState, self._on_reference, qos),
+            'joint_torque_command': (Float64MultiArray, self._on_torque, qos),
+            'coil_current_command': (Float64MultiArray, self._on_command, qos),
+            'coil_currents': (Float64MultiArray, self._on_current, qos),
+            '/diagnostics': (DiagnosticArray, self._on_diagnostics, 100),
+        }
+        for topic in subscriptions if topics is None else topics:
+            msg_type, callback, topic_qos = subscriptions[topic]
+            self.node.create_subscription(msg_type, topic, callback, topic_qos)
+        self.motion_publisher = self.node.create_publisher(
+            Float64MultiArray, 'motion_command', CONTROL_QOS
+        )
+        self.executor = SingleThreadedExecutor(context=self.context)
+        self.executor.add_node(self.node)
+        self._thread: threading.Thread | None = None
+
+    # callbacks ---------------------------------------------------------------
+
+    def _on_state(self, msg: Any) -> None:
+        t = _stamp_s(msg.header.stamp)
+        self.sim_time_s = t
+        self.states += 1
+        if self.recording and len(msg.position) == N_JOINTS:
+            self.state_arrival.append(time.monotonic())
+            self.state_t.append(t)
+            self.state_position.append(msg.position)
+            self.state_velocity.append(
+                msg.velocity if len(msg.velocity) == N_JOINTS else [math.nan] * N_JOINTS
+            )
+            self.state_effort.append(
+                msg.effort if len(msg.effort) == N_JOINTS else [math.nan] * N_JOINTS
+            )
+
+    def _on_reference(self, msg: Any) -> None:
+        if self.recording and len(msg.position) == N_JOINTS:
+            self.ref_t.append(_stamp_s(msg.header.stamp))
+            self.ref_position.append(msg.position)
+            self.ref_velocity.append(
+                msg.velocity if len(msg.velocity) == N_JOINTS else [0.0] * N_JOINTS
+            )
+
+    def _on_torque(self, msg: Any) -> None:
+        if self.recording and len(msg.data) == N_JOINTS:
+            self.torque_arrival.append(time.monotonic())
+            self.torque_t.append(self.sim_time_s)
+            self.torque.append(msg.data)
+
+    def _on_command(self, msg: Any) -> None:
+        if self.recording and len(msg.data) == 2 * N_JOINTS:
+            self.command_arrival.append(time.monotonic())
+            self.command_t.append(self.sim_time_s)
+            self.command.append(msg.data)
+
+    def _on_current(self, msg: Any) -> None:
+        if self.recording and len(msg.data) == 2 * N_JOINTS:
+            self.current_t.append(self.sim_time_s)
+            self.current.append(msg.data)
+
+    def _on_diagnostics(self, msg: Any) -> None:
+        now = time.monotonic()
+        for status in msg.status:
+            level = status.level if isinstance(status.level, int) else status.level[0]
+            values = {item.key: item.value for item in status.values}
+            self.diagnostics.append(
+                (self.sim_time_s, now, status.name, int(level), status.message, values)
+            )
+
+    # control -----------------------------------------------------------------
+
+    def start(self) -> None:
+        """Spin the observer in a background thread."""
+        self._thread = threading.Thread(target=self._spin, name='spine_observer', daemon=True)
+        self._thread.start()
+
+    def _spin(self) -> None:
+        from rclpy.executors import ExternalShutdownException
+
+        with contextlib.suppress(ExternalShutdownException):
+            self.executor.spin()
+
+    def wait_for_subscribers(self, timeout_s: float = 10.0) -> bool:
+        """Wait until the trajectory generator listens to ``motion_command``."""
+        deadline = time.monotonic() + timeout_s
+        while self.motion_publisher.get_subscription_count() == 0:
+            if time.monotonic() > deadline:
+                return False
+            time.sleep(0.02)
+        return True
+
+    def publish_motion(self, values: Sequence[float]) -> float:
+        """Publish a ``motion_command`` (as ``ros2 topic pub`` does); returns the sim time."""
+        from std_msgs.msg import Float64MultiArray
+
+        self.motion_publisher.publish(Float64MultiArray(data=[float(v) for v in values]))
+        return self.sim_time_s
+
+    def close(self) -> None:
+        """Stop spinning and shut the observer's context down."""
+        self.recording = False
+        self.context.try_shutdown()
+        if self._thread is not None:
+            self._thread.join(timeout=5.0)
+        self.executor.shutdown()
+        self.node.destroy_node()
+
+    # data --------------------------------------------------------------------
+
+    def arrays(self) -> dict[str, np.ndarray]:
+        """Everything recorded, as numpy arrays (times in s, SI units).
+
+        Safe while recording: each group of series (one topic) is snapshotted and cut to its
+        shortest member, since the callbacks append to them one after the other.
+        """
+
+        def group(*series: list[Any]) -> list[list[Any]]:
+            copies = [list(values) for values in series]
+            n = min(len(values) for values in copies)
+            return [values[:n] for values in copies]
+
+        def matrix(rows: list[Any], width: int) -> np.ndarray:
+            return np.array([list(row) for row in rows], dtype=float).reshape(-1, width)
+
+        st, sa, sp, sv, se = group(
+            self.state_t, self.state_arrival, self.state_position, self.state_velocity,
+            self.state_effort,
+        )
+        rt, rp, rv = group(self.ref_t, self.ref_position, self.ref_velocity)
+        tt, ta, tq = group(self.torque_t, self.torque_arrival, self.torque)
+        ct, ca, cc = group(self.command_t, self.command_arrival, self.command)
+        mt, mc = group(self.current_t, self.current)
+        return {
+            'state_t': np.array(st, dtype=float),
+            'state_arrival': np.array(sa, dtype=float),
+            'state_position': matrix(sp, N_JOINTS),
+            'state_velocity': matrix(sv, N_JOINTS),
+            'state_effort': matrix(se, N_JOINTS),
+            'ref_t': np.array(rt, dtype=float),
+            'ref_position': matrix(rp, N_JOINTS),
+            'ref_velocity': matrix(rv, N_JOINTS),
+            'torque_t': np.array(tt, dtype=float),
+            'torque_arrival': np.array(ta, dtype=float),
+            'torque': matrix(tq, N_JOINTS),
+            'command_t': np.array(ct, dtype=float),
+            'command_arrival': np.array(ca, dtype=float),
+            'command': matrix(cc, 2 * N_JOINTS),
+            'current_t': np.array(mt, dtype=float),
+            'current': matrix(mc, 2 * N_JOINTS),
+        }
+
+    def stale_reports(self, begin_s: float, end_s: float) -> list[tuple[float, str, str]]:
+        """ERROR-level stale-input diagnostics between sim times ``begin_s`` and ``end_s``."""
+        return [
+            (t, name, message)
+            for t, _, name, level, message, _ in self.diagnostics
+            if level >= 2
+            and begin_s <= t <= end_s
+            and any(word in message.lower() for word in STALE_WORDS)
+        ]
+
+
+# ---------------------------------------------------------------------- analysis
+
+
+@dataclass
+class MotionResult:
+    """Analysis of one motion of the run."""
+
+    motion: Motion
+    command_sim_s: float
+    start_s: float
+    tracking: metrics.TrackingMetrics
+    limits: metrics.LimitReport
+    stale: list[tuple[float, str, str]] = field(default_factory=list)
+
+    @property
+    def meets_target(self) -> bool:
+        """Per-joint RMS < 5 % of the amplitude, no over-current, never both coils."""
+        return bool(
+            np.all(self.tracking.rms_error_percent < TARGET_RMS_PERCENT)
+            and not self.limits.over_current_command
+            and not self.limits.over_current_measured
+            and not self.limits.both_coils_commanded
+        )
+
+
+def _between(t: np.ndarray, values: np.ndarray, begin: float, end: float) -> np.ndarray:
+    inside = (t >= begin) & (t <= end)
+    return values[inside]
+
+
+def analyse_motion(
+    data: dict[str, np.ndarray],
+    motion: Motion,
+    command_sim_s: float,
+    stale: list[tuple[float, str, str]] | None = None,
+) -> MotionResult:
+    """Tracking error over the motion's full-amplitude window and limits over the motion.
+
+    Raises:
+        ValueError: the reference never moved after the command, or no data in the window.
+    """
+    start = metrics.detect_motion_start(data['ref_t'], data['ref_velocity'], command_sim_s)
+    if start is None:
+        raise ValueError(f'{motion.name}: the reference never moved after the command')
+    window = motion.window(start)
+    tracking = metrics.tracking_error(
+        data['state_t'],
+        data['state_position'],
+        data['ref_t'],
+        data['ref_position'],
+        window,
+        motion.amplitude_rad,
+    )
+    begin, end = start, start + motion.duration_s
+    limits = metrics.limit_report(
+        _between(data['command_t'], data['command'], begin, end),
+        _between(data['current_t'], data['current'], begin, end),
+        _between(data['torque_t'], data['torque'], begin, end),
+        _between(data['state_t'], data['state_position'], begin, end),
+        stale_events=len(stale or []),
+    )
+    return MotionResult(motion, command_sim_s, start, tracking, limits, list(stale or []))
+
+
+def format_result(result: MotionResult) -> str:
+    """The human-readable summary of one motion."""
+    motion, tracking, limits = result.motion, result.tracking, result.limits
+    begin, end = tracking.window_s
+    lines = [
+        f'{motion.name}: {math.degrees(motion.amplitude_rad):.2f} deg at '
+        f'{motion.frequency_hz:g} Hz, phase {math.degrees(motion.phase_shift_rad):.0f} deg, '
+        f'{motion.cycles:g} cycles (started at sim t = {result.start_s:.3f} s; error over '
+        f'{begin - result.start_s:.2f}..{end - result.start_s:.2f} s after the start, '
+        f'{tracking.samples} samples)',
+        '  joint     RMS error          peak error',
+    ]
+    for j in range(N_JOINTS):
+        lines.append(
+            f'  joint_{j + 1}  {tracking.rms_error_deg[j]:7.4f} deg '
+            f'{tracking.rms_error_percent[j]:6.2f} %  {tracking.peak_error_deg[j]:7.4f} deg '
+            f'{tracking.peak_error_percent[j]:6.2f} %'
+        )
+    commanded = ' '.join(
+        f'{label}={value:.2f}'
+        for label, value in zip(COIL_LAYOUT, limits.peak_command_a, strict=True)
+    )
+    measured = ' '.join(
+        f'{label}={value:.2f}'
+        for label, value in zip(COIL_LAYOUT, limits.peak_measured_a, strict=True)
+    )
+    lines.append(f'  peak coil current commanded, A: {commanded}')
+    lines.append(f'  peak coil current measured,  A: {measured}')
+    hits = limits.describe()
+    none = 'none (3 A, 1.5 N·m, ±4.5 deg, one coil per joint, no stale input)'
+    lines.append('  limits hit: ' + ('; '.join(hits) if hits else none))
+    verdict = 'yes' if result.meets_target else 'NO'
+    lines.append(
+        f'  target (RMS < {TARGET_RMS_PERCENT:g} % of amplitude on every joint, <= 3 A, '
+        f'one coil): {verdict}'
+    )
+    return '\n'.join(lines)
+
+
+# ---------------------------------------------------------------------- experiment
+
+
+class GraphFailedError(RuntimeError):
+    """The graph did not come up or stopped working during the experiment."""
+
+
+def run_experiment(
+    config: GraphConfig,
+    motions: Sequence[Motion],
+    *,
+    rest_s: float = 1.0,
+    settle_s: float = 0.5,
+    ready_timeout_s: float = 60.0,
+    progress: bool = True,
+) -> tuple[dict[str, np.ndarray], list[MotionResult], GraphRecorder]:
+    """Bring up the graph, run ``motions`` one after the other, analyse, stop the graph.
+
+    Args:
+        config: the graph (lockstep recommended).
+        motions: waves to run in order; each is followed by ``rest_s`` of rest.
+        rest_s: rest after each motion, sim s.
+        settle_s: rest before the first motion, sim s.
+        ready_timeout_s: how long the graph may take to come up, wall s.
+        progress: print progress lines.
+
+    Returns:
+        The recorded arrays, one :class:`MotionResult` per motion, and the (closed) recorder.
+
+    Raises:
+        GraphFailedError: a node died, the graph did not come up, or sim time stopped advancing.
+    """
+    graph = SpineGraph(config)
+    recorder: GraphRecorder | None = None
+    say = print if progress else (lambda *_a, **_k: None)
+    try:
+        graph.start()
+        probe = GraphProbe(config.namespace, config.nodes, graph.domain_id)
+        try:
+            graph.wait_ready(probe.ready, ready_timeout_s)
+        except (ChildExited, TimeoutError) as error:
+            raise GraphFailedError(str(error)) from None
+        finally:
+            probe.close()
+        say(f'[spine_demo] graph up ({config.mode}, pids {graph.group.pids()})', flush=True)
+        recorder = GraphRecorder(config.namespace, graph.domain_id)
+        recorder.start()
+        if not recorder.wait_for_subscribers():
+            raise GraphFailedError('trajectory_generator does not subscribe to motion_command')
+        _wait_sim(graph, recorder, _now_or_wait(graph, recorder) + settle_s, 'settle', say)
+        commands: list[float] = []
+        for motion in motions:
+            t_cmd = recorder.publish_motion(motion.command)
+            commands.append(t_cmd)
+            say(
+                f'[spine_demo] sim t = {t_cmd:7.3f} s: {motion.name} '
+                f'{motion.command} ({motion.duration_s:g} s + {rest_s:g} s rest)',
+                flush=True,
+            )
+            _wait_sim(graph, recorder, t_cmd + motion.duration_s + rest_s, motion.name, say)
+        recorder.recording = False
+        data = recorder.arrays()
+        results = []
+        for motion, t_cmd in zip(motions, commands, strict=True):
+            stale = recorder.stale_reports(t_cmd, t_cmd + motion.duration_s)
+            results.append(analyse_motion(data, motion, t_cmd, stale))
+        return data, results, recorder
+    finally:
+        if recorder is not None:
+            recorder.close()
+        codes = graph.stop()
+        bad = {name: code for name, code in codes.items() if code not in (0, None)}
+        if bad and progress:
+            print(f'[spine_demo] node exit codes: {codes}', file=sys.stderr)
+
+
+def _now_or_wait(graph: SpineGraph, recorder: GraphRecorder, timeout_s: float = 20.0) -> float:
+    deadline = time.monotonic() + timeout_s
+    while math.isnan(recorder.sim_time_s):
+        _check(graph)
+        if time.monotonic() > deadline:
+            raise GraphFailedError('no joint_states reached the observer')
+        time.sleep(0.01)
+    return recorder.sim_time_s
+
+
+def _check(graph: SpineGraph) -> None:
+    try:
+        graph.check()
+    except ChildExited as error:
+        raise GraphFailedError(str(error)) from None
+
+
+def _wait_sim(
+    graph: SpineGraph, recorder: GraphRecorder, until_s: float, label: str, say: Any
+) -> None:
+    """Wait until the plant's sim time reaches ``until_s``; fail if it stops advancing."""
+    last_time, last_change = recorder.sim_time_s, time.monotonic()
+    last_print = time.monotonic()
+    while recorder.sim_time_s < until_s:
+        _check(graph)
+        now = time.monotonic()
+        if recorder.sim_time_s != last_time:
+            last_time, last_change = recorder.sim_time_s, now
+        elif now - last_change > 10.0:
+            raise GraphFailedError(f'sim time stopped at {last_time:.3f} s during {label}')
+        if now - last_print >= 1.0:
+            last_print = now
+            say(_progress_line(recorder, label, until_s), flush=True)
+        time.sleep(0.02)
+
+
+def _progress_line(recorder: GraphRecorder, label: str, until_s: float) -> str:
+    position = recorder.state_position[-1] if recorder.state_position else [math.nan] * N_JOINTS
+    command = recorder.command[-1] if recorder.command else [0.0] * (2 * N_JOINTS)
+    angles = ' '.join(f'{math.degrees(value):+5.2f}' for value in position)
+    return (
+        f'[spine_demo]   sim t = {recorder.sim_time_s:7.3f} s ({label}, until {until_s:.1f}): '
+        f'joints [{angles}] deg, max coil current {max(command):.2f} A'
+    )
+
+
+def save_run(
+    path: Path, data: dict[str, np.ndarray], results: Sequence[MotionResult], config: GraphConfig
+) -> None:
+    """Write the raw series and the summary (JSON in ``summary``) to an ``.npz`` file."""
+    path.parent.mkdir(parents=True, exist_ok=True)
+    summary = {
+        'mode': config.mode,
+        'node_parameters': config.node_parameters,
+        'coil_layout': list(COIL_LAYOUT),
+        'motions': [
+            {
+                'name': result.motion.name,
+                'command': result.motion.command,
+                'command_sim_s': result.command_sim_s,
+                'start_s': result.start_s,
+                'tracking': result.tracking.as_dict(),
+                'limits': result.limits.as_dict(),
+                'stale_reports': result.stale,
+                'meets_target': result.meets_target,
+            }
+            for result in results
+        ],
+    }
+    np.savez_compressed(path, summary=np.array(json.dumps(summary, default=str)), **data)
+
+
+# ---------------------------------------------------------------------- command line
+
+
+def parse_set(items: Sequence[str]) -> dict[str, dict[str, ParameterValue]]:
+    """``NODE.PARAM=VALUE`` items (VALUE in YAML: 1.5, true, [1.0, 2.0]) → node parameters."""
+    import yaml
+
+    out: dict[str, dict[str, ParameterValue]] = {}
+    for item in items:
+        key, sep, text = item.partition('=')
+        node, dot, name = key.partition('.')
+        if not (sep and dot and node and name):
+            raise ValueError(f'--set {item!r}: expected NODE.PARAM=VALUE')
+        out.setdefault(node, {})[name] = yaml.safe_load(text)
+    return out
+
+
+def build_parser() -> argparse.ArgumentParser:
+    parser = argparse.ArgumentParser(
+        prog='spine_demo',
+        description=(
+            "Run the paper's experiment on the simulated spine: 3 deg / 1 Hz in-phase swing, "
+            'rest, then the pi/3 phase-shifted motion; print per-joint RMS and peak tracking '
+            'error, peak coil currents and limits hit; save the raw series.'
+        ),
+        epilog='Exit status: 0 ran (1 with --strict and a missed target), 2 graph failure.',
+    )
+    parser.add_argument('--mode', choices=('lockstep', 'paced'), default='lockstep',
+                        help='sim_plant mode (default lockstep: deterministic, fast)')
+    parser.add_argument('--amplitude-deg', type=float, default=3.0, help='amplitude, deg (3)')
+    parser.add_argument('--frequency-hz', type=float, default=1.0, help='frequency, Hz (1)')
+    parser.add_argument('--cycles', type=float, default=5.0, help='cycles per motion (5)')
+    parser.add_argument('--rest-s', type=float, default=1.0, help='rest after each motion, s')
+    parser.add_argument('--only', choices=('swing', 'phase'), default=None,
+                        help='run only the swing or only the pi/3 motion')
+    parser.add_argument('--rate-hz', type=int, default=None, help='sim_plant rate, Hz')
+    parser.add_argument('--params-file', action='append', type=Path, default=None,
+                        metavar='YAML', help='ros__parameters YAML (repeatable)')
+    parser.add_argument('--set', action='append', default=[], metavar='NODE.PARAM=VALUE',
+                        help='extra node parameter, e.g. '
+                        'joint_controller.gravity_compensation=false')
+    parser.add_argument('--single-process', action='store_true',
+                        help='run the nodes in one process')
+    parser.add_argument('--domain-id', type=int, default=None, help='ROS_DOMAIN_ID')
+    parser.add_argument('--output', type=Path, default=Path('output/demo_run.npz'),
+                        help='raw series file (.npz)')
+    parser.add_argument('--log-dir', type=Path, default=Path('output/demo_logs'),
+                        help="nodes' output goes to DIR/<node>.log")
+    parser.add_argument('--json', action='store_true', help='print the summary as JSON')
+    parser.add_argument('--strict', action='store_true',
+                        help='exit 1 when a motion misses the tracking/current target')
+    parser.add_argument('--quiet', action='store_true', help='no progress lines')
+    return parser
+
+
+def _raise_interrupt(_signum: int, _frame: object) -> None:
+    raise KeyboardInterrupt
+
+
+def main(args: Sequence[str] | None = None) -> int:
+    """Entry point of ``spine_demo``."""
+    parser = build_parser()
+    options = parser.parse_args(args)
+    try:
+        config = GraphConfig(
+            params_files=list(options.params_file or []),
+            mode=options.mode,
+            rate_hz=options.rate_hz,
+            single_process=options.single_process,
+            domain_id=options.domain_id,
+            node_parameters=parse_set(options.set),
+            log_dir=options.log_dir,
+        )
+    except ValueError as error:
+        parser.error(str(error))
+    motions = paper_motions(options.amplitude_deg, options.frequency_hz, options.cycles)
+    if options.only == 'swing':
+        motions = motions[:1]
+    elif options.only == 'phase':
+        motions = motions[1:]
+    started = time.monotonic()
+    # SIGTERM (e.g. `timeout`, CI) unwinds like Ctrl-C so the graph is always stopped.
+    signal.signal(signal.SIGTERM, _raise_interrupt)
+    try:
+        data, results, _ = run_experiment(
+            config, motions, rest_s=options.rest_s, progress=not options.quiet
+        )
+    except KeyboardInterrupt:
+        print('[spine_demo] interrupted; the graph was stopped', file=sys.stderr)
+        return 130
+    except GraphFailedError as error:
+        print(f'[spine_demo] graph failed: {error}', file=sys.stderr)
+        print(f'[spine_demo] node logs: {options.log_dir}', file=sys.stderr)
+        return 2
+    except ValueError as error:
+        print(f'[spine_demo] analysis failed: {error}', file=sys.stderr)
+        return 2
+    elapsed = time.monotonic() - started
+    save_run(options.output, data, results, config)
+    if options.json:
+        print(json.dumps([
+            {'motion': r.motion.name, 'tracking': r.tracking.as_dict(),
+             'limits': r.limits.as_dict(), 'meets_target': r.meets_target}
+            for r in results
+        ], indent=2))
+    else:
+        sim_span = float(data['state_t'][-1] - data['state_t'][0]) if data['state_t'].size else 0
+        print()
+        print(f'[spine_demo] {sim_span:.1f} s of simulated time in {elapsed:.1f} s of wall time '
+              f'({config.mode}); raw series: {options.output}; node logs: {options.log_dir}')
+        for result in results:
+            print()
+            print(format_result(result))
+    if options.strict and not all(result.meets_target for result in results):
+        return 1
+    return 0
+
+
+if __name__ == '__main__':
+    sys.exit(main())

@@ -1,0 +1,317 @@
+"""joint_controller: the paper's Eq. 7 on every ``joint_states`` message (DESIGN.md section 3).
+
+Event driven, no control timer: each ``joint_states`` (sensor_msgs/JointState, all of
+joint_1..joint_5 in any order, position rad and velocity rad/s) gives one evaluation of the
+core :class:`~spine_control.core.control.JointController`::
+
+    τ = Kp·(θ_ref − θ) + Kd·(θ̇_ref − θ̇) + g(θ) + K·θ  [+ M·θ̈_ref]   clipped to ±torque_limit_nm
+
+and one ``joint_torque_command`` (std_msgs/Float64MultiArray, 5 torques N·m, layout labelled
+joint_1..joint_5). The reference is the latest ``joint_reference`` extrapolated to the state's
+stamp, ``θ_ref = ref_pos + ref_vel·dt`` with ``dt = state stamp − reference stamp`` clamped to
+[0, 0.05] s; ``θ̇_ref = ref_vel``. The reference acceleration of the optional inertial
+feed-forward is the difference of consecutive reference velocities over their stamps.
+
+- No reference yet: the first measured position is held (zero reference velocity), so the
+  spine does not jump. A reference not refreshed for 0.5 s (steady clock) is held at its last
+  position with zero velocity (WARN on /diagnostics).
+- Safety: if the latest joint_states is older than ``input_timeout_s`` on the steady clock
+  (also under ``use_sim_time``: a dead simulator stops /clock), a 100 Hz watchdog publishes
+  zero torques and reports ERROR ``joint_states stale for X ms``; the next good joint_states
+  resumes control.
+- Bad messages (missing joint, NaN, no velocity) are refused, counted and logged (throttled)
+  naming the field; the last good state is kept.
+- Parameters ``kp``, ``kd``, the compensation switches, ``torque_limit_nm`` and
+  ``input_timeout_s`` can be changed at run time (``ros2 param set``); bad values are refused
+  with a reason and the old controller stays in use.
+"""
+
+from __future__ import annotations
+
+import math
+from typing import Any
+
+import numpy as np
+from rcl_interfaces.msg import SetParametersResult
+from rclpy.node import Node
+from rclpy.parameter import Parameter
+from sensor_msgs.msg import JointState
+from std_msgs.msg import Float64MultiArray
+
+from spine_control.core.control import (
+    DEFAULT_GAINS,
+    DEFAULT_TORQUE_LIMIT_NM,
+    ControlOptions,
+    Gains,
+    JointController,
+)
+from spine_control.core.dynamics import PaperModel
+from spine_control.core.params import N_JOINTS, ConfigError, load_spine_params
+from spine_control.nodes.common import (
+    CONTROL_QOS,
+    TORQUE_LABELS,
+    Diagnostics,
+    MessageError,
+    ParameterError,
+    StaleInput,
+    check_ranges,
+    declare,
+    joint_state_to_arrays,
+    make_array,
+    run_node,
+    stamp_to_seconds,
+    steady_clock,
+)
+
+NODE_NAME = 'joint_controller'
+WATCHDOG_PERIOD_S = 0.01
+"""Watchdog timer period on the steady clock, s (100 Hz)."""
+MAX_EXTRAPOLATION_S = 0.05
+"""Upper clamp of the reference extrapolation interval, s."""
+REFERENCE_STALE_S = 0.5
+"""A reference older than this (steady clock) is held at its last position, s."""
+MAX_ACCELERATION_DT_S = 0.1
+"""Consecutive references further apart than this give no acceleration estimate, s."""
+
+KP_RANGE = (0.0, 200.0)
+KD_RANGE = (0.0, 10.0)
+LIST_RANGES = {'kp': KP_RANGE, 'kd': KD_RANGE}
+LIST_LENGTHS = {'kp': N_JOINTS, 'kd': N_JOINTS}
+_LOG_THROTTLE_S = 1.0
+
+
+class JointControllerNode(Node):
+    """Thin ROS wrapper of :class:`~spine_control.core.control.JointController`.
+
+    Parameters: ``kp`` (5 × N·m/rad, each in [0, 200]), ``kd`` (5 × N·m·s/rad, [0, 10]),
+    ``gravity_compensation``, ``spring_compensation``, ``inertial_feedforward`` (bool),
+    ``torque_limit_nm`` ([0.001, 1.5] N·m), ``input_timeout_s`` ([0.001, 1] s),
+    ``model_file`` ('' = shipped config/spine_model.yaml; read at start).
+    """
+
+    def __init__(self, **kwargs: Any) -> None:
+        super().__init__(NODE_NAME, **kwargs)
+        self._declare_parameters()
+        model_file = self.get_parameter('model_file').value
+        try:
+            params = load_spine_params(model_file or None)
+        except ConfigError as error:
+            raise ParameterError(f'model_file: {error}') from None
+        self._model = PaperModel(params)
+        self._springs = params.spring_rates_nm_per_rad
+        names = ('kp', 'kd')
+        check = check_ranges([self.get_parameter(name) for name in names], LIST_RANGES,
+                             LIST_LENGTHS)
+        if not check.successful:
+            raise ParameterError(check.reason)
+        try:
+            self._controller = self._build_controller({})
+        except ValueError as error:
+            raise ParameterError(str(error)) from None
+        self.add_on_set_parameters_callback(self._validate_parameters)
+        self.add_post_set_parameters_callback(self._apply_parameters)
+
+        timeout = self.get_parameter('input_timeout_s').value
+        self._states_age = StaleInput(timeout)
+        self._reference_age = StaleInput(REFERENCE_STALE_S)
+        self._ref_position: np.ndarray | None = None
+        self._ref_velocity = np.zeros(N_JOINTS)
+        self._ref_acceleration = np.zeros(N_JOINTS)
+        self._ref_stamp = 0.0
+        self._ref_from_generator = False
+
+        self._loops = 0
+        self._limit_hits = np.zeros(N_JOINTS, dtype=int)
+        self._refused_states = 0
+        self._refused_references = 0
+        self._stale_zeros = 0
+        self._last_refusal = ''
+        self._zero_msg = make_array(np.zeros(N_JOINTS), TORQUE_LABELS)
+
+        self._publisher = self.create_publisher(
+            Float64MultiArray, 'joint_torque_command', CONTROL_QOS
+        )
+        self.create_subscription(JointState, 'joint_states', self._on_joint_states, CONTROL_QOS)
+        self.create_subscription(
+            JointState, 'joint_reference', self._on_joint_reference, CONTROL_QOS
+        )
+        self._watchdog = self.create_timer(WATCHDOG_PERIOD_S, self._on_watchdog,
+                                           clock=steady_clock())
+        self._diagnostics = Diagnostics(self, refresh=self._refresh_diagnostics)
+
+    # ------------------------------------------------------------------ parameters
+
+    def _declare_parameters(self) -> None:
+        declare(self, 'kp', [float(value) for value in DEFAULT_GAINS.kp],
+                'Proportional gains of joints 1..5, N·m/rad', value_range=KP_RANGE)
+        declare(self, 'kd', [float(value) for value in DEFAULT_GAINS.kd],
+                'Derivative gains of joints 1..5, N·m·s/rad', value_range=KD_RANGE)
+        declare(self, 'gravity_compensation', True, 'Add g(θ) (Eq. 5) at the measured θ')
+        declare(self, 'spring_compensation', True, 'Add K·θ (Table I springs) at the measured θ')
+        declare(self, 'inertial_feedforward', False,
+                'Add M·θ̈_ref (Eq. 3; not in the paper, off by default)')
+        declare(self, 'torque_limit_nm', DEFAULT_TORQUE_LIMIT_NM,
+                'Symmetric torque limit, N·m (never above 1.5)', value_range=(0.001, 1.5))
+        declare(self, 'input_timeout_s', 0.05,
+                'joint_states older than this (steady clock) → zero torque, s',
+                value_range=(0.001, 1.0))
+        declare(self, 'model_file', '',
+                "Spine model YAML ('' = shipped config/spine_model.yaml), read at start",
+                read_only=True)
+
+    def _build_controller(self, changes: dict[str, Any]) -> JointController:
+        """A controller from the current parameters overlaid with ``changes`` (validated)."""
+
+        def value(name: str) -> Any:
+            return changes[name] if name in changes else self.get_parameter(name).value
+
+        gains = Gains(kp=tuple(value('kp')), kd=tuple(value('kd')))
+        options = ControlOptions(
+            gravity_compensation=bool(value('gravity_compensation')),
+            spring_compensation=bool(value('spring_compensation')),
+            inertial_feedforward=bool(value('inertial_feedforward')),
+            torque_limit_nm=float(value('torque_limit_nm')),
+        )
+        return JointController(self._model, self._springs, gains, options)
+
+    def _validate_parameters(self, parameters: list[Parameter]) -> SetParametersResult:
+        result = check_ranges(parameters, LIST_RANGES, LIST_LENGTHS)
+        if not result.successful:
+            return result
+        try:
+            self._build_controller({parameter.name: parameter.value for parameter in parameters})
+        except ValueError as error:
+            return SetParametersResult(successful=False, reason=str(error))
+        return SetParametersResult(successful=True)
+
+    def _apply_parameters(self, parameters: list[Parameter]) -> None:
+        self._controller = self._build_controller({})
+        self._states_age.timeout_s = float(self.get_parameter('input_timeout_s').value)
+        changed = ', '.join(f'{parameter.name}={parameter.value}' for parameter in parameters)
+        self.get_logger().info(f'parameters changed: {changed}')
+
+    @property
+    def controller(self) -> JointController:
+        """The core controller in use (rebuilt on every accepted parameter change)."""
+        return self._controller
+
+    # ------------------------------------------------------------------ inputs
+
+    def _refuse(self, topic: str, error: Exception) -> None:
+        self._last_refusal = f'{topic}: {error}'
+        self.get_logger().warning(f'{topic} refused: {error}',
+                                  throttle_duration_sec=_LOG_THROTTLE_S)
+
+    def _on_joint_reference(self, msg: JointState) -> None:
+        try:
+            arrays = joint_state_to_arrays(msg)
+        except MessageError as error:
+            self._refused_references += 1
+            self._refuse('joint_reference', error)
+            return
+        velocity = arrays.velocity if arrays.velocity is not None else np.zeros(N_JOINTS)
+        stamp = stamp_to_seconds(msg.header.stamp)
+        if self._ref_from_generator:
+            dt = stamp - self._ref_stamp
+            if 0.0 < dt <= MAX_ACCELERATION_DT_S:
+                self._ref_acceleration = (velocity - self._ref_velocity) / dt
+            elif dt != 0.0:
+                self._ref_acceleration = np.zeros(N_JOINTS)
+        self._ref_position = arrays.position
+        self._ref_velocity = velocity
+        self._ref_stamp = stamp
+        self._ref_from_generator = True
+        self._reference_age.mark()
+
+    def _on_joint_states(self, msg: JointState) -> None:
+        try:
+            arrays = joint_state_to_arrays(msg)
+            if arrays.velocity is None:
+                raise MessageError('velocity: required (5 values), got none')
+        except MessageError as error:
+            self._refused_states += 1
+            self._refuse('joint_states', error)
+            return
+        self._states_age.mark()
+        stamp = stamp_to_seconds(msg.header.stamp)
+        if self._ref_position is None:
+            # No reference yet: hold the first measured position.
+            self._ref_position = arrays.position
+            self._ref_stamp = stamp
+        if self._ref_from_generator and self._reference_age.is_stale:
+            theta_ref, dtheta_ref, ddtheta_ref = (
+                self._ref_position, np.zeros(N_JOINTS), np.zeros(N_JOINTS))
+        else:
+            dt = min(max(stamp - self._ref_stamp, 0.0), MAX_EXTRAPOLATION_S)
+            theta_ref = self._ref_position + self._ref_velocity * dt
+            dtheta_ref, ddtheta_ref = self._ref_velocity, self._ref_acceleration
+        output = self._controller.compute(
+            arrays.position, arrays.velocity, theta_ref, dtheta_ref, ddtheta_ref
+        )
+        self._publisher.publish(make_array(output.torque, TORQUE_LABELS))
+        self._loops += 1
+        self._limit_hits += output.limited
+
+    def _on_watchdog(self) -> None:
+        if self._states_age.is_stale:
+            self._publisher.publish(self._zero_msg)
+            self._stale_zeros += 1
+
+    # ------------------------------------------------------------------ diagnostics
+
+    def _refresh_diagnostics(self) -> None:
+        age = self._states_age.age_s()
+        reference_age = self._reference_age.age_s()
+        if math.isinf(age):
+            level, message = Diagnostics.WARN, 'no joint_states received yet: zero torque'
+        elif self._states_age.is_stale:
+            level, message = Diagnostics.ERROR, (
+                f'joint_states stale for {age * 1e3:.0f} ms: zero torque')
+        elif not self._ref_from_generator:
+            level, message = Diagnostics.OK, 'no joint_reference yet: holding the first position'
+        elif self._reference_age.is_stale:
+            level, message = Diagnostics.WARN, (
+                f'joint_reference stale for {reference_age * 1e3:.0f} ms: holding its last '
+                'position')
+        else:
+            level, message = Diagnostics.OK, 'running'
+        options = self._controller.options
+        self._diagnostics.update(
+            level,
+            message,
+            loops=self._loops,
+            torque_limit_hits=self._limit_hits.tolist(),
+            refused_joint_states=self._refused_states,
+            refused_joint_references=self._refused_references,
+            last_refusal=self._last_refusal or '-',
+            stale_zero_commands=self._stale_zeros,
+            joint_states_age_ms=age * 1e3,
+            reference_age_ms=reference_age * 1e3,
+            gravity_compensation=options.gravity_compensation,
+            spring_compensation=options.spring_compensation,
+            inertial_feedforward=options.inertial_feedforward,
+        )
+
+
+HELP = f"""\
+topics (relative; start with --ros-args -r __ns:=/spine):
+  subscribes  joint_states          sensor_msgs/JointState   (one control step per message)
+              joint_reference       sensor_msgs/JointState   position rad, velocity rad/s
+  publishes   joint_torque_command  std_msgs/Float64MultiArray  5 torques N·m after limits
+  diagnostics /diagnostics
+parameters (run-time changeable unless noted):
+  kp {list(DEFAULT_GAINS.kp)} N·m/rad, each in [0, 200]
+  kd {list(DEFAULT_GAINS.kd)} N·m·s/rad, each in [0, 10]
+  gravity_compensation true, spring_compensation true, inertial_feedforward false
+  torque_limit_nm 1.5 [0.001, 1.5], input_timeout_s 0.05 [0.001, 1] (steady clock)
+  model_file '' (shipped config/spine_model.yaml; read at start), use_sim_time
+"""
+
+
+def main(args: list[str] | None = None) -> int:
+    """Entry point of ``ros2 run spine_control joint_controller``."""
+    return run_node(JointControllerNode, args, 'Eq. 7 joint controller of the spine.', HELP)
+
+
+if __name__ == '__main__':
+    raise SystemExit(main())

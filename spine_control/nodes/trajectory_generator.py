@@ -1,0 +1,547 @@
+"""trajectory_generator: the reference source of the spine (DESIGN.md section 3).
+
+Publishes ``joint_reference`` (sensor_msgs/JointState: position rad, velocity rad/s, joints
+joint_1..joint_5, stamp = now on the node clock, which follows ``/clock`` under
+``use_sim_time``) at ``publish_rate_hz``. The motion comes from the ROS-free core
+(:mod:`spine_control.core.trajectory`); this node only turns messages into core generators and
+samples them.
+
+Inputs (all relative names, QoS :data:`~spine_control.nodes.common.CONTROL_QOS`):
+
+- ``motion_command`` (std_msgs/Float64MultiArray ``[amplitude_rad, frequency_hz,
+  phase_shift_rad, cycles]``): a :class:`~spine_control.core.trajectory.WaveMotion`. Joint k
+  follows ``A·sin(2πf(t − t0) − (k − 1)·φ)``; the envelope ramps up over ``ramp_cycles``
+  periods. ``cycles`` 0 runs until stopped, otherwise the wave ramps down inside the given
+  periods and ends straight. Amplitude 0 means "come to rest smoothly": a running wave ramps
+  its envelope down to straight; any other motion decelerates and holds (like ``~/stop``).
+- ``joint_trajectory`` (trajectory_msgs/JointTrajectory), joint_trajectory_controller topic
+  semantics: replaces the current trajectory; ``header.stamp`` 0 = start now, a future stamp
+  lets the current motion run until then, a past stamp drops the points already due; any joint
+  order; joints not named hold their reference position; points give ``time_from_start``,
+  ``positions`` and optionally ``velocities`` (cubic) and ``accelerations`` (quintic), else
+  linear interpolation (velocity steps at the waypoints, as in JTC). An empty ``points`` list
+  stops (decelerate and hold). A first point at ``time_from_start`` 0 must equal the current
+  reference (it would make the reference jump).
+- ``setpoint`` (sensor_msgs/JointState, ``name`` + ``position``): move smoothly (quintic, peak
+  speed ``setpoint_max_velocity_rad_s``) to the positions and hold. A subset of the joints may
+  be named; the others hold their current reference position. ``velocity``/``effort`` are
+  ignored.
+- ``joint_states``: only the first message is used, as the initial reference (clamped to the
+  range); nothing is published before it (or before the first accepted command, which then
+  starts from straight, zeros).
+- service ``~/stop`` (std_srvs/Trigger): decelerate (``stop_deceleration_rad_s2``) and hold.
+
+Every new motion starts from the current reference state — position and velocity — so the
+reference never steps: a wave requested while the spine moves first decelerates to rest and
+then ramps up. A bad command (NaN, wrong length, unknown joint, beyond ±joint_range_deg,
+frequency out of (0, max_frequency_hz], negative cycles, ...) is refused with a logged reason
+naming the field; the current motion continues. Refusals are counted on ``/diagnostics``.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Sequence
+from typing import Any
+
+import numpy as np
+from rcl_interfaces.msg import ParameterDescriptor, SetParametersResult
+from rclpy.exceptions import ParameterUninitializedException
+from rclpy.node import Node
+from rclpy.parameter import Parameter
+from sensor_msgs.msg import JointState
+from std_msgs.msg import Float64MultiArray
+from std_srvs.srv import Trigger
+from trajectory_msgs.msg import JointTrajectory
+
+from spine_control.core.params import N_JOINTS
+from spine_control.core.trajectory import (
+    Hold,
+    SetpointMove,
+    Trajectory,
+    TrajectoryError,
+    TrajectoryPoint,
+    WaveMotion,
+    Waypoint,
+    WaypointTrajectory,
+    stop_from,
+)
+from spine_control.nodes.common import (
+    CONTROL_QOS,
+    JOINT_NAMES,
+    Diagnostics,
+    MessageError,
+    ParameterError,
+    declare,
+    finite_vector,
+    joint_state_to_arrays,
+    make_joint_state,
+    run_node,
+    stamp_to_seconds,
+)
+
+NODE_NAME = 'trajectory_generator'
+MOTION_FIELDS = ('amplitude_rad', 'frequency_hz', 'phase_shift_rad', 'cycles')
+"""Elements of a ``motion_command``."""
+
+_AT_REST_RAD_S = 1e-9
+_SAME_POSITION_RAD = 1e-6
+_LOG_THROTTLE_S = 0.5
+
+
+class ChainedTrajectory(Trajectory):
+    """``first`` before ``switch_time`` (s), ``second`` from then on.
+
+    The caller builds ``second`` from ``first.sample(switch_time)`` so the join is continuous.
+    """
+
+    def __init__(self, first: Trajectory, second: Trajectory, switch_time: float) -> None:
+        self.first = first
+        self.second = second
+        self.switch_time = float(switch_time)
+
+    @property
+    def end_time(self) -> float | None:
+        return self.second.end_time
+
+    def sample(self, t: float) -> TrajectoryPoint:
+        return self.first.sample(t) if t < self.switch_time else self.second.sample(t)
+
+
+class TrajectoryGeneratorNode(Node):
+    """Samples the active core trajectory at ``publish_rate_hz`` onto ``joint_reference``.
+
+    Parameters (see :meth:`_declare_parameters` for ranges): ``publish_rate_hz`` (Hz, read
+    only), ``joint_range_deg`` (deg, read only), ``max_frequency_hz`` (Hz), ``ramp_cycles``
+    (periods), ``setpoint_max_velocity_rad_s`` (rad/s), ``stop_deceleration_rad_s2``
+    (rad/s²), ``start_motion`` (``[]`` or a motion_command started with the first
+    joint_states).
+    """
+
+    def __init__(self, **kwargs: Any) -> None:
+        super().__init__(NODE_NAME, **kwargs)
+        self._declare_parameters()
+        self._limit_rad = math.radians(self.get_parameter('joint_range_deg').value)
+        try:
+            start_motion = self.get_parameter('start_motion').value or []
+        except ParameterUninitializedException:  # `start_motion: []` in YAML = not set
+            start_motion = []
+        problem = self._check_start_motion(start_motion)
+        if problem:
+            raise ParameterError(problem)
+        self._start_motion: list[float] = list(start_motion)
+        self.add_on_set_parameters_callback(self._validate_parameters)
+
+        self._trajectory: Trajectory | None = None
+        self._state: TrajectoryPoint | None = None
+        self._last_t: float | None = None
+        self._motion = 'none'
+        self._published = 0
+        self._accepted = 0
+        self._refused = 0
+        self._last_refusal = ''
+
+        self._publisher = self.create_publisher(JointState, 'joint_reference', CONTROL_QOS)
+        self.create_subscription(
+            Float64MultiArray, 'motion_command', self._on_motion_command, CONTROL_QOS
+        )
+        self.create_subscription(
+            JointTrajectory, 'joint_trajectory', self._on_joint_trajectory, CONTROL_QOS
+        )
+        self.create_subscription(JointState, 'setpoint', self._on_setpoint, CONTROL_QOS)
+        self._states_subscription = self.create_subscription(
+            JointState, 'joint_states', self._on_joint_states, CONTROL_QOS
+        )
+        self.create_service(Trigger, '~/stop', self._on_stop)
+        rate = self.get_parameter('publish_rate_hz').value
+        self._timer = self.create_timer(1.0 / rate, self._on_timer)
+        self._diagnostics = Diagnostics(self, refresh=self._refresh_diagnostics)
+        self.get_logger().info(
+            f'publishing joint_reference at {rate:g} Hz once the first joint_states arrives'
+        )
+
+    # ------------------------------------------------------------------ parameters
+
+    def _declare_parameters(self) -> None:
+        declare(self, 'publish_rate_hz', 500.0, 'Rate of joint_reference, Hz (restart to change)',
+                value_range=(10.0, 2000.0), read_only=True)
+        declare(self, 'joint_range_deg', 4.5, 'Accepted joint range ±deg (mechanical ±4.5 deg)',
+                value_range=(0.1, 4.5), read_only=True)
+        declare(self, 'max_frequency_hz', 2.0, 'Highest accepted motion frequency, Hz',
+                value_range=(0.01, 5.0))
+        declare(self, 'ramp_cycles', 1.0,
+                'Envelope ramp-up/-down of a wave, in periods of the wave',
+                value_range=(0.1, 10.0))
+        declare(self, 'setpoint_max_velocity_rad_s', 0.2,
+                'Peak joint speed of a setpoint move, rad/s', value_range=(0.001, 2.0))
+        declare(self, 'stop_deceleration_rad_s2', 2.0,
+                'Peak deceleration of a stop, rad/s²', value_range=(0.01, 100.0))
+        self.declare_parameter(
+            'start_motion',
+            Parameter.Type.DOUBLE_ARRAY,
+            ParameterDescriptor(
+                description='[] or [amplitude_rad, frequency_hz, phase_shift_rad, cycles]: a '
+                'motion_command started once the first joint_states arrives',
+                additional_constraints='empty or 4 values, validated like motion_command',
+            ),
+        )
+
+    def _check_start_motion(self, value: Sequence[float] | None) -> str:
+        if not value:
+            return ''
+        try:
+            self._check_motion(finite_vector(value, len(MOTION_FIELDS), 'start_motion'))
+        except (MessageError, TrajectoryError) as error:
+            return str(error).replace('data[', 'start_motion[')
+        return ''
+
+    def _validate_parameters(self, parameters: list[Parameter]) -> SetParametersResult:
+        for parameter in parameters:
+            if parameter.name == 'start_motion':
+                problem = self._check_start_motion(parameter.value)
+                if problem:
+                    return SetParametersResult(successful=False, reason=problem)
+        return SetParametersResult(successful=True)
+
+    def _param(self, name: str) -> float:
+        return float(self.get_parameter(name).value)
+
+    # ------------------------------------------------------------------ state
+
+    @property
+    def active_trajectory(self) -> Trajectory | None:
+        """The core trajectory being sampled, ``None`` while holding (read it, do not modify)."""
+        return self._trajectory
+
+    @property
+    def reference(self) -> TrajectoryPoint | None:
+        """The last published reference state, ``None`` before the first publish."""
+        return self._state
+
+    def _now(self) -> float:
+        return self.get_clock().now().nanoseconds * 1e-9
+
+    def _reference_at(self, t: float) -> TrajectoryPoint:
+        """The reference state at ``t`` (s), initialising to straight if nothing is known."""
+        if self._state is None:
+            self._state = TrajectoryPoint.at_rest(np.zeros(N_JOINTS))
+        if self._last_t is not None:
+            t = max(t, self._last_t)
+        return self._trajectory.sample(t) if self._trajectory is not None else self._state
+
+    def _set_trajectory(self, trajectory: Trajectory, motion: str) -> None:
+        self._trajectory = trajectory
+        self._motion = motion
+        self._accepted += 1
+        self.get_logger().info(f'new motion: {motion}')
+
+    def _refuse(self, topic: str, error: Exception) -> None:
+        self._refused += 1
+        self._last_refusal = f'{topic}: {error}'
+        self.get_logger().warning(
+            f'{topic} refused, keeping the current motion: {error}',
+            throttle_duration_sec=_LOG_THROTTLE_S,
+        )
+
+    # ------------------------------------------------------------------ timer
+
+    def _on_timer(self) -> None:
+        if self._state is None:
+            return
+        now_time = self.get_clock().now()
+        t = now_time.nanoseconds * 1e-9
+        if self._last_t is not None and t < self._last_t:
+            self.get_logger().warning(
+                f'clock jumped back by {self._last_t - t:.3f} s: holding the reference'
+            )
+            self._trajectory = None
+            self._motion = 'hold (clock jumped back)'
+            self._state = TrajectoryPoint.at_rest(self._state.positions)
+        if self._trajectory is not None:
+            self._state = self._trajectory.sample(t)
+            if self._trajectory.is_finished(t):
+                self._trajectory = None
+                self._motion = f'hold (after {self._motion})'
+        self._last_t = t
+        self._publisher.publish(
+            make_joint_state(now_time.to_msg(), self._state.positions, self._state.velocities)
+        )
+        self._published += 1
+        if self._published == 1 and self._states_subscription is not None:
+            self.destroy_subscription(self._states_subscription)
+            self._states_subscription = None
+
+    # ------------------------------------------------------------------ inputs
+
+    def _on_joint_states(self, msg: JointState) -> None:
+        if self._state is not None:
+            return
+        try:
+            arrays = joint_state_to_arrays(msg)
+        except MessageError as error:
+            self._refuse('joint_states', error)
+            return
+        positions = np.clip(arrays.position, -self._limit_rad, self._limit_rad)
+        self._state = TrajectoryPoint.at_rest(positions)
+        self._last_t = None
+        self.get_logger().info(
+            f'initial reference from joint_states: {np.degrees(positions).round(3)} deg'
+        )
+        if self._start_motion:
+            self._start_wave(np.array(self._start_motion), 'start_motion')
+
+    def _on_motion_command(self, msg: Float64MultiArray) -> None:
+        try:
+            values = finite_vector(msg.data, len(MOTION_FIELDS), 'data')
+            self._start_wave(values, 'motion_command')
+        except (MessageError, TrajectoryError) as error:
+            self._refuse('motion_command', error)
+
+    def _check_motion(self, values: np.ndarray) -> None:
+        """Raise MessageError naming the element of an invalid motion command."""
+        amplitude, frequency, _, cycles = (float(value) for value in values)
+        limit_deg = math.degrees(self._limit_rad)
+        if amplitude < 0.0:
+            raise MessageError(f'data[0] (amplitude_rad): must be >= 0, got {amplitude!r}')
+        if amplitude > self._limit_rad + 1e-12:
+            raise MessageError(
+                f'data[0] (amplitude_rad): {math.degrees(amplitude):.3f} deg is beyond the '
+                f'joint range ±{limit_deg:g} deg'
+            )
+        if cycles < 0.0:
+            raise MessageError(f'data[3] (cycles): must be >= 0, got {cycles!r}')
+        max_f = self._param('max_frequency_hz')
+        if amplitude > 0.0 and not 0.0 < frequency <= max_f:
+            raise MessageError(
+                f'data[1] (frequency_hz): must be in (0, {max_f:g}] Hz, got {frequency!r}'
+            )
+
+    def _start_wave(self, values: np.ndarray, source: str) -> None:
+        self._check_motion(values)
+        amplitude, frequency, phase, cycles = (float(value) for value in values)
+        now = self._now()
+        if amplitude == 0.0:
+            self._come_to_rest(now)
+            return
+        current = self._reference_at(now)
+        options = {
+            'ramp_time': self._param('ramp_cycles') / frequency,
+            'position_limit_rad': self._limit_rad,
+            'max_frequency_hz': self._param('max_frequency_hz'),
+        }
+        description = (
+            f'{source} wave {math.degrees(amplitude):.3g} deg at {frequency:g} Hz, '
+            f'phase {phase:.4g} rad, {"until stopped" if cycles == 0 else f"{cycles:g} cycles"}'
+        )
+        if float(np.max(np.abs(current.velocities))) <= _AT_REST_RAD_S:
+            wave = WaveMotion(amplitude, frequency, phase, cycles, now, current.positions,
+                              **options)
+            self._set_trajectory(wave, description)
+            return
+        stop = self._stop_move(current, now)
+        wave = WaveMotion(amplitude, frequency, phase, cycles, stop.end_time,
+                          stop.target_positions, **options)
+        self._set_trajectory(
+            ChainedTrajectory(stop, wave, stop.end_time), f'{description} (after a stop)'
+        )
+
+    def _active_wave(self, t: float) -> WaveMotion | None:
+        trajectory = self._trajectory
+        if isinstance(trajectory, ChainedTrajectory) and t >= trajectory.switch_time:
+            trajectory = trajectory.second
+        return trajectory if isinstance(trajectory, WaveMotion) else None
+
+    def _come_to_rest(self, now: float) -> None:
+        wave = self._active_wave(now)
+        if wave is None:
+            self._stop(now, 'amplitude 0')
+            return
+        end = wave.stop(now)
+        self._accepted += 1
+        self._motion = f'wave ramping down to straight by t = {end:.3f} s'
+        self.get_logger().info(self._motion)
+
+    def _stop_move(self, current: TrajectoryPoint, now: float) -> SetpointMove:
+        return stop_from(current, now, self._param('stop_deceleration_rad_s2'),
+                         position_limit_rad=self._limit_rad)
+
+    def _stop(self, now: float, reason: str) -> SetpointMove:
+        move = self._stop_move(self._reference_at(now), now)
+        self._set_trajectory(move, f'stop ({reason}) within {move.duration:.3f} s')
+        return move
+
+    def _on_setpoint(self, msg: JointState) -> None:
+        try:
+            self._move_to(msg)
+        except (MessageError, TrajectoryError) as error:
+            self._refuse('setpoint', error)
+
+    def _move_to(self, msg: JointState) -> None:
+        if not msg.name:
+            raise MessageError('name: no joint named')
+        arrays = joint_state_to_arrays(msg, require_all=False)
+        self._check_positions(arrays.position, 'position', msg.name)
+        now = self._now()
+        current = self._reference_at(now)
+        target = np.where(np.isnan(arrays.position), current.positions, arrays.position)
+        speed = self._param('setpoint_max_velocity_rad_s')
+        description = f'setpoint {np.degrees(target).round(3)} deg'
+        try:
+            move: Trajectory = SetpointMove(current.positions, current.velocities, target, now,
+                                            max_velocity=speed, position_limit_rad=self._limit_rad)
+        except TrajectoryError:
+            # Moving fast towards the range end: stop first, then move from rest.
+            stop = self._stop_move(current, now)
+            second = SetpointMove(stop.target_positions, np.zeros(N_JOINTS), target,
+                                  stop.end_time, max_velocity=speed,
+                                  position_limit_rad=self._limit_rad)
+            move = ChainedTrajectory(stop, second, stop.end_time)
+            description += ' (after a stop)'
+        self._set_trajectory(move, description)
+
+    def _check_positions(self, positions: np.ndarray, field: str, names: Sequence[str]) -> None:
+        """Raise MessageError for a named joint beyond the range (NaN = not named)."""
+        for index, name in enumerate(names):
+            value = positions[JOINT_NAMES.index(name)]
+            if abs(value) > self._limit_rad + 1e-12:
+                raise MessageError(
+                    f'{field}[{index}] ({name}): {math.degrees(value):.3f} deg is beyond the '
+                    f'joint range ±{math.degrees(self._limit_rad):g} deg'
+                )
+
+    def _on_joint_trajectory(self, msg: JointTrajectory) -> None:
+        try:
+            self._follow(msg)
+        except (MessageError, TrajectoryError) as error:
+            self._refuse('joint_trajectory', error)
+
+    def _follow(self, msg: JointTrajectory) -> None:
+        names = list(msg.joint_names)
+        if len(set(names)) != len(names):
+            raise MessageError(f'joint_names: duplicate joint names in {names}')
+        for name in names:
+            if name not in JOINT_NAMES:
+                raise MessageError(
+                    f'joint_names: unknown joint {name!r} (known: {", ".join(JOINT_NAMES)})'
+                )
+        if not names:
+            raise MessageError('joint_names: no joint named')
+        now = self._now()
+        if not msg.points:
+            self._stop(now, 'empty joint_trajectory')
+            return
+        index = [JOINT_NAMES.index(name) for name in names]
+        stamp = stamp_to_seconds(msg.header.stamp)
+        start = now if stamp == 0.0 else stamp
+        # JTC: a future trajectory waits while the current motion goes on.
+        current = self._reference_at(max(start, now))
+        raw: list[tuple[float, np.ndarray, np.ndarray | None, np.ndarray | None]] = []
+        for i, point in enumerate(msg.points):
+            field = f'points[{i}]'
+            tfs = point.time_from_start.sec + point.time_from_start.nanosec * 1e-9
+            positions = current.positions.copy()
+            positions[index] = finite_vector(point.positions, len(names), f'{field}.positions')
+            self._check_positions(positions, f'{field}.positions', JOINT_NAMES)
+            velocities = accelerations = None
+            if len(point.velocities):
+                velocities = np.zeros(N_JOINTS)
+                velocities[index] = finite_vector(
+                    point.velocities, len(names), f'{field}.velocities'
+                )
+            if len(point.accelerations):
+                accelerations = np.zeros(N_JOINTS)
+                accelerations[index] = finite_vector(
+                    point.accelerations, len(names), f'{field}.accelerations'
+                )
+            raw.append((tfs, positions, velocities, accelerations))
+        if start < now:
+            raw = [(start + tfs - now, *rest) for tfs, *rest in raw if start + tfs > now]
+            if not raw:
+                raise MessageError('header.stamp: the whole trajectory lies in the past')
+            start = now
+        first_tfs, first_positions = raw[0][0], raw[0][1]
+        if first_tfs <= 0.0 and np.max(np.abs(first_positions - current.positions)) > (
+            _SAME_POSITION_RAD
+        ):
+            raise MessageError(
+                'points[0].time_from_start: 0 with positions away from the current reference '
+                'would make the reference jump'
+            )
+        waypoints = [Waypoint(tfs, p, v, a) for tfs, p, v, a in raw]
+        trajectory: Trajectory = WaypointTrajectory(
+            waypoints, start, current, position_limit_rad=self._limit_rad
+        )
+        if start > now:
+            first = self._trajectory if self._trajectory is not None else Hold(
+                current.positions, position_limit_rad=self._limit_rad
+            )
+            trajectory = ChainedTrajectory(first, trajectory, start)
+        self._set_trajectory(
+            trajectory, f'joint_trajectory of {len(waypoints)} points from t = {start:.3f} s'
+        )
+
+    def _on_stop(self, request: Trigger.Request, response: Trigger.Response) -> Trigger.Response:
+        del request
+        if self._state is None:
+            response.success = True
+            response.message = 'nothing to stop: no reference yet'
+            return response
+        move = self._stop(self._now(), '~/stop')
+        response.success = True
+        response.message = (
+            f'stopping within {move.duration:.3f} s; holding '
+            f'{np.degrees(move.target_positions).round(3).tolist()} deg'
+        )
+        return response
+
+    # ------------------------------------------------------------------ diagnostics
+
+    def _refresh_diagnostics(self) -> None:
+        if self._state is None:
+            level, message = Diagnostics.OK, 'waiting for the first joint_states'
+        elif self._refused and self._last_refusal:
+            level, message = Diagnostics.OK, f'{self._motion}; last refused: {self._last_refusal}'
+        else:
+            level, message = Diagnostics.OK, self._motion
+        self._diagnostics.update(
+            level,
+            message,
+            published=self._published,
+            accepted_commands=self._accepted,
+            refused_commands=self._refused,
+            last_refusal=self._last_refusal or '-',
+            motion=self._motion,
+        )
+
+
+HELP = """\
+topics (relative; start with --ros-args -r __ns:=/spine):
+  publishes   joint_reference   sensor_msgs/JointState   position rad, velocity rad/s
+  subscribes  motion_command    std_msgs/Float64MultiArray
+                                [amplitude_rad, frequency_hz, phase_shift_rad, cycles]
+              joint_trajectory  trajectory_msgs/JointTrajectory (JTC semantics)
+              setpoint          sensor_msgs/JointState (name + position; subset allowed)
+              joint_states      sensor_msgs/JointState (first message = initial reference)
+  service     ~/stop            std_srvs/Trigger: decelerate and hold
+  diagnostics /diagnostics
+parameters:
+  publish_rate_hz 500 [10, 2000] (read only), joint_range_deg 4.5 [0.1, 4.5] (read only),
+  max_frequency_hz 2.0 [0.01, 5], ramp_cycles 1.0 [0.1, 10],
+  setpoint_max_velocity_rad_s 0.2 [0.001, 2], stop_deceleration_rad_s2 2.0 [0.01, 100],
+  start_motion [] (or 4 values, started with the first joint_states), use_sim_time
+example:
+  ros2 topic pub --once /spine/motion_command std_msgs/msg/Float64MultiArray \\
+    "{data: [0.05236, 1.0, 0.0, 0.0]}"
+  ros2 service call /spine/trajectory_generator/stop std_srvs/srv/Trigger
+"""
+
+
+def main(args: list[str] | None = None) -> int:
+    """Entry point of ``ros2 run spine_control trajectory_generator``."""
+    return run_node(
+        TrajectoryGeneratorNode, args, 'Reference trajectory generator of the spine.', HELP
+    )
+
+
+if __name__ == '__main__':
+    raise SystemExit(main())

@@ -1,0 +1,591 @@
+"""``sim_plant``: the simulated spine (MuJoCo plant) as a ROS 2 node.
+
+A thin ROS layer over :class:`spine_sim.plant.SpinePlant` (the ROS-free plant: six-link
+chain, springs, hard stops, pin damping, PI current loops with L(θ), R and the 48 V limit,
+2-D torque map with saturation, encoder model). This node only converts messages, keeps
+the simulation time and decides *when* the plant advances.
+
+Topics (relative names; the nodes run in ``/spine`` by default):
+
+* subscribes ``coil_current_command`` (std_msgs/Float64MultiArray): 10 current set-points,
+  A, in COIL_LAYOUT order ``[j1c1, j1c2, …, j5c2]``. Refused (logged, counted, last good
+  command kept) when the length is not 10 or an element is NaN/inf, negative (set-points
+  are magnitudes; the coil decides the direction) or above ``current_limit_a`` of the
+  model file (3 A).
+* publishes ``joint_states`` (sensor_msgs/JointState): ``joint_1``..``joint_5`` encoder
+  position (rad), velocity estimate (rad/s) and net actuator (coil) torque (N·m);
+  ``header.stamp`` = simulation time of the sample.
+* publishes ``coil_currents`` (std_msgs/Float64MultiArray): 10 measured coil currents, A,
+  labelled with the COIL_LAYOUT.
+* publishes ``/clock`` (rosgraph_msgs/Clock) on every step, so the other nodes can run with
+  ``use_sim_time:=true``. QoS reliable, keep-last 1: rclpy's and rclcpp's TimeSource
+  subscribe best-effort depth 1, which a reliable writer serves, as it serves reliable
+  readers (``ros2 topic echo``, bags).
+* publishes ``/diagnostics``: mode, sim time, achieved real-time factor, steps, commands
+  received/refused (and the last reason), idle/stale/dropped steps, hard-stop hits, coils
+  at the bus-voltage limit.
+* service ``~/reset`` (std_srvs/Trigger): plant back to ``initial_positions_deg`` at rest,
+  command cleared. Simulation time keeps running forward (``/clock`` never jumps back); the
+  reset state is published at the current time.
+
+Modes (parameter ``mode``):
+
+* ``paced``: a steady-clock timer steps the plant one period (1/``rate_hz`` of sim time)
+  per tick, at ``real_time_factor`` × wall speed, applying the latest command, or zero
+  current when there is none or it is older than ``input_timeout_s`` (the MCU watchdog).
+  A late tick catches up by several steps (at most :data:`MAX_CATCH_UP_STEPS`); a longer
+  backlog is dropped and counted, so sim time never runs away from wall time.
+* ``lockstep``: the state at t_k is published; each accepted command is applied for
+  exactly one period, then ``/clock`` and the state at t_k+1 are published. A refused
+  command does not advance time. When nothing advanced for ``lockstep_idle_s`` (steady
+  clock), the plant advances one period with zero current (``lockstep_advance_when_idle``,
+  default) or only re-publishes the current state, and repeats that every
+  ``lockstep_idle_s``: a graph that starts later gets going, and a dead controller cannot
+  freeze a test. The protocol is one command per state: two publishers of
+  ``coil_current_command``, or a command delayed beyond ``lockstep_idle_s``, make the plant
+  advance more than once per state (``idle_steps`` on ``/diagnostics`` counts the latter).
+
+The node is the clock source and never runs on simulated time itself: ``use_sim_time:=true``
+is reset to false with a warning (and refused at run time); its timers use the steady clock.
+"""
+
+from __future__ import annotations
+
+import array
+import math
+import sys
+import time
+from collections.abc import Sequence
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+from builtin_interfaces.msg import Time as TimeMsg
+from rcl_interfaces.msg import SetParametersResult
+from rclpy.node import Node
+from rclpy.parameter import Parameter
+from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
+from rclpy.timer import Timer
+from rosgraph_msgs.msg import Clock as ClockMsg
+from sensor_msgs.msg import JointState
+from std_msgs.msg import Float64MultiArray
+from std_srvs.srv import Trigger
+
+from spine_control.core.actuator import TorqueMap, default_torque_map, load_torque_map_csv
+from spine_control.core.params import N_JOINTS, ConfigError, SpineParams, load_spine_params
+from spine_control.nodes.common import (
+    COIL_LABELS,
+    CONTROL_QOS,
+    JOINT_NAMES,
+    Diagnostics,
+    MessageError,
+    ParameterError,
+    check_ranges,
+    declare,
+    make_array,
+    make_joint_state,
+    run_node,
+    steady_clock,
+)
+from spine_sim.plant import (
+    PLANT_CONFIG_FIELDS,
+    PlantConfig,
+    PlantMeasurement,
+    SpinePlant,
+    plant_config_from_mapping,
+)
+
+NODE_NAME = 'sim_plant'
+N_COILS = 2 * N_JOINTS
+MODES = ('paced', 'lockstep')
+NS_PER_S = 1_000_000_000
+MAX_CATCH_UP_STEPS = 10
+"""Paced mode: most steps one late timer tick may take to catch up with wall time."""
+CURRENT_TOLERANCE_A = 1e-9
+"""Slack on the current limit so that a set-point clamped to exactly the limit passes."""
+DIAGNOSTICS_PERIOD_S = 0.5
+"""Period of /diagnostics, s; the achieved real-time factor is averaged over it."""
+INITIAL_POSITIONS = 'initial_positions_deg'
+
+PLANT_FIELDS = tuple(item for item in PLANT_CONFIG_FIELDS if item.name != 'initial_positions_rad')
+"""Plant options declared as parameters under their dotted names (``current_loop.kp_v_per_a``,
+nested YAML ``current_loop: {kp_v_per_a: …}``); start positions are ``initial_positions_deg``."""
+
+CLOCK_QOS = QoSProfile(
+    history=HistoryPolicy.KEEP_LAST,
+    depth=1,
+    reliability=ReliabilityPolicy.RELIABLE,
+    durability=DurabilityPolicy.VOLATILE,
+)
+"""``/clock``: only the newest time matters (depth 1); reliable, so that the best-effort
+TimeSource subscriptions and reliable tools (``ros2 topic echo``, bags) all match."""
+
+
+def parse_current_command(data: Sequence[float], limit_a: float) -> np.ndarray:
+    """Validate a ``coil_current_command`` payload; return the 10 set-points, A.
+
+    Raises:
+        MessageError: naming the element (index and coil label) that is missing, not
+            finite, negative or above ``limit_a``.
+    """
+    if len(data) != N_COILS:
+        raise MessageError(
+            f'data: expected {N_COILS} coil currents ({",".join(COIL_LABELS)}), got {len(data)}'
+        )
+    currents = np.asarray(data, dtype=float)
+    for index, value in enumerate(currents.tolist()):
+        where = f'data[{index}] ({COIL_LABELS[index]})'
+        if not math.isfinite(value):
+            raise MessageError(f'{where}: not a finite number ({value})')
+        if value < 0.0:
+            raise MessageError(
+                f'{where}: negative current {value:g} A (set-points are magnitudes; '
+                'coil 1 pushes positive, coil 2 negative)'
+            )
+        if value > limit_a + CURRENT_TOLERANCE_A:
+            raise MessageError(f'{where}: {value:g} A above the {limit_a:g} A limit')
+    return currents
+
+
+def stamp_from_ns(nanoseconds: int) -> TimeMsg:
+    """A ``builtin_interfaces/Time`` from integer nanoseconds (exact, no float rounding)."""
+    seconds, rest = divmod(int(nanoseconds), NS_PER_S)
+    return TimeMsg(sec=seconds, nanosec=rest)
+
+
+def steps_per_period(rate_hz: int, physics_timestep_s: float) -> int:
+    """Physics steps in one period 1/``rate_hz``; the period must be a whole multiple.
+
+    Raises:
+        ParameterError: naming ``rate_hz`` and ``physics_timestep_s`` when it is not.
+    """
+    ratio = 1.0 / (rate_hz * physics_timestep_s)
+    steps = round(ratio)
+    if steps < 1 or abs(ratio - steps) > 1e-6 * ratio:
+        raise ParameterError(
+            f'rate_hz: the period 1/{rate_hz} s must be a whole multiple of '
+            f'physics_timestep_s = {physics_timestep_s:g} s (e.g. rate_hz '
+            f'{", ".join(str(round(1 / (k * physics_timestep_s))) for k in (1, 2, 4))}, or '
+            'change physics_timestep_s)'
+        )
+    return steps
+
+
+class SimPlantNode(Node):
+    """Publishes the simulated spine's state and applies coil current commands.
+
+    Keyword arguments go to :class:`rclpy.node.Node` (``parameter_overrides``,
+    ``namespace``, ``context``, …).
+
+    Raises:
+        ParameterError: a parameter, the model file or a torque-map file is bad; the
+            message names the parameter.
+    """
+
+    def __init__(self, **kwargs: Any) -> None:
+        super().__init__(NODE_NAME, **kwargs)
+        self._refuse_sim_time()
+        self._declare_parameters()
+        get = self.get_parameter
+        self._mode = str(get('mode').value)
+        rate_hz = int(get('rate_hz').value)
+        self._real_time_factor = float(get('real_time_factor').value)
+        self._input_timeout_s = float(get('input_timeout_s').value)
+        self._lockstep_idle_s = float(get('lockstep_idle_s').value)
+        self._advance_when_idle = bool(get('lockstep_advance_when_idle').value)
+
+        self._params: SpineParams = self._load_model()
+        self._current_limit_a = float(self._params.current_limit_a)
+        checked = self._check_positions([get(INITIAL_POSITIONS)])
+        if not checked.successful:
+            raise ParameterError(checked.reason)
+        config = self._plant_config()
+        steps_per_period(rate_hz, config.physics_timestep_s)
+        self._plant = SpinePlant(self._params, self._load_torque_map(), config)
+        self._bus_voltage_v = config.current_loop.bus_voltage_v
+
+        self._period_ns = round(NS_PER_S / rate_hz)
+        self._period_s = self._period_ns / NS_PER_S
+        self._steps = 0
+        self._zero = np.zeros(N_COILS)
+        self._command = self._zero
+        self._last_command_s = -math.inf  # steady time of the last accepted command
+        self._last_step_s = time.monotonic()  # steady time of the last advance or publish
+
+        # Counters for /diagnostics (formatted only when it is published).
+        self._received = 0
+        self._refused = 0
+        self._last_refusal = ''
+        self._idle_steps = 0
+        self._dropped_steps = 0
+        self._stale_steps = 0
+        self._hard_stop_hits = np.zeros(N_JOINTS, dtype=int)
+        self._at_hard_stop = np.zeros(N_JOINTS, dtype=bool)
+        self._voltage_limited_steps = 0
+        self._both_coils = 0
+        self._report_wall = time.monotonic()
+        self._report_steps = 0
+
+        # Messages are built once and refilled each step (rclpy copies on publish).
+        self._clock_msg = ClockMsg()
+        self._state_msg = make_joint_state(TimeMsg(), [0.0] * N_JOINTS, [0.0] * N_JOINTS,
+                                           [0.0] * N_JOINTS, JOINT_NAMES)
+        self._currents_msg = make_array([0.0] * N_COILS, COIL_LABELS)
+
+        self._clock_pub = self.create_publisher(ClockMsg, '/clock', CLOCK_QOS)
+        self._state_pub = self.create_publisher(JointState, 'joint_states', CONTROL_QOS)
+        self._currents_pub = self.create_publisher(Float64MultiArray, 'coil_currents', CONTROL_QOS)
+        self._command_sub = self.create_subscription(
+            Float64MultiArray, 'coil_current_command', self._on_command, CONTROL_QOS
+        )
+        self._reset_srv = self.create_service(Trigger, '~/reset', self._on_reset)
+        self._diagnostics = Diagnostics(
+            self, hardware_id='spine_sim', period_s=DIAGNOSTICS_PERIOD_S, refresh=self._report
+        )
+
+        self._steady = steady_clock()
+        self._pace_timer: Timer | None = None
+        self._idle_timer: Timer | None = None
+        self._start_timers()
+        self.add_on_set_parameters_callback(self._validate_parameters)
+        self.add_post_set_parameters_callback(self._apply_parameters)
+
+        self._publish_state(self._plant.measure())
+        self._report()
+        detail = (
+            f'real-time factor {self._real_time_factor:g}'
+            if self._mode == 'paced'
+            else f'idle advance after {self._lockstep_idle_s:g} s'
+        )
+        self.get_logger().info(
+            f'{self._mode} simulation at {rate_hz} Hz ({self._period_s * 1e3:g} ms of sim '
+            f'time per step, {detail}); publishing joint_states, coil_currents, /clock'
+        )
+
+    # ----------------------------------------------------------------------- parameters
+
+    def _refuse_sim_time(self) -> None:
+        """The plant is the clock source: it must run on wall/steady time."""
+        if self.get_parameter('use_sim_time').value:
+            self.get_logger().warning(
+                'use_sim_time:=true ignored: sim_plant publishes /clock and runs on '
+                'wall/steady time itself'
+            )
+            self.set_parameters([Parameter('use_sim_time', Parameter.Type.BOOL, False)])
+
+    def _declare_parameters(self) -> None:
+        declare(self, 'mode', 'paced', "'paced' (wall-time timer) or 'lockstep' (one step "
+                'per received coil_current_command)', read_only=True)
+        declare(self, 'rate_hz', 1000, 'step rate, Hz: each step advances 1/rate_hz of sim '
+                'time and publishes the state; a whole multiple of physics_timestep_s',
+                value_range=(100, 5000), read_only=True)
+        declare(self, 'real_time_factor', 1.0, 'paced mode: sim seconds per wall second '
+                '(1.0 = wall time)', value_range=(0.01, 100.0))
+        declare(self, 'input_timeout_s', 0.05, 'paced mode: a command older than this '
+                '(steady clock) is replaced by zero current, s', value_range=(0.001, 10.0))
+        declare(self, 'lockstep_idle_s', 0.1, 'lockstep mode: after this long without a '
+                'step (steady clock) the plant idles, see lockstep_advance_when_idle, s',
+                value_range=(0.005, 10.0))
+        declare(self, 'lockstep_advance_when_idle', True, 'lockstep mode, when idle: advance '
+                'one step with zero current (true) or only re-publish the state (false)')
+        declare(self, 'model_file', '', "spine model YAML ('' = shipped "
+                'config/spine_model.yaml)', read_only=True)
+        declare(self, 'torque_map_file', '', "coil-1 torque map CSV ('' = shipped "
+                'config/torque_map_coil1.csv)', read_only=True)
+        declare(self, 'torque_map_coil2_file', '', "coil-2 torque map CSV, signed torque "
+                "('' = mirror of coil 1)", read_only=True)
+        for item in PLANT_FIELDS:
+            declare(self, item.name, item.default, item.description,
+                    value_range=item.value_range, read_only=True)
+        declare(self, INITIAL_POSITIONS, [0.0] * N_JOINTS, 'joint 1..5 angles at start and '
+                'after ~/reset, deg from straight, each within ±joint range',
+                value_range=(-90.0, 90.0))
+
+        mode = self.get_parameter('mode').value
+        if mode not in MODES:
+            raise ParameterError(f"mode: {mode!r} is not one of {', '.join(MODES)}")
+
+    def _check_positions(self, parameters: list[Parameter]) -> SetParametersResult:
+        """``initial_positions_deg``: 5 finite angles within ±joint_range_deg."""
+        limit = float(self._params.joint_range_deg)
+        return check_ranges(parameters, {INITIAL_POSITIONS: (-limit, limit)},
+                            {INITIAL_POSITIONS: N_JOINTS})
+
+    def _validate_parameters(self, parameters: list[Parameter]) -> SetParametersResult:
+        for parameter in parameters:
+            if parameter.name == 'use_sim_time' and parameter.value:
+                return SetParametersResult(
+                    successful=False,
+                    reason='use_sim_time: sim_plant is the /clock source and cannot run on '
+                    'simulated time',
+                )
+        return self._check_positions(parameters)
+
+    def _apply_parameters(self, parameters: list[Parameter]) -> None:
+        restart = False
+        for parameter in parameters:
+            if parameter.name == 'real_time_factor':
+                self._real_time_factor = float(parameter.value)
+                restart = True
+            elif parameter.name == 'lockstep_idle_s':
+                self._lockstep_idle_s = float(parameter.value)
+                restart = True
+            elif parameter.name == 'input_timeout_s':
+                self._input_timeout_s = float(parameter.value)
+            elif parameter.name == 'lockstep_advance_when_idle':
+                self._advance_when_idle = bool(parameter.value)
+        if restart:
+            self._start_timers()
+
+    def _load_model(self) -> SpineParams:
+        path = str(self.get_parameter('model_file').value)
+        try:
+            return load_spine_params(path or None)
+        except ConfigError as error:
+            raise ParameterError(f'model_file: {error}') from None
+
+    def _load_torque_map(self) -> TorqueMap:
+        coil1 = str(self.get_parameter('torque_map_file').value)
+        coil2 = str(self.get_parameter('torque_map_coil2_file').value)
+        if not coil1:
+            if coil2:
+                raise ParameterError('torque_map_coil2_file: needs torque_map_file as well')
+            return default_torque_map()
+        for name, path in (('torque_map_file', coil1), ('torque_map_coil2_file', coil2)):
+            if path and not Path(path).is_file():
+                raise ParameterError(f'{name}: no such file {path!r}')
+        try:
+            return load_torque_map_csv(coil1, coil2 or None)
+        except ConfigError as error:
+            raise ParameterError(f'torque_map_file: {error}') from None
+
+    def _plant_config(self) -> PlantConfig:
+        values: dict[str, Any] = {
+            item.name: self.get_parameter(item.name).value for item in PLANT_FIELDS
+        }
+        values['initial_positions_rad'] = self._initial_positions_rad()
+        try:
+            return plant_config_from_mapping(values)
+        except ConfigError as error:  # the message starts with the dotted parameter name
+            raise ParameterError(str(error)) from None
+
+    def _initial_positions_rad(self) -> tuple[float, ...]:
+        degrees = self.get_parameter(INITIAL_POSITIONS).value
+        return tuple(math.radians(float(angle)) for angle in degrees)
+
+    # ----------------------------------------------------------------------- stepping
+
+    def _start_timers(self) -> None:
+        """(Re)create the mode's steady-clock timer from the current parameters."""
+        for timer in (self._pace_timer, self._idle_timer):
+            if timer is not None:
+                self.destroy_timer(timer)
+        self._pace_timer = self._idle_timer = None
+        if self._mode == 'paced':
+            self._pace_origin_s = time.monotonic()
+            self._pace_origin_steps = self._steps
+            self._pace_timer = self.create_timer(
+                self._period_s / self._real_time_factor, self._on_pace_tick, clock=self._steady
+            )
+        else:
+            self._idle_timer = self.create_timer(
+                self._lockstep_idle_s / 4.0, self._on_idle_tick, clock=self._steady
+            )
+
+    def _on_pace_tick(self) -> None:
+        """Paced mode: advance to where wall time × real_time_factor puts sim time."""
+        now = time.monotonic()
+        sim_elapsed_s = (now - self._pace_origin_s) * self._real_time_factor
+        due = self._pace_origin_steps + int(sim_elapsed_s / self._period_s) - self._steps
+        if due <= 0:
+            return
+        if due > MAX_CATCH_UP_STEPS:
+            skipped = due - MAX_CATCH_UP_STEPS
+            self._dropped_steps += skipped
+            self._pace_origin_s += skipped * self._period_s / self._real_time_factor
+            due = MAX_CATCH_UP_STEPS
+        stale = now - self._last_command_s > self._input_timeout_s
+        currents = self._zero if stale else self._command
+        if stale:
+            self._stale_steps += due
+        for _ in range(due):
+            self._advance(currents)
+
+    def _on_idle_tick(self) -> None:
+        """Lockstep mode: keep the graph (and /clock) going when no command comes."""
+        if time.monotonic() - self._last_step_s < self._lockstep_idle_s:
+            return
+        if self._advance_when_idle:
+            self._idle_steps += 1
+            self._advance(self._zero)
+        else:
+            self._publish_state(self._plant.measure())
+
+    def _on_command(self, msg: Float64MultiArray) -> None:
+        try:
+            currents = parse_current_command(msg.data, self._current_limit_a)
+        except MessageError as error:
+            self._refused += 1
+            self._last_refusal = str(error)
+            self.get_logger().warning(
+                f'coil_current_command refused: {error}', throttle_duration_sec=1.0
+            )
+            return
+        self._received += 1
+        self._command = currents
+        self._last_command_s = time.monotonic()
+        if np.any((currents[0::2] > 0.0) & (currents[1::2] > 0.0)):
+            self._both_coils += 1
+        if self._mode == 'lockstep':
+            self._advance(currents)
+
+    def _advance(self, currents: np.ndarray) -> None:
+        """Apply ``currents`` (A) for one period of sim time, then publish the new state."""
+        self._plant.step(currents, self._period_s)
+        self._steps += 1
+        measurement = self._plant.measure()
+        at_stop = measurement.at_hard_stop
+        if at_stop.any() or self._at_hard_stop.any():
+            self._hard_stop_hits += at_stop & ~self._at_hard_stop
+            self._at_hard_stop = at_stop.copy()
+        if max(self._plant.coil_voltages_v) >= self._bus_voltage_v:
+            self._voltage_limited_steps += 1
+        self._publish_state(measurement)
+
+    def _publish_state(self, measurement: PlantMeasurement) -> None:
+        """Publish /clock, joint_states and coil_currents stamped with the current sim time."""
+        seconds, nanoseconds = divmod(self._steps * self._period_ns, NS_PER_S)
+        stamp = self._clock_msg.clock
+        stamp.sec, stamp.nanosec = seconds, nanoseconds
+        self._clock_pub.publish(self._clock_msg)
+        state = self._state_msg
+        state.header.stamp = stamp
+        state.position = array.array('d', measurement.positions_rad.tobytes())
+        state.velocity = array.array('d', measurement.velocities_rad_s.tobytes())
+        state.effort = array.array('d', measurement.effort_nm.tobytes())
+        self._state_pub.publish(state)
+        self._currents_msg.data = array.array('d', measurement.coil_currents_a.tobytes())
+        self._currents_pub.publish(self._currents_msg)
+        self._last_step_s = time.monotonic()
+
+    def _on_reset(self, request: Trigger.Request, response: Trigger.Response) -> Trigger.Response:
+        positions = self._initial_positions_rad()
+        try:
+            self._plant.reset(positions)
+        except ValueError as error:
+            response.success = False
+            response.message = f'reset refused: {error}'
+            return response
+        self._command = self._zero
+        self._last_command_s = -math.inf
+        self._at_hard_stop = np.zeros(N_JOINTS, dtype=bool)
+        self._publish_state(self._plant.measure())
+        degrees = ', '.join(f'{math.degrees(angle):g}' for angle in positions)
+        response.success = True
+        response.message = (
+            f'plant reset to [{degrees}] deg at rest at sim time {self.sim_time_s:g} s'
+        )
+        self.get_logger().info(response.message)
+        return response
+
+    # ----------------------------------------------------------------------- health
+
+    @property
+    def sim_time_s(self) -> float:
+        """Current simulation time, s (steps × period; monotonic across resets)."""
+        return self._steps * self._period_ns / NS_PER_S
+
+    def _report(self) -> None:
+        """Refresh the /diagnostics status (called just before each publish)."""
+        now = time.monotonic()
+        wall_s = now - self._report_wall
+        sim_s = (self._steps - self._report_steps) * self._period_s
+        achieved = sim_s / wall_s if wall_s > 0 else 0.0
+        self._report_wall, self._report_steps = now, self._steps
+        stale = self._mode == 'paced' and now - self._last_command_s > self._input_timeout_s
+        level, message = Diagnostics.OK, f'{self._mode} simulation running'
+        if stale:
+            level = Diagnostics.WARN
+            message = 'no fresh coil_current_command: applying zero current (watchdog)'
+        elif self._refused:
+            level = Diagnostics.WARN
+            message = f'{self._refused} commands refused, last: {self._last_refusal}'
+        self._diagnostics.update(
+            level,
+            message,
+            mode=self._mode,
+            sim_time_s=self.sim_time_s,
+            rate_hz=1.0 / self._period_s,
+            real_time_factor_achieved=achieved,
+            steps=self._steps,
+            commands_received=self._received,
+            commands_refused=self._refused,
+            last_refusal=self._last_refusal or 'none',
+            idle_steps=self._idle_steps,
+            stale_command_steps=self._stale_steps,
+            dropped_steps=self._dropped_steps,
+            both_coils_commands=self._both_coils,
+            hard_stop_hits=[int(count) for count in self._hard_stop_hits],
+            at_hard_stop=[bool(flag) for flag in self._at_hard_stop],
+            voltage_limited_steps=self._voltage_limited_steps,
+        )
+
+
+HELP_DESCRIPTION = (
+    'Simulated spine (MuJoCo plant): publishes joint_states, coil_currents and /clock, '
+    'driven by coil_current_command.'
+)
+
+
+def _plant_help() -> str:
+    lines = []
+    for item in PLANT_FIELDS:
+        value = item.default
+        default = str(value).lower() if isinstance(value, bool) else f'{value:.3g}'
+        lines.append(f'  {item.name:<28}{default:<10}{item.description}')
+    return '\n'.join(lines)
+
+
+HELP_EPILOG = f"""\
+topics (relative names, run with --ros-args -r __ns:=/spine):
+  sub  coil_current_command  std_msgs/Float64MultiArray  10 currents A [j1c1, j1c2, ..., j5c2]
+  pub  joint_states          sensor_msgs/JointState      position rad, velocity rad/s,
+                                                         effort N*m; stamp = sim time
+  pub  coil_currents         std_msgs/Float64MultiArray  10 measured currents A
+  pub  /clock                rosgraph_msgs/Clock         sim time, every step
+  pub  /diagnostics          diagnostic_msgs/DiagnosticArray
+  srv  ~/reset               std_srvs/Trigger            back to initial_positions_deg at rest
+
+parameters (-p name:=value or --params-file config/spine.yaml):
+  mode                        paced     'paced' (wall timer) | 'lockstep' (step per command)
+  rate_hz                     1000      step rate, Hz (integer, 100..5000)
+  real_time_factor            1.0       paced: sim s per wall s
+  input_timeout_s             0.05      paced: older command -> zero current (steady clock)
+  lockstep_idle_s             0.1       lockstep: idle step after this long without a step
+  lockstep_advance_when_idle  true      lockstep idle: step with zero current | re-publish
+  model_file                  ''        spine model YAML ('' = shipped)
+  torque_map_file             ''        coil-1 torque map CSV ('' = shipped)
+  torque_map_coil2_file       ''        coil-2 torque map CSV ('' = mirror of coil 1)
+  initial_positions_deg       [0]*5     joint 1..5 start/reset angles, deg
+plant model (read only):
+{_plant_help()}
+
+use_sim_time:=true is ignored: this node is the /clock source.
+
+examples:
+  sim_plant --ros-args -r __ns:=/spine --params-file config/spine.yaml
+  sim_plant --ros-args -r __ns:=/spine -p mode:=lockstep
+  ros2 service call /spine/sim_plant/reset std_srvs/srv/Trigger
+"""
+
+
+def main(args: list[str] | None = None) -> None:
+    """Run the node; ``args`` is a full argv (program name first), default ``sys.argv``.
+
+    Exit code 0 on SIGINT/SIGTERM, 2 when a parameter is refused at start.
+    """
+    sys.exit(run_node(SimPlantNode, args, HELP_DESCRIPTION, HELP_EPILOG))
+
+
+if __name__ == '__main__':
+    main()

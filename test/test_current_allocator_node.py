@@ -1,0 +1,192 @@
+"""current_allocator node: output = core allocate(), output limits, refusals, stale inputs."""
+
+from __future__ import annotations
+
+import math
+import subprocess
+import sys
+import time
+
+import numpy as np
+import pytest
+from builtin_interfaces.msg import Time
+from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus
+from rclpy.qos import DurabilityPolicy, QoSProfile, ReliabilityPolicy
+from ros_harness import RosHarness, diagnostic_status, domain_id_for, isolated_environment
+from sensor_msgs.msg import JointState
+from std_msgs.msg import Float64MultiArray
+
+from spine_control.core.actuator import default_torque_map
+from spine_control.core.allocation import COIL_LAYOUT, allocate, flatten_currents
+from spine_control.nodes.common import make_joint_state
+from spine_control.nodes.current_allocator import CurrentAllocatorNode, enforce_output
+
+DOMAIN_ID = domain_id_for(__file__)
+NAME = '/spine/current_allocator'
+DEG = math.pi / 180.0
+
+
+@pytest.fixture
+def ros():
+    with RosHarness(DOMAIN_ID) as harness:
+        yield harness
+
+
+class Rig:
+    def __init__(self, ros: RosHarness, **parameters) -> None:
+        self.ros = ros
+        # A long timeout while syncing (below); tests that need the 50 ms one set it after.
+        parameters.setdefault('input_timeout_s', 1.0)
+        self.node = ros.add_node(CurrentAllocatorNode(**ros.node_kwargs(**parameters)))
+        self.currents = ros.record(Float64MultiArray, '/spine/coil_current_command')
+        self.states = ros.publisher(JointState, '/spine/joint_states')
+        self.torques = ros.publisher(Float64MultiArray, '/spine/joint_torque_command')
+        ros.wait_for_subscribers(self.states)
+        ros.wait_for_subscribers(self.torques)
+        ros.wait_for_publishers('/spine/coil_current_command')
+        # Before the first command the watchdog publishes zeros (torque command stale): prime
+        # the node, wait until the output is quiet (everything sent has arrived), and from
+        # then on match answers by count (one publisher: in-order, reliable delivery).
+        self.state(np.zeros(5))
+        self.torques.publish(Float64MultiArray(data=[0.0] * 5))
+        ros.spin_until(lambda: self.node._commands == 1, message='priming command')
+        self._wait_quiet()
+        self.base = self.published() - len(self.currents)
+
+    def _wait_quiet(self, quiet_s: float = 0.2) -> None:
+        def quiet() -> bool:
+            return bool(self.currents.items) and (
+                time.monotonic() - self.currents.items[-1].time > quiet_s)
+
+        self.ros.spin_until(quiet, timeout=10.0, message='quiet output')
+
+    def published(self) -> int:
+        return self.node._commands + self.node._stale_zeros
+
+    def state(self, theta) -> None:
+        before = self.node._states_age._last
+        self.states.publish(make_joint_state(Time(), theta, np.zeros(5)))
+        self.ros.spin_until(lambda: self.node._states_age._last != before, message='state')
+
+    def command(self, torque) -> np.ndarray:
+        """Publish a torque command and return the currents published in answer to it."""
+        count = self.published()
+        self.torques.publish(Float64MultiArray(data=[float(value) for value in torque]))
+        self.ros.spin_until(
+            lambda: self.published() > count
+            and len(self.currents) + self.base >= self.published(),
+            message='current command')
+        return np.array(self.currents.last.data)
+
+
+def test_output_equals_core_allocate_and_respects_the_limits(ros):
+    rig = Rig(ros)
+    rng = np.random.default_rng(3)
+    for _ in range(40):
+        theta = rng.uniform(-4.6, 4.6, 5) * DEG
+        torque = rng.uniform(-2.5, 2.5, 5)
+        rig.state(theta)
+        currents = rig.command(torque)
+        expected = allocate(torque, theta, default_torque_map()).currents
+        np.testing.assert_allclose(currents, flatten_currents(expected), rtol=0, atol=1e-12)
+        pairs = currents.reshape(5, 2)
+        assert np.all(pairs >= 0.0) and np.all(pairs <= 3.0)
+        assert not np.any((pairs[:, 0] > 0) & (pairs[:, 1] > 0))
+    assert rig.currents.last.layout.dim[0].label == ','.join(COIL_LAYOUT)
+    assert rig.node._current_limit_hits.sum() > 0
+    assert rig.node._torque_limit_hits.sum() > 0
+
+
+def test_enforce_output_clamps_and_never_drives_both_coils():
+    raw = np.array([[4.0, 0.0], [0.5, 0.7], [0.0, -1.0], [math.nan, 1.0], [0.0, 2.0]])
+    safe, violations = enforce_output(raw, 3.0)
+    np.testing.assert_array_equal(safe, [[3.0, 0.0], [0.0, 0.0], [0.0, 0.0], [0.0, 1.0],
+                                         [0.0, 2.0]])
+    assert violations == 1
+
+
+def test_current_limit_parameter(ros):
+    rig = Rig(ros)
+    results = ros.set_parameters(NAME, current_limit_a=4.0)
+    assert not results[0].successful and 'current_limit_a' in results[0].reason
+    assert rig.node.get_parameter('current_limit_a').value == 3.0
+    assert ros.set_parameters(NAME, current_limit_a=1.0)[0].successful
+    rig.state(np.full(5, -4.0 * DEG))
+    currents = rig.command([1.4, -1.4, 1.4, -1.4, 1.4])
+    assert np.max(currents) == pytest.approx(1.0)
+    expected = allocate([1.4, -1.4, 1.4, -1.4, 1.4], np.full(5, -4.0 * DEG),
+                        default_torque_map(), current_limit_a=1.0).currents
+    np.testing.assert_allclose(currents, flatten_currents(expected), atol=1e-12)
+    assert not ros.set_parameters(NAME, torque_limit_nm=2.0)[0].successful
+
+
+def test_bad_torque_commands_are_refused_naming_the_field(ros):
+    rig = Rig(ros)
+    rig.state(np.zeros(5))
+    rig.torques.publish(Float64MultiArray(data=[0.1, 0.1, 0.1, 0.1]))
+    ros.spin_until(lambda: rig.node._refused_commands == 1, message='refusal')
+    commands = rig.node._commands
+    assert 'expected 5 values, got 4' in rig.node._last_refusal
+    rig.torques.publish(Float64MultiArray(data=[0.1, math.nan, 0.1, 0.1, 0.1]))
+    ros.spin_until(lambda: rig.node._refused_commands == 2, message='refusal')
+    assert 'data[1]' in rig.node._last_refusal
+    assert rig.node._commands == commands
+
+
+def test_stale_inputs_give_zeros_within_100_ms_and_error(ros):
+    rig = Rig(ros)
+    assert ros.set_parameters(NAME, input_timeout_s=0.05)[0].successful
+    diagnostics = ros.record(DiagnosticArray, '/diagnostics')
+    torque = [0.3, -0.3, 0.2, -0.2, 0.1]
+    # Fresh inputs: non-zero currents (at least once: a loaded machine may delay a message
+    # past the 50 ms timeout, and then zeros are the right answer).
+    answers = []
+    for _ in range(10):
+        rig.state(np.zeros(5))
+        answers.append(np.max(rig.command(torque)))
+    assert max(answers) > 0.5
+    # joint_states stop: the next torque command is answered with zeros.
+    ros.spin_for(0.08)
+    assert not np.any(rig.command(torque))
+    # Torque commands stop too: the watchdog publishes zeros within 100 ms.
+    rig.state(np.zeros(5))
+    rig.command(torque)
+    last_input = time.monotonic()
+    rig.currents.clear()
+    ros.spin_until(lambda: any(not any(item.msg.data) for item in rig.currents.items),
+                   timeout=2.0, message='zero currents')
+    first_zero = next(item for item in rig.currents.items if not any(item.msg.data))
+    assert first_zero.time - last_input < 0.1
+
+    def error() -> bool:
+        return any(status.level == DiagnosticStatus.ERROR and 'stale' in status.message
+                   for status in diagnostic_status(diagnostics, NAME))
+
+    ros.spin_until(error, timeout=2.0, message='ERROR on /diagnostics')
+
+
+def test_messages_as_ros2_topic_pub_sends_them_are_accepted(ros):
+    rig = Rig(ros)
+    qos = QoSProfile(depth=1, reliability=ReliabilityPolicy.RELIABLE,
+                     durability=DurabilityPolicy.TRANSIENT_LOCAL)
+    publisher = ros.publisher(Float64MultiArray, '/spine/joint_torque_command', qos)
+    ros.wait_for_subscribers(publisher)
+    rig.state(np.zeros(5))
+    publisher.publish(Float64MultiArray(data=[0.2, 0.0, -0.2, 0.0, 0.0]))
+    ros.spin_until(lambda: rig.node._commands == 2
+                   and len(rig.currents) + rig.base >= rig.published(), message='accepted')
+    currents = np.array(rig.currents.last.data).reshape(5, 2)
+    assert currents[0, 0] > 0 and currents[2, 1] > 0 and currents[0, 1] == 0
+
+
+def test_bad_torque_map_file_exits_non_zero(tmp_path):
+    params = tmp_path / 'spine.yaml'
+    params.write_text('/**/current_allocator:\n  ros__parameters:\n'
+                      f'    torque_map_file: "{tmp_path / "missing.csv"}"\n')
+    result = subprocess.run(
+        [sys.executable, '-m', 'spine_control.nodes.current_allocator', '--ros-args',
+         '-r', '__ns:=/spine', '--params-file', str(params)],
+        env=isolated_environment(DOMAIN_ID), capture_output=True, text=True, timeout=60,
+    )
+    assert result.returncode == 2
+    assert 'torque_map_file' in result.stderr

@@ -1,0 +1,581 @@
+"""System tests: the whole simulated graph as separate processes (and once as one process).
+
+One lockstep graph (separate processes, its own ROS_DOMAIN_ID, localhost discovery) is shared
+by the closed-loop, ablation, command, parameter, sim-time and plant-kill checks; the
+plant-kill test runs last in the module because it restarts ``sim_plant``. The bringup CLI and
+the single-process mode get their own short-lived graphs. Every child is stopped in fixture
+teardown, also when a test fails, and the teardown checks that nothing is left running.
+
+Speeds are never asserted; the 100 ms watchdog bound is on the steady clock, as the issue
+states it (zero output within 100 ms of the last plant state).
+"""
+
+from __future__ import annotations
+
+import math
+import os
+import re
+import signal
+import subprocess
+import sys
+import time
+from collections.abc import Callable, Iterator
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import pytest
+from rcl_interfaces.srv import GetParameters, SetParameters
+from rclpy.parameter import Parameter
+from rclpy.qos import DurabilityPolicy, QoSProfile, ReliabilityPolicy
+from std_msgs.msg import Float64MultiArray
+from std_srvs.srv import Trigger
+
+from spine_control.bringup import GraphConfig, GraphProbe, SpineGraph
+from spine_control.demo import GraphRecorder, Motion, MotionResult, analyse_motion
+from spine_control.process_group import ChildExited, ProcessGroup
+
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+from ros_harness import domain_id_for, isolated_environment
+
+DOMAIN_ID = domain_id_for(__file__)
+NAMESPACE = '/spine'
+RATE_HZ = 1000
+AMPLITUDE_RAD = math.radians(3.0)
+CYCLES = 3.0  # 1 s ramp up, 1 s at full amplitude (the analysis window), 1 s ramp down
+REST_S = 0.5
+SWING = Motion('swing', AMPLITUDE_RAD, 1.0, 0.0, CYCLES)
+PHASE = Motion('pi/3', AMPLITUDE_RAD, 1.0, math.pi / 3.0, CYCLES)
+TARGET_PERCENT = 5.0
+WATCHDOG_BOUND_S = 0.1
+
+os.environ['ROS_AUTOMATIC_DISCOVERY_RANGE'] = 'LOCALHOST'
+os.environ.pop('ROS_STATIC_PEERS', None)
+
+
+def _alive(pid: int) -> bool:
+    try:
+        os.kill(pid, 0)
+    except ProcessLookupError:
+        return False
+    # A zombie of ours counts as gone once reaped; children here are always reaped by Popen.
+    return True
+
+
+@dataclass
+class Session:
+    """The shared lockstep graph and the observer recording it."""
+
+    graph: SpineGraph
+    recorder: GraphRecorder
+
+    @property
+    def node(self) -> Any:
+        return self.recorder.node
+
+    def wait_sim(self, duration_s: float, timeout_s: float = 60.0) -> None:
+        """Wait until the plant's sim time advanced by ``duration_s``."""
+        until = self.recorder.sim_time_s + duration_s
+        deadline = time.monotonic() + timeout_s
+        while self.recorder.sim_time_s < until:
+            self.graph.check()
+            assert time.monotonic() < deadline, f'sim time stuck at {self.recorder.sim_time_s}'
+            time.sleep(0.01)
+
+    def wait_until(self, predicate: Callable[[], Any], timeout_s: float, what: str) -> Any:
+        deadline = time.monotonic() + timeout_s
+        while True:
+            value = predicate()
+            if value:
+                return value
+            assert time.monotonic() < deadline, f'timed out waiting for {what}'
+            time.sleep(0.01)
+
+    def run_motion(self, motion: Motion, rest_s: float = REST_S) -> MotionResult:
+        """Publish ``motion``, wait until it is over and at rest, analyse it."""
+        t_cmd = self.recorder.publish_motion(motion.command)
+        self.wait_sim(motion.duration_s + rest_s)
+        data = self.recorder.arrays()
+        stale = self.recorder.stale_reports(t_cmd, t_cmd + motion.duration_s)
+        return analyse_motion(data, motion, t_cmd, stale)
+
+    def call(self, srv_type: Any, name: str, request: Any, timeout_s: float = 10.0) -> Any:
+        client = self.node.create_client(srv_type, name)
+        try:
+            assert client.wait_for_service(timeout_sec=timeout_s), f'service {name} not found'
+            future = client.call_async(request)
+            self.wait_until(future.done, timeout_s, f'response of {name}')
+            return future.result()
+        finally:
+            self.node.destroy_client(client)
+
+    def set_parameters(self, node: str, **values: Any) -> list[Any]:
+        request = SetParameters.Request(
+            parameters=[Parameter(k, value=v).to_parameter_msg() for k, v in values.items()]
+        )
+        return list(self.call(SetParameters, f'{NAMESPACE}/{node}/set_parameters', request).results)
+
+    def get_parameter(self, node: str, name: str) -> Any:
+        response = self.call(
+            GetParameters, f'{NAMESPACE}/{node}/get_parameters', GetParameters.Request(names=[name])
+        )
+        return Parameter.from_parameter_msg(
+            _named_parameter(name, response.values[0])
+        ).value
+
+    def latest_diagnostic(self, node_name: str, key: str | None = None) -> Any:
+        for _, _, name, level, message, values in reversed(self.recorder.diagnostics):
+            if name == node_name:
+                return values.get(key) if key is not None else (level, message)
+        return None
+
+
+def _named_parameter(name: str, value: Any) -> Any:
+    from rcl_interfaces.msg import Parameter as ParameterMsg
+
+    return ParameterMsg(name=name, value=value)
+
+
+def _start_graph(config: GraphConfig) -> tuple[SpineGraph, GraphRecorder]:
+    graph = SpineGraph(config, env=isolated_environment(config.domain_id or DOMAIN_ID))
+    recorder: GraphRecorder | None = None
+    try:
+        graph.start()
+        probe = GraphProbe(config.namespace, config.nodes, config.domain_id)
+        try:
+            graph.wait_ready(probe.ready, timeout_s=60.0)
+        finally:
+            probe.close()
+        recorder = GraphRecorder(config.namespace, config.domain_id, node_name='system_test')
+        recorder.start()
+        assert recorder.wait_for_subscribers(), 'motion_command has no subscriber'
+        deadline = time.monotonic() + 20.0
+        while math.isnan(recorder.sim_time_s) or not recorder.command:
+            graph.check()
+            assert time.monotonic() < deadline, 'the observer sees no closed loop'
+            time.sleep(0.01)
+        return graph, recorder
+    except BaseException:
+        if recorder is not None:
+            recorder.close()
+        graph.stop()
+        raise
+
+
+def _stop_graph(graph: SpineGraph, recorder: GraphRecorder) -> None:
+    pids = list(graph.group.pids().values())
+    recorder.close()
+    graph.stop()
+    assert not [pid for pid in pids if _alive(pid)], 'children left running'
+
+
+@pytest.fixture(scope='module')
+def session(tmp_path_factory: pytest.TempPathFactory) -> Iterator[Session]:
+    config = GraphConfig(
+        mode='lockstep',
+        rate_hz=RATE_HZ,
+        domain_id=DOMAIN_ID,
+        log_dir=tmp_path_factory.mktemp('system_logs'),
+    )
+    graph, recorder = _start_graph(config)
+    try:
+        yield Session(graph, recorder)
+    finally:
+        _stop_graph(graph, recorder)
+
+
+@pytest.fixture(scope='module')
+def baseline_swing(session: Session) -> MotionResult:
+    """The 3 deg / 1 Hz swing with the default (full Eq. 7) controller."""
+    return session.run_motion(SWING)
+
+
+def _assert_limits(result: MotionResult) -> None:
+    limits = result.limits
+    assert not limits.over_current_command, limits.peak_command_a
+    assert not limits.over_current_measured, limits.peak_measured_a
+    assert float(np.max(limits.peak_command_a)) <= 3.0
+    assert not limits.both_coils_commanded, f'{limits.both_coils_samples} commands drove both coils'
+    assert not limits.hard_stop.any(), np.degrees(limits.peak_position_rad)
+
+
+# ---------------------------------------------------------------------- (a) closed loop
+
+
+def test_closed_loop_tracks_the_swing(baseline_swing: MotionResult) -> None:
+    result = baseline_swing
+    rms = result.tracking.rms_error_percent
+    assert result.tracking.samples >= 0.9 * RATE_HZ  # the 1 s full-amplitude window
+    assert np.all(rms < TARGET_PERCENT), f'RMS error % of amplitude per joint: {rms}'
+    # It really moved: the commanded currents are far from zero.
+    assert float(np.max(result.limits.peak_command_a)) > 0.3
+    _assert_limits(result)
+
+
+def test_closed_loop_tracks_the_phase_shifted_motion(session: Session) -> None:
+    result = session.run_motion(PHASE)
+    rms = result.tracking.rms_error_percent
+    assert np.all(rms < TARGET_PERCENT), f'RMS error % of amplitude per joint: {rms}'
+    _assert_limits(result)
+
+
+# ---------------------------------------------------------------------- (b) ablation
+
+
+def test_without_gravity_and_spring_compensation_tracking_is_worse(
+    session: Session, baseline_swing: MotionResult
+) -> None:
+    results = session.set_parameters(
+        'joint_controller', gravity_compensation=False, spring_compensation=False
+    )
+    assert all(r.successful for r in results), [r.reason for r in results]
+    try:
+        ablated = session.run_motion(SWING)
+    finally:
+        restored = session.set_parameters(
+            'joint_controller', gravity_compensation=True, spring_compensation=True
+        )
+        assert all(r.successful for r in restored)
+    full = baseline_swing.tracking.rms_error_rad
+    without = ablated.tracking.rms_error_rad
+    # Eq. 7's compensation terms buy accuracy on every joint, by a wide margin overall.
+    assert np.all(without > full), f'with: {np.degrees(full)}, without: {np.degrees(without)} deg'
+    assert float(np.mean(without)) > 1.3 * float(np.mean(full))
+    assert not ablated.limits.over_current_command
+    assert not ablated.limits.both_coils_commanded
+
+
+# ---------------------------------------------------------------------- (c) commands
+
+
+ROS2_TOPIC_PUB_QOS = QoSProfile(
+    depth=1, reliability=ReliabilityPolicy.RELIABLE, durability=DurabilityPolicy.TRANSIENT_LOCAL
+)
+"""What ``ros2 topic pub`` uses by default (reliable, transient local, keep last 1)."""
+
+
+def _span_deg(values: np.ndarray) -> np.ndarray:
+    return np.degrees(values.max(axis=0) - values.min(axis=0))
+
+
+def _recent(session: Session, seconds: float, key: str = 'state_position') -> np.ndarray:
+    data = session.recorder.arrays()
+    t = data['state_t'] if key.startswith('state') else data['ref_t']
+    return data[key][t >= t[-1] - seconds]
+
+
+def test_topic_pub_command_moves_the_spine_and_stop_brings_it_to_rest(session: Session) -> None:
+    publisher = session.node.create_publisher(
+        Float64MultiArray, 'motion_command', ROS2_TOPIC_PUB_QOS
+    )
+    try:
+        session.wait_until(lambda: publisher.get_subscription_count() > 0, 10.0, 'matching')
+        # `ros2 topic pub --once /spine/motion_command std_msgs/msg/Float64MultiArray
+        #  "{data: [0.0524, 1.0, 0.0, 0.0]}"`: a swing until stopped.
+        publisher.publish(Float64MultiArray(data=[0.0524, 1.0, 0.0, 0.0]))
+        session.wait_sim(2.2)
+        moving = _span_deg(_recent(session, 1.0))
+        assert np.all(moving > 5.0), f'peak-to-peak deg over the last period: {moving}'
+    finally:
+        session.node.destroy_publisher(publisher)
+    response = session.call(Trigger, f'{NAMESPACE}/trajectory_generator/stop', Trigger.Request())
+    assert response.success, response.message
+    session.wait_sim(1.5)
+    reference = _recent(session, 0.5, 'ref_velocity')
+    assert np.all(np.abs(reference) < 1e-9), 'the reference still moves after stop'
+    still = _span_deg(_recent(session, 0.5))
+    assert np.all(still < 0.1), f'position span deg over 0.5 s after stop: {still}'
+    velocity = np.abs(_recent(session, 0.5, 'state_velocity'))
+    assert float(velocity.max()) < 0.05, 'joint velocity rad/s after stop'
+
+
+@pytest.mark.parametrize(
+    ('command', 'what'),
+    [
+        ([math.nan, 1.0, 0.0, 0.0], 'NaN amplitude'),
+        ([math.radians(5.0), 1.0, 0.0, 0.0], '5 deg amplitude'),
+        ([0.0524, 1.0, 0.0], 'three elements'),
+        ([0.0524, 50.0, 0.0, 0.0], '50 Hz'),
+    ],
+)
+def test_bad_motion_commands_are_refused_and_the_motion_goes_on(
+    session: Session, command: list[float], what: str
+) -> None:
+    node = f'{NAMESPACE}/trajectory_generator'
+
+    def refused() -> int | None:
+        value = session.latest_diagnostic(node, 'refused_commands')
+        return None if value is None else int(value)
+
+    session.wait_until(lambda: refused() is not None, 5.0, 'trajectory_generator diagnostics')
+    before = refused()
+    session.recorder.publish_motion([0.0524, 1.0, 0.0, 0.0])
+    session.wait_sim(1.2)
+    session.recorder.publish_motion(command)
+    session.wait_until(lambda: (refused() or 0) > (before or 0), 10.0, f'refusal of {what}')
+    session.wait_sim(1.0)
+    # The swing goes on with its 3 deg amplitude: the reference kept the current motion.
+    span = _span_deg(_recent(session, 1.0, 'ref_position'))
+    assert np.all(np.abs(span - 6.0) < 0.05), f'{what}: reference span {span} deg'
+    session.graph.check()
+    response = session.call(Trigger, f'{NAMESPACE}/trajectory_generator/stop', Trigger.Request())
+    assert response.success
+    session.wait_sim(1.2)
+
+
+@pytest.mark.parametrize(
+    ('values', 'named'),
+    [
+        ({'kp': [1.0, 2.0, 3.0, 4.0]}, 'kp'),
+        ({'kp': [10.0, 8.0, -1.0, 3.0, 1.0]}, 'kp'),
+        ({'kd': [0.01, math.nan, 0.01, 0.01, 0.01]}, 'kd'),
+        ({'kp': [1000.0, 8.0, 6.0, 3.0, 1.0]}, 'kp'),
+        ({'torque_limit_nm': 2.0}, 'torque_limit_nm'),
+    ],
+)
+def test_bad_parameter_sets_are_refused_and_the_graph_keeps_running(
+    session: Session, values: dict[str, Any], named: str
+) -> None:
+    kp_before = session.get_parameter('joint_controller', 'kp')
+    results = session.set_parameters('joint_controller', **values)
+    assert len(results) == 1 and not results[0].successful
+    assert named in results[0].reason or results[0].reason, results[0].reason
+    assert list(session.get_parameter('joint_controller', 'kp')) == list(kp_before)
+    # Still closed loop: states advance and commands keep coming.
+    commands = len(session.recorder.command)
+    session.wait_sim(0.2)
+    assert len(session.recorder.command) > commands + 50
+    session.graph.check()
+
+
+def test_good_parameter_set_is_accepted_at_run_time(session: Session) -> None:
+    kp = list(session.get_parameter('joint_controller', 'kp'))
+    changed = [0.9 * value for value in kp]
+    results = session.set_parameters('joint_controller', kp=changed)
+    assert results[0].successful, results[0].reason
+    try:
+        assert list(session.get_parameter('joint_controller', 'kp')) == pytest.approx(changed)
+    finally:
+        assert session.set_parameters('joint_controller', kp=kp)[0].successful
+
+
+# ---------------------------------------------------------------------- (e) sim time
+
+
+def test_trajectory_generator_stamps_follow_sim_time(session: Session) -> None:
+    data = session.recorder.arrays()
+    ref_t, state_t = data['ref_t'], data['state_t']
+    assert ref_t.size > 100 and state_t.size > 100
+    # Sim time starts at 0 with the plant, far from the wall-clock epoch.
+    assert float(ref_t.max()) < 1e5 and float(state_t.max()) < 1e5
+    # The reference advances with sim time at its 500 Hz rate and keeps up with the plant.
+    steps = np.diff(ref_t[-200:])
+    assert float(np.median(steps)) == pytest.approx(0.002, abs=2e-4)
+    assert abs(float(ref_t[-1]) - float(state_t[-1])) < 0.05
+
+
+# ---------------------------------------------------------------------- (d) plant killed
+
+
+def _first_zero_after(arrivals: np.ndarray, values: np.ndarray, t: float) -> float | None:
+    after = np.flatnonzero(arrivals > t)
+    for index in after:
+        if np.all(values[index] == 0.0):
+            return float(arrivals[index])
+    return None
+
+
+def test_killing_sim_plant_zeroes_the_outputs_and_a_restart_resumes(session: Session) -> None:
+    recorder = session.recorder
+    recorder.publish_motion([0.0524, 1.0, 0.0, 0.0])
+    session.wait_sim(1.6)  # mid-swing, large currents
+    assert float(np.max(np.abs(recorder.command[-1]))) > 0.0
+    session.graph.kill_node('sim_plant', signal.SIGKILL)
+    time.sleep(1.5)  # diagnostics publish every 0.5 s
+    data = recorder.arrays()
+    last_state = float(data['state_arrival'][-1])
+    torque_zero = _first_zero_after(data['torque_arrival'], data['torque'], last_state)
+    current_zero = _first_zero_after(data['command_arrival'], data['command'], last_state)
+    assert torque_zero is not None, 'joint_controller never published zero torque'
+    assert current_zero is not None, 'current_allocator never published zero current'
+    assert torque_zero - last_state <= WATCHDOG_BOUND_S
+    assert current_zero - last_state <= WATCHDOG_BOUND_S
+    # Nothing but zeros after that, while the plant is down.
+    later = data['command_arrival'] > current_zero
+    assert np.all(data['command'][later] == 0.0)
+    later = data['torque_arrival'] > torque_zero
+    assert np.all(data['torque'][later] == 0.0)
+    # Both say so on /diagnostics at ERROR level with a stale message.
+    for node in ('joint_controller', 'current_allocator'):
+        reports = [
+            (level, message)
+            for _, arrival, name, level, message, _ in recorder.diagnostics
+            if name == f'{NAMESPACE}/{node}' and arrival > last_state
+        ]
+        assert any(level == 2 and 'stale' in message for level, message in reports), reports
+
+    # Restart the plant: the loop closes again and the controller reports OK again.
+    states_before = recorder.states
+    session.graph.start_node('sim_plant')
+    session.wait_until(lambda: recorder.states > states_before + 200, 60.0, 'restarted plant')
+    restart = time.monotonic()
+    session.wait_until(
+        lambda: any(
+            name == f'{NAMESPACE}/joint_controller' and arrival > restart + 0.1 and level == 0
+            for _, arrival, name, level, _, _ in list(recorder.diagnostics)
+        ),
+        10.0,
+        'joint_controller diagnostics OK after the restart',
+    )
+    data = recorder.arrays()
+    resumed = data['command_arrival'] > restart
+    assert np.any(np.abs(data['command'][resumed]) > 0.0), 'no current after the restart'
+    session.graph.check()
+
+
+# ---------------------------------------------------------------------- bringup CLI
+
+
+def _bringup(args: list[str], domain_id: int) -> subprocess.Popen[str]:
+    return subprocess.Popen(
+        [sys.executable, '-m', 'spine_control.bringup', '--domain-id', str(domain_id), *args],
+        env=isolated_environment(domain_id),
+        stdout=subprocess.PIPE,
+        stderr=subprocess.STDOUT,
+        text=True,
+        start_new_session=True,
+    )
+
+
+def _read_until(process: subprocess.Popen[str], pattern: str, timeout_s: float = 60.0) -> str:
+    import selectors
+
+    assert process.stdout is not None
+    selector = selectors.DefaultSelector()
+    selector.register(process.stdout, selectors.EVENT_READ)
+    text = ''
+    deadline = time.monotonic() + timeout_s
+    while pattern not in text:
+        assert time.monotonic() < deadline, f'no {pattern!r} in:\n{text}'
+        assert process.poll() is None or selector.select(0.1), f'bringup exited:\n{text}'
+        if selector.select(0.1):
+            line = process.stdout.readline()
+            if not line and process.poll() is not None:
+                raise AssertionError(f'bringup exited before {pattern!r}:\n{text}')
+            text += line
+    return text
+
+
+def _child_pids(banner: str) -> dict[str, int]:
+    return {name: int(pid) for name, pid in re.findall(r'^\s+(\w+)\s+pid (\d+)', banner, re.M)}
+
+
+def _finish(process: subprocess.Popen[str], timeout_s: float = 30.0) -> tuple[int, str]:
+    try:
+        out, _ = process.communicate(timeout=timeout_s)
+    except subprocess.TimeoutExpired:
+        os.killpg(process.pid, signal.SIGKILL)
+        out, _ = process.communicate()
+        raise
+    return process.returncode, out
+
+
+def test_bringup_prints_where_it_is_and_ctrl_c_stops_every_child() -> None:
+    domain_id = (DOMAIN_ID % 101) + 1
+    process = _bringup(['--mode', 'lockstep'], domain_id)
+    try:
+        banner = _read_until(process, 'Ctrl-C stops every node')
+        pids = _child_pids(banner)
+        assert set(pids) == {
+            'trajectory_generator', 'joint_controller', 'current_allocator', 'sim_plant'
+        }
+        assert all(_alive(pid) for pid in pids.values())
+        assert f'ROS_DOMAIN_ID   {domain_id}' in banner
+        pub = 'ros2 topic pub --once /spine/motion_command std_msgs/msg/Float64MultiArray'
+        assert pub in banner
+        assert '"{data: [0.0524, 1.0, 0.0, 5.0]}"' in banner
+        assert 'ros2 service call /spine/trajectory_generator/stop std_srvs/srv/Trigger' in banner
+        assert 'spine.yaml' in banner
+        process.send_signal(signal.SIGINT)
+        code, out = _finish(process)
+    finally:
+        if process.poll() is None:
+            os.killpg(process.pid, signal.SIGKILL)
+            process.wait()
+    assert code == 0, out
+    assert 'still running: nothing' in out
+    assert not [name for name, pid in pids.items() if _alive(pid)]
+
+
+def test_bringup_reports_a_dead_child_and_stops_the_rest() -> None:
+    domain_id = ((DOMAIN_ID + 1) % 101) + 1
+    process = _bringup(['--mode', 'lockstep'], domain_id)
+    try:
+        banner = _read_until(process, 'Ctrl-C stops every node')
+        pids = _child_pids(banner)
+        os.kill(pids['joint_controller'], signal.SIGKILL)
+        code, out = _finish(process)
+    finally:
+        if process.poll() is None:
+            os.killpg(process.pid, signal.SIGKILL)
+            process.wait()
+    assert code == 1, out
+    assert 'joint_controller exited unexpectedly (signal SIGKILL)' in out
+    assert not [name for name, pid in pids.items() if _alive(pid)]
+
+
+def test_single_process_graph_closes_the_loop(tmp_path: Path) -> None:
+    domain_id = ((DOMAIN_ID + 2) % 101) + 1
+    config = GraphConfig(
+        mode='lockstep', rate_hz=500, single_process=True, domain_id=domain_id, log_dir=tmp_path
+    )
+    graph, recorder = _start_graph(config)
+    try:
+        assert list(graph.group.children) == ['spine_graph']
+        result_motion = Motion('swing', AMPLITUDE_RAD, 1.0, 0.0, 2.0)
+        t_cmd = recorder.publish_motion(result_motion.command)
+        deadline = time.monotonic() + 60.0
+        while recorder.sim_time_s < t_cmd + 2.2:
+            graph.check()
+            assert time.monotonic() < deadline
+            time.sleep(0.01)
+        data = recorder.arrays()
+        span = _span_deg(data['state_position'][data['state_t'] > t_cmd])
+        assert np.all(span > 3.0), span
+        steps = np.diff(data['state_t'][-100:])
+        assert float(np.median(steps)) == pytest.approx(0.002, abs=1e-6)  # 500 Hz lockstep
+    finally:
+        _stop_graph(graph, recorder)
+
+
+# ---------------------------------------------------------------------- process group
+
+
+def test_process_group_escalates_and_leaves_nothing_running(tmp_path: Path) -> None:
+    stubborn = (
+        'import signal, time; signal.signal(signal.SIGINT, signal.SIG_IGN); '
+        'print("ready", flush=True); time.sleep(60)'
+    )
+    with ProcessGroup(log_dir=tmp_path, interrupt_timeout_s=0.5, terminate_timeout_s=0.5) as group:
+        group.start('polite', [sys.executable, '-c', 'import time; time.sleep(60)'])
+        group.start('stubborn', [sys.executable, '-c', stubborn])
+        group.wait_ready(lambda: 'ready' in (tmp_path / 'stubborn.log').read_text(), 10.0)
+        pids = group.pids()
+        codes = group.stop_all()
+    assert codes['polite'] == -signal.SIGINT or codes['polite'] == 1  # KeyboardInterrupt
+    assert codes['stubborn'] == -signal.SIGTERM
+    assert not [name for name, pid in pids.items() if _alive(pid)]
+
+
+def test_process_group_reports_an_unexpected_exit(tmp_path: Path) -> None:
+    with ProcessGroup(log_dir=tmp_path) as group:
+        crasher = 'print("bad parameter"); raise SystemExit(2)'
+        group.start('crasher', [sys.executable, '-c', crasher])
+        group.start('sleeper', [sys.executable, '-c', 'import time; time.sleep(60)'])
+        with pytest.raises(ChildExited) as error:
+            group.wait_ready(None, 10.0, settle_s=5.0)
+        assert error.value.name == 'crasher' and error.value.returncode == 2
+        assert 'bad parameter' in str(error.value)
+        assert group.running() == ['sleeper']
+    assert group.running() == []
