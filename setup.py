@@ -12,6 +12,7 @@ CONSOLE_SCRIPTS = [
     'joint_controller = spine_control.nodes.joint_controller:main',
     'current_allocator = spine_control.nodes.current_allocator:main',
     'sim_plant = spine_sim.sim_plant_node:main',
+    'mcu_emulator = spine_hw_bridge.mcu_emulator:main',
     'spine_bringup = spine_control.bringup:main',
     'spine_demo = spine_control.demo:main',
     'spine_analyze = spine_control.analyze:main',

@@ -9,12 +9,17 @@
     torque_map_file: ''       # '' = shipped config/torque_map_coil1.csv (coil 2 mirrored)
 /**/joint_controller:  # any namespace (nodes run under /spine); a bare 'joint_controller:' key would not match /spine/joint_controller
   ros__parameters:
-    # Eq. 7 PD gains of joints 1..5 (defaults = core DEFAULT_GAINS); run-time changeable
+    # Eq. 7 PD gains of joints 1..5 (defaults = core DEFAULT_GAINS); run-time changeable.
+    # Candidate for the simulated graph (offline: 1.4-1.5 % RMS, stable with one extra sample
+    # of delay and ±10 % inertia; NOT yet stable in the ROS lockstep graph, see issue 3):
+    #   kp [7.0, 5.7, 4.4, 3.25, 2.4], kd [0.0175, 0.01425, 0.011, 0.008125, 0.006],
+    #   inertial_feedforward: true, dynamics_model: exact  (feed-forward is NOT in the paper)
     kp: [5.0, 3.7, 2.4, 1.25, 0.4]          # N·m/rad, each in [0, 200]
     kd: [0.03, 0.022, 0.014, 0.0075, 0.0024]  # N·m·s/rad, each in [0, 10]
-    gravity_compensation: true    # add g(θ), Eq. 5, at the measured θ
+    gravity_compensation: true    # add g(θ) at the measured θ (Eq. 5, or exact with 'exact')
     spring_compensation: true     # add K·θ (Table I springs) at the measured θ
-    inertial_feedforward: false   # add M·θ̈_ref (not in the paper)
+    inertial_feedforward: false   # add M·θ̈_ref (+ c(θ, θ̇) with 'exact'); not in the paper
+    dynamics_model: paper         # 'paper' (Eq. 3/5, the paper's) | 'exact' (with the top I-core)
     torque_limit_nm: 1.5          # N·m, [0.001, 1.5]
     input_timeout_s: 0.05         # s, [0.001, 1]; stale joint_states → zero torque (steady clock)
     model_file: ''                # '' = shipped config/spine_model.yaml; read at start

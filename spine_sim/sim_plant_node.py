@@ -35,15 +35,41 @@ Modes (parameter ``mode``):
   current when there is none or it is older than ``input_timeout_s`` (the MCU watchdog).
   A late tick catches up by several steps (at most :data:`MAX_CATCH_UP_STEPS`); a longer
   backlog is dropped and counted, so sim time never runs away from wall time.
-* ``lockstep``: the state at t_k is published; each accepted command is applied for
-  exactly one period, then ``/clock`` and the state at t_k+1 are published. A refused
+* ``lockstep``: the state at t_k is published; the first accepted command *sent after*
+  that state was published is applied for exactly one period, then ``/clock`` and the
+  state at t_k+1 are published: the plant advances at most once per published state. A refused
   command does not advance time. When nothing advanced for ``lockstep_idle_s`` (steady
   clock), the plant advances one period with zero current (``lockstep_advance_when_idle``,
   default) or only re-publishes the current state, and repeats that every
   ``lockstep_idle_s``: a graph that starts later gets going, and a dead controller cannot
   freeze a test. The protocol is one command per state: two publishers of
-  ``coil_current_command``, or a command delayed beyond ``lockstep_idle_s``, make the plant
-  advance more than once per state (``idle_steps`` on ``/diagnostics`` counts the latter).
+  ``coil_current_command`` or a command delayed beyond ``lockstep_idle_s`` break the
+  pairing (``idle_steps`` on ``/diagnostics`` counts the latter).
+
+  Pairing. Float64MultiArray has no header, so a command cannot name the state it answers;
+  the plant uses causality instead. Every command's DDS ``source_timestamp`` (the
+  publisher's system clock at publish time, from the subscription's message info) is
+  compared with the system time at which the current state was published: a command
+  published *before* the state existed (a watchdog zero of the controller or allocator
+  from a stale period, a late answer to an earlier state) cannot be its answer and is not
+  applied (``early_commands`` on ``/diagnostics``); a command arriving after the plant
+  already advanced for this state is not applied either (``extra_commands``); both only
+  update the latest command. The controller and allocator are event driven and their
+  watchdogs publish zeros only while their input is stale (> 50 ms without input), so after
+  a start-up or a stall the first state answered in time is paired exactly again; a residual
+  one-step mismatch is possible only right after a stall of more than ``input_timeout_s``.
+  ``lockstep_causal_pairing: false`` (e.g. publishers on other hosts with skewed clocks)
+  applies the first command that arrives after the state instead.
+
+  Latency (both modes): for every state answered before the next state was published, the
+  steady-clock time from its publication to the arrival of the first command after it is
+  recorded (only when the state before it was answered too, so a late answer to an older
+  state is never taken for a fast answer to this one; states left unanswered count in
+  ``unanswered_states``: in paced mode those cycles ran on the previous command).
+  ``/diagnostics`` reports its
+  ``latency_p50_ms``, ``latency_p99_ms`` and ``latency_max_ms`` over the last
+  :data:`LATENCY_WINDOW` states (``latency_samples`` of them) — the state → current-command
+  turnaround of the graph as the plant sees it (``tools/benchmark_graph.py`` reads it).
 
 The node is the clock source and never runs on simulated time itself: ``use_sim_time:=true``
 is reset to false with a warning (and refused at run time); its timers use the steady clock.
@@ -55,6 +81,7 @@ import array
 import math
 import sys
 import time
+from collections import deque
 from collections.abc import Sequence
 from pathlib import Path
 from typing import Any
@@ -105,6 +132,8 @@ CURRENT_TOLERANCE_A = 1e-9
 """Slack on the current limit so that a set-point clamped to exactly the limit passes."""
 DIAGNOSTICS_PERIOD_S = 0.5
 """Period of /diagnostics, s; the achieved real-time factor is averaged over it."""
+LATENCY_WINDOW = 200_000
+"""States over which the state → command latency percentiles are reported."""
 INITIAL_POSITIONS = 'initial_positions_deg'
 
 PLANT_FIELDS = tuple(item for item in PLANT_CONFIG_FIELDS if item.name != 'initial_positions_rad')
@@ -193,6 +222,7 @@ class SimPlantNode(Node):
         self._input_timeout_s = float(get('input_timeout_s').value)
         self._lockstep_idle_s = float(get('lockstep_idle_s').value)
         self._advance_when_idle = bool(get('lockstep_advance_when_idle').value)
+        self._causal_pairing = bool(get('lockstep_causal_pairing').value)
 
         self._params: SpineParams = self._load_model()
         self._current_limit_a = float(self._params.current_limit_a)
@@ -214,6 +244,14 @@ class SimPlantNode(Node):
 
         # Counters for /diagnostics (formatted only when it is published).
         self._received = 0
+        self._extra_commands = 0
+        self._early_commands = 0
+        self._waiting = False  # a state is published and no command was paired with it yet
+        self._published_wall_ns = 0  # system time just before the last state publish
+        self._published_steady_s = -math.inf  # steady time just before the last state publish
+        self._latencies_s: deque[float] = deque(maxlen=LATENCY_WINDOW)
+        self._previous_answered = False  # the state before the current one was answered
+        self._unanswered = 0  # states with no command before the next state was published
         self._refused = 0
         self._last_refusal = ''
         self._idle_steps = 0
@@ -288,6 +326,9 @@ class SimPlantNode(Node):
                 value_range=(0.005, 10.0))
         declare(self, 'lockstep_advance_when_idle', True, 'lockstep mode, when idle: advance '
                 'one step with zero current (true) or only re-publish the state (false)')
+        declare(self, 'lockstep_causal_pairing', True, 'lockstep mode: apply only a command '
+                'published (DDS source timestamp, system clock) after the current state; '
+                'false = the first command that arrives after it')
         declare(self, 'model_file', '', "spine model YAML ('' = shipped "
                 'config/spine_model.yaml)', read_only=True)
         declare(self, 'torque_map_file', '', "coil-1 torque map CSV ('' = shipped "
@@ -334,6 +375,8 @@ class SimPlantNode(Node):
                 self._input_timeout_s = float(parameter.value)
             elif parameter.name == 'lockstep_advance_when_idle':
                 self._advance_when_idle = bool(parameter.value)
+            elif parameter.name == 'lockstep_causal_pairing':
+                self._causal_pairing = bool(parameter.value)
         if restart:
             self._start_timers()
 
@@ -421,7 +464,8 @@ class SimPlantNode(Node):
         else:
             self._publish_state(self._plant.measure())
 
-    def _on_command(self, msg: Float64MultiArray) -> None:
+    def _on_command(self, msg: Float64MultiArray, info: Any = None) -> None:
+        arrival_s = time.monotonic()
         try:
             currents = parse_current_command(msg.data, self._current_limit_a)
         except MessageError as error:
@@ -433,9 +477,20 @@ class SimPlantNode(Node):
             return
         self._received += 1
         self._command = currents
-        self._last_command_s = time.monotonic()
+        self._last_command_s = arrival_s
         if np.any((currents[0::2] > 0.0) & (currents[1::2] > 0.0)):
             self._both_coils += 1
+        if not self._waiting:
+            self._extra_commands += 1
+            return
+        if self._mode == 'lockstep' and self._causal_pairing:
+            source_ns = _source_timestamp_ns(info)
+            if source_ns and source_ns < self._published_wall_ns:
+                self._early_commands += 1
+                return
+        self._waiting = False
+        if self._previous_answered:
+            self._latencies_s.append(arrival_s - self._published_steady_s)
         if self._mode == 'lockstep':
             self._advance(currents)
 
@@ -457,6 +512,12 @@ class SimPlantNode(Node):
         seconds, nanoseconds = divmod(self._steps * self._period_ns, NS_PER_S)
         stamp = self._clock_msg.clock
         stamp.sec, stamp.nanosec = seconds, nanoseconds
+        if self._waiting and self._received:
+            self._unanswered += 1
+        self._previous_answered = not self._waiting
+        self._waiting = True
+        self._published_wall_ns = time.time_ns()
+        self._published_steady_s = time.monotonic()
         self._clock_pub.publish(self._clock_msg)
         state = self._state_msg
         state.header.stamp = stamp
@@ -525,10 +586,34 @@ class SimPlantNode(Node):
             stale_command_steps=self._stale_steps,
             dropped_steps=self._dropped_steps,
             both_coils_commands=self._both_coils,
+            extra_commands=self._extra_commands,
+            early_commands=self._early_commands,
+            unanswered_states=self._unanswered,
+            **self._latency_summary(),
             hard_stop_hits=[int(count) for count in self._hard_stop_hits],
             at_hard_stop=[bool(flag) for flag in self._at_hard_stop],
             voltage_limited_steps=self._voltage_limited_steps,
         )
+
+
+    def _latency_summary(self) -> dict[str, float]:
+        """p50/p99/max of the state → first-command latency, ms (NaN before any)."""
+        if not self._latencies_s:
+            nan = float('nan')
+            return {'latency_samples': 0, 'latency_p50_ms': nan, 'latency_p99_ms': nan,
+                    'latency_max_ms': nan}
+        values = np.fromiter(self._latencies_s, float) * 1e3
+        p50, p99 = np.percentile(values, (50.0, 99.0))
+        return {'latency_samples': int(values.size), 'latency_p50_ms': float(p50),
+                'latency_p99_ms': float(p99), 'latency_max_ms': float(values.max())}
+
+
+def _source_timestamp_ns(info: Any) -> int:
+    """The DDS source timestamp (ns, publisher's system clock) of a message info, 0 if none."""
+    if isinstance(info, dict):
+        value = info.get('source_timestamp', 0)
+        return int(value) if isinstance(value, int) else 0
+    return 0
 
 
 HELP_DESCRIPTION = (
@@ -563,6 +648,7 @@ parameters (-p name:=value or --params-file config/spine.yaml):
   input_timeout_s             0.05      paced: older command -> zero current (steady clock)
   lockstep_idle_s             0.1       lockstep: idle step after this long without a step
   lockstep_advance_when_idle  true      lockstep idle: step with zero current | re-publish
+  lockstep_causal_pairing     true      lockstep: apply only commands published after the state
   model_file                  ''        spine model YAML ('' = shipped)
   torque_map_file             ''        coil-1 torque map CSV ('' = shipped)
   torque_map_coil2_file       ''        coil-2 torque map CSV ('' = mirror of coil 1)

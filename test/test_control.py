@@ -350,3 +350,65 @@ def test_pd_alone_cannot_meet_target_under_delay() -> None:
     # Documents the limitation stated in DEFAULT_GAINS: without feed-forward the error is large.
     rms = simulate(DEFAULT_GAINS, feedforward=False, phase=0.0)
     assert np.max(rms) > 0.05
+
+
+# ---------------------------------------------------------------------- dynamics_model
+
+
+def _model_params() -> SpineParams:
+    from spine_control.core.params import load_spine_params
+
+    return load_spine_params()
+
+
+def test_make_dynamics_model_by_name() -> None:
+    from spine_control.core.control import DYNAMICS_MODELS, make_dynamics_model
+    from spine_control.core.dynamics import ExactModel, PaperModel
+
+    params = _model_params()
+    assert DYNAMICS_MODELS == ('paper', 'exact')
+    assert isinstance(make_dynamics_model(params), PaperModel)
+    exact = make_dynamics_model(params, 'exact')
+    assert isinstance(exact, ExactModel) and exact.include_top_core
+    with pytest.raises(ValueError, match='dynamics_model'):
+        make_dynamics_model(params, 'fancy')
+
+
+def test_exact_model_feedforward_is_m_of_theta_times_acceleration_plus_coriolis() -> None:
+    from spine_control.core.control import make_dynamics_model
+
+    params = _model_params()
+    model = make_dynamics_model(params, 'exact')
+    controller = JointController(
+        model, params.spring_rates_nm_per_rad, options=ControlOptions(inertial_feedforward=True)
+    )
+    assert controller.state_dependent
+    theta = np.radians([2.0, -1.5, 3.0, 1.0, -2.5])
+    dtheta = np.array([0.2, -0.1, 0.3, 0.05, -0.2])
+    ddref = np.array([1.0, -0.5, 0.7, 0.2, -1.1])
+    out = controller.compute(theta, dtheta, theta, dtheta, ddref)
+    expected = model.mass_matrix(theta) @ ddref + model.coriolis(theta, dtheta)
+    np.testing.assert_allclose(out.feedforward, expected, rtol=1e-12, atol=1e-15)
+    # M(θ) differs from M(0): the feed-forward really is configuration dependent.
+    assert np.max(np.abs(out.feedforward - model.mass_matrix(np.zeros(5)) @ ddref)) > 1e-6
+    np.testing.assert_allclose(out.gravity, model.gravity(theta), rtol=1e-12)
+    np.testing.assert_allclose(controller.mass_matrix, model.mass_matrix(np.zeros(5)))
+    # Everything else is Eq. 7 unchanged; off by default, as with the paper model.
+    plain = JointController(model, params.spring_rates_nm_per_rad).compute(
+        theta, dtheta, theta, dtheta, ddref)
+    assert not np.any(plain.feedforward)
+    np.testing.assert_allclose(out.torque_unlimited - out.feedforward, plain.torque_unlimited)
+
+
+def test_paper_model_controller_is_unchanged_and_not_state_dependent() -> None:
+    from spine_control.core.control import make_dynamics_model
+
+    params = _model_params()
+    model = make_dynamics_model(params, 'paper')
+    controller = JointController(
+        model, params.spring_rates_nm_per_rad, options=ControlOptions(inertial_feedforward=True)
+    )
+    assert not controller.state_dependent
+    ddref = np.array([1.0, -0.5, 0.7, 0.2, -1.1])
+    out = controller.compute(np.zeros(5), np.ones(5), np.zeros(5), np.ones(5), ddref)
+    np.testing.assert_allclose(out.feedforward, model.mass_matrix() @ ddref, rtol=1e-12)

@@ -141,6 +141,23 @@ def test_inertial_feedforward_adds_m_times_the_estimated_reference_acceleration(
                                rtol=1e-9, atol=1e-12)
 
 
+def test_exact_dynamics_model_feedforward_uses_m_of_theta_and_coriolis(ros):
+    from spine_control.core.control import make_dynamics_model
+
+    rig = Rig(ros, inertial_feedforward=True)
+    acceleration = np.array([0.5, -0.2, 0.1, 0.3, -0.4])
+    rig.reference(10.0, REF, REF_V)
+    rig.reference(10.002, REF, REF_V + acceleration * 0.002)
+    assert rig.node.get_parameter('dynamics_model').value == 'paper'
+    assert rig.set(dynamics_model='exact')[0].successful
+    torque = rig.step(10.002)
+    exact = JointController(make_dynamics_model(PARAMS, 'exact'), PARAMS.spring_rates_nm_per_rad,
+                            DEFAULT_GAINS, ControlOptions(inertial_feedforward=True))
+    expected = exact.compute(THETA, DTHETA, REF, REF_V + acceleration * 0.002, acceleration)
+    np.testing.assert_allclose(torque, expected.torque, rtol=1e-9, atol=1e-12)
+    assert rig.node.controller.state_dependent
+
+
 def test_gains_are_changeable_at_run_time(ros):
     rig = Rig(ros)
     rig.reference(10.0)
@@ -158,6 +175,7 @@ def test_gains_are_changeable_at_run_time(ros):
     ({'kp': [1.0, 2.0, 300.0, 4.0, 5.0]}, 'kp[2]'),
     ({'torque_limit_nm': 2.0}, 'torque_limit_nm'),
     ({'input_timeout_s': 0.0}, 'input_timeout_s'),
+    ({'dynamics_model': 'fancy'}, 'dynamics_model'),
 ])
 def test_bad_parameter_sets_are_refused_and_the_old_value_kept(ros, values, reason):
     rig = Rig(ros)

@@ -75,7 +75,7 @@ class BenchResult:
 
     @property
     def missed_cycles(self) -> int:
-        return self.dropped_steps + self.states_without_command + self.late_commands
+        return self.dropped_steps + self.states_without_command + max(self.late_commands, 0)
 
     @property
     def missed_percent(self) -> float:
@@ -146,34 +146,50 @@ def run_one(layout: str, rate_hz: int, cycles: int, gap_ms: float, domain_id: in
     states, commands = data['state_arrival'], data['command_arrival']
     min_gap = 0.6 * gap_ms / 1e3
     first_state = _gap_index(states, marker, min_gap)
+    # Measure after the catch-up burst that follows the pause, for `cycles` plant periods.
+    begin = (states[first_state] if first_state is not None else marker) + 0.5
+    end = begin + cycles / rate_hz
+    window_states = states[(states >= begin) & (states < end)]
+    window_commands = commands[(commands >= begin) & (commands < end)]
+    n = int(window_states.size)
+    span = float(window_states[-1] - window_states[0]) if n > 1 else math.nan
+    # FIFO match (n-th command after the marker answers the n-th state after it), valid only
+    # when no message was lost on the way; else fall back to the latest state before each
+    # command (a lower bound of the latency once it exceeds one period).
     first_command = _gap_index(commands, marker, min_gap)
-    if first_state is None or first_command is None:
-        raise RuntimeError('the marker gap was not seen in both streams')
-    # Measure after the catch-up burst that follows the pause.
-    skip = int(0.5 * rate_hz)
-    s0, c0 = first_state + skip, first_command + skip
-    n = min(cycles, states.size - s0 - 1, commands.size - c0)
-    state_arrival = states[s0 : s0 + n]
-    next_state = states[s0 + 1 : s0 + n + 1]
-    command_arrival = commands[c0 : c0 + n]
-    latency = command_arrival - state_arrival
+    fifo_ok = (
+        first_state is not None
+        and first_command is not None
+        and abs((states.size - first_state) - (commands.size - first_command)) <= 2
+    )
+    if fifo_ok:
+        assert first_state is not None and first_command is not None
+        k = min(states.size - first_state, commands.size - first_command)
+        pairs_s = states[first_state : first_state + k]
+        pairs_c = commands[first_command : first_command + k]
+        keep = (pairs_s >= begin) & (pairs_s < end)
+        latency = pairs_c[keep] - pairs_s[keep]
+        next_state = np.append(states[first_state + 1 : first_state + k + 1], np.inf)[: k]
+        late = int(np.sum(pairs_c[keep] > next_state[keep]))
+    else:
+        index = np.searchsorted(window_states, window_commands, side='right') - 1
+        valid = index >= 0
+        latency = window_commands[valid] - window_states[index[valid]]
+        late = -1
     matched = latency >= 0.0
-    span = state_arrival[-1] - state_arrival[0]
     good = latency[matched]
     return BenchResult(
         layout=layout,
         rate_hz=rate_hz,
-        cycles=int(n),
-        achieved_rate_hz=(n - 1) / span if span > 0 else math.nan,
+        cycles=n,
+        achieved_rate_hz=(n - 1) / span if n > 1 and span > 0 else math.nan,
         dropped_steps=max(dropped_total, 0),
-        states_without_command=int(
-            max(0, (states.size - first_state) - (commands.size - first_command))
-        ),
-        late_commands=int(np.sum(command_arrival > next_state)),
+        states_without_command=max(0, n - int(window_commands.size)),
+        late_commands=late,
         latency_p50_ms=float(np.percentile(good, 50) * 1e3) if good.size else math.nan,
         latency_p99_ms=float(np.percentile(good, 99) * 1e3) if good.size else math.nan,
         latency_max_ms=float(good.max() * 1e3) if good.size else math.nan,
-        unmatched=int(np.sum(~matched)),
+        unmatched=int(np.sum(~matched)) if fifo_ok else -1,
     )
 
 

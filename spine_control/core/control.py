@@ -25,7 +25,8 @@ from typing import Protocol, runtime_checkable
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
-from spine_control.core.params import N_JOINTS
+from spine_control.core.dynamics import ExactModel, PaperModel
+from spine_control.core.params import N_JOINTS, SpineParams
 
 FloatArray = NDArray[np.float64]
 
@@ -44,6 +45,29 @@ class DynamicsModel(Protocol):
     def gravity(self, theta: FloatArray) -> FloatArray:
         """Torque g(θ) that balances gravity at deviations θ (rad), N·m, shape (5,)."""
         ...
+
+
+DYNAMICS_MODELS = ('paper', 'exact')
+"""Names accepted by :func:`make_dynamics_model` (and the node parameter ``dynamics_model``)."""
+
+
+def make_dynamics_model(params: SpineParams, name: str = 'paper') -> PaperModel | ExactModel:
+    """The controller's model of the spine by name.
+
+    ``'paper'``: :class:`~spine_control.core.dynamics.PaperModel` — Eq. 5 gravity and the
+    constant Eq. 3 mass matrix, no I-core of module 6 (the paper's controller). ``'exact'``:
+    :class:`~spine_control.core.dynamics.ExactModel` with ``include_top_core=True`` — the
+    exact chain including the top I-core; :class:`JointController` then evaluates M(θ) and
+    c(θ, θ̇) at every step for the feed-forward and the exact g(θ) for gravity compensation.
+
+    Raises:
+        ValueError: ``name`` is not one of :data:`DYNAMICS_MODELS`.
+    """
+    if name == 'paper':
+        return PaperModel(params)
+    if name == 'exact':
+        return ExactModel(params, include_top_core=True)
+    raise ValueError(f"dynamics_model: {name!r} is not one of {', '.join(DYNAMICS_MODELS)}")
 
 
 def _readonly(array: FloatArray) -> FloatArray:
@@ -177,7 +201,9 @@ class ControlOptions:
     Attributes:
         gravity_compensation: add g(θ) at the measured θ.
         spring_compensation: add K·θ at the measured θ.
-        inertial_feedforward: add M·θ̈_ref (not in the paper; off by default).
+        inertial_feedforward: add M·θ̈_ref (not in the paper; off by default); with a
+            configuration-dependent model (:class:`~spine_control.core.dynamics.ExactModel`)
+            the term is M(θ)·θ̈_ref + c(θ, θ̇) at the measured state.
         torque_limit_nm: symmetric actuator torque limit, N·m, finite and > 0.
     """
 
@@ -224,7 +250,11 @@ class JointController:
     Args:
         model: any :class:`DynamicsModel`; ``gravity`` is called on every
             :meth:`compute` (when enabled), ``mass_matrix`` once here (the paper's constant-M
-            approximation, Eq. 2).
+            approximation, Eq. 2). An :class:`~spine_control.core.dynamics.ExactModel` is
+            configuration dependent: its ``mass_matrix(θ)`` and ``coriolis(θ, θ̇)`` are
+            evaluated at the measured state on every :meth:`compute` for the feed-forward
+            (:attr:`mass_matrix` is then M at straight pose). See
+            :func:`make_dynamics_model`.
         spring_rates_nm_per_rad: torsion spring rate K of joints 1..5, N·m/rad, finite >= 0
             (e.g. ``SpineParams().spring_rates_nm_per_rad``).
         gains: PD gains; :data:`DEFAULT_GAINS` when omitted.
@@ -250,7 +280,12 @@ class JointController:
                 f'spring_rates_nm_per_rad[{index}] (joint {index + 1}): must be >= 0, '
                 f'got {springs[index]!r}'
             )
-        mass = np.array(model.mass_matrix(), dtype=float)
+        self._state_dependent = isinstance(model, ExactModel)
+        mass = np.array(
+            model.mass_matrix(np.zeros(N_JOINTS)) if self._state_dependent
+            else model.mass_matrix(),
+            dtype=float,
+        )
         if mass.shape != (N_JOINTS, N_JOINTS) or not np.all(np.isfinite(mass)):
             raise ValueError(
                 f'model.mass_matrix(): expected a finite ({N_JOINTS}, {N_JOINTS}) matrix, '
@@ -279,13 +314,24 @@ class JointController:
         return self._options
 
     @property
+    def model(self) -> DynamicsModel:
+        """The dynamics model in use."""
+        return self._model
+
+    @property
+    def state_dependent(self) -> bool:
+        """True when M(θ) and c(θ, θ̇) are evaluated at every step (an ExactModel)."""
+        return self._state_dependent
+
+    @property
     def spring_rates_nm_per_rad(self) -> FloatArray:
         """Spring rates K of joints 1..5, N·m/rad (read-only)."""
         return self._springs
 
     @property
     def mass_matrix(self) -> FloatArray:
-        """The constant mass matrix used for feed-forward, kg·m² (read-only)."""
+        """The constant mass matrix used for feed-forward, kg·m² (read-only); for a
+        configuration-dependent model, M at straight pose (the feed-forward uses M(θ))."""
         return self._mass
 
     def set_gains(self, gains: Gains) -> None:
@@ -342,7 +388,12 @@ class JointController:
             else zeros.copy()
         )
         spring = self._springs * theta_v if options.spring_compensation else zeros.copy()
-        if options.inertial_feedforward and ddtheta_ref_v is not None:
+        if options.inertial_feedforward and self._state_dependent:
+            model = self._model
+            feedforward = np.asarray(model.coriolis(theta_v, dtheta_v), dtype=float)
+            if ddtheta_ref_v is not None:
+                feedforward = model.mass_matrix(theta_v) @ ddtheta_ref_v + feedforward
+        elif options.inertial_feedforward and ddtheta_ref_v is not None:
             feedforward = self._mass @ ddtheta_ref_v
         else:
             feedforward = zeros.copy()

@@ -6,6 +6,10 @@ core :class:`~spine_control.core.control.JointController`::
 
     τ = Kp·(θ_ref − θ) + Kd·(θ̇_ref − θ̇) + g(θ) + K·θ  [+ M·θ̈_ref]   clipped to ±torque_limit_nm
 
+with the model chosen by ``dynamics_model``: ``'paper'`` (default; Eq. 5 g(θ), constant
+Eq. 3 M, as in the paper) or ``'exact'`` (the exact chain including the top I-core: exact
+g(θ), and the feed-forward becomes M(θ)·θ̈_ref + c(θ, θ̇) at the measured state)
+
 and one ``joint_torque_command`` (std_msgs/Float64MultiArray, 5 torques N·m, layout labelled
 joint_1..joint_5). The reference is the latest ``joint_reference`` extrapolated to the state's
 stamp, ``θ_ref = ref_pos + ref_vel·dt`` with ``dt = state stamp − reference stamp`` clamped to
@@ -21,7 +25,7 @@ feed-forward is the difference of consecutive reference velocities over their st
   resumes control.
 - Bad messages (missing joint, NaN, no velocity) are refused, counted and logged (throttled)
   naming the field; the last good state is kept.
-- Parameters ``kp``, ``kd``, the compensation switches, ``torque_limit_nm`` and
+- Parameters ``kp``, ``kd``, the compensation switches, ``dynamics_model``, ``torque_limit_nm`` and
   ``input_timeout_s`` can be changed at run time (``ros2 param set``); bad values are refused
   with a reason and the old controller stays in use.
 """
@@ -41,11 +45,12 @@ from std_msgs.msg import Float64MultiArray
 from spine_control.core.control import (
     DEFAULT_GAINS,
     DEFAULT_TORQUE_LIMIT_NM,
+    DYNAMICS_MODELS,
     ControlOptions,
     Gains,
     JointController,
+    make_dynamics_model,
 )
-from spine_control.core.dynamics import PaperModel
 from spine_control.core.params import N_JOINTS, ConfigError, load_spine_params
 from spine_control.nodes.common import (
     CONTROL_QOS,
@@ -85,6 +90,7 @@ class JointControllerNode(Node):
 
     Parameters: ``kp`` (5 × N·m/rad, each in [0, 200]), ``kd`` (5 × N·m·s/rad, [0, 10]),
     ``gravity_compensation``, ``spring_compensation``, ``inertial_feedforward`` (bool),
+    ``dynamics_model`` ('paper' | 'exact'),
     ``torque_limit_nm`` ([0.001, 1.5] N·m), ``input_timeout_s`` ([0.001, 1] s),
     ``model_file`` ('' = shipped config/spine_model.yaml; read at start).
     """
@@ -97,7 +103,8 @@ class JointControllerNode(Node):
             params = load_spine_params(model_file or None)
         except ConfigError as error:
             raise ParameterError(f'model_file: {error}') from None
-        self._model = PaperModel(params)
+        # Both models are built once; the parameter dynamics_model picks one (run-time).
+        self._models = {name: make_dynamics_model(params, name) for name in DYNAMICS_MODELS}
         self._springs = params.spring_rates_nm_per_rad
         names = ('kp', 'kd')
         check = check_ranges([self.get_parameter(name) for name in names], LIST_RANGES,
@@ -150,6 +157,10 @@ class JointControllerNode(Node):
         declare(self, 'spring_compensation', True, 'Add K·θ (Table I springs) at the measured θ')
         declare(self, 'inertial_feedforward', False,
                 'Add M·θ̈_ref (Eq. 3; not in the paper, off by default)')
+        declare(self, 'dynamics_model', 'paper',
+                "Controller model: 'paper' (Eq. 5 gravity, constant Eq. 3 M, the paper's) or "
+                "'exact' (exact chain with the top I-core: exact g(θ), feed-forward "
+                'M(θ)·θ̈_ref + c(θ, θ̇))')
         declare(self, 'torque_limit_nm', DEFAULT_TORQUE_LIMIT_NM,
                 'Symmetric torque limit, N·m (never above 1.5)', value_range=(0.001, 1.5))
         declare(self, 'input_timeout_s', 0.05,
@@ -172,7 +183,11 @@ class JointControllerNode(Node):
             inertial_feedforward=bool(value('inertial_feedforward')),
             torque_limit_nm=float(value('torque_limit_nm')),
         )
-        return JointController(self._model, self._springs, gains, options)
+        model_name = str(value('dynamics_model'))
+        if model_name not in self._models:
+            raise ValueError(
+                f"dynamics_model: {model_name!r} is not one of {', '.join(DYNAMICS_MODELS)}")
+        return JointController(self._models[model_name], self._springs, gains, options)
 
     def _validate_parameters(self, parameters: list[Parameter]) -> SetParametersResult:
         result = check_ranges(parameters, LIST_RANGES, LIST_LENGTHS)
@@ -290,6 +305,7 @@ class JointControllerNode(Node):
             gravity_compensation=options.gravity_compensation,
             spring_compensation=options.spring_compensation,
             inertial_feedforward=options.inertial_feedforward,
+            dynamics_model=self.get_parameter('dynamics_model').value,
         )
 
 
@@ -303,6 +319,8 @@ parameters (run-time changeable unless noted):
   kp {list(DEFAULT_GAINS.kp)} N·m/rad, each in [0, 200]
   kd {list(DEFAULT_GAINS.kd)} N·m·s/rad, each in [0, 10]
   gravity_compensation true, spring_compensation true, inertial_feedforward false
+  dynamics_model 'paper' ('paper' = Eq. 5 g and constant Eq. 3 M; 'exact' = exact chain
+    with the top I-core: exact g(θ), feed-forward M(θ)·θ̈_ref + c(θ, θ̇))
   torque_limit_nm 1.5 [0.001, 1.5], input_timeout_s 0.05 [0.001, 1] (steady clock)
   model_file '' (shipped config/spine_model.yaml; read at start), use_sim_time
 """

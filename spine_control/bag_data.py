@@ -1,0 +1,518 @@
+"""ROS-free loader of a recorded spine run: a rosbag2 bag (MCAP or SQLite) → numpy arrays.
+
+Reads a bag written by ``bag_recorder`` or ``ros2 bag record`` with the ``rosbags`` library
+(no ROS installation needed) and returns a :class:`RunData` with one set of arrays per topic:
+
+============================  =====================================  ========================
+topic (namespace ``/spine``)  type                                   arrays
+============================  =====================================  ========================
+``joint_states``              sensor_msgs/JointState                 times, positions,
+                                                                     velocities, efforts
+``joint_reference``           sensor_msgs/JointState                 reference times, ...
+``joint_torque_command``      std_msgs/Float64MultiArray (5, N·m)    torque commands
+``coil_current_command``      std_msgs/Float64MultiArray (10, A)     current commands
+``coil_currents``             std_msgs/Float64MultiArray (10, A)     measured currents
+``/diagnostics``              diagnostic_msgs/DiagnosticArray        levels, names, messages
+============================  =====================================  ========================
+
+Clock. All times are in s on the clock of the ``joint_states`` header stamps (the plant's sim
+time in a simulated run), relative to the first joint state. The reference uses its own
+header stamps. Messages without a header (the Float64MultiArray topics) and the diagnostics
+(whose stamps may be on the steady clock) are tagged, like the demo's observer does, with the
+stamp of the latest ``joint_states`` recorded at or before them (by the bag's receive time):
+the state a command answers or a measurement accompanies. Such messages recorded before the
+first joint state get its stamp. A bag without ``joint_states`` uses the bag's receive times.
+
+Coil order is ``[j1c1, j1c2, ..., j5c2]`` (:data:`~spine_control.core.allocation.COIL_LAYOUT`);
+angles are rad, velocities rad/s.
+
+A demo ``.npz`` (``spine_demo --output``) is accepted too (:func:`load_npz`).
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import sys
+from collections.abc import Sequence
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any, TextIO
+
+import numpy as np
+from numpy.typing import NDArray
+
+from spine_control.core.params import N_JOINTS
+
+FloatArray = NDArray[np.float64]
+
+N_COILS = 2 * N_JOINTS
+"""Coils of the spine, two per joint."""
+
+JOINT_NAMES = tuple(f'joint_{index + 1}' for index in range(N_JOINTS))
+"""Joint names as the sim plant and the controllers publish them."""
+
+DEFAULT_NAMESPACE = '/spine'
+"""Namespace of the graph's topics."""
+
+TOPICS = {
+    'states': 'joint_states',
+    'references': 'joint_reference',
+    'torques': 'joint_torque_command',
+    'commands': 'coil_current_command',
+    'currents': 'coil_currents',
+}
+"""Relative topic names (under the namespace) of the series :class:`RunData` holds."""
+
+DIAGNOSTICS_TOPIC = '/diagnostics'
+
+PROGRESS_THRESHOLD = 20_000
+"""Show the progress bar (``progress=None``) on bags with at least this many messages."""
+
+
+class BagError(ValueError):
+    """The bag is missing, unreadable or holds no spine run; the message says what to do."""
+
+
+@dataclass(frozen=True)
+class RunData:
+    """One recorded run as numpy arrays (see the module docstring for the clock).
+
+    Attributes:
+        source: the bag directory (or ``.npz`` file) read.
+        start_stamp_s: absolute stamp of the first joint state, s (times are relative to it).
+        times_s: joint-state times, s, (N,).
+        positions_rad: measured joint angles, rad, (N, 5).
+        velocities_rad_s: measured joint velocities, rad/s, (N, 5) (NaN where not sent).
+        efforts_nm: JointState effort field, N·m, (N, 5) (NaN where not sent).
+        references_rad: reference angles interpolated linearly to ``times_s``, rad, (N, 5);
+            NaN outside the time span the reference covers (no extrapolation).
+        reference_times_s: reference stamps, s, (M,).
+        reference_positions_rad: reference angles as recorded, rad, (M, 5).
+        reference_velocities_rad_s: reference velocities as recorded, rad/s, (M, 5).
+        torque_times_s: times of the torque commands, s, (P,).
+        torque_commands_nm: commanded joint torques, N·m, (P, 5).
+        current_command_times_s: s, (Q,).
+        current_commands_a: commanded coil currents, A, (Q, 10).
+        current_times_s: s, (K,).
+        currents_a: measured coil currents, A, (K, 10).
+        diagnostics_times_s: s, (D,), one entry per DiagnosticStatus.
+        diagnostics_levels: DiagnosticStatus levels (0 OK, 1 WARN, 2 ERROR, 3 STALE), (D,).
+        diagnostics_names: status names, length D.
+        diagnostics_messages: status messages, length D.
+        message_counts: messages read per topic.
+        skipped: messages ignored per topic (wrong array length), when any.
+    """
+
+    source: Path
+    start_stamp_s: float
+    times_s: FloatArray
+    positions_rad: FloatArray
+    velocities_rad_s: FloatArray
+    efforts_nm: FloatArray
+    references_rad: FloatArray
+    reference_times_s: FloatArray
+    reference_positions_rad: FloatArray
+    reference_velocities_rad_s: FloatArray
+    torque_times_s: FloatArray
+    torque_commands_nm: FloatArray
+    current_command_times_s: FloatArray
+    current_commands_a: FloatArray
+    current_times_s: FloatArray
+    currents_a: FloatArray
+    diagnostics_times_s: FloatArray
+    diagnostics_levels: NDArray[np.int64]
+    diagnostics_names: tuple[str, ...]
+    diagnostics_messages: tuple[str, ...]
+    message_counts: dict[str, int] = field(default_factory=dict)
+    skipped: dict[str, int] = field(default_factory=dict)
+
+    @property
+    def duration_s(self) -> float:
+        """Span of the joint states, s (0 without states)."""
+        return float(self.times_s[-1] - self.times_s[0]) if self.times_s.size else 0.0
+
+    @property
+    def tracking_errors_rad(self) -> FloatArray:
+        """``θ_ref − θ`` at the joint-state times, rad, (N, 5); NaN where no reference."""
+        return self.references_rad - self.positions_rad
+
+
+# --------------------------------------------------------------------------- progress bar
+
+
+class ProgressBar:
+    """A plain-text progress bar on a stream (stderr by default); no dependencies.
+
+    On a terminal it redraws one line; otherwise it prints a line every 10 %.
+    """
+
+    def __init__(self, total: int, label: str, stream: TextIO | None = None,
+                 width: int = 40) -> None:
+        self.total = max(int(total), 1)
+        self.label = label
+        self.stream = stream if stream is not None else sys.stderr
+        self.width = width
+        self.tty = bool(getattr(self.stream, 'isatty', lambda: False)())
+        self._step = 1 if self.tty else 10
+        self._shown = -1
+
+    def update(self, done: int) -> None:
+        """Show ``done`` of ``total`` items (redraws only when the percentage moves)."""
+        percent = min(100, int(100 * done / self.total))
+        if percent // self._step == self._shown // self._step and self._shown >= 0:
+            return
+        self._shown = percent
+        filled = self.width * percent // 100
+        bar = '#' * filled + '.' * (self.width - filled)
+        text = f'{self.label} [{bar}] {percent:3d}% ({done}/{self.total} messages)'
+        if self.tty:
+            self.stream.write('\r' + text)
+        else:
+            self.stream.write(text + '\n')
+        self.stream.flush()
+
+    def close(self) -> None:
+        """Finish the bar at 100 %."""
+        self.update(self.total)
+        if self.tty:
+            self.stream.write('\n')
+            self.stream.flush()
+
+
+# --------------------------------------------------------------------------- loading
+
+
+def _stamp(header: Any) -> float:
+    return float(header.stamp.sec) + float(header.stamp.nanosec) * 1e-9
+
+
+def _level(value: Any) -> int:
+    if isinstance(value, bytes | bytearray):
+        return int(value[0]) if value else 0
+    if isinstance(value, np.ndarray):
+        return int(value.reshape(-1)[0]) if value.size else 0
+    return int(value)
+
+
+def _matrix(rows: list[Sequence[float]], width: int) -> FloatArray:
+    return np.array(rows, dtype=float).reshape(-1, width)
+
+
+def _joint_vector(names: Sequence[str], values: Any) -> list[float] | None:
+    """The 5 joint values in joint_1..joint_5 order, or None when unusable; [] → NaNs."""
+    values = [float(v) for v in values]
+    if not values:
+        return [math.nan] * N_JOINTS
+    if len(values) != N_JOINTS:
+        return None
+    names = list(names)
+    if sorted(names) == sorted(JOINT_NAMES) and names != list(JOINT_NAMES):
+        return [values[names.index(name)] for name in JOINT_NAMES]
+    return values
+
+
+def _resolve_topics(available: Sequence[str], namespace: str) -> dict[str, str]:
+    """Map our series keys to the bag's topic names (namespace first, else a unique match)."""
+    found: dict[str, str] = {}
+    prefix = namespace.rstrip('/')
+    for key, name in TOPICS.items():
+        exact = f'{prefix}/{name}'
+        if exact in available:
+            found[key] = exact
+            continue
+        matches = [topic for topic in available if topic.rstrip('/').split('/')[-1] == name]
+        if len(matches) == 1:
+            found[key] = matches[0]
+    if DIAGNOSTICS_TOPIC in available:
+        found['diagnostics'] = DIAGNOSTICS_TOPIC
+    return found
+
+
+CDR_TAIL_SLACK = 8
+"""Trailing bytes accepted after a CDR payload (less than this). Fast-CDR (rmw_fastrtps:
+what ``rclpy.serialization.serialize_message`` and raw subscriptions give) pads some
+messages to an 8-byte boundary; e.g. a JointState with an empty ``effort`` ends in 4 zero
+bytes, one more than ``rosbags``' ``Typestore.deserialize_cdr`` tolerates, so rosbags alone
+rejects such recorded messages with "CDR message size mismatch"."""
+
+
+def deserialize(typestore: Any, raw: bytes | memoryview, typename: str) -> Any:
+    """A CDR message decoded by ``rosbags``, tolerating Fast-CDR's end padding.
+
+    Same as ``typestore.deserialize_cdr`` except that up to ``CDR_TAIL_SLACK − 1`` trailing
+    bytes are accepted (rosbags accepts 3).
+
+    Raises:
+        ValueError: bad encapsulation, undecodable data, or more bytes than the message.
+    """
+    if len(raw) < 4 or bytes(raw[:2]) not in (b'\x00\x00', b'\x00\x01'):
+        raise ValueError(f'{typename}: invalid or unsupported CDR encapsulation')
+    msgdef = typestore.get_msgdef(typename)
+    decode = msgdef.deserialize_cdr_le if raw[1] else msgdef.deserialize_cdr_be
+    message, position = decode(raw[4:], 0, msgdef.cls, typestore)
+    if len(raw) - 4 - position >= CDR_TAIL_SLACK:
+        raise ValueError(f'{typename}: {len(raw) - 4 - position} bytes beyond the message')
+    return message
+
+
+def _open_reader(path: Path) -> Any:
+    from rosbags.rosbag2 import Reader
+
+    hint = ('give the bag directory (the one holding metadata.yaml) written by bag_recorder '
+            "or 'ros2 bag record', or run 'spine_analyze report' without BAG for the "
+            'model-only report')
+    if not path.exists():
+        raise BagError(f'{path}: no such bag (file or directory); {hint}')
+    bag_dir = path
+    if path.is_file():
+        if path.name == 'metadata.yaml' or path.suffix in ('.mcap', '.db3'):
+            bag_dir = path.parent
+        else:
+            raise BagError(f'{path}: not a rosbag2 bag; {hint}')
+    recover = (f'if the recorder crashed, recover it with `python -m spine_control.recording '
+               f'recover {bag_dir}` (or `ros2 bag reindex {bag_dir}`)')
+    if bag_dir.is_dir() and not (bag_dir / 'metadata.yaml').exists():
+        raise BagError(f'{path}: no metadata.yaml in this directory; {recover}; otherwise '
+                       f'{hint}')
+    try:
+        reader = Reader(bag_dir)
+        reader.open()
+    except Exception as error:  # rosbags raises several types (ReaderError, OSError, ...)
+        reason = str(error) or type(error).__name__
+        raise BagError(f'{path}: cannot read the bag ({reason}); {recover}; otherwise '
+                       f'{hint}') from None
+    return reader
+
+
+def load_run(
+    bag_path: str | Path,
+    *,
+    namespace: str = DEFAULT_NAMESPACE,
+    progress: bool | None = None,
+    progress_stream: TextIO | None = None,
+) -> RunData:
+    """Read a recorded run from a rosbag2 bag directory.
+
+    Args:
+        bag_path: the bag directory (a path to its ``metadata.yaml`` or to a ``.mcap`` /
+            ``.db3`` file inside it is accepted too), or a demo ``.npz``.
+        namespace: namespace of the spine topics (``/spine``); a topic of the right base
+            name in another namespace is used when it is the only one.
+        progress: show a progress bar on stderr; ``None`` = only on bags with at least
+            :data:`PROGRESS_THRESHOLD` messages.
+        progress_stream: where the bar goes (default ``sys.stderr``).
+
+    Raises:
+        BagError: missing path, unreadable or corrupt bag, or no joint states in it.
+    """
+    path = Path(bag_path)
+    if path.suffix == '.npz' and path.is_file():
+        return load_npz(path)
+    reader = _open_reader(path)
+    try:
+        return _read(reader, path, namespace, progress, progress_stream)
+    except BagError:
+        raise
+    except Exception as error:  # a truncated chunk or a bad message
+        reason = str(error) or type(error).__name__
+        raise BagError(
+            f'{path}: the bag is corrupt or truncated ({reason}); if the recorder crashed, '
+            f'recover it with `python -m spine_control.recording recover {path}`, else '
+            're-record it'
+        ) from None
+    finally:
+        reader.close()
+
+
+def _read(
+    reader: Any, path: Path, namespace: str, progress: bool | None,
+    progress_stream: TextIO | None,
+) -> RunData:
+    from rosbags.typesys import Stores, get_typestore
+
+    typestore = get_typestore(Stores.ROS2_JAZZY)
+    topics = _resolve_topics([c.topic for c in reader.connections], namespace)
+    if 'states' not in topics:
+        present = ', '.join(sorted({c.topic for c in reader.connections})) or 'no topics'
+        raise BagError(
+            f'{path}: no {namespace.rstrip("/")}/joint_states topic in the bag ({present}); '
+            'record the spine graph (bag_recorder records every /spine/* topic by default)'
+        )
+    wanted = {topic: key for key, topic in topics.items()}
+    connections = [c for c in reader.connections if c.topic in wanted]
+    total = sum(c.msgcount for c in connections)
+    show = total >= PROGRESS_THRESHOLD if progress is None else progress
+    bar = ProgressBar(total, f'reading {path.name}', progress_stream) if show else None
+
+    states: list[tuple[int, float, list[float], list[float], list[float]]] = []
+    refs: list[tuple[float, list[float], list[float]]] = []
+    arrays: dict[str, list[tuple[int, list[float]]]] = {'torques': [], 'commands': [],
+                                                         'currents': []}
+    widths = {'torques': N_JOINTS, 'commands': N_COILS, 'currents': N_COILS}
+    diagnostics: list[tuple[int, int, str, str]] = []
+    counts = {topic: 0 for topic in topics.values()}
+    skipped: dict[str, int] = {}
+    for done, (connection, log_time, raw) in enumerate(
+            reader.messages(connections=connections), 1):
+        key = wanted[connection.topic]
+        counts[connection.topic] += 1
+        msg = deserialize(typestore, raw, connection.msgtype)
+        ok = True
+        if key in ('states', 'references'):
+            position = _joint_vector(msg.name, msg.position)
+            velocity = _joint_vector(msg.name, msg.velocity)
+            if position is None or velocity is None or math.isnan(position[0]):
+                ok = False
+            elif key == 'states':
+                effort = _joint_vector(msg.name, msg.effort) or [math.nan] * N_JOINTS
+                states.append((log_time, _stamp(msg.header), position, velocity, effort))
+            else:
+                velocity = [0.0 if math.isnan(v) else v for v in velocity]
+                refs.append((_stamp(msg.header), position, velocity))
+        elif key == 'diagnostics':
+            for status in msg.status:
+                diagnostics.append((log_time, _level(status.level), str(status.name),
+                                    str(status.message)))
+        else:
+            data = [float(v) for v in msg.data]
+            if len(data) == widths[key]:
+                arrays[key].append((log_time, data))
+            else:
+                ok = False
+        if not ok:
+            skipped[connection.topic] = skipped.get(connection.topic, 0) + 1
+        if bar is not None:
+            bar.update(done)
+    if bar is not None:
+        bar.close()
+    if not states:
+        raise BagError(f'{path}: {topics["states"]} holds no 5-joint states; nothing to report')
+
+    states.sort(key=lambda item: item[0])
+    state_log = np.array([item[0] for item in states], dtype=np.int64)
+    state_stamp = np.array([item[1] for item in states], dtype=float)
+    order = np.argsort(state_stamp, kind='stable')
+    start = float(state_stamp[order[0]])
+
+    def tag(log_times: Sequence[int]) -> FloatArray:
+        """Stamp of the latest state received at or before each log time, rel. to start."""
+        index = np.searchsorted(state_log, np.asarray(log_times, dtype=np.int64), side='right')
+        return state_stamp[np.clip(index - 1, 0, state_stamp.size - 1)] - start
+
+    times = state_stamp[order] - start
+    positions = _matrix([states[i][2] for i in order], N_JOINTS)
+    velocities = _matrix([states[i][3] for i in order], N_JOINTS)
+    efforts = _matrix([states[i][4] for i in order], N_JOINTS)
+    refs.sort(key=lambda item: item[0])
+    ref_times = np.array([item[0] for item in refs], dtype=float) - start
+    ref_positions = _matrix([item[1] for item in refs], N_JOINTS)
+    ref_velocities = _matrix([item[2] for item in refs], N_JOINTS)
+    series = {}
+    for key, items in arrays.items():
+        series[key] = (tag([item[0] for item in items]),
+                       _matrix([item[1] for item in items], widths[key]))
+    return RunData(
+        source=path,
+        start_stamp_s=start,
+        times_s=times,
+        positions_rad=positions,
+        velocities_rad_s=velocities,
+        efforts_nm=efforts,
+        references_rad=align_reference(times, ref_times, ref_positions),
+        reference_times_s=ref_times,
+        reference_positions_rad=ref_positions,
+        reference_velocities_rad_s=ref_velocities,
+        torque_times_s=series['torques'][0],
+        torque_commands_nm=series['torques'][1],
+        current_command_times_s=series['commands'][0],
+        current_commands_a=series['commands'][1],
+        current_times_s=series['currents'][0],
+        currents_a=series['currents'][1],
+        diagnostics_times_s=tag([item[0] for item in diagnostics]),
+        diagnostics_levels=np.array([item[1] for item in diagnostics], dtype=np.int64),
+        diagnostics_names=tuple(item[2] for item in diagnostics),
+        diagnostics_messages=tuple(item[3] for item in diagnostics),
+        message_counts=counts,
+        skipped=skipped,
+    )
+
+
+def align_reference(
+    times_s: FloatArray, reference_times_s: FloatArray, reference_rad: FloatArray
+) -> FloatArray:
+    """Reference angles linearly interpolated to ``times_s`` (rad, (N, 5)).
+
+    NaN where ``times_s`` lies outside ``[reference_times_s[0], reference_times_s[-1]]`` or
+    without any reference. ``reference_times_s`` must be sorted.
+    """
+    out = np.full((times_s.size, N_JOINTS), np.nan)
+    if reference_times_s.size == 0:
+        return out
+    inside = (times_s >= reference_times_s[0]) & (times_s <= reference_times_s[-1])
+    for joint in range(N_JOINTS):
+        out[inside, joint] = np.interp(times_s[inside], reference_times_s,
+                                       reference_rad[:, joint])
+    return out
+
+
+def load_npz(path: str | Path) -> RunData:
+    """Read the raw series a ``spine_demo`` run saved (``output/demo_run.npz``).
+
+    The demo stamps its unstamped topics with the latest joint-state stamp, as
+    :func:`load_run` does; its diagnostics are not in the file (only the stale reports of
+    its summary, which become ERROR entries here).
+
+    Raises:
+        BagError: the file is missing or not a demo run.
+    """
+    path = Path(path)
+    try:
+        data = np.load(path, allow_pickle=False)
+
+        def get(key: str) -> FloatArray:
+            return np.asarray(data[key], dtype=float)
+
+        state_t = get('state_t')
+        summary = json.loads(str(data['summary'])) if 'summary' in data else {}
+        series = {key: get(key) for key in (
+            'state_position', 'state_velocity', 'ref_t', 'ref_position', 'ref_velocity',
+            'torque_t', 'torque', 'command_t', 'command', 'current_t', 'current')}
+        effort = get('state_effort') if 'state_effort' in data else np.full_like(
+            series['state_position'], np.nan)
+    except (OSError, KeyError, ValueError) as error:
+        raise BagError(f'{path}: not a spine_demo run file ({error}); give a bag directory or '
+                       'the .npz that spine_demo --output wrote') from None
+    if state_t.size == 0:
+        raise BagError(f'{path}: holds no joint states; nothing to report')
+    order = np.argsort(state_t, kind='stable')
+    start = float(state_t[order[0]])
+    times = state_t[order] - start
+    ref_order = np.argsort(series['ref_t'], kind='stable')
+    ref_t = series['ref_t'][ref_order] - start
+    ref_q = series['ref_position'].reshape(-1, N_JOINTS)[ref_order]
+    stale = [item for motion in summary.get('motions', [])
+             for item in motion.get('stale_reports', [])]
+    return RunData(
+        source=path,
+        start_stamp_s=start,
+        times_s=times,
+        positions_rad=series['state_position'].reshape(-1, N_JOINTS)[order],
+        velocities_rad_s=series['state_velocity'].reshape(-1, N_JOINTS)[order],
+        efforts_nm=effort.reshape(-1, N_JOINTS)[order],
+        references_rad=align_reference(times, ref_t, ref_q),
+        reference_times_s=ref_t,
+        reference_positions_rad=ref_q,
+        reference_velocities_rad_s=series['ref_velocity'].reshape(-1, N_JOINTS)[ref_order],
+        torque_times_s=series['torque_t'] - start,
+        torque_commands_nm=series['torque'].reshape(-1, N_JOINTS),
+        current_command_times_s=series['command_t'] - start,
+        current_commands_a=series['command'].reshape(-1, N_COILS),
+        current_times_s=series['current_t'] - start,
+        currents_a=series['current'].reshape(-1, N_COILS),
+        diagnostics_times_s=np.array([float(item[0]) - start for item in stale], dtype=float),
+        diagnostics_levels=np.full(len(stale), 2, dtype=np.int64),
+        diagnostics_names=tuple(str(item[1]) for item in stale),
+        diagnostics_messages=tuple(str(item[2]) for item in stale),
+        message_counts={'joint_states': int(state_t.size)},
+    )

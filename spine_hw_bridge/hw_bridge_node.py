@@ -1,0 +1,1225 @@
+"""``hw_bridge``: the spine's F28379D MCU on a serial link, as a managed (lifecycle) ROS 2 node.
+
+Speaks wire protocol v1 (``docs/wire_protocol.md``, codec :mod:`spine_hw_bridge.protocol`)
+over pyserial: a device path (``/dev/ttyACM0``), a pty path, or a pyserial URL
+(``socket://host:port``, ``loop://``). It replaces ``sim_plant`` in the node graph: same
+topics, same units.
+
+Topics (relative names; the nodes run in ``/spine`` by default):
+
+* subscribes ``coil_current_command`` (std_msgs/Float64MultiArray): 10 set-points, A, in
+  COIL_LAYOUT order ``[j1c1, j1c2, …, j5c2]``. Refused (logged, counted, naming the element)
+  when the length is not 10 or an element is NaN/inf or negative. Values above
+  ``current_limit_a`` (≤ 3 A) are clamped to it (counted). Sent as one SETPOINT per message
+  while the node is **active** (module 6 = 0 A); ignored (counted) otherwise.
+* publishes ``joint_states`` (sensor_msgs/JointState), one per STATE from the MCU while the
+  port is open (inactive and active): ``joint_1``..``joint_5``
+
+  - position, rad: ``θ = asin(clip((counts − offset)/amplitude, −1, 1)) / gain`` per joint
+    (:class:`~spine_hw_bridge.protocol.EncoderCalibration`, parameters ``encoder_offset``,
+    ``encoder_amplitude``, ``encoder_gain``; encoder channel 6 is not a joint and is ignored);
+  - velocity, rad/s: :class:`VelocityFilter`, a first-order low-pass filtered finite
+    difference over the MCU timestamps, ``α = 1 − exp(−2π·f_c·Δt)`` with
+    ``f_c = velocity_cutoff_hz`` (the same filter as ``sim_plant``'s encoder model);
+  - effort, N·m: estimated net coil torque ``map.torque(1, θ, i₁) + map.torque(2, θ, i₂)``
+    from the *measured* currents through the torque map (``torque_map_file``; empty when
+    ``publish_effort`` is false);
+  - ``header.stamp``: host (ROS) time at which the frame was read from the port.
+* publishes ``coil_currents`` (std_msgs/Float64MultiArray): the 10 measured currents of
+  modules 1..5, A (module 6 dropped), labelled with the COIL_LAYOUT.
+* publishes ``/diagnostics``: lifecycle state, link up/down (+ reason), STATE frames per
+  second, CRC and framing errors, dropped/out-of-order/duplicate frames (sequence tracking),
+  MCU fault flags by name, bus voltage, round-trip latency p50/max over the last
+  :data:`LATENCY_WINDOW` HEARTBEATs, ACK errors (last one named), reconnects, command counts.
+  Published every 0.5 s **and at once** on every link change.
+* service ``~/enable`` (std_srvs/SetBool): ``true`` = configure (if needed) + activate,
+  ``false`` = deactivate — the same transitions as ``ros2 lifecycle set``.
+
+Lifecycle (``ros2 lifecycle set /spine/hw_bridge <transition>``):
+
+* **configure** opens the port (``serial.serial_for_url``), sends a lone ``0x00`` and starts
+  the reader thread; it **fails** (back to unconfigured, reason logged with the port and what
+  to check) when the port cannot be opened or a parameter file is bad.
+* **activate** sends CONFIG (current limit, PI gains, watchdog, state rate) and ENABLE 1. It
+  does not wait for the ACKs: the CONFIG ACK is checked when it arrives (RANGE → ERROR on
+  /diagnostics). Activation succeeds also while the link is reconnecting: CONFIG + ENABLE
+  are then sent on the reopen.
+* **deactivate** sends a zero SETPOINT and ENABLE 0.
+* **cleanup** stops the reader thread and closes the port.
+* **shutdown** (and ``destroy_node``, i.e. SIGINT/SIGTERM via ``main``) sends a zero
+  SETPOINT (if active) and ENABLE 0, then closes the port.
+* ``autostart`` (default true) configures and activates at start. If the configure fails
+  the node stays unconfigured and retries with exponential back-off (``reconnect_min_s`` ..
+  ``reconnect_max_s``) until it succeeds, so ``ros2 run`` before the MCU is plugged in
+  works; it never exits for a missing port. A manual transition ends the autostart.
+
+Link supervision (in :class:`SerialLink`): the link is *down* when no valid STATE arrived for
+``link_timeout_s`` (default 50 ms; reported within ``link_timeout_s + read_timeout_s`` ≈
+60 ms) or a read/write raised (the port vanished). The port is then closed and reopened
+with exponential back-off ``reconnect_min_s`` → ``reconnect_max_s`` (doubling per failed
+attempt, reset by the first STATE). On every reopen the decoder and the sequence tracking
+are reset, a lone ``0x00`` is sent and, if the node is active, CONFIG + ENABLE are re-sent
+(ENABLE 1 also resets the MCU's sequence tracking, protocol §5). While the link is down
+set-points are dropped (counted); the MCU watchdog zeroes the currents on its own.
+
+Threading: one reader thread per open port does all reads, decoding, sequence tracking,
+timeout detection and reopening; it is the only thread that opens or closes the port after
+configure. It hands decoded frames and link events to the executor through a bounded
+thread-safe deque and a guard condition (no polling timer), where all ROS publishing and
+all conversion happens. Writes (set-points, heartbeats, CONFIG/ENABLE) may come from the
+executor or the reader thread (re-enable on reopen) and are serialised by the link's
+transmit lock together with the host sequence counter. Nothing in the executor ever blocks
+on the port for longer than ``write_timeout_s``.
+"""
+
+from __future__ import annotations
+
+import collections
+import contextlib
+import math
+import sys
+import threading
+import time
+from collections.abc import Callable, Sequence
+from dataclasses import dataclass
+from typing import Any
+
+import numpy as np
+import serial
+from builtin_interfaces.msg import Time as TimeMsg
+from rcl_interfaces.msg import SetParametersResult
+from rclpy.lifecycle import LifecycleNode, LifecycleState, TransitionCallbackReturn
+from rclpy.parameter import Parameter
+from sensor_msgs.msg import JointState
+from std_msgs.msg import Float64MultiArray
+from std_srvs.srv import SetBool
+
+from spine_control.core.actuator import TorqueMap, default_torque_map, load_torque_map_csv
+from spine_control.core.params import N_JOINTS
+from spine_control.nodes.common import (
+    COIL_LABELS,
+    CONTROL_QOS,
+    JOINT_NAMES,
+    Diagnostics,
+    MessageError,
+    ParameterError,
+    check_ranges,
+    declare,
+    make_array,
+    make_joint_state,
+    run_node,
+    steady_clock,
+)
+from spine_hw_bridge.protocol import (
+    MCU_MAX_CURRENT_LIMIT_A,
+    MCU_TO_HOST,
+    NUM_COILS,
+    Ack,
+    AckStatus,
+    Config,
+    Enable,
+    EncoderCalibration,
+    FaultFlags,
+    Frame,
+    FrameDecoder,
+    Heartbeat,
+    HeartbeatAck,
+    Message,
+    MessageType,
+    SequenceTracker,
+    Setpoint,
+    State,
+    encode_frame,
+    next_seq,
+)
+
+NODE_NAME = 'hw_bridge'
+N_COILS = 2 * N_JOINTS
+"""Coils driven by the graph (modules 1..5); module 6's two channels are always 0 A."""
+LATENCY_WINDOW = 100
+"""HEARTBEAT round trips kept for the p50/max latency on /diagnostics (10 s at 10 Hz)."""
+RX_QUEUE_LEN = 512
+"""Frames/events buffered between the reader thread and the executor; older ones drop."""
+MAX_VELOCITY_GAP_S = 0.1
+"""Samples further apart than this (MCU time) restart the velocity filter at zero, s."""
+DIAGNOSTICS_PERIOD_S = 0.5
+AUTOSTART_TICK_S = 0.05
+"""Period of the autostart retry check, s (the retry delay itself backs off)."""
+CURRENT_LSB_A = 0.001
+_LOG_THROTTLE_S = 1.0
+_U32 = 1 << 32
+
+CALIBRATION_PARAMETERS = ('encoder_offset', 'encoder_amplitude', 'encoder_gain')
+LIST_RANGES = {
+    'encoder_offset': (1.0, 4094.0),
+    'encoder_amplitude': (1.0, 2047.0),
+    'encoder_gain': (0.01, 1000.0),
+}
+LIST_LENGTHS = {name: N_JOINTS for name in CALIBRATION_PARAMETERS}
+CONFIG_PARAMETERS = ('current_limit_a', 'pi_kp_v_per_a', 'pi_ki_v_per_a_s', 'watchdog_s',
+                     'state_rate_hz')
+"""Parameters sent in CONFIG; a run-time change re-sends CONFIG while active."""
+RUNTIME_PARAMETERS = frozenset(
+    CONFIG_PARAMETERS + CALIBRATION_PARAMETERS + ('velocity_cutoff_hz',))
+"""Parameters applied at once; every other one takes effect at the next configure."""
+
+
+# ------------------------------------------------------------------------------ helpers
+
+
+def parse_current_command(data: Sequence[float], limit_a: float) -> tuple[np.ndarray, int]:
+    """Validate a ``coil_current_command`` payload and clamp it to ``limit_a``.
+
+    Returns:
+        The 10 set-points, A, each in [0, ``limit_a``], and how many were clamped.
+
+    Raises:
+        MessageError: naming the element (index and coil label) that is missing, not
+            finite or negative.
+    """
+    if len(data) != N_COILS:
+        raise MessageError(
+            f'data: expected {N_COILS} coil currents ({",".join(COIL_LABELS)}), got {len(data)}')
+    currents = np.asarray(data, dtype=float)
+    for index, value in enumerate(currents.tolist()):
+        where = f'data[{index}] ({COIL_LABELS[index]})'
+        if not math.isfinite(value):
+            raise MessageError(f'{where}: not a finite number ({value})')
+        if value < 0.0:
+            raise MessageError(f'{where}: negative current {value:g} A (set-points are '
+                               'magnitudes; coil 1 pushes positive, coil 2 negative)')
+    clamped = int(np.count_nonzero(currents > limit_a))
+    return np.minimum(currents, limit_a), clamped
+
+
+def setpoint_from_command(currents_a: Sequence[float]) -> Setpoint:
+    """SETPOINT of the 10 graph currents (A, COIL_LAYOUT order) with module 6 at 0 A."""
+    values = [float(value) for value in currents_a] + [0.0] * (NUM_COILS - N_COILS)
+    return Setpoint(tuple(values))
+
+
+def wire_current_limit(limit_a: float) -> float:
+    """``limit_a`` rounded *down* to the 1 mA LSB, so clamped set-points never round above
+    the limit the MCU enforces, A."""
+    return math.floor(limit_a / CURRENT_LSB_A + 1e-9) * CURRENT_LSB_A
+
+
+def fault_names(faults: int) -> list[str]:
+    """Names of the :class:`FaultFlags` bits set in ``faults`` (ENABLED is a status, not a
+    fault, and is left out)."""
+    return [flag.name for flag in FaultFlags
+            if flag is not FaultFlags.ENABLED and faults & flag and flag.name]
+
+
+def host_time_us() -> int:
+    """Host steady clock, µs, modulo 2³² (the HEARTBEAT timestamp)."""
+    return (time.monotonic_ns() // 1000) % _U32
+
+
+class VelocityFilter:
+    """First-order low-pass filtered finite difference over the MCU sample times.
+
+    ``v_k = v_{k−1} + α_k·((θ_k − θ_{k−1})/Δt_k − v_{k−1})`` with
+    ``α_k = 1 − exp(−2π·f_c·Δt_k)`` and ``Δt_k = (t_k − t_{k−1}) mod 2³² µs`` (the MCU clock
+    wraps). A repeated timestamp leaves the estimate unchanged; the first sample, and a
+    sample more than :data:`MAX_VELOCITY_GAP_S` after the previous one (a link loss),
+    restart the filter at zero velocity.
+
+    Args:
+        cutoff_hz: cutoff frequency ``f_c``, Hz, > 0.
+        n: channels.
+    """
+
+    def __init__(self, cutoff_hz: float, n: int = N_JOINTS) -> None:
+        self.cutoff_hz = float(cutoff_hz)
+        self._n = n
+        self.reset()
+
+    def reset(self) -> None:
+        """Forget the history: the next sample restarts at zero velocity."""
+        self._time_us: int | None = None
+        self._position = np.zeros(self._n)
+        self._velocity = np.zeros(self._n)
+
+    def update(self, time_us: int, position: np.ndarray) -> np.ndarray:
+        """Account for ``position`` (rad) sampled at MCU time ``time_us`` (µs); return the
+        velocity estimate, rad/s (a new array)."""
+        if self._time_us is not None:
+            dt = ((time_us - self._time_us) % _U32) * 1e-6
+            if dt == 0.0:
+                return self._velocity.copy()
+            if dt <= MAX_VELOCITY_GAP_S:
+                alpha = -math.expm1(-2.0 * math.pi * self.cutoff_hz * dt)
+                raw = (position - self._position) / dt
+                self._velocity = self._velocity + alpha * (raw - self._velocity)
+            else:
+                self._velocity = np.zeros(self._n)
+        self._time_us = time_us
+        self._position = np.array(position, dtype=float)
+        return self._velocity.copy()
+
+
+# ------------------------------------------------------------------------------ serial link
+
+
+@dataclass(frozen=True)
+class LinkSettings:
+    """How :class:`SerialLink` opens and supervises the port.
+
+    Attributes:
+        port: device path, pty path or pyserial URL.
+        baud_rate: UART rate, baud (ignored by ptys and sockets).
+        read_timeout_s: longest blocking read of the reader thread, s; bounds how quickly a
+            timeout or stop is noticed.
+        write_timeout_s: longest blocking write, s; a timed-out write is counted, dropped and
+            the next frame is preceded by a ``0x00`` so the MCU resynchronises at once.
+        link_timeout_s: no valid STATE for this long → link down, s.
+        reconnect_min_s: first reopen delay after a loss, s.
+        reconnect_max_s: longest reopen delay (doubling per failed attempt), s.
+    """
+
+    port: str
+    baud_rate: int = 921_600
+    read_timeout_s: float = 0.01
+    write_timeout_s: float = 0.01
+    link_timeout_s: float = 0.05
+    reconnect_min_s: float = 0.05
+    reconnect_max_s: float = 2.0
+
+
+@dataclass(frozen=True)
+class LinkEvent:
+    """A link change reported by the reader thread: ``up`` after the first STATE since an
+    open, ``down`` (with ``reason``) on a loss, ``reopened`` after a successful reopen,
+    ``retry`` after a failed reopen (``reason`` = the error, ``delay_s`` = next wait)."""
+
+    kind: str
+    reason: str = ''
+    delay_s: float = 0.0
+    was_up: bool = False
+
+
+def open_serial(settings: LinkSettings) -> serial.SerialBase:
+    """Open ``settings.port`` with pyserial (paths exclusively; URLs as given).
+
+    Raises:
+        serial.SerialException / OSError / ValueError: the port cannot be opened.
+    """
+    kwargs: dict[str, Any] = {
+        'baudrate': settings.baud_rate,
+        'timeout': settings.read_timeout_s,
+        'write_timeout': settings.write_timeout_s,
+    }
+    if '://' not in settings.port:
+        kwargs['exclusive'] = True
+    return serial.serial_for_url(settings.port, **kwargs)
+
+
+class SerialLink:
+    """The port, its reader thread and its supervision — ROS-free.
+
+    The reader thread reads ``port.read(port.in_waiting or 1)`` with ``read_timeout_s``,
+    feeds a :class:`FrameDecoder` (MCU → host types only), discards stale STATEs through a
+    :class:`SequenceTracker`, and calls ``on_frame(frame, t_monotonic)`` for every new STATE
+    and every ACK / HEARTBEAT_ACK, and ``on_event(LinkEvent)`` on link changes, both from
+    the reader thread (keep them short and thread-safe). After a reopen it calls
+    ``on_reopen()`` (from the reader thread) so the owner can re-enable the MCU.
+
+    Args:
+        settings: port and timing.
+        on_frame: frame sink (reader thread).
+        on_event: link event sink (reader thread).
+        on_reopen: called after each successful *re*open, before any read (reader thread).
+        opener: opens the port (tests inject failures); default :func:`open_serial`.
+    """
+
+    def __init__(
+        self,
+        settings: LinkSettings,
+        on_frame: Callable[[Frame, float], None],
+        on_event: Callable[[LinkEvent], None],
+        on_reopen: Callable[[], None] = lambda: None,
+        opener: Callable[[LinkSettings], serial.SerialBase] = open_serial,
+    ) -> None:
+        self.settings = settings
+        self._on_frame = on_frame
+        self._on_event = on_event
+        self._on_reopen = on_reopen
+        self._opener = opener
+        self._tx_lock = threading.Lock()
+        self._stats_lock = threading.Lock()
+        self._stop = threading.Event()
+        self._thread: threading.Thread | None = None
+        self._port: serial.SerialBase | None = None
+        self._seq = 0
+        self._resync = False
+        self._write_failure = ''
+        self._delay_s = settings.reconnect_min_s
+        self._up = False
+        self._opened_at = 0.0
+        self._last_state_at = 0.0
+        self.decoder = FrameDecoder(accept=MCU_TO_HOST)
+        self.tracker = SequenceTracker()
+        # Counters (read with snapshot()).
+        self.bytes_received = 0
+        self.states = 0
+        self.reconnects = 0
+        self.open_failures = 0
+        self.losses = 0
+        self.frames_sent = 0
+        self.tx_errors = 0
+        self.tx_timeouts = 0
+        self.tx_dropped = 0
+        self.last_error = ''
+
+    # ------------------------------------------------------------------ control
+
+    @property
+    def is_open(self) -> bool:
+        """True while a port is open (reconnecting: False)."""
+        return self._port is not None
+
+    @property
+    def is_up(self) -> bool:
+        """True from the first STATE after an open until the link is lost."""
+        return self._up
+
+    def open(self) -> None:
+        """Open the port in the calling thread (the first open, from configure).
+
+        Raises:
+            serial.SerialException / OSError / ValueError: it cannot be opened.
+        """
+        port = self._opener(self.settings)
+        self._install(port)
+
+    def start(self) -> None:
+        """Start the reader thread (after :meth:`open`)."""
+        self._stop.clear()
+        self._thread = threading.Thread(target=self._run, name=f'hw_bridge reader '
+                                        f'{self.settings.port}', daemon=True)
+        self._thread.start()
+
+    def stop(self) -> None:
+        """Stop the reader thread and close the port (idempotent; returns within about
+        ``read_timeout_s``)."""
+        self._stop.set()
+        thread, self._thread = self._thread, None
+        if thread is not None and thread is not threading.current_thread():
+            thread.join(timeout=self.settings.read_timeout_s + 2.0)
+        self._close()
+        self._up = False
+
+    def send(self, message: Message) -> int | None:
+        """Encode ``message`` with the next host sequence number and write it.
+
+        Returns:
+            The sequence number used, or ``None`` when it was not written (port closed,
+            write error or timeout; counted). A write error marks the link lost; the
+            reader thread then closes and reopens the port.
+        """
+        with self._tx_lock:
+            port = self._port
+            if port is None:
+                self.tx_dropped += 1
+                return None
+            seq = self._seq
+            self._seq = next_seq(seq)
+            data = encode_frame(message, seq)
+            if self._resync:
+                data = b'\x00' + data
+            try:
+                port.write(data)
+            except serial.SerialTimeoutException:
+                self.tx_timeouts += 1
+                self._resync = True
+                return None
+            except (OSError, ValueError, TypeError, AttributeError) as error:
+                self.tx_errors += 1
+                self._write_failure = f'write failed: {error}'
+                return None
+            self._resync = False
+            self.frames_sent += 1
+            return seq
+
+    def snapshot(self) -> dict[str, Any]:
+        """Counters of the link, the decoder and the sequence tracking."""
+        with self._stats_lock:
+            decoder, tracker = self.decoder, self.tracker
+            return {
+                'bytes_received': self.bytes_received,
+                'states': self.states,
+                'frames_ok': decoder.frames_ok,
+                'crc_errors': decoder.crc_errors,
+                'framing_errors': decoder.framing_errors,
+                'bytes_discarded': decoder.bytes_discarded,
+                'dropped': tracker.dropped,
+                'out_of_order': tracker.out_of_order,
+                'duplicates': tracker.duplicates,
+                'restarts': tracker.restarts,
+                'reconnects': self.reconnects,
+                'open_failures': self.open_failures,
+                'losses': self.losses,
+                'frames_sent': self.frames_sent,
+                'tx_errors': self.tx_errors,
+                'tx_timeouts': self.tx_timeouts,
+                'tx_dropped': self.tx_dropped,
+            }
+
+    # ------------------------------------------------------------------ reader thread
+
+    def _install(self, port: serial.SerialBase) -> None:
+        """Make ``port`` current: fresh decoder state, seq 0, a lone 0x00 to flush the MCU."""
+        now = time.monotonic()
+        with self._tx_lock, self._stats_lock:
+            self.decoder.reset()
+            self.tracker.reset()
+            self._seq = 0
+            self._resync = True  # the first frame written is preceded by a lone 0x00
+            self._write_failure = ''
+            self._opened_at = now
+            self._last_state_at = now
+            self._up = False
+            self._port = port
+
+    def _close(self) -> None:
+        with self._tx_lock:
+            port, self._port = self._port, None
+        if port is not None:
+            with contextlib.suppress(OSError, ValueError, TypeError, AttributeError):
+                port.close()
+
+    def _run(self) -> None:
+        while not self._stop.is_set():
+            if self._port is None:
+                self._reopen()
+                continue
+            self._read_once()
+
+    def _read_once(self) -> None:
+        port = self._port
+        assert port is not None
+        try:
+            data = port.read(port.in_waiting or 1)
+        except (OSError, ValueError, TypeError, AttributeError) as error:
+            self._lose(f'read failed: {error}')
+            return
+        now = time.monotonic()
+        if data:
+            with self._stats_lock:
+                self.bytes_received += len(data)
+                frames = self.decoder.feed(data)
+            for frame in frames:
+                self._dispatch(frame, now)
+        if self._write_failure:
+            self._lose(self._write_failure)
+        elif now - self._last_state_at > self.settings.link_timeout_s:
+            age_ms = (now - self._last_state_at) * 1e3
+            self._lose(f'no STATE for {age_ms:.0f} ms')
+
+    def _dispatch(self, frame: Frame, now: float) -> None:
+        # One MCU sequence counter covers every frame type (protocol §5); only a stale STATE
+        # is discarded, ACK and HEARTBEAT_ACK are always delivered.
+        with self._stats_lock:
+            fresh = self.tracker.update(frame.seq).is_new
+            is_state = frame.type is MessageType.STATE
+            if is_state and fresh:
+                self.states += 1
+        if is_state:
+            if not fresh:
+                return
+            self._last_state_at = now
+            if not self._up:
+                self._up = True
+                self._delay_s = self.settings.reconnect_min_s
+                self._emit(LinkEvent('up'))
+        self._on_frame(frame, now)
+
+    def _lose(self, reason: str) -> None:
+        """The link is lost: close, report (once per connection) and wait the back-off."""
+        self._close()
+        with self._stats_lock:
+            self.losses += 1
+            self.last_error = reason
+        was_up, self._up = self._up, False
+        self._emit(LinkEvent('down', reason, self._delay_s, was_up))
+        self._stop.wait(self._delay_s)
+        self._delay_s = min(self._delay_s * 2.0, self.settings.reconnect_max_s)
+
+    def _reopen(self) -> None:
+        try:
+            port = self._opener(self.settings)
+        except (OSError, ValueError) as error:
+            with self._stats_lock:
+                self.open_failures += 1
+                self.last_error = f'cannot open: {error}'
+            self._emit(LinkEvent('retry', str(error), self._delay_s))
+            self._stop.wait(self._delay_s)
+            self._delay_s = min(self._delay_s * 2.0, self.settings.reconnect_max_s)
+            return
+        if self._stop.is_set():
+            port.close()
+            return
+        self._install(port)
+        with self._stats_lock:
+            self.reconnects += 1
+        self._emit(LinkEvent('reopened'))
+        self._on_reopen()
+
+    def _emit(self, event: LinkEvent) -> None:
+        # A failing sink must not kill the reader thread.
+        with contextlib.suppress(Exception):
+            self._on_event(event)
+
+
+# ------------------------------------------------------------------------------ the node
+
+
+@dataclass
+class McuStatus:
+    """Latest MCU state seen by the executor (for /diagnostics)."""
+
+    faults: int = 0
+    bus_voltage_v: float = math.nan
+    mcu_time_us: int = 0
+    last_setpoint_seq: int = 0
+    joint6_counts: int = 0
+
+
+class HwBridgeNode(LifecycleNode):
+    """Managed node bridging the ROS graph to the MCU over a serial link.
+
+    Keyword arguments go to :class:`rclpy.lifecycle.LifecycleNode` (``parameter_overrides``,
+    ``namespace``, ``context``, …).
+
+    Raises:
+        ParameterError: a parameter is out of range at start; the message names it.
+    """
+
+    def __init__(self, **kwargs: Any) -> None:
+        super().__init__(NODE_NAME, **kwargs)
+        self._declare_parameters()
+        checked = self._validate_parameters(
+            [self.get_parameter(name) for name in CALIBRATION_PARAMETERS])
+        if not checked.successful:
+            raise ParameterError(checked.reason)
+        self.add_on_set_parameters_callback(self._validate_parameters)
+        self.add_post_set_parameters_callback(self._apply_parameters)
+
+        self._state_lock = threading.Lock()  # active flag + the frames that go with it
+        self._active = False
+        self._link: SerialLink | None = None
+        self._rx: collections.deque[tuple[str, Any, float, TimeMsg | None]] = (
+            collections.deque(maxlen=RX_QUEUE_LEN))
+        self._rx_overflows = 0
+        self._wake = self.create_guard_condition(self._on_wake)
+
+        self._calibrations = self._read_calibrations()
+        self._velocity = VelocityFilter(self._param('velocity_cutoff_hz'))
+        self._torque_map: TorqueMap | None = None
+        self._limit_a = wire_current_limit(self._param('current_limit_a'))
+        self._mcu = McuStatus()
+        self._link_state = 'closed'
+        self._link_reason = 'unconfigured'
+        self._port_error = ''
+        self._latencies_ms: collections.deque[float] = collections.deque(maxlen=LATENCY_WINDOW)
+        self._config_seq: int | None = None
+        self._config_status = 'not sent'
+        self._counts = collections.Counter[str]()
+        self._last_ack_error = 'none'
+        self._last_refusal = ''
+        self._fps = 0.0
+        self._fps_mark = (time.monotonic(), 0)
+
+        self._state_pub = self.create_publisher(JointState, 'joint_states', CONTROL_QOS)
+        self._currents_pub = self.create_publisher(Float64MultiArray, 'coil_currents',
+                                                   CONTROL_QOS)
+        self.create_subscription(Float64MultiArray, 'coil_current_command', self._on_command,
+                                 CONTROL_QOS)
+        self.create_service(SetBool, '~/enable', self._on_enable)
+        self._heartbeat_timer = None
+        self._diagnostics = Diagnostics(self, hardware_id='spine_mcu',
+                                        period_s=DIAGNOSTICS_PERIOD_S,
+                                        refresh=self._refresh_diagnostics)
+
+        self._autostart_delay_s = float(self._param('reconnect_min_s'))
+        self._autostart_next = time.monotonic()
+        self._autostart_timer = None
+        if self._param('autostart'):
+            self._autostart_timer = self.create_timer(AUTOSTART_TICK_S, self._on_autostart,
+                                                      clock=steady_clock())
+        self.get_logger().info(
+            f"hw_bridge for port {self._param('port')!r} at {self._param('baud_rate')} baud "
+            f"({'autostart' if self._param('autostart') else 'waiting for lifecycle commands'})")
+
+    # ------------------------------------------------------------------ parameters
+
+    def _param(self, name: str) -> Any:
+        return self.get_parameter(name).value
+
+    def _declare_parameters(self) -> None:
+        declare(self, 'port', '/dev/ttyACM0', 'serial device path, pty path or pyserial URL '
+                '(socket://host:port, loop://); read at configure')
+        declare(self, 'baud_rate', 921_600, 'UART rate, baud (8N1); read at configure',
+                value_range=(1200, 12_500_000))
+        declare(self, 'read_timeout_s', 0.01, 'longest blocking read of the reader thread, s; '
+                'read at configure', value_range=(0.001, 0.1))
+        declare(self, 'write_timeout_s', 0.01, 'longest blocking write, s; read at configure',
+                value_range=(0.0005, 1.0))
+        declare(self, 'link_timeout_s', 0.05, 'no valid STATE for this long = link down, s '
+                '(>= 2/state_rate_hz); read at configure', value_range=(0.005, 5.0))
+        declare(self, 'reconnect_min_s', 0.05, 'first reopen/retry delay after a loss, s; '
+                'read at configure', value_range=(0.01, 10.0))
+        declare(self, 'reconnect_max_s', 2.0, 'longest reopen/retry delay (doubling back-off), '
+                's; read at configure', value_range=(0.01, 60.0))
+        declare(self, 'current_limit_a', MCU_MAX_CURRENT_LIMIT_A, 'set-point clamp and MCU '
+                'CONFIG current limit, A (<= 3)', value_range=(0.0, MCU_MAX_CURRENT_LIMIT_A))
+        declare(self, 'watchdog_s', 0.05, 'MCU set-point watchdog period (CONFIG), s',
+                value_range=(0.001, 1.0))
+        declare(self, 'pi_kp_v_per_a', 45.0, 'MCU current-loop proportional gain (CONFIG), V/A',
+                value_range=(0.0, 65.535))
+        declare(self, 'pi_ki_v_per_a_s', 6000.0, 'MCU current-loop integral gain (CONFIG), '
+                'V/(A·s)', value_range=(0.0, 4_294_967.0))
+        declare(self, 'state_rate_hz', 1000, 'MCU STATE streaming rate (CONFIG), Hz',
+                value_range=(1, 2000))
+        declare(self, 'heartbeat_rate_hz', 10.0, 'HEARTBEAT rate for the round-trip latency, '
+                'Hz (0 = off); read at configure', value_range=(0.0, 1000.0))
+        declare(self, 'encoder_offset', [2048.0] * N_JOINTS, 'joint 1..5 encoder counts at '
+                'θ = 0, ADC counts', value_range=LIST_RANGES['encoder_offset'])
+        declare(self, 'encoder_amplitude', [1800.0] * N_JOINTS, 'joint 1..5 encoder peak '
+                'deviation from offset, ADC counts', value_range=LIST_RANGES['encoder_amplitude'])
+        declare(self, 'encoder_gain', [10.0] * N_JOINTS, 'joint 1..5 electrical rad per joint '
+                'rad (counts = offset + amplitude·sin(gain·θ))',
+                value_range=LIST_RANGES['encoder_gain'])
+        declare(self, 'velocity_cutoff_hz', 100.0, 'cutoff of the low-pass filtered finite-'
+                'difference velocity, Hz', value_range=(0.1, 10_000.0))
+        declare(self, 'publish_effort', True, 'joint_states effort = net coil torque estimated '
+                'from the measured currents through the torque map, N·m (false: empty)')
+        declare(self, 'torque_map_file', '', "coil-1 torque map CSV ('' = shipped); read at "
+                'configure')
+        declare(self, 'torque_map_coil2_file', '', "coil-2 torque map CSV ('' = mirror of coil "
+                '1); read at configure')
+        declare(self, 'autostart', True, 'configure + activate at start, retrying a failed '
+                'configure with back-off', read_only=True)
+
+    def _validate_parameters(self, parameters: list[Parameter]) -> SetParametersResult:
+        """Check ``parameters`` together with the current values of the others."""
+        result = check_ranges(parameters, LIST_RANGES, LIST_LENGTHS)
+        if not result.successful:
+            return result
+        new = {parameter.name: parameter.value for parameter in parameters}
+
+        def value(name: str) -> Any:
+            return new[name] if name in new else self._param(name)
+
+        try:
+            self._read_calibrations(value)
+            errors = self._config(value).mcu_range_errors()
+        except ValueError as error:
+            return SetParametersResult(successful=False, reason=str(error))
+        if errors:
+            return SetParametersResult(successful=False, reason='; '.join(errors))
+        if value('reconnect_min_s') > value('reconnect_max_s'):
+            return SetParametersResult(
+                successful=False, reason=f"reconnect_min_s: {value('reconnect_min_s')} s above "
+                f"reconnect_max_s {value('reconnect_max_s')} s")
+        min_timeout = 2.0 / value('state_rate_hz')
+        if value('link_timeout_s') < min_timeout:
+            return SetParametersResult(
+                successful=False, reason=f"link_timeout_s: {value('link_timeout_s')} s is shorter "
+                f"than two STATE periods at state_rate_hz {value('state_rate_hz')} "
+                f'({min_timeout:g} s)')
+        return SetParametersResult(successful=True)
+
+    def _apply_parameters(self, parameters: list[Parameter]) -> None:
+        names = {parameter.name for parameter in parameters}
+        self._calibrations = self._read_calibrations()
+        self._velocity.cutoff_hz = float(self._param('velocity_cutoff_hz'))
+        self._limit_a = wire_current_limit(self._param('current_limit_a'))
+        if names & set(CONFIG_PARAMETERS):
+            with self._state_lock:
+                if self._active:
+                    self._send_config()
+        later = sorted(names - RUNTIME_PARAMETERS)
+        changed = ', '.join(f'{parameter.name}={parameter.value}' for parameter in parameters)
+        note = f' ({", ".join(later)}: at the next configure)' if later else ''
+        self.get_logger().info(f'parameters changed: {changed}{note}')
+
+    def _read_calibrations(
+        self, value: Callable[[str], Any] | None = None
+    ) -> list[EncoderCalibration]:
+        """Per-joint calibrations; ``ValueError`` naming the joint when one is invalid."""
+        value = value or self._param
+        offset, amplitude, gain = (list(value(name)) for name in CALIBRATION_PARAMETERS)
+        calibrations = []
+        for joint in range(N_JOINTS):
+            try:
+                calibrations.append(
+                    EncoderCalibration(offset[joint], amplitude[joint], gain[joint]))
+            except ValueError as error:
+                raise ValueError(f'encoder calibration of joint {joint + 1} (encoder_offset/'
+                                 f'encoder_amplitude/encoder_gain[{joint}]): {error}') from None
+        return calibrations
+
+    def _config(self, value: Callable[[str], Any] | None = None) -> Config:
+        value = value or self._param
+        return Config(
+            current_limit_a=wire_current_limit(float(value('current_limit_a'))),
+            pi_kp_v_per_a=float(value('pi_kp_v_per_a')),
+            pi_ki_v_per_a_s=float(value('pi_ki_v_per_a_s')),
+            watchdog_s=float(value('watchdog_s')),
+            state_rate_hz=int(value('state_rate_hz')),
+        )
+
+    def _link_settings(self) -> LinkSettings:
+        return LinkSettings(
+            port=str(self._param('port')),
+            baud_rate=int(self._param('baud_rate')),
+            read_timeout_s=float(self._param('read_timeout_s')),
+            write_timeout_s=float(self._param('write_timeout_s')),
+            link_timeout_s=float(self._param('link_timeout_s')),
+            reconnect_min_s=float(self._param('reconnect_min_s')),
+            reconnect_max_s=float(self._param('reconnect_max_s')),
+        )
+
+    def _load_torque_map(self) -> TorqueMap:
+        coil1 = str(self._param('torque_map_file'))
+        coil2 = str(self._param('torque_map_coil2_file'))
+        if not coil1:
+            if coil2:
+                raise ValueError('torque_map_coil2_file: needs torque_map_file as well')
+            return default_torque_map()
+        return load_torque_map_csv(coil1, coil2 or None)
+
+    # ------------------------------------------------------------------ lifecycle
+
+    @property
+    def lifecycle_state(self) -> str:
+        """Label of the current primary state ('unconfigured', 'inactive', 'active',
+        'finalized') or of the transition in progress."""
+        return str(self._state_machine.current_state[1])
+
+    @property
+    def link(self) -> SerialLink | None:
+        """The serial link while configured."""
+        return self._link
+
+    def on_configure(self, state: LifecycleState) -> TransitionCallbackReturn:
+        try:
+            self._torque_map = self._load_torque_map() if self._param('publish_effort') else None
+        except Exception as error:  # any file problem fails the transition
+            self._port_error = f'torque map: {error}'
+            self.get_logger().error(f'configure failed: {self._port_error}')
+            return TransitionCallbackReturn.FAILURE
+        settings = self._link_settings()
+        link = SerialLink(settings, self._on_link_frame, self._on_link_event,
+                          self._on_link_reopen)
+        try:
+            link.open()
+        except (OSError, ValueError) as error:
+            self._port_error = f'cannot open serial port {settings.port!r}: {error}'
+            self._link_reason = self._port_error
+            self.get_logger().error(
+                f'configure failed: {self._port_error}. Check that the MCU is plugged in and '
+                'powered, the path (ls -l /dev/serial/by-id/), that no other program holds the '
+                "port and that you may open it (group 'dialout'), or set the 'port' parameter "
+                '(a device path or a pyserial URL such as socket://host:port).')
+            return TransitionCallbackReturn.FAILURE
+        self._port_error = ''
+        self._link = link
+        self._velocity.reset()
+        self._set_link_state('connecting', f'opened {settings.port}, waiting for STATE')
+        link.start()
+        rate = float(self._param('heartbeat_rate_hz'))
+        if rate > 0.0:
+            self._heartbeat_timer = self.create_timer(1.0 / rate, self._on_heartbeat,
+                                                      clock=steady_clock())
+        self.get_logger().info(f'configured: {settings.port} open at {settings.baud_rate} baud')
+        return TransitionCallbackReturn.SUCCESS
+
+    def on_activate(self, state: LifecycleState) -> TransitionCallbackReturn:
+        with self._state_lock:
+            self._active = True
+            self._enable_mcu()
+        self.get_logger().info('activated: CONFIG + ENABLE sent, set-points forwarded')
+        return super().on_activate(state)
+
+    def on_deactivate(self, state: LifecycleState) -> TransitionCallbackReturn:
+        with self._state_lock:
+            self._active = False
+            self._disable_mcu(zero_setpoint=True)
+        self.get_logger().info('deactivated: zero SETPOINT + ENABLE 0 sent')
+        return super().on_deactivate(state)
+
+    def on_cleanup(self, state: LifecycleState) -> TransitionCallbackReturn:
+        self._close_link()
+        self.get_logger().info('cleaned up: port closed')
+        return TransitionCallbackReturn.SUCCESS
+
+    def on_shutdown(self, state: LifecycleState) -> TransitionCallbackReturn:
+        self._safe_stop()
+        self._stop_autostart()
+        self.get_logger().info('shut down: currents zeroed, MCU disabled, port closed')
+        return TransitionCallbackReturn.SUCCESS
+
+    def on_error(self, state: LifecycleState) -> TransitionCallbackReturn:
+        self._safe_stop()
+        self.get_logger().error('error during a transition: MCU disabled, port closed')
+        return TransitionCallbackReturn.SUCCESS
+
+    def destroy_node(self) -> None:
+        """Zero the currents, disable the MCU and close the port, then destroy the node."""
+        self._safe_stop()
+        super().destroy_node()
+
+    def _safe_stop(self) -> None:
+        """Zero SETPOINT (if active) + ENABLE 0, then close the port (idempotent)."""
+        with self._state_lock:
+            was_active, self._active = self._active, False
+            if self._link is not None:
+                self._disable_mcu(zero_setpoint=was_active)
+        self._close_link()
+
+    def _close_link(self) -> None:
+        link, self._link = self._link, None
+        if link is not None:
+            link.stop()
+        self._rx.clear()  # the reader thread has stopped: drop what it left behind
+        if self._heartbeat_timer is not None:
+            self.destroy_timer(self._heartbeat_timer)
+            self._heartbeat_timer = None
+        self._set_link_state('closed', 'port closed')
+
+    def _enable_mcu(self) -> None:
+        """CONFIG + ENABLE 1 (call with ``_state_lock`` held)."""
+        self._send_config()
+        self._send(Enable(True))
+
+    def _disable_mcu(self, zero_setpoint: bool) -> None:
+        """Zero SETPOINT (optional) + ENABLE 0 (call with ``_state_lock`` held)."""
+        if zero_setpoint:
+            self._send(setpoint_from_command([0.0] * N_COILS))
+        self._send(Enable(False))
+
+    def _send_config(self) -> None:
+        self._config_seq = self._send(self._config())
+        self._config_status = 'pending' if self._config_seq is not None else 'not sent'
+
+    def _send(self, message: Message) -> int | None:
+        link = self._link
+        return None if link is None else link.send(message)
+
+    # ------------------------------------------------------------------ autostart, enable
+
+    def _on_autostart(self) -> None:
+        if self.lifecycle_state != 'unconfigured':
+            self._stop_autostart()
+            return
+        if time.monotonic() < self._autostart_next:
+            return
+        self._counts['autostart_attempts'] += 1
+        if self.trigger_configure() == TransitionCallbackReturn.SUCCESS:
+            self._stop_autostart()
+            self.trigger_activate()
+            return
+        delay = self._autostart_delay_s
+        self._autostart_next = time.monotonic() + delay
+        self._autostart_delay_s = min(delay * 2.0, float(self._param('reconnect_max_s')))
+        self.get_logger().warning(f'autostart: configure failed, retrying in {delay:g} s')
+
+    def _stop_autostart(self) -> None:
+        if self._autostart_timer is not None:
+            self.destroy_timer(self._autostart_timer)
+            self._autostart_timer = None
+
+    def _on_enable(self, request: SetBool.Request, response: SetBool.Response) -> Any:
+        """``true``: configure (if unconfigured) + activate; ``false``: deactivate.
+        ``success`` tells whether the node ended in the requested state; ``message`` names
+        the state (and the reason of a failed configure)."""
+        self._stop_autostart()
+        if request.data:
+            if self.lifecycle_state == 'unconfigured':
+                self.trigger_configure()
+            if self.lifecycle_state == 'inactive':
+                self.trigger_activate()
+            response.success = self.lifecycle_state == 'active'
+        else:
+            if self.lifecycle_state == 'active':
+                self.trigger_deactivate()
+            response.success = self.lifecycle_state != 'active'
+        response.message = self.lifecycle_state
+        if self._port_error and not response.success:
+            response.message += f': {self._port_error}'
+        return response
+
+    # ------------------------------------------------------------------ reader-thread hooks
+
+    def _post(self, item: tuple[str, Any, float, TimeMsg | None]) -> None:
+        """Hand ``item`` to the executor (any thread)."""
+        if len(self._rx) == RX_QUEUE_LEN:
+            self._rx_overflows += 1
+        self._rx.append(item)
+        with contextlib.suppress(Exception):  # the node may be shutting down
+            self._wake.trigger()
+
+    def _on_link_frame(self, frame: Frame, t_mono: float) -> None:
+        stamp = self.get_clock().now().to_msg() if frame.type is MessageType.STATE else None
+        self._post(('frame', frame.message, t_mono, stamp))
+
+    def _on_link_event(self, event: LinkEvent) -> None:
+        self._post(('event', event, time.monotonic(), None))
+
+    def _on_link_reopen(self) -> None:
+        with self._state_lock:
+            if self._active:
+                self._enable_mcu()
+
+    # ------------------------------------------------------------------ executor side
+
+    def _on_wake(self) -> None:
+        while self.context.ok():
+            try:
+                kind, payload, t_mono, stamp = self._rx.popleft()
+            except IndexError:
+                return
+            if kind == 'event':
+                self._handle_event(payload)
+            elif isinstance(payload, State):
+                self._handle_state(payload, stamp)
+            elif isinstance(payload, Ack):
+                self._handle_ack(payload)
+            elif isinstance(payload, HeartbeatAck):
+                rtt_us = (round(t_mono * 1e6) - payload.host_time_us) % _U32
+                self._latencies_ms.append(rtt_us * 1e-3)
+
+    def _handle_state(self, state: State, stamp: TimeMsg | None) -> None:
+        counts = state.encoder_counts
+        position = np.array([self._calibrations[j].to_angle(counts[j])
+                             for j in range(N_JOINTS)])
+        velocity = self._velocity.update(state.mcu_time_us, position)
+        currents = np.asarray(state.coil_currents_a[:N_COILS], dtype=float)
+        effort = None
+        if self._torque_map is not None:
+            i1 = np.maximum(currents[0::2], 0.0)
+            i2 = np.maximum(currents[1::2], 0.0)
+            effort = (self._torque_map.torque(1, position, i1)
+                      + self._torque_map.torque(2, position, i2))
+        if not self.context.ok():  # SIGINT/SIGTERM: rclpy is shutting down
+            return
+        self._state_pub.publish(make_joint_state(stamp or self.get_clock().now().to_msg(),
+                                                 position, velocity, effort, JOINT_NAMES))
+        self._currents_pub.publish(make_array(currents, COIL_LABELS))
+        previous = self._mcu.faults
+        self._mcu = McuStatus(int(state.faults), state.bus_voltage_v, state.mcu_time_us,
+                              state.last_setpoint_seq, counts[N_JOINTS])
+        new_faults = set(fault_names(state.faults)) - set(fault_names(previous))
+        if new_faults:
+            self.get_logger().warning(f'MCU faults: {", ".join(sorted(new_faults))}',
+                                      throttle_duration_sec=_LOG_THROTTLE_S)
+
+    def _handle_ack(self, ack: Ack) -> None:
+        is_config = ack.acked_type == MessageType.CONFIG and ack.seq == self._config_seq
+        status = ack.status.name if isinstance(ack.status, AckStatus) else str(ack.status)
+        if is_config:
+            self._config_status = 'acked' if ack.status == AckStatus.OK else f'refused: {status}'
+        if ack.status == AckStatus.OK:
+            return
+        self._counts['ack_errors'] += 1
+        try:
+            what = MessageType(ack.acked_type).name
+        except ValueError:
+            what = f'type 0x{ack.acked_type:02X}'
+        self._last_ack_error = f'{what} seq {ack.seq}: {status}'
+        self.get_logger().warning(f'MCU refused {self._last_ack_error}',
+                                  throttle_duration_sec=_LOG_THROTTLE_S)
+
+    def _handle_event(self, event: LinkEvent) -> None:
+        log = self.get_logger()
+        if event.kind == 'up':
+            self._velocity.reset()
+            self._set_link_state('up', 'receiving STATE')
+            log.info('link up')
+        elif event.kind == 'down':
+            self._set_link_state('down', event.reason)
+            text = f'link down: {event.reason}; reopening in {event.delay_s:g} s'
+            if event.was_up:
+                log.error(text)
+            else:
+                log.warning(text, throttle_duration_sec=_LOG_THROTTLE_S)
+        elif event.kind == 'reopened':
+            self._set_link_state('connecting', 'port reopened, waiting for STATE')
+            log.info('port reopened' + (', CONFIG + ENABLE re-sent' if self._active else ''))
+        elif event.kind == 'retry':
+            self._link_reason = f'cannot reopen: {event.reason}'
+            log.warning(f'cannot reopen the port ({event.reason}); retrying in '
+                        f'{event.delay_s:g} s', throttle_duration_sec=_LOG_THROTTLE_S)
+            return
+        self._diagnostics.publish()
+
+    def _set_link_state(self, state: str, reason: str) -> None:
+        self._link_state = state
+        self._link_reason = reason
+
+    def _on_command(self, msg: Float64MultiArray) -> None:
+        self._counts['commands_received'] += 1
+        try:
+            currents, clamped = parse_current_command(msg.data, self._limit_a)
+        except MessageError as error:
+            self._counts['commands_refused'] += 1
+            self._last_refusal = str(error)
+            self.get_logger().warning(f'coil_current_command refused: {error}',
+                                      throttle_duration_sec=_LOG_THROTTLE_S)
+            return
+        self._counts['currents_clamped'] += clamped
+        if not self._active:
+            self._counts['commands_ignored_inactive'] += 1
+            return
+        if self._send(setpoint_from_command(currents)) is None:
+            self._counts['setpoints_not_sent'] += 1
+        else:
+            self._counts['setpoints_sent'] += 1
+
+    def _on_heartbeat(self) -> None:
+        link = self._link
+        if link is not None and link.is_open:
+            link.send(Heartbeat(host_time_us()))
+            self._counts['heartbeats_sent'] += 1
+
+    # ------------------------------------------------------------------ diagnostics
+
+    def _refresh_diagnostics(self) -> None:
+        link = self._link
+        stats = link.snapshot() if link is not None else {}
+        now = time.monotonic()
+        mark_t, mark_n = self._fps_mark
+        states = stats.get('states', mark_n)
+        if now > mark_t and states >= mark_n:
+            self._fps = (states - mark_n) / (now - mark_t)
+        self._fps_mark = (now, states)
+        level, message = self._status()
+        latencies = sorted(self._latencies_ms)
+        self._diagnostics.update(
+            level, message,
+            port=str(self._param('port')),
+            lifecycle_state=self.lifecycle_state,
+            link=self._link_state,
+            link_reason=self._link_reason,
+            state_fps=self._fps if self._link_state == 'up' else 0.0,
+            states_received=stats.get('states', 0),
+            crc_errors=stats.get('crc_errors', 0),
+            framing_errors=stats.get('framing_errors', 0),
+            bytes_discarded=stats.get('bytes_discarded', 0),
+            dropped_frames=stats.get('dropped', 0),
+            out_of_order_frames=stats.get('out_of_order', 0),
+            duplicate_frames=stats.get('duplicates', 0),
+            mcu_restarts=stats.get('restarts', 0),
+            link_losses=stats.get('losses', 0),
+            reconnects=stats.get('reconnects', 0),
+            reopen_failures=stats.get('open_failures', 0),
+            frames_sent=stats.get('frames_sent', 0),
+            tx_errors=stats.get('tx_errors', 0) + stats.get('tx_timeouts', 0),
+            rx_queue_overflows=self._rx_overflows,
+            mcu_faults=', '.join(fault_names(self._mcu.faults)) or 'none',
+            mcu_enabled=bool(self._mcu.faults & FaultFlags.ENABLED),
+            bus_voltage_v=self._mcu.bus_voltage_v,
+            mcu_time_us=self._mcu.mcu_time_us,
+            last_setpoint_seq_applied=self._mcu.last_setpoint_seq,
+            latency_p50_ms=float(np.median(latencies)) if latencies else math.nan,
+            latency_max_ms=latencies[-1] if latencies else math.nan,
+            latency_samples=len(latencies),
+            config=self._config_status,
+            ack_errors=self._counts['ack_errors'],
+            last_ack_error=self._last_ack_error,
+            commands_received=self._counts['commands_received'],
+            commands_refused=self._counts['commands_refused'],
+            last_refusal=self._last_refusal or 'none',
+            currents_clamped=self._counts['currents_clamped'],
+            commands_ignored_inactive=self._counts['commands_ignored_inactive'],
+            setpoints_sent=self._counts['setpoints_sent'],
+            setpoints_not_sent=self._counts['setpoints_not_sent'],
+            autostart_attempts=self._counts['autostart_attempts'],
+            port_error=self._port_error or 'none',
+        )
+
+    def _status(self) -> tuple[int, str]:
+        state = self.lifecycle_state
+        if self._link is None:
+            if self._port_error:
+                return Diagnostics.ERROR, f'{state}: {self._port_error}'
+            return Diagnostics.WARN, f'{state}: port closed'
+        if self._link_state == 'down':
+            return Diagnostics.ERROR, f'link down: {self._link_reason}'
+        if self._link_state != 'up':
+            return Diagnostics.WARN, f'{state}: link {self._link_state} ({self._link_reason})'
+        faults = fault_names(self._mcu.faults)
+        if faults:
+            return Diagnostics.ERROR, f'{state}, link up; MCU faults: {", ".join(faults)}'
+        if self._config_status.startswith('refused'):
+            return Diagnostics.ERROR, f'{state}, link up; CONFIG {self._config_status}'
+        if state == 'active' and not self._mcu.faults & FaultFlags.ENABLED:
+            return Diagnostics.WARN, 'active, link up; MCU power stage not enabled (yet)'
+        return Diagnostics.OK, f'{state}, link up'
+
+
+HELP_DESCRIPTION = (
+    'Hardware bridge (managed node): the spine MCU on a serial port or pyserial URL, '
+    'publishing joint_states and coil_currents and forwarding coil_current_command.'
+)
+
+HELP_EPILOG = """\
+topics (relative names, run with --ros-args -r __ns:=/spine):
+  sub  coil_current_command  std_msgs/Float64MultiArray  10 currents A [j1c1, ..., j5c2],
+                                                         clamped to current_limit_a
+  pub  joint_states          sensor_msgs/JointState      position rad, velocity rad/s,
+                                                         effort N*m (torque-map estimate)
+  pub  coil_currents         std_msgs/Float64MultiArray  10 measured currents A
+  pub  /diagnostics          diagnostic_msgs/DiagnosticArray  link, errors, faults, latency
+  srv  ~/enable              std_srvs/SetBool            true: configure+activate, false:
+                                                         deactivate
+lifecycle: ros2 lifecycle set /spine/hw_bridge configure|activate|deactivate|cleanup|shutdown
+  configure  open the port (fails if it cannot)   activate    CONFIG + ENABLE 1
+  deactivate zero SETPOINT + ENABLE 0             cleanup     close the port
+  shutdown / SIGINT / SIGTERM: zero SETPOINT + ENABLE 0, close
+  autostart:=true (default) configures + activates at start, retrying with back-off.
+
+parameters (-p name:=value or --params-file config/spine.yaml):
+  port                '/dev/ttyACM0'  device path, pty path or URL (socket://h:p, loop://)
+  baud_rate           921600          UART rate, baud
+  read_timeout_s      0.01            reader-thread read timeout, s
+  write_timeout_s     0.01            write timeout, s
+  link_timeout_s      0.05            no STATE for this long = link down, s
+  reconnect_min_s     0.05            first reopen delay, s (doubles per failure)
+  reconnect_max_s     2.0             longest reopen delay, s
+  current_limit_a     3.0             clamp + MCU current limit, A (<= 3)
+  watchdog_s          0.05            MCU set-point watchdog, s
+  pi_kp_v_per_a       45.0            MCU current-loop Kp, V/A
+  pi_ki_v_per_a_s     6000.0          MCU current-loop Ki, V/(A s)
+  state_rate_hz       1000            MCU STATE rate, Hz
+  heartbeat_rate_hz   10.0            latency HEARTBEAT rate, Hz (0 = off)
+  encoder_offset      [2048.0]*5      counts = offset + amplitude*sin(gain*theta)
+  encoder_amplitude   [1800.0]*5
+  encoder_gain        [10.0]*5
+  velocity_cutoff_hz  100.0           velocity low-pass cutoff, Hz
+  publish_effort      true            effort from measured currents via the torque map
+  torque_map_file     ''              coil-1 torque map CSV ('' = shipped)
+  torque_map_coil2_file ''            coil-2 torque map CSV ('' = mirror)
+  autostart           true            configure + activate at start
+
+examples:
+  hw_bridge --ros-args -r __ns:=/spine -p port:=/dev/ttyACM0
+  hw_bridge --ros-args -r __ns:=/spine -p port:=socket://localhost:5760
+  ros2 service call /spine/hw_bridge/enable std_srvs/srv/SetBool "{data: false}"
+"""
+
+
+def main(args: list[str] | None = None) -> None:
+    """Run the node; ``args`` is a full argv (program name first), default ``sys.argv``.
+
+    Exit code 0 on SIGINT/SIGTERM (after zeroing the currents and disabling the MCU), 2 when
+    a parameter is refused at start.
+    """
+    sys.exit(run_node(HwBridgeNode, args, HELP_DESCRIPTION, HELP_EPILOG))
+
+
+if __name__ == '__main__':
+    main()

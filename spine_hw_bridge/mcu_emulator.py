@@ -1,0 +1,1321 @@
+"""``mcu_emulator``: a Python stand-in for the F28379D firmware, backed by the simulated spine.
+
+It speaks wire protocol v1 (``docs/wire_protocol.md``) on a pseudo-terminal or a TCP port, so
+the ``hw_bridge`` node and the whole graph can run through the real serial path without
+hardware. Plain Python (no rclpy).
+
+Structure:
+
+* :class:`McuFirmware` — the firmware logic of §7 of the protocol document, transport-free and
+  clock-injectable: :meth:`McuFirmware.receive` (bytes from the host at time ``now``) and
+  :meth:`McuFirmware.tick` (advance to ``now``, return the bytes to send). ``now`` is any
+  monotonic clock in seconds; the first call anchors MCU time 0. It owns a
+  :class:`~spine_sim.plant.SpinePlant` (the same physics as ``sim_plant``, including the PI
+  current loops on the 48 V bus with the 3 A converter clamp) and adds enable/disable, the
+  CONFIG current limit and gains, set-point refusal (ACK LIMIT / DISABLED), the set-point
+  watchdog, the over-current latch, under-voltage, encoder faults and STATE streaming.
+* :class:`FaultInjector` — link faults on the outgoing bytes: drop / corrupt a fraction of
+  frames, latency.
+* :class:`PtyTransport`, :class:`TcpTransport` and :class:`EmulatorRunner` — the real-time
+  loop of the executable.
+
+Firmware timing model. The firmware advances in fixed samples of the plant's physics step
+(0.5 ms by default). Each sample: watchdog check, fault injections, current loops and physics
+(one ``SpinePlant.step``), over-current check, encoder sample (every 1 ms and for every STATE;
+ADC counts from the plant's
+*true* joint angles through :class:`~spine_hw_bridge.protocol.EncoderCalibration`, joint 6 at
+0 rad, plus Gaussian ADC noise of ``encoder_noise_counts`` rms, rounded and clipped to
+0..4095) and, when due, a STATE. STATEs are due every ``1 / state_rate_hz`` of MCU time (the
+MCU's own clock, never the host's frames). If more than one STATE becomes due before the
+bytes are collected (a late :meth:`McuFirmware.tick`), only the newest is sent: §7.10's
+replacement rule, counted in ``states_replaced``; a replaced STATE gets no sequence number.
+
+Catching up. ``tick(now)`` steps the plant for all the time elapsed since the last call, so
+the simulated spine runs at wall-clock speed; a loop that wakes late just steps more samples at
+once (and the replacement rule drops the stale STATEs). At most ``max_catch_up_s`` (20 ms,
+below the shortest sensible watchdog period) is replayed per call: a longer stall (the process
+starved of CPU or suspended) is not simulated, MCU time is re-anchored to ``now`` (counted in
+``stalls``; the MCU appears paused). Replaying a long stall would trip the set-point watchdog
+on SETPOINTs that are in fact waiting unread in the port buffer.
+
+Approximations (documented so nobody mistakes them for firmware requirements):
+
+* The over-current rule (§7.5, 1 ms above ``limit + 0.5 A``) is evaluated on the plant's
+  current at the end of every physics step (0.5 ms), not at 20 kHz.
+* Channels 10 and 11 (module 6) have no coil in the plant: their set-points are accepted and
+  stored, and their measured current is 0 (plus ``current_noise_a``).
+* STATE ``coil_currents_a`` is the mean of the per-sample currents since the previous STATE.
+* The PI gains of CONFIG, the PI reset and the bus voltage are applied to the plant through
+  :class:`PlantDriver`, which sets SpinePlant's private loop attributes (checked at start).
+* The encoder frozen rule is disabled when ``encoder_noise_counts`` is 0 (a noise-free count
+  of a spine at rest would otherwise be reported frozen), like
+  ``EncoderFaultDetector(frozen_time_s=0)``.
+
+Disconnect / reconnect (``--disconnect-after S [--reconnect-after S2]``) emulate unplugging the
+LaunchPad's USB cable, which also powers the board: at S the port closes (the ``--link``
+symlink is removed, a TCP client is dropped and the listener closed) and the firmware loses
+power (:meth:`McuFirmware.power_cycle`: disabled, set-points 0, CONFIG defaults, MCU clock and
+seq restart at 0) while the plant keeps moving with its coils off. Without
+``--reconnect-after`` the emulator exits at S. With it, after S2 more seconds a new pty (its
+path printed again; the ``--link`` symlink re-created pointing at it) or the same TCP port
+comes back.
+"""
+
+from __future__ import annotations
+
+import argparse
+import errno
+import fcntl
+import json
+import math
+import os
+import random
+import select
+import signal
+import socket
+import sys
+import time
+import tty
+from collections import Counter, deque
+from collections.abc import Sequence
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+from cobs import cobs
+
+from spine_hw_bridge.protocol import (
+    ADC_MAX,
+    DEFAULT_CURRENT_LIMIT_A,
+    DEFAULT_PI_KI_V_PER_A_S,
+    DEFAULT_PI_KP_V_PER_A,
+    DEFAULT_STATE_RATE_HZ,
+    DEFAULT_WATCHDOG_S,
+    ENCODER_FROZEN_TIME_S,
+    ENCODER_RAIL_TIME_S,
+    HOST_TO_MCU,
+    NUM_COILS,
+    NUM_JOINTS,
+    OVER_CURRENT_FILTER_S,
+    OVER_CURRENT_MARGIN_A,
+    UNDER_VOLTAGE_CLEAR_V,
+    UNDER_VOLTAGE_V,
+    Ack,
+    AckStatus,
+    Config,
+    Enable,
+    EncoderCalibration,
+    EncoderFaultDetector,
+    FaultFlags,
+    Frame,
+    FrameDecoder,
+    Heartbeat,
+    HeartbeatAck,
+    Message,
+    MessageType,
+    SequenceTracker,
+    Setpoint,
+    State,
+    encode_frame,
+)
+
+PLANT_COILS = 10
+"""Coils the plant models (modules 1..5); wire channels 10 and 11 (module 6) have none."""
+
+PLANT_JOINTS = 5
+"""Joints the plant models; joint 6 is welded at 0 rad."""
+
+DEFAULT_ENCODER_NOISE_COUNTS = 2.0
+"""Encoder ADC noise, counts rms (the protocol document's "about 2 LSB rms")."""
+
+DEFAULT_BUS_VOLTAGE_V = 48.0
+"""Bus supply, V (paper: 48 V)."""
+
+ENCODER_SAMPLE_US = 1000
+"""Encoder sample period, µs (1 kHz as in §7.7), plus a sample for every STATE."""
+
+MAX_CATCH_UP_S = 0.02
+"""Longest interval :meth:`McuFirmware.tick` replays at once, s; longer stalls re-anchor."""
+
+STATS_PERIOD_S = 0.5
+"""Period of the ``--stats-file`` rewrite while running, s."""
+
+TX_BUFFER_LIMIT = 65536
+"""Largest backlog of unwritten bytes a transport keeps; older whole frames are dropped, B."""
+
+LISTEN_PREFIX = 'mcu_emulator: listening on '
+"""First line on stdout, followed by the pty path or ``tcp://127.0.0.1:PORT``."""
+
+
+# --------------------------------------------------------------------------------------------
+# Plant access
+# --------------------------------------------------------------------------------------------
+
+
+class PlantDriver:
+    """The firmware's view of a :class:`~spine_sim.plant.SpinePlant`: 12 channels in, currents
+    and true angles out, plus the loop controls SpinePlant has no public API for (PI gains,
+    PI reset, bus voltage), which are set on its private attributes.
+
+    Args:
+        plant: the plant; its private attributes ``_kp``, ``_ki_dt``, ``_vbus``,
+            ``_integrators``, ``_dt_e``, ``_currents`` must exist (checked: ``TypeError``
+            otherwise).
+    """
+
+    _REQUIRED = ('_kp', '_ki_dt', '_vbus', '_integrators', '_dt_e', '_currents')
+
+    def __init__(self, plant: Any) -> None:
+        missing = [name for name in self._REQUIRED if not hasattr(plant, name)]
+        if missing:
+            raise TypeError(f'SpinePlant internals changed, missing {missing}')
+        self.plant = plant
+
+    @property
+    def step_s(self) -> float:
+        """Physics step, s (the firmware sample period)."""
+        return float(self.plant.physics_timestep_s)
+
+    def set_gains(self, kp_v_per_a: float, ki_v_per_a_s: float) -> None:
+        """Current-loop gains of all coils, V/A and V/(A·s), from the next sample."""
+        self.plant._kp = float(kp_v_per_a)
+        self.plant._ki_dt = float(ki_v_per_a_s) * self.plant._dt_e
+
+    def set_bus_voltage(self, volts: float) -> None:
+        """Converter supply, V (the PI output clamp); ≥ 1 V is passed to the plant."""
+        self.plant._vbus = max(1.0, float(volts))
+
+    def reset_integrators(self) -> None:
+        """Zero the twelve PI integrators (with a zero set-point the PWM is then off)."""
+        self.plant._integrators = [0.0] * PLANT_COILS
+
+    def step(self, outputs_a: Sequence[float], duration_s: float) -> None:
+        """Run the plant for ``duration_s`` with the first 10 channel set-points, A."""
+        self.plant.step(list(outputs_a[:PLANT_COILS]), duration_s)
+
+    def currents_a(self) -> list[float]:
+        """Coil currents of the 12 channels at the end of the last step, A (10, 11 = 0)."""
+        return [*self.plant._currents, 0.0, 0.0]
+
+    def true_angles_rad(self) -> list[float]:
+        """True joint angles 1..6, rad (joint 6 = 0)."""
+        return [*self.plant.data.qpos[:PLANT_JOINTS].tolist(), 0.0]
+
+
+def make_default_plant(params_path: str | None = None) -> Any:
+    """A SpinePlant with the shipped (or given) spine parameters and torque map."""
+    from spine_control.core.actuator import default_torque_map
+    from spine_control.core.params import load_spine_params
+    from spine_sim.plant import SpinePlant
+
+    return SpinePlant(load_spine_params(params_path), default_torque_map())
+
+
+# --------------------------------------------------------------------------------------------
+# Firmware
+# --------------------------------------------------------------------------------------------
+
+
+@dataclass
+class FirmwareOptions:
+    """Emulation options of :class:`McuFirmware` (not part of the protocol).
+
+    Attributes:
+        calibrations: per-joint encoder calibration, joints 1..6 (``None`` = defaults).
+        encoder_noise_counts: Gaussian ADC noise, counts rms, ≥ 0 (0 disables the frozen rule).
+        current_noise_a: Gaussian current-sensor noise per STATE value, A rms, ≥ 0.
+        bus_voltage_v: bus supply at power-up, V.
+        freeze_encoder: joint (1..6) whose count stops changing at ``freeze_at_s``, or None.
+        freeze_at_s: MCU time of the freeze, s.
+        over_current_at_s: force an over-current trip at the first sample at or after this
+            MCU time while ENABLED (once), s, or None.
+        max_catch_up_s: longest interval replayed by one call, s.
+        seed: seed of the noise generators.
+    """
+
+    calibrations: Sequence[EncoderCalibration] | None = None
+    encoder_noise_counts: float = DEFAULT_ENCODER_NOISE_COUNTS
+    current_noise_a: float = 0.0
+    bus_voltage_v: float = DEFAULT_BUS_VOLTAGE_V
+    freeze_encoder: int | None = None
+    freeze_at_s: float = 0.0
+    over_current_at_s: float | None = None
+    max_catch_up_s: float = MAX_CATCH_UP_S
+    seed: int = 0
+
+    def __post_init__(self) -> None:
+        if self.calibrations is None:
+            self.calibrations = [EncoderCalibration()] * NUM_JOINTS
+        if len(self.calibrations) != NUM_JOINTS:
+            raise ValueError(f'calibrations: expected {NUM_JOINTS}, got {len(self.calibrations)}')
+        if self.freeze_encoder is not None and not 1 <= self.freeze_encoder <= NUM_JOINTS:
+            raise ValueError(f'freeze_encoder: joint {self.freeze_encoder} outside 1..6')
+        if self.encoder_noise_counts < 0 or self.current_noise_a < 0:
+            raise ValueError('encoder_noise_counts and current_noise_a must be >= 0')
+
+
+@dataclass
+class _Config:
+    """The applied CONFIG (SI units)."""
+
+    current_limit_a: float = DEFAULT_CURRENT_LIMIT_A
+    pi_kp_v_per_a: float = DEFAULT_PI_KP_V_PER_A
+    pi_ki_v_per_a_s: float = DEFAULT_PI_KI_V_PER_A_S
+    watchdog_s: float = DEFAULT_WATCHDOG_S
+    state_rate_hz: int = DEFAULT_STATE_RATE_HZ
+
+
+@dataclass
+class FirmwareCounters:
+    """Cumulative firmware event counters (survive :meth:`McuFirmware.power_cycle`)."""
+
+    states_sent: int = 0
+    states_replaced: int = 0
+    acks: Counter[str] = field(default_factory=Counter)
+    heartbeat_acks: int = 0
+    setpoints_applied: int = 0
+    setpoints_stale: int = 0
+    watchdog_trips: int = 0
+    over_current_trips: int = 0
+    stalls: int = 0
+    stalled_s: float = 0.0
+    power_cycles: int = 0
+
+
+class McuFirmware:
+    """The firmware side of protocol v1 over a simulated spine; transport-free, clock-injected.
+
+    Call :meth:`receive` with whatever bytes arrived and :meth:`tick` regularly (at least at the
+    state rate); both take ``now``, a monotonic time in s (the first call anchors MCU time 0).
+
+    Args:
+        plant: a SpinePlant (default: :func:`make_default_plant`).
+        options: emulation options.
+
+    Public state (read-only by convention): :attr:`enabled`, :attr:`faults`,
+    :attr:`setpoints_a` (12 stored set-points, A), :attr:`config`, :attr:`time_s` (MCU time),
+    :attr:`last_setpoint_seq`, :attr:`decoder` (receive counters), :attr:`counters`.
+    """
+
+    def __init__(self, plant: Any = None, options: FirmwareOptions | None = None) -> None:
+        self.options = options if options is not None else FirmwareOptions()
+        self.driver = PlantDriver(plant if plant is not None else make_default_plant())
+        self._h_us = round(self.driver.step_s * 1e6)
+        self._rng = np.random.default_rng(self.options.seed)
+        self._noise: list[list[float]] = []
+        self._noise_index = 0
+        self.decoder = FrameDecoder(accept=HOST_TO_MCU)
+        self.counters = FirmwareCounters()
+        self._bus_voltage_v = float(self.options.bus_voltage_v)
+        self._over_current_done = False
+        self._power_up()
+
+    # --- state --------------------------------------------------------------------------------
+
+    def _power_up(self) -> None:
+        """Reset-state of §7.1 (the plant itself is not reset)."""
+        self.config = _Config()
+        self.enabled = False
+        self.over_current = False
+        self.watchdog_tripped = False
+        self.under_voltage = self._bus_voltage_v < UNDER_VOLTAGE_V
+        self.setpoints_a = [0.0] * NUM_COILS
+        self.last_setpoint_seq = 0
+        self.encoder_faults = [False] * NUM_JOINTS
+        self._t0: float | None = None
+        self._steps = 0
+        self._last_valid_us = 0
+        self._over_us = 0
+        self._tx_seq = 0
+        self._rx_seq = SequenceTracker()
+        self._replies: list[Message] = []
+        self._pending_state: State | None = None
+        self._next_state_us = 1e6 / self.config.state_rate_hz
+        self._last_state_sample_us = 0
+        self._sum_currents = [0.0] * NUM_COILS
+        self._sum_n = 0
+        self._currents = [0.0] * NUM_COILS
+        self._counts = self._sample_counts(None)
+        self._encoder_us = 0
+        self._frozen_counts: int | None = None
+        self._detector = EncoderFaultDetector(
+            rail_time_s=ENCODER_RAIL_TIME_S,
+            frozen_time_s=ENCODER_FROZEN_TIME_S if self.options.encoder_noise_counts > 0 else 0.0)
+        self.decoder.reset()
+        self.driver.set_gains(self.config.pi_kp_v_per_a, self.config.pi_ki_v_per_a_s)
+        self.driver.set_bus_voltage(self._bus_voltage_v)
+        self.driver.reset_integrators()
+
+    def power_cycle(self, now: float | None = None) -> None:
+        """Emulate a board reset: power-up state, MCU clock and seq restart (anchored at
+        ``now``, s, or at the next call). The plant keeps its physical state."""
+        self.counters.power_cycles += 1
+        self._power_up()
+        if now is not None:
+            self._t0 = now
+
+    @property
+    def time_s(self) -> float:
+        """MCU time since power-up, s."""
+        return self._steps * self._h_us * 1e-6
+
+    @property
+    def mcu_time_us(self) -> int:
+        """MCU time, µs modulo 2³² (the STATE/HEARTBEAT_ACK field)."""
+        return (self._steps * self._h_us) & 0xFFFFFFFF
+
+    @property
+    def bus_voltage_v(self) -> float:
+        """Measured bus voltage, V."""
+        return self._bus_voltage_v
+
+    def set_bus_voltage(self, volts: float) -> None:
+        """Change the emulated bus supply, V (under-voltage below 40 V, clears at ≥ 42 V)."""
+        self._bus_voltage_v = float(volts)
+        self.driver.set_bus_voltage(volts)
+
+    @property
+    def faults(self) -> FaultFlags:
+        """The STATE fault word now."""
+        flags = FaultFlags.from_encoder_mask(self.encoder_faults)
+        if self.over_current:
+            flags |= FaultFlags.OVER_CURRENT
+        if self.watchdog_tripped:
+            flags |= FaultFlags.WATCHDOG
+        if self.under_voltage:
+            flags |= FaultFlags.UNDER_VOLTAGE
+        if self.enabled:
+            flags |= FaultFlags.ENABLED
+        return flags
+
+    @property
+    def outputs_a(self) -> list[float]:
+        """Set-points the current loops regulate to now, A (0 while disabled/under-voltage)."""
+        if self.enabled and not self.under_voltage:
+            return list(self.setpoints_a)
+        return [0.0] * NUM_COILS
+
+    def measured_currents_a(self) -> list[float]:
+        """Coil currents at the end of the last sample, A, 12 channels."""
+        return list(self._currents)
+
+    def seconds_until_next_state(self, now: float) -> float:
+        """Time from ``now`` until the next STATE is due, s (≥ 0)."""
+        if self._t0 is None:
+            return 0.0
+        due = self._t0 + math.ceil(self._next_state_us / self._h_us) * self._h_us * 1e-6
+        return max(0.0, due - now)
+
+    # --- public I/O ---------------------------------------------------------------------------
+
+    def receive(self, data: bytes, now: float) -> None:
+        """Advance to ``now`` (s), then process the bytes received from the host."""
+        self._advance(now)
+        for frame in self.decoder.feed(data):
+            self._handle(frame)
+        rejected = self.decoder.rejected_types
+        while rejected:
+            seq, raw_type = rejected.popleft()
+            self._reply(Ack(seq, raw_type, AckStatus.BAD_TYPE))
+
+    def tick(self, now: float) -> bytes:
+        """Advance to ``now`` (s); return the encoded frames to send (replies, then the newest
+        due STATE), each ``COBS(payload) + 0x00``."""
+        self._advance(now)
+        return b''.join(encode_frame(m, seq) for seq, m in self.pop_messages())
+
+    def pop_messages(self) -> list[tuple[int, Message]]:
+        """Take the pending outgoing messages with their sequence numbers (assigned here)."""
+        messages: list[Message] = list(self._replies)
+        self._replies.clear()
+        if self._pending_state is not None:
+            messages.append(self._pending_state)
+            self._pending_state = None
+            self.counters.states_sent += 1
+        out = []
+        for message in messages:
+            out.append((self._tx_seq, message))
+            self._tx_seq = (self._tx_seq + 1) & 0xFFFF
+        return out
+
+    def force_over_current(self) -> None:
+        """Trip the over-current latch now (as the firmware's comparator would)."""
+        self._trip_over_current()
+
+    def freeze_encoder(self, joint: int) -> None:
+        """From the next sample, joint ``joint`` (1..6) repeats its current count."""
+        self.options.freeze_encoder = joint
+        self.options.freeze_at_s = 0.0
+        self._frozen_counts = self._counts[joint - 1]
+
+    def stats(self) -> dict[str, Any]:
+        """JSON-friendly counters and state."""
+        c = self.counters
+        return {
+            'mcu_time_us': self.mcu_time_us,
+            'enabled': self.enabled,
+            'faults': int(self.faults),
+            'fault_names': [f.name for f in FaultFlags if f & self.faults],
+            'frames_in': self.decoder.frames_ok,
+            'crc_errors_in': self.decoder.crc_errors,
+            'framing_errors_in': self.decoder.framing_errors,
+            'rx_seq_dropped': self._rx_seq.dropped,
+            'states_sent': c.states_sent,
+            'states_replaced': c.states_replaced,
+            'acks': dict(c.acks),
+            'heartbeat_acks': c.heartbeat_acks,
+            'setpoints_applied': c.setpoints_applied,
+            'setpoints_stale': c.setpoints_stale,
+            'last_setpoint_seq': self.last_setpoint_seq,
+            'watchdog_trips': c.watchdog_trips,
+            'over_current_trips': c.over_current_trips,
+            'stalls': c.stalls,
+            'stalled_s': round(c.stalled_s, 3),
+            'power_cycles': c.power_cycles,
+        }
+
+    # --- frame handling -----------------------------------------------------------------------
+
+    def _reply(self, message: Message) -> None:
+        self._replies.append(message)
+        if isinstance(message, Ack):
+            self.counters.acks[AckStatus(message.status).name] += 1
+        else:
+            self.counters.heartbeat_acks += 1
+
+    def _handle(self, frame: Frame) -> None:
+        result = self._rx_seq.update(frame.seq)
+        message = frame.message
+        if isinstance(message, Setpoint):
+            if not result.is_new:
+                self.counters.setpoints_stale += 1
+                return
+            self._on_setpoint(frame.seq, message)
+        elif isinstance(message, Enable):
+            self._rx_seq.reset()
+            self._set_enabled(bool(message.enabled))
+            self._reply(Ack(frame.seq, MessageType.ENABLE, AckStatus.OK))
+        elif isinstance(message, Heartbeat):
+            self._reply(HeartbeatAck(message.host_time_us, self.mcu_time_us))
+        elif isinstance(message, Config):
+            self._on_config(frame.seq, message)
+
+    def _on_setpoint(self, seq: int, message: Setpoint) -> None:
+        if not self.enabled:
+            self._reply(Ack(seq, MessageType.SETPOINT, AckStatus.DISABLED))
+            return
+        limit_ma = round(self.config.current_limit_a * 1000)
+        if any(round(v * 1000) > limit_ma for v in message.currents_a):
+            self._reply(Ack(seq, MessageType.SETPOINT, AckStatus.LIMIT))
+            return
+        self.setpoints_a = [float(v) for v in message.currents_a]
+        self._last_valid_us = self._steps * self._h_us
+        self.watchdog_tripped = False
+        self.last_setpoint_seq = seq
+        self.counters.setpoints_applied += 1
+
+    def _on_config(self, seq: int, message: Config) -> None:
+        if message.mcu_range_errors():
+            self._reply(Ack(seq, MessageType.CONFIG, AckStatus.RANGE))
+            return
+        self.config = _Config(message.current_limit_a, message.pi_kp_v_per_a,
+                              message.pi_ki_v_per_a_s, message.watchdog_s,
+                              int(message.state_rate_hz))
+        self.driver.set_gains(message.pi_kp_v_per_a, message.pi_ki_v_per_a_s)
+        limit = self.config.current_limit_a
+        self.setpoints_a = [min(v, limit) for v in self.setpoints_a]
+        self._next_state_us = self._last_state_sample_us + 1e6 / self.config.state_rate_hz
+        self._reply(Ack(seq, MessageType.CONFIG, AckStatus.OK))
+
+    def _set_enabled(self, enabled: bool) -> None:
+        self.setpoints_a = [0.0] * NUM_COILS
+        self.driver.reset_integrators()
+        self.watchdog_tripped = False
+        self._over_us = 0
+        if enabled:
+            self.over_current = False
+            self._last_valid_us = self._steps * self._h_us
+        self.enabled = enabled
+
+    def _trip_over_current(self) -> None:
+        self._set_enabled(False)
+        self.over_current = True
+        self.counters.over_current_trips += 1
+
+    # --- time ---------------------------------------------------------------------------------
+
+    def _advance(self, now: float) -> None:
+        """Run whole samples up to ``now`` (s)."""
+        if self._t0 is None:
+            self._t0 = now
+            return
+        h_s = self._h_us * 1e-6
+        behind = now - self._t0 - self._steps * h_s
+        if behind > self.options.max_catch_up_s:
+            self._t0 += behind - self.options.max_catch_up_s
+            self.counters.stalls += 1
+            self.counters.stalled_s += behind - self.options.max_catch_up_s
+        target = math.floor((now - self._t0) / h_s + 1e-9)
+        while self._steps < target:
+            self._sample()
+
+    def _sample(self) -> None:
+        """One firmware sample (one physics step)."""
+        start_us = self._steps * self._h_us
+        self._check_watchdog(start_us)
+        self._check_injections(start_us * 1e-6)
+        self._check_under_voltage()
+        if not (self.enabled and not self.under_voltage):
+            self.driver.reset_integrators()
+        self.driver.step(self.outputs_a, self._h_us * 1e-6)
+        self._steps += 1
+        self._currents = self.driver.currents_a()
+        for k, value in enumerate(self._currents):
+            self._sum_currents[k] += value
+        self._sum_n += 1
+        self._check_over_current()
+        now_us = self._steps * self._h_us
+        state_due = now_us >= self._next_state_us - 1e-6
+        if state_due or now_us - self._encoder_us >= ENCODER_SAMPLE_US:
+            self._update_encoders(now_us)
+        if state_due:
+            self._emit_state()
+
+    def _check_watchdog(self, now_us: int) -> None:
+        if not self.enabled or self.watchdog_tripped:
+            return
+        if now_us - self._last_valid_us >= round(self.config.watchdog_s * 1e6):
+            self.setpoints_a = [0.0] * NUM_COILS
+            self.watchdog_tripped = True
+            self.counters.watchdog_trips += 1
+
+    def _check_injections(self, now_s: float) -> None:
+        at = self.options.over_current_at_s
+        if at is not None and not self._over_current_done and self.enabled and now_s >= at:
+            self._over_current_done = True
+            self._trip_over_current()
+
+    def _check_under_voltage(self) -> None:
+        if self._bus_voltage_v < UNDER_VOLTAGE_V:
+            self.under_voltage = True
+        elif self._bus_voltage_v >= UNDER_VOLTAGE_CLEAR_V:
+            self.under_voltage = False
+
+    def _check_over_current(self) -> None:
+        if not self.enabled:
+            self._over_us = 0
+            return
+        threshold = self.config.current_limit_a + OVER_CURRENT_MARGIN_A
+        if max(self._currents) > threshold:
+            self._over_us += self._h_us
+            if self._over_us >= round(OVER_CURRENT_FILTER_S * 1e6):
+                self._trip_over_current()
+        else:
+            self._over_us = 0
+
+    # --- sensors ------------------------------------------------------------------------------
+
+    def _next_noise(self) -> list[float]:
+        if self._noise_index >= len(self._noise):
+            self._noise = self._rng.standard_normal((1024, NUM_JOINTS + NUM_COILS)).tolist()
+            self._noise_index = 0
+        row = self._noise[self._noise_index]
+        self._noise_index += 1
+        return row
+
+    def _sample_counts(self, noise: list[float] | None) -> list[int]:
+        angles = self.driver.true_angles_rad()
+        sigma = self.options.encoder_noise_counts
+        counts = []
+        for j, (cal, theta) in enumerate(zip(self.options.calibrations, angles, strict=True)):
+            value = cal.offset + cal.amplitude * math.sin(cal.gain * theta)
+            if noise is not None and sigma > 0:
+                value += sigma * noise[j]
+            counts.append(min(ADC_MAX, max(0, math.floor(value + 0.5))))
+        return counts
+
+    def _update_encoders(self, now_us: int) -> None:
+        dt_s = (now_us - self._encoder_us) * 1e-6
+        self._encoder_us = now_us
+        counts = self._sample_counts(self._next_noise())
+        joint = self.options.freeze_encoder
+        if joint is not None and self.time_s >= self.options.freeze_at_s:
+            if self._frozen_counts is None:
+                self._frozen_counts = self._counts[joint - 1]
+            counts[joint - 1] = self._frozen_counts
+        self._counts = counts
+        mask = self._detector.update(counts, dt_s)
+        self.encoder_faults = [bool(b) for b in mask]
+
+    def _emit_state(self) -> None:
+        n = max(1, self._sum_n)
+        currents = [s / n for s in self._sum_currents]
+        sigma = self.options.current_noise_a
+        if sigma > 0:
+            noise = self._next_noise()[NUM_JOINTS:]
+            currents = [c + sigma * z for c, z in zip(currents, noise, strict=True)]
+        self._sum_currents = [0.0] * NUM_COILS
+        self._sum_n = 0
+        if self._pending_state is not None:
+            self.counters.states_replaced += 1
+        now_us = self._steps * self._h_us
+        self._pending_state = State(
+            mcu_time_us=now_us & 0xFFFFFFFF,
+            encoder_counts=tuple(self._counts),
+            coil_currents_a=tuple(round(min(32.767, max(-32.768, c)), 3) for c in currents),
+            bus_voltage_v=round(min(655.35, max(0.0, self._bus_voltage_v)), 2),
+            faults=int(self.faults),
+            last_setpoint_seq=self.last_setpoint_seq,
+        )
+        self._last_state_sample_us = now_us
+        period_us = 1e6 / self.config.state_rate_hz
+        while self._next_state_us <= now_us + 1e-6:
+            self._next_state_us += period_us
+
+
+# --------------------------------------------------------------------------------------------
+# Link faults
+# --------------------------------------------------------------------------------------------
+
+
+def split_frames(data: bytes) -> list[bytes]:
+    """Split concatenated wire frames into frames, each ending with its ``0x00``."""
+    parts = data.split(b'\x00')
+    return [p + b'\x00' for p in parts[:-1] if p]
+
+
+def corrupt_frame(frame: bytes, rng: random.Random) -> bytes:
+    """Flip one random bit of the payload and re-encode (COBS + delimiter): the receiver sees a
+    well-framed payload of the right length whose CRC fails, i.e. exactly one CRC error
+    (CRC-32 detects every single-bit error)."""
+    payload = bytearray(cobs.decode(frame[:-1]))
+    index = rng.randrange(len(payload))
+    payload[index] ^= 1 << rng.randrange(8)
+    return cobs.encode(bytes(payload)) + b'\x00'
+
+
+def frame_type(frame: bytes) -> int | None:
+    """Message type octet of a wire frame (None if it does not COBS-decode)."""
+    try:
+        payload = cobs.decode(frame[:-1])
+    except cobs.DecodeError:
+        return None
+    return payload[1] if len(payload) > 1 else None
+
+
+class FaultInjector:
+    """Outgoing link faults: drop and corrupt fractions of frames, fixed latency.
+
+    Args:
+        drop_fraction: probability that a STATE frame is dropped (never written; its seq is
+            used, so the host counts it as a gap), 0..1.
+        corrupt_fraction: probability that a frame is corrupted with :func:`corrupt_frame`,
+            0..1 (a frame is first considered for dropping, then for corruption).
+        latency_s: delay of every outgoing frame, s, ≥ 0.
+        all_types: apply drop/corrupt to every frame type, not only STATE (ACK and
+            HEARTBEAT_ACK are spared by default so configuration handshakes still work).
+        seed: seed of the fault generator.
+
+    Counters: ``dropped``, ``corrupted``, ``frames`` (seen).
+    """
+
+    def __init__(self, drop_fraction: float = 0.0, corrupt_fraction: float = 0.0,
+                 latency_s: float = 0.0, all_types: bool = False, seed: int = 0) -> None:
+        for name, value in (('drop_fraction', drop_fraction),
+                            ('corrupt_fraction', corrupt_fraction)):
+            if not 0.0 <= value <= 1.0:
+                raise ValueError(f'{name}: {value} outside 0..1')
+        if latency_s < 0:
+            raise ValueError(f'latency_s: {latency_s} s must be >= 0')
+        self.drop_fraction = drop_fraction
+        self.corrupt_fraction = corrupt_fraction
+        self.latency_s = latency_s
+        self.all_types = all_types
+        self._rng = random.Random(seed)
+        self._queue: deque[tuple[float, bytes]] = deque()
+        self.dropped = 0
+        self.corrupted = 0
+        self.frames = 0
+
+    def push(self, data: bytes, now: float) -> None:
+        """Queue the frames of ``data`` (sent at ``now``, s) through the faults."""
+        for frame in split_frames(data):
+            self.frames += 1
+            eligible = self.all_types or frame_type(frame) == MessageType.STATE
+            if eligible and self.drop_fraction and self._rng.random() < self.drop_fraction:
+                self.dropped += 1
+                continue
+            if eligible and self.corrupt_fraction and self._rng.random() < self.corrupt_fraction:
+                frame = corrupt_frame(frame, self._rng)
+                self.corrupted += 1
+            self._queue.append((now + self.latency_s, frame))
+
+    def pop_due(self, now: float) -> bytes:
+        """Frames whose latency has elapsed at ``now`` (s), concatenated."""
+        out = []
+        while self._queue and self._queue[0][0] <= now:
+            out.append(self._queue.popleft()[1])
+        return b''.join(out)
+
+    def next_due(self) -> float | None:
+        """Release time of the oldest queued frame, s, or None."""
+        return self._queue[0][0] if self._queue else None
+
+    def clear(self) -> int:
+        """Drop every queued frame (disconnect); return how many."""
+        n = len(self._queue)
+        self._queue.clear()
+        return n
+
+
+# --------------------------------------------------------------------------------------------
+# Transports
+# --------------------------------------------------------------------------------------------
+
+
+class _TxBuffer:
+    """Unwritten outgoing bytes, bounded: when over :data:`TX_BUFFER_LIMIT`, whole frames are
+    dropped from the front (``overflow_frames``)."""
+
+    def __init__(self) -> None:
+        self.data = bytearray()
+        self.overflow_frames = 0
+
+    def add(self, data: bytes) -> None:
+        self.data += data
+        while len(self.data) > TX_BUFFER_LIMIT:
+            end = self.data.find(0)
+            self.overflow_frames += 1
+            del self.data[:end + 1 if end >= 0 else len(self.data)]
+
+    def clear(self) -> None:
+        self.data.clear()
+
+
+class PtyTransport:
+    """A pseudo-terminal: the emulator holds the master, a client opens the slave path.
+
+    The slave is set to raw mode and closed again, so a read of the master returns EIO while
+    no client has the slave open (``connected`` False: output is discarded, nothing piles up
+    for a later client). When a client appears a lone 0x00 is sent first (§2).
+
+    Args:
+        link: optional symlink path pointed at the slave (replaced atomically; removed at
+            close).
+    """
+
+    def __init__(self, link: str | None = None) -> None:
+        self.link = link
+        self.master: int | None = None
+        self.path = ''
+        self.connected = False
+        self.connections = 0
+        self.tx = _TxBuffer()
+
+    @property
+    def address(self) -> str:
+        return self.path
+
+    def open(self) -> None:
+        master, slave = os.openpty()
+        tty.setraw(slave)
+        self.path = os.ttyname(slave)
+        os.close(slave)
+        flags = fcntl.fcntl(master, fcntl.F_GETFL)
+        fcntl.fcntl(master, fcntl.F_SETFL, flags | os.O_NONBLOCK)
+        self.master = master
+        self.connected = False
+        if self.link:
+            tmp = f'{self.link}.tmp{os.getpid()}'
+            if os.path.lexists(tmp):
+                os.unlink(tmp)
+            os.symlink(self.path, tmp)
+            os.replace(tmp, self.link)
+
+    def read_fds(self) -> list[int]:
+        """Descriptors to wait on (none while disconnected: a hung-up master is always
+        readable)."""
+        return [self.master] if self.master is not None and self.connected else []
+
+    def read(self) -> bytes:
+        """Non-blocking read; updates ``connected``."""
+        if self.master is None:
+            return b''
+        try:
+            data = os.read(self.master, 4096)
+        except BlockingIOError:
+            data = b''
+        except OSError as error:
+            if error.errno != errno.EIO:
+                raise
+            self._set_connected(False)
+            return b''
+        self._set_connected(True)
+        return data
+
+    def _set_connected(self, connected: bool) -> None:
+        if connected and not self.connected:
+            self.connections += 1
+            self.tx.clear()
+            self.tx.add(b'\x00')
+        elif not connected:
+            self.tx.clear()
+        self.connected = connected
+
+    def write(self, data: bytes) -> None:
+        """Queue and write as much as the pty takes now."""
+        if self.master is None or not self.connected:
+            return
+        self.tx.add(data)
+        try:
+            written = os.write(self.master, bytes(self.tx.data))
+        except BlockingIOError:
+            return
+        except OSError as error:
+            if error.errno != errno.EIO:
+                raise
+            self._set_connected(False)
+            return
+        del self.tx.data[:written]
+
+    def close(self) -> None:
+        if self.master is not None:
+            os.close(self.master)
+            self.master = None
+        self.connected = False
+        if self.link and os.path.islink(self.link):
+            os.unlink(self.link)
+
+
+class TcpTransport:
+    """TCP server on 127.0.0.1:``port`` (pyserial ``socket://127.0.0.1:PORT``), one client at a
+    time: a second client is accepted and closed at once.
+
+    Args:
+        port: TCP port (0 = any free port; see ``port`` after :meth:`open`).
+    """
+
+    def __init__(self, port: int) -> None:
+        self.port = port
+        self.server: socket.socket | None = None
+        self.client: socket.socket | None = None
+        self.connections = 0
+        self.rejected = 0
+        self.tx = _TxBuffer()
+
+    @property
+    def address(self) -> str:
+        return f'tcp://127.0.0.1:{self.port}'
+
+    @property
+    def connected(self) -> bool:
+        return self.client is not None
+
+    def open(self) -> None:
+        server = socket.socket(socket.AF_INET, socket.SOCK_STREAM)
+        server.setsockopt(socket.SOL_SOCKET, socket.SO_REUSEADDR, 1)
+        server.bind(('127.0.0.1', self.port))
+        server.listen(1)
+        server.setblocking(False)
+        self.port = server.getsockname()[1]
+        self.server = server
+
+    def read_fds(self) -> list[int]:
+        fds = [self.server.fileno()] if self.server is not None else []
+        return fds + ([self.client.fileno()] if self.client is not None else [])
+
+    def _accept(self) -> None:
+        if self.server is None:
+            return
+        while True:
+            try:
+                conn, _ = self.server.accept()
+            except (BlockingIOError, InterruptedError):
+                return
+            if self.client is not None:
+                conn.close()
+                self.rejected += 1
+                continue
+            conn.setblocking(False)
+            conn.setsockopt(socket.IPPROTO_TCP, socket.TCP_NODELAY, 1)
+            self.client = conn
+            self.connections += 1
+            self.tx.clear()
+            self.tx.add(b'\x00')
+
+    def read(self) -> bytes:
+        self._accept()
+        if self.client is None:
+            return b''
+        try:
+            data = self.client.recv(4096)
+        except BlockingIOError:
+            return b''
+        except OSError:
+            data = b''
+        if not data:
+            self._drop_client()
+        return data
+
+    def _drop_client(self) -> None:
+        if self.client is not None:
+            self.client.close()
+            self.client = None
+        self.tx.clear()
+
+    def write(self, data: bytes) -> None:
+        if self.client is None:
+            return
+        self.tx.add(data)
+        try:
+            sent = self.client.send(bytes(self.tx.data))
+        except BlockingIOError:
+            return
+        except OSError:
+            self._drop_client()
+            return
+        del self.tx.data[:sent]
+
+    def close(self) -> None:
+        self._drop_client()
+        if self.server is not None:
+            self.server.close()
+            self.server = None
+
+
+# --------------------------------------------------------------------------------------------
+# Real-time runner
+# --------------------------------------------------------------------------------------------
+
+
+class EmulatorRunner:
+    """Steady-clock loop: wait (select on the port) until the next STATE is due, a frame
+    arrives, a delayed frame is released or a scheduled event; then read, run the firmware to
+    ``time.monotonic()``, apply link faults and write.
+
+    Args:
+        firmware: the firmware.
+        transport: a :class:`PtyTransport` or :class:`TcpTransport` (not yet opened).
+        injector: outgoing link faults.
+        disconnect_after_s: close the port at this time after start, s (None = never).
+        reconnect_after_s: reopen this long after the disconnect, s (None = exit instead).
+        duration_s: stop after this long, s (None = until a signal).
+        stats_file: JSON file written every :data:`STATS_PERIOD_S` and at exit.
+    """
+
+    def __init__(self, firmware: McuFirmware, transport: PtyTransport | TcpTransport,
+                 injector: FaultInjector, disconnect_after_s: float | None = None,
+                 reconnect_after_s: float | None = None, duration_s: float | None = None,
+                 stats_file: str | None = None) -> None:
+        self.firmware = firmware
+        self.transport = transport
+        self.injector = injector
+        self.disconnect_after_s = disconnect_after_s
+        self.reconnect_after_s = reconnect_after_s
+        self.duration_s = duration_s
+        self.stats_file = stats_file
+        self.stop_requested = False
+        self.port_open = False
+        self.frames_out: Counter[str] = Counter()
+        self.bytes_out = 0
+        self.frames_discarded = 0
+        self.corruptions_written = 0
+        self.disconnects = 0
+        self._start = 0.0
+
+    def request_stop(self, *_: Any) -> None:
+        """Signal handler: finish the current iteration and exit."""
+        self.stop_requested = True
+
+    def _open(self) -> None:
+        self.transport.open()
+        self.port_open = True
+        print(f'{LISTEN_PREFIX}{self.transport.address}', flush=True)
+
+    def _close(self) -> None:
+        self.transport.close()
+        self.port_open = False
+        self.frames_discarded += self.injector.clear()
+
+    def run(self) -> None:
+        """Run until a signal, ``duration_s`` or a final disconnect."""
+        self._start = time.monotonic()
+        self._open()
+        next_stats = self._start
+        reconnect_at: float | None = None
+        try:
+            while not self.stop_requested:
+                now = time.monotonic()
+                elapsed = now - self._start
+                if self.duration_s is not None and elapsed >= self.duration_s:
+                    break
+                if self._disconnect_due(elapsed):
+                    self._disconnect()
+                    if self.reconnect_after_s is None:
+                        break
+                    reconnect_at = now + self.reconnect_after_s
+                if reconnect_at is not None and now >= reconnect_at:
+                    reconnect_at = None
+                    self._open()
+                self._iterate(now)
+                if self.stats_file and now >= next_stats:
+                    self.write_stats()
+                    next_stats = now + STATS_PERIOD_S
+                self._wait(next_stats, reconnect_at)
+        finally:
+            if self.port_open:
+                self._close()
+            if self.stats_file:
+                self.write_stats()
+
+    def _disconnect_due(self, elapsed: float) -> bool:
+        due = self.disconnect_after_s is not None and elapsed >= self.disconnect_after_s
+        return due and self.disconnects == 0
+
+    def _disconnect(self) -> None:
+        self.disconnects += 1
+        self._close()
+        self.firmware.power_cycle()
+        print('mcu_emulator: disconnected', flush=True)
+
+    def _iterate(self, now: float) -> None:
+        data = self.transport.read() if self.port_open else b''
+        if data:
+            self.firmware.receive(data, now)
+        out = self.firmware.tick(now)
+        if out and not (self.port_open and self.transport.connected):
+            self.frames_discarded += out.count(0)
+            out = b''
+        if out:
+            before = self.injector.corrupted
+            self.injector.push(out, now)
+            self.corruptions_written += self.injector.corrupted - before
+        due = self.injector.pop_due(now)
+        if due and self.port_open:
+            for frame in split_frames(due):
+                kind = frame_type(frame)
+                self.frames_out[_type_name(kind)] += 1
+            self.bytes_out += len(due)
+            self.transport.write(due)
+
+    def _wait(self, next_stats: float, reconnect_at: float | None) -> None:
+        now = time.monotonic()
+        deadlines = [now + self.firmware.seconds_until_next_state(now)]
+        if self.stats_file:
+            deadlines.append(next_stats)
+        if reconnect_at is not None:
+            deadlines.append(reconnect_at)
+        release = self.injector.next_due()
+        if release is not None:
+            deadlines.append(release)
+        if self.disconnect_after_s is not None and self.disconnects == 0:
+            deadlines.append(self._start + self.disconnect_after_s)
+        timeout = min(deadlines) - now
+        fds = self.transport.read_fds() if self.port_open else []
+        if self.port_open and not self.transport.connected:
+            timeout = min(timeout, 0.005)  # poll for a client (a pty has no accept event)
+        timeout = max(0.0002, min(timeout, 0.05))
+        if fds:
+            select.select(fds, [], [], timeout)
+        else:
+            time.sleep(timeout)
+
+    def stats(self) -> dict[str, Any]:
+        """All counters: firmware, link faults, transport."""
+        transport = self.transport
+        out = {
+            'uptime_s': round(time.monotonic() - self._start, 3),
+            'address': transport.address,
+            'connected': bool(self.port_open and transport.connected),
+            'connections': transport.connections,
+            'disconnects': self.disconnects,
+            'frames_out': sum(self.frames_out.values()),
+            'frames_out_by_type': dict(self.frames_out),
+            'bytes_out': self.bytes_out,
+            'frames_discarded_no_client': self.frames_discarded,
+            'tx_overflow_frames': transport.tx.overflow_frames,
+            'injected_drops': self.injector.dropped,
+            'injected_corruptions': self.corruptions_written,
+        }
+        out.update(self.firmware.stats())
+        return out
+
+    def write_stats(self) -> None:
+        """Write :meth:`stats` to ``stats_file`` atomically."""
+        if not self.stats_file:
+            return
+        path = Path(self.stats_file)
+        tmp = path.with_name(path.name + '.tmp')
+        tmp.write_text(json.dumps(self.stats(), indent=1, sort_keys=True) + '\n')
+        os.replace(tmp, path)
+
+
+def _type_name(kind: int | None) -> str:
+    try:
+        return MessageType(kind).name if kind is not None else 'INVALID'
+    except ValueError:
+        return f'0x{kind:02X}'
+
+
+# --------------------------------------------------------------------------------------------
+# Command line
+# --------------------------------------------------------------------------------------------
+
+
+def load_calibrations(path: str) -> list[EncoderCalibration]:
+    """Encoder calibrations from YAML: a list of up to 6 ``{offset, amplitude, gain}``
+    mappings, or a mapping with keys ``joint_1`` .. ``joint_6`` (missing joints: defaults),
+    optionally under a top-level ``encoder_calibration`` key."""
+    import yaml
+
+    data = yaml.safe_load(Path(path).read_text()) or {}
+    if isinstance(data, dict) and 'encoder_calibration' in data:
+        data = data['encoder_calibration']
+    if isinstance(data, list):
+        items = {f'joint_{k + 1}': v for k, v in enumerate(data)}
+    elif isinstance(data, dict):
+        items = data
+    else:
+        raise ValueError(f'{path}: expected a list or a mapping of joint calibrations')
+    unknown = set(items) - {f'joint_{j}' for j in range(1, NUM_JOINTS + 1)}
+    if unknown:
+        raise ValueError(f'{path}: unknown keys {sorted(unknown)}')
+    return [EncoderCalibration.from_mapping(dict(items.get(f'joint_{j}') or {}))
+            for j in range(1, NUM_JOINTS + 1)]
+
+
+def _fraction(text: str) -> float:
+    value = float(text)
+    if not 0.0 <= value <= 1.0:
+        raise argparse.ArgumentTypeError(f'{value} outside 0..1')
+    return value
+
+
+def _non_negative(text: str) -> float:
+    value = float(text)
+    if not (math.isfinite(value) and value >= 0):
+        raise argparse.ArgumentTypeError(f'{value} must be a finite number >= 0')
+    return value
+
+
+def _joint(text: str) -> int:
+    value = int(text)
+    if not 1 <= value <= NUM_JOINTS:
+        raise argparse.ArgumentTypeError(f'joint {value} outside 1..{NUM_JOINTS}')
+    return value
+
+
+def build_parser() -> argparse.ArgumentParser:
+    """The command-line interface."""
+    parser = argparse.ArgumentParser(
+        prog='mcu_emulator',
+        formatter_class=argparse.RawDescriptionHelpFormatter,
+        description=(
+            'Emulate the F28379D firmware of the spine (wire protocol v1, '
+            'docs/wire_protocol.md) on a pseudo-terminal or TCP port, backed by the simulated '
+            'spine (SpinePlant with PI current loops).\n\n'
+            f'The first stdout line is "{LISTEN_PREFIX}<path or tcp://127.0.0.1:PORT>"; open it '
+            'with pyserial (a pty path, or socket://127.0.0.1:PORT). Counters are printed at '
+            'exit (SIGINT/SIGTERM: clean exit, link removed).'),
+    )
+    where = parser.add_mutually_exclusive_group()
+    where.add_argument('--pty', action='store_true', help='serve on a new pseudo-terminal '
+                       '(default)')
+    where.add_argument('--tcp', type=int, metavar='PORT', help='serve on TCP 127.0.0.1:PORT '
+                       '(one client at a time; 0 = any free port)')
+    parser.add_argument('--link', metavar='PATH', help='symlink PATH to the pty slave '
+                        '(re-pointed on reconnect, removed at exit)')
+    parser.add_argument('--drop-fraction', type=_fraction, default=0.0, metavar='F',
+                        help='drop this fraction of outgoing STATE frames (default 0)')
+    parser.add_argument('--corrupt-fraction', type=_fraction, default=0.0, metavar='F',
+                        help='flip one payload bit (then re-COBS) in this fraction of outgoing '
+                        'STATE frames: one CRC error each at the host (default 0)')
+    parser.add_argument('--fault-all-types', action='store_true',
+                        help='apply --drop/--corrupt-fraction to ACK and HEARTBEAT_ACK too')
+    parser.add_argument('--latency-ms', type=_non_negative, default=0.0, metavar='MS',
+                        help='delay every outgoing frame by MS milliseconds (default 0)')
+    parser.add_argument('--disconnect-after', type=_non_negative, metavar='S',
+                        help='after S s close the port and power-cycle the MCU; exit unless '
+                        '--reconnect-after')
+    parser.add_argument('--reconnect-after', type=_non_negative, metavar='S2',
+                        help='reopen the port S2 s after the disconnect (same --link / port)')
+    parser.add_argument('--freeze-encoder', type=_joint, metavar='J',
+                        help='joint J (1..6) encoder count stops changing (ENCODER fault after '
+                        '100 ms)')
+    parser.add_argument('--freeze-at', type=_non_negative, default=0.0, metavar='S',
+                        help='MCU time of the freeze, s (default 0)')
+    parser.add_argument('--over-current-at', type=_non_negative, metavar='S',
+                        help='force an over-current trip at the first sample at or after MCU '
+                        'time S while enabled (latched until ENABLE 1)')
+    parser.add_argument('--bus-voltage', type=_non_negative, default=DEFAULT_BUS_VOLTAGE_V,
+                        metavar='V', help='bus supply, V (default 48; < 40 = UNDER_VOLTAGE)')
+    parser.add_argument('--encoder-noise-counts', type=_non_negative,
+                        default=DEFAULT_ENCODER_NOISE_COUNTS, metavar='N',
+                        help='encoder ADC noise, counts rms (default 2; 0 disables the '
+                        'frozen-encoder rule)')
+    parser.add_argument('--current-noise-a', type=_non_negative, default=0.0, metavar='A',
+                        help='current-sensor noise in STATE, A rms (default 0)')
+    parser.add_argument('--calibration', metavar='YAML',
+                        help='encoder calibrations used to generate counts (e.g. a deliberate '
+                        'miscalibration); default offset 2048, amplitude 1800, gain 10')
+    parser.add_argument('--params', metavar='YAML', help='spine model parameters (default: '
+                        'shipped config/spine_model.yaml)')
+    parser.add_argument('--seed', type=int, default=0, help='seed of noise and fault injection')
+    parser.add_argument('--stats-file', metavar='PATH', help='write counters as JSON every '
+                        f'{STATS_PERIOD_S} s and at exit')
+    parser.add_argument('--duration', type=_non_negative, metavar='S',
+                        help='exit after S s (default: run until SIGINT/SIGTERM)')
+    return parser
+
+
+def _build(args: argparse.Namespace) -> EmulatorRunner:
+    calibrations = load_calibrations(args.calibration) if args.calibration else None
+    options = FirmwareOptions(
+        calibrations=calibrations, encoder_noise_counts=args.encoder_noise_counts,
+        current_noise_a=args.current_noise_a, bus_voltage_v=args.bus_voltage,
+        freeze_encoder=args.freeze_encoder, freeze_at_s=args.freeze_at,
+        over_current_at_s=args.over_current_at, seed=args.seed)
+    firmware = McuFirmware(make_default_plant(args.params), options)
+    transport: PtyTransport | TcpTransport = (
+        TcpTransport(args.tcp) if args.tcp is not None else PtyTransport(args.link))
+    injector = FaultInjector(args.drop_fraction, args.corrupt_fraction, args.latency_ms / 1000,
+                             args.fault_all_types, args.seed + 1)
+    return EmulatorRunner(firmware, transport, injector, args.disconnect_after,
+                          args.reconnect_after, args.duration, args.stats_file)
+
+
+def _summary(stats: dict[str, Any]) -> str:
+    keys = ('uptime_s', 'connections', 'frames_in', 'crc_errors_in', 'framing_errors_in',
+            'frames_out', 'states_sent', 'states_replaced', 'injected_drops',
+            'injected_corruptions', 'frames_discarded_no_client', 'setpoints_applied',
+            'watchdog_trips', 'over_current_trips', 'acks')
+    return 'mcu_emulator: summary ' + ' '.join(f'{k}={stats[k]}' for k in keys)
+
+
+def main(argv: list[str] | None = None) -> int:
+    """Entry point of ``mcu_emulator``; returns the exit code."""
+    parser = build_parser()
+    args = parser.parse_args(argv)
+    if args.reconnect_after is not None and args.disconnect_after is None:
+        parser.error('--reconnect-after needs --disconnect-after')
+    if args.link and args.tcp is not None:
+        parser.error('--link applies to --pty only')
+    try:
+        runner = _build(args)
+    except (OSError, ValueError) as error:
+        print(f'mcu_emulator: {error}', file=sys.stderr)
+        return 2
+    signal.signal(signal.SIGINT, runner.request_stop)
+    signal.signal(signal.SIGTERM, runner.request_stop)
+    try:
+        runner.run()
+    except OSError as error:
+        print(f'mcu_emulator: {error}', file=sys.stderr)
+        return 1
+    print(_summary(runner.stats()), flush=True)
+    return 0
+
+
+if __name__ == '__main__':
+    sys.exit(main())

@@ -1,0 +1,585 @@
+"""hw_bridge node against a scripted fake MCU on a pseudo-terminal.
+
+The fake MCU (:class:`FakeMcu`) is a few lines of firmware behaviour on top of the codec: it
+streams STATE at a fixed rate, answers CONFIG/ENABLE with ACK OK, HEARTBEAT with
+HEARTBEAT_ACK and SETPOINT while disabled with ACK DISABLED, and records every frame it
+receives, so the tests inspect the exact bytes the bridge sends. The bridge opens the pty
+through a symlink that the tests re-point to simulate an unplug/replug.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import math
+import os
+import select
+import signal
+import subprocess
+import sys
+import threading
+import time
+import tty
+from collections.abc import Callable, Iterator, Sequence
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import pytest
+from cobs import cobs
+from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus
+from lifecycle_msgs.msg import State as LifecycleStateMsg
+from lifecycle_msgs.msg import Transition
+from lifecycle_msgs.srv import ChangeState, GetState
+from ros_harness import (
+    RosHarness,
+    diagnostic_status,
+    diagnostic_values,
+    domain_id_for,
+    isolated_environment,
+)
+from sensor_msgs.msg import JointState
+from std_msgs.msg import Float64MultiArray
+from std_srvs.srv import SetBool
+
+from spine_control.core.actuator import default_torque_map
+from spine_control.nodes.common import make_array
+from spine_hw_bridge.hw_bridge_node import (
+    HwBridgeNode,
+    VelocityFilter,
+    parse_current_command,
+)
+from spine_hw_bridge.protocol import (
+    HOST_TO_MCU,
+    Ack,
+    AckStatus,
+    Config,
+    Enable,
+    EncoderCalibration,
+    FaultFlags,
+    Frame,
+    FrameDecoder,
+    Heartbeat,
+    HeartbeatAck,
+    Setpoint,
+    State,
+    encode_frame,
+)
+
+DOMAIN_ID = domain_id_for(__file__)
+NODE = '/spine/hw_bridge'
+STATE_RATE_HZ = 200
+LENIENT_TIMEOUT_S = 1.0
+"""link_timeout_s of the tests that are not about link loss (a loaded CI machine must not
+trigger a reconnect that re-sends CONFIG + ENABLE in the middle of a byte comparison)."""
+REPO = Path(__file__).resolve().parents[1]
+
+
+# ------------------------------------------------------------------------------ fake MCU
+
+
+class FakeMcu:
+    """Firmware stand-in on the master side of a fresh pty (raw mode)."""
+
+    def __init__(self, rate_hz: int = STATE_RATE_HZ) -> None:
+        self.master, self.slave = os.openpty()
+        tty.setraw(self.slave)  # no echo / CR mapping before the bridge configures the port
+        os.set_blocking(self.master, False)
+        self.path = os.ttyname(self.slave)
+        self.period_us = round(1e6 / rate_hz)
+        self.decoder = FrameDecoder(accept=HOST_TO_MCU)
+        self.lock = threading.Lock()
+        self.frames: list[Frame] = []
+        self.enabled = False
+        self.seq = 0
+        self.time_us = 0
+        self.last_setpoint_seq = 0
+        self.counts: Sequence[int] = [2048] * 6
+        self.counts_at: Callable[[float], Sequence[int]] | None = None
+        self.currents: Sequence[float] = [0.0] * 12
+        self.streaming = True
+        self._inject: list[bytes] = []
+        self._stop = threading.Event()
+        self._thread = threading.Thread(target=self._run, daemon=True)
+        self._thread.start()
+
+    # -------------------------------------------------------------- test API
+
+    def messages(self, kind: type | None = None) -> list[Any]:
+        with self.lock:
+            return [f.message for f in self.frames if kind is None or isinstance(f.message, kind)]
+
+    def clear(self) -> None:
+        with self.lock:
+            self.frames.clear()
+
+    def inject(self, data: bytes) -> None:
+        """Write ``data`` between two STATE frames."""
+        with self.lock:
+            self._inject.append(data)
+
+    def skip_seq(self) -> None:
+        """Consume one STATE sequence number without sending it."""
+        with self.lock:
+            self.seq = (self.seq + 1) % 65536
+
+    def corrupted_state_frame(self) -> bytes:
+        """The next STATE with one body byte inverted before COBS: valid framing, bad CRC
+        (its sequence number is used up)."""
+        with self.lock:
+            payload = bytearray(cobs.decode(self._state_frame()[:-1]))
+        payload[8] ^= 0xFF
+        return cobs.encode(bytes(payload)) + b'\x00'
+
+    def close(self) -> None:
+        """Stop and close both pty ends: the port vanishes."""
+        self._stop.set()
+        self._thread.join(timeout=2.0)
+        for fd in (self.master, self.slave):
+            with contextlib.suppress(OSError):
+                os.close(fd)
+
+    # -------------------------------------------------------------- firmware
+
+    def _write(self, data: bytes) -> None:
+        # Buffer full / nobody reading: a UART just transmits into the void.
+        with contextlib.suppress(OSError):
+            os.write(self.master, data)
+
+    def _state_frame(self) -> bytes:
+        self.time_us = (self.time_us + self.period_us) % (1 << 32)
+        counts = self.counts_at(self.time_us * 1e-6) if self.counts_at else self.counts
+        faults = FaultFlags.ENABLED if self.enabled else FaultFlags(0)
+        state = State(self.time_us, tuple(counts), tuple(self.currents), 48.0, int(faults),
+                      self.last_setpoint_seq)
+        frame = encode_frame(state, self.seq)
+        self.seq = (self.seq + 1) % 65536
+        return frame
+
+    def _reply(self, message: Any) -> None:
+        self._write(encode_frame(message, self.seq))
+        self.seq = (self.seq + 1) % 65536
+
+    def _handle(self, frame: Frame) -> None:
+        message = frame.message
+        self.frames.append(frame)
+        if isinstance(message, Config):
+            ok = not message.mcu_range_errors()
+            self._reply(Ack(frame.seq, int(frame.type), AckStatus.OK if ok else AckStatus.RANGE))
+        elif isinstance(message, Enable):
+            self.enabled = bool(message.enabled)
+            self._reply(Ack(frame.seq, int(frame.type), AckStatus.OK))
+        elif isinstance(message, Heartbeat):
+            self._reply(HeartbeatAck(message.host_time_us, self.time_us))
+        elif isinstance(message, Setpoint):
+            if self.enabled:
+                self.last_setpoint_seq = frame.seq
+            else:
+                self._reply(Ack(frame.seq, int(frame.type), AckStatus.DISABLED))
+
+    def _run(self) -> None:
+        period = self.period_us * 1e-6
+        next_t = time.monotonic()
+        while not self._stop.is_set():
+            timeout = max(0.0, min(next_t - time.monotonic(), 0.01))
+            readable, _, _ = select.select([self.master], [], [], timeout)
+            if readable:
+                try:
+                    data = os.read(self.master, 4096)
+                except OSError:
+                    data = b''
+                with self.lock:
+                    for frame in self.decoder.feed(data):
+                        self._handle(frame)
+            now = time.monotonic()
+            if now >= next_t:
+                next_t = max(next_t + period, now - 0.05)
+                with self.lock:
+                    if self.streaming:
+                        self._write(self._state_frame())
+                    for data in self._inject:
+                        self._write(data)
+                    self._inject.clear()
+
+
+# ------------------------------------------------------------------------------ fixtures
+
+
+@pytest.fixture
+def ros() -> Iterator[RosHarness]:
+    with RosHarness(DOMAIN_ID) as harness:
+        yield harness
+
+
+@pytest.fixture
+def mcus() -> Iterator[list[FakeMcu]]:
+    created: list[FakeMcu] = []
+    yield created
+    for mcu in created:
+        mcu.close()
+
+
+def point(link: Path, target: str) -> None:
+    """Atomically (re-)point the symlink ``link`` at ``target``."""
+    tmp = link.with_suffix('.tmp')
+    if tmp.is_symlink():
+        tmp.unlink()
+    tmp.symlink_to(target)
+    os.replace(tmp, link)
+
+
+def new_mcu(mcus: list[FakeMcu], link: Path | None = None) -> FakeMcu:
+    mcu = FakeMcu()
+    mcus.append(mcu)
+    if link is not None:
+        point(link, mcu.path)
+    return mcu
+
+
+def bridge(ros: RosHarness, port: str, **parameters: Any) -> HwBridgeNode:
+    values = {'port': port, 'autostart': False, 'state_rate_hz': STATE_RATE_HZ,
+              'link_timeout_s': LENIENT_TIMEOUT_S}
+    values.update(parameters)
+    return ros.add_node(HwBridgeNode(**ros.node_kwargs(**values)))
+
+
+def transition(ros: RosHarness, transition_id: int) -> bool:
+    request = ChangeState.Request(transition=Transition(id=transition_id))
+    return bool(ros.call(ChangeState, f'{NODE}/change_state', request).success)
+
+
+def lifecycle_state(ros: RosHarness) -> int:
+    return int(ros.call(GetState, f'{NODE}/get_state', GetState.Request()).current_state.id)
+
+
+def last_status(diagnostics: Any) -> DiagnosticStatus | None:
+    statuses = list(diagnostic_status(diagnostics, NODE))
+    return statuses[-1] if statuses else None
+
+
+def wait_diag(ros: RosHarness, diagnostics: Any, predicate: Callable[[DiagnosticStatus,
+              dict[str, str]], bool], timeout: float = 5.0, message: str = '') -> DiagnosticStatus:
+    def check() -> DiagnosticStatus | None:
+        status = last_status(diagnostics)
+        if status is not None and predicate(status, diagnostic_values(status)):
+            return status
+        return None
+    return ros.spin_until(check, timeout, message or 'diagnostics')
+
+
+def activate(ros: RosHarness) -> None:
+    assert transition(ros, Transition.TRANSITION_CONFIGURE)
+    assert transition(ros, Transition.TRANSITION_ACTIVATE)
+
+
+# ------------------------------------------------------------------------------ unit level
+
+
+def test_parse_current_command_names_the_bad_element_and_clamps() -> None:
+    currents, clamped = parse_current_command([0.5, 0.0, 4.0] + [0.0] * 7, 3.0)
+    assert currents[2] == 3.0 and currents[0] == 0.5 and clamped == 1
+    for data, where in (([0.0] * 9, 'expected 10'), ([0.0, math.nan] + [0.0] * 8, 'data[1]'),
+                        ([0.0] * 4 + [-0.1] + [0.0] * 5, 'data[4] (j3c1)')):
+        with pytest.raises(ValueError, match=where.replace('[', r'\[').replace('(', r'\(')
+                           .replace(')', r'\)')):
+            parse_current_command(data, 3.0)
+
+
+def test_velocity_filter_tracks_a_ramp_across_the_mcu_clock_wrap() -> None:
+    velocity = VelocityFilter(cutoff_hz=50.0, n=1)
+    t0 = (1 << 32) - 50_000  # wraps 50 ms into the ramp
+    for k in range(200):
+        estimate = velocity.update((t0 + 1000 * k) % (1 << 32), np.array([0.2 * k * 1e-3]))
+    assert estimate[0] == pytest.approx(0.2, rel=1e-6)
+    # A gap longer than MAX_VELOCITY_GAP_S restarts at zero.
+    assert velocity.update((t0 + 1000 * 200 + 500_000) % (1 << 32), np.array([5.0]))[0] == 0.0
+
+
+# ------------------------------------------------------------------------------ lifecycle
+
+
+def test_configure_fails_cleanly_on_a_missing_port(ros: RosHarness, tmp_path: Path) -> None:
+    missing = str(tmp_path / 'no_such_tty')
+    diagnostics = ros.record(DiagnosticArray, '/diagnostics')
+    bridge(ros, missing)
+    assert not transition(ros, Transition.TRANSITION_CONFIGURE)
+    assert lifecycle_state(ros) == LifecycleStateMsg.PRIMARY_STATE_UNCONFIGURED
+    status = wait_diag(ros, diagnostics, lambda s, v: missing in s.message)
+    assert status.level == DiagnosticStatus.ERROR
+    assert missing in diagnostic_values(status)['port_error']
+    response = ros.call(SetBool, f'{NODE}/enable', SetBool.Request(data=True))
+    assert not response.success and missing in response.message
+
+
+def test_autostart_retries_until_the_port_appears(
+    ros: RosHarness, mcus: list[FakeMcu], tmp_path: Path
+) -> None:
+    link = tmp_path / 'ttySPINE'
+    node = bridge(ros, str(link), autostart=True, reconnect_min_s=0.02, reconnect_max_s=0.1)
+    ros.spin_until(lambda: node._counts['autostart_attempts'] >= 3, 5.0, 'three attempts')
+    assert node.lifecycle_state == 'unconfigured'
+    mcu = new_mcu(mcus, link)
+    ros.spin_until(lambda: node.lifecycle_state == 'active', 5.0, 'autostart activation')
+    ros.spin_until(lambda: mcu.messages(Enable), 5.0, 'ENABLE at the MCU')
+    assert [type(m) for m in mcu.messages() if not isinstance(m, Heartbeat)][:2] == [
+        Config, Enable]
+    assert mcu.messages(Enable)[0].enabled is True
+
+
+def test_lifecycle_transitions_send_config_enable_and_disable(
+    ros: RosHarness, mcus: list[FakeMcu]
+) -> None:
+    mcu = new_mcu(mcus)
+    bridge(ros, mcu.path, current_limit_a=2.5, pi_kp_v_per_a=40.0, pi_ki_v_per_a_s=5000.0,
+           watchdog_s=0.04, heartbeat_rate_hz=0.0)
+
+    def sent() -> list[Any]:
+        return mcu.messages()
+
+    assert transition(ros, Transition.TRANSITION_CONFIGURE)
+    assert lifecycle_state(ros) == LifecycleStateMsg.PRIMARY_STATE_INACTIVE
+    ros.spin_for(0.1)
+    assert sent() == []  # configure only opens the port
+
+    assert transition(ros, Transition.TRANSITION_ACTIVATE)
+    ros.spin_until(lambda: len(sent()) >= 2, 5.0, 'CONFIG + ENABLE')
+    assert sent() == [Config(2.5, 40.0, 5000.0, 0.04, STATE_RATE_HZ), Enable(True)]
+
+    mcu.clear()
+    assert transition(ros, Transition.TRANSITION_DEACTIVATE)
+    ros.spin_until(lambda: len(sent()) >= 2, 5.0, 'zero SETPOINT + ENABLE 0')
+    assert sent() == [Setpoint((0.0,) * 12), Enable(False)]
+
+    mcu.clear()
+    response = ros.call(SetBool, f'{NODE}/enable', SetBool.Request(data=True))
+    assert response.success and response.message == 'active'
+    ros.spin_until(lambda: len(sent()) >= 2, 5.0, 'enable service: CONFIG + ENABLE')
+    assert [type(m) for m in sent()] == [Config, Enable] and sent()[1].enabled
+    mcu.clear()
+    response = ros.call(SetBool, f'{NODE}/enable', SetBool.Request(data=False))
+    assert response.success and lifecycle_state(ros) == LifecycleStateMsg.PRIMARY_STATE_INACTIVE
+    ros.spin_until(lambda: len(sent()) >= 2, 5.0, 'enable service: zero + disable')
+    assert sent() == [Setpoint((0.0,) * 12), Enable(False)]
+
+    assert transition(ros, Transition.TRANSITION_CLEANUP)
+    assert lifecycle_state(ros) == LifecycleStateMsg.PRIMARY_STATE_UNCONFIGURED
+    mcu.clear()
+    ros.spin_for(0.1)
+    assert sent() == []
+
+    # Shutdown from active: zero currents and disable before closing.
+    activate(ros)
+    ros.spin_until(lambda: len(mcu.messages(Enable)) >= 1, 5.0, 'ENABLE')
+    mcu.clear()
+    assert transition(ros, Transition.TRANSITION_ACTIVE_SHUTDOWN)
+    assert lifecycle_state(ros) == LifecycleStateMsg.PRIMARY_STATE_FINALIZED
+    ros.spin_until(lambda: len(sent()) >= 2, 5.0, 'shutdown: zero + disable')
+    assert sent() == [Setpoint((0.0,) * 12), Enable(False)]
+
+
+# ------------------------------------------------------------------------------ data path
+
+
+def test_state_frames_become_joint_states_and_coil_currents(
+    ros: RosHarness, mcus: list[FakeMcu]
+) -> None:
+    calibrations = [EncoderCalibration(), EncoderCalibration(2000.0, 1500.0, 8.0),
+                    EncoderCalibration(), EncoderCalibration(2100.0, 1700.0, 12.0),
+                    EncoderCalibration()]
+    angles = np.array([0.0, 0.05, -0.03, 0.06, -0.07])
+    mcu = new_mcu(mcus)
+    mcu.counts = [calibrations[j].to_counts(angles[j]) for j in range(5)] + [2048]
+    mcu.currents = [1.0, 0.0, 0.0, 0.5, 0.0, 0.0, 2.0, 0.0, 0.0, 0.0, 0.777, 0.777]
+    bridge(ros, mcu.path, velocity_cutoff_hz=5.0,
+           encoder_offset=[c.offset for c in calibrations],
+           encoder_amplitude=[c.amplitude for c in calibrations],
+           encoder_gain=[c.gain for c in calibrations])
+    states = ros.record(JointState, '/spine/joint_states')
+    currents = ros.record(Float64MultiArray, '/spine/coil_currents')
+    diagnostics = ros.record(DiagnosticArray, '/diagnostics')
+    assert transition(ros, Transition.TRANSITION_CONFIGURE)  # inactive: state still flows
+    ros.spin_until(lambda: len(states) >= 20 and len(currents) >= 20, 5.0, 'state topics')
+
+    msg = states.last
+    assert list(msg.name) == [f'joint_{j}' for j in range(1, 6)]
+    resolution = np.array([c.resolution_rad(a) for c, a in zip(calibrations, angles, strict=True)])
+    assert np.all(np.abs(np.array(msg.position) - angles) <= 0.6 * resolution)
+    assert np.allclose(msg.velocity, 0.0, atol=1e-9)
+    torque_map = default_torque_map()
+    position = np.array(msg.position)
+    i = np.array(mcu.currents[:10]).reshape(5, 2)
+    expected = torque_map.torque(1, position, i[:, 0]) + torque_map.torque(2, position, i[:, 1])
+    assert np.allclose(msg.effort, expected, atol=1e-9) and abs(msg.effort[3]) > 0
+    assert list(currents.last.data) == pytest.approx(mcu.currents[:10])  # module 6 dropped
+    assert currents.last.layout.dim[0].label.startswith('j1c1,j1c2')
+
+    # A constant-rate ramp on joint 1: the filtered finite difference settles at the rate.
+    rate = 0.05  # rad/s
+    start = mcu.time_us * 1e-6
+    calibration = calibrations[0]
+    mcu.counts_at = lambda t: [calibration.to_counts(-0.06 + rate * (t - start)),
+                               *mcu.counts[1:]]
+    ros.spin_for(1.2)
+    assert states.last.velocity[0] == pytest.approx(rate, rel=0.15)
+    assert states.last.velocity[1] == pytest.approx(0.0, abs=1e-9)
+
+    status = wait_diag(ros, diagnostics, lambda s, v: int(v['states_received']) > 100)
+    values = diagnostic_values(status)
+    assert values['link'] == 'up' and values['lifecycle_state'] == 'inactive'
+    assert float(values['state_fps']) > 0.0
+    assert values['mcu_faults'] == 'none' and float(values['bus_voltage_v']) == 48.0
+
+
+def test_heartbeat_latency_is_reported(ros: RosHarness, mcus: list[FakeMcu]) -> None:
+    mcu = new_mcu(mcus)
+    bridge(ros, mcu.path, heartbeat_rate_hz=50.0)
+    diagnostics = ros.record(DiagnosticArray, '/diagnostics')
+    assert transition(ros, Transition.TRANSITION_CONFIGURE)
+    status = wait_diag(ros, diagnostics, lambda s, v: int(v['latency_samples']) >= 5)
+    values = diagnostic_values(status)
+    assert 0.0 < float(values['latency_p50_ms']) <= float(values['latency_max_ms'])
+    assert len(mcu.messages(Heartbeat)) >= 5
+    # HEARTBEAT_ACKs share the MCU's sequence counter with STATE: no frame counts as lost.
+    assert values['dropped_frames'] == '0'
+
+
+def test_commands_become_clamped_setpoints(ros: RosHarness, mcus: list[FakeMcu]) -> None:
+    mcu = new_mcu(mcus)
+    node = bridge(ros, mcu.path, current_limit_a=2.0, heartbeat_rate_hz=0.0)
+    diagnostics = ros.record(DiagnosticArray, '/diagnostics')
+    publisher = ros.publisher(Float64MultiArray, '/spine/coil_current_command')
+    ros.wait_for_subscribers(publisher)
+    activate(ros)
+    ros.spin_until(lambda: mcu.messages(Enable), 5.0, 'ENABLE')
+
+    command = [0.5, 0.0, 4.0, 0.0, 0.0, 1.999, 0.0, 0.0, 0.25, 0.0]
+    publisher.publish(make_array(command, ['c'] * 10))
+    ros.spin_until(lambda: mcu.messages(Setpoint), 5.0, 'SETPOINT')
+    assert mcu.messages(Setpoint)[-1] == Setpoint(
+        (0.5, 0.0, 2.0, 0.0, 0.0, 1.999, 0.0, 0.0, 0.25, 0.0, 0.0, 0.0))
+
+    # The 3 A ceiling holds whatever the configured limit: it cannot be raised above 3 A.
+    results = ros.set_parameters(NODE, current_limit_a=3.5)
+    assert not results[0].successful
+    assert ros.set_parameters(NODE, current_limit_a=3.0)[0].successful
+    ros.spin_until(lambda: mcu.messages(Config)[-1].current_limit_a == 3.0, 5.0,
+                   'CONFIG re-sent with the new limit')
+    publisher.publish(make_array([7.0] + [0.0] * 9, ['c'] * 10))
+    ros.spin_until(lambda: mcu.messages(Setpoint)[-1].currents_a[0] == 3.0, 5.0, '3 A clamp')
+
+    sent = len(mcu.messages(Setpoint))
+    for bad in ([0.1] * 9, [math.nan] + [0.0] * 9, [0.0, -1.0] + [0.0] * 8):
+        publisher.publish(make_array(bad, ['c'] * len(bad)))
+    ros.spin_until(lambda: node._counts['commands_refused'] >= 3, 5.0, 'refusals')
+    status = wait_diag(ros, diagnostics, lambda s, v: v['commands_refused'] == '3')
+    assert 'data[1] (j1c2)' in diagnostic_values(status)['last_refusal']
+    assert int(diagnostic_values(status)['currents_clamped']) == 2
+    ros.spin_for(0.1)
+    assert len(mcu.messages(Setpoint)) == sent
+    # The MCU applied them: STATE confirms through last_setpoint_seq.
+    assert diagnostic_values(status)['mcu_enabled'] == 'True'
+
+
+def test_garbage_and_a_corrupted_frame_are_counted(ros: RosHarness, mcus: list[FakeMcu]) -> None:
+    mcu = new_mcu(mcus)
+    bridge(ros, mcu.path, heartbeat_rate_hz=0.0)
+    states = ros.record(JointState, '/spine/joint_states')
+    diagnostics = ros.record(DiagnosticArray, '/diagnostics')
+    assert transition(ros, Transition.TRANSITION_CONFIGURE)
+    wait_diag(ros, diagnostics, lambda s, v: v['link'] == 'up' and int(v['states_received']) > 0)
+    before = diagnostic_values(last_status(diagnostics))
+    assert before['crc_errors'] == '0' and before['framing_errors'] == '0'
+
+    # One framing error (a run of garbage ended by 0x00) ...
+    mcu.inject(b'\x17\x42\x99\x05\x00')
+    # ... and one CRC error: a STATE with one body byte changed (still valid COBS), whose
+    # sequence number is then missing: one dropped frame.
+    mcu.inject(mcu.corrupted_state_frame())
+    received = len(states)
+    status = wait_diag(ros, diagnostics, lambda s, v: v['crc_errors'] == '1'
+                       and v['framing_errors'] == '1' and v['dropped_frames'] == '1', 5.0,
+                       'one CRC, one framing error, one dropped frame')
+    assert status.level == DiagnosticStatus.OK
+    ros.spin_until(lambda: len(states) > received + 50, 5.0, 'state after the garbage')
+
+
+# ------------------------------------------------------------------------------ unplug
+
+
+def test_port_vanishing_is_reported_and_the_bridge_reconnects(
+    ros: RosHarness, mcus: list[FakeMcu], tmp_path: Path
+) -> None:
+    link = tmp_path / 'ttySPINE'
+    first = new_mcu(mcus, link)
+    node = bridge(ros, str(link), reconnect_min_s=0.02, reconnect_max_s=0.2,
+                  link_timeout_s=0.05)
+    states = ros.record(JointState, '/spine/joint_states')
+    diagnostics = ros.record(DiagnosticArray, '/diagnostics')
+    activate(ros)
+    ros.spin_until(lambda: len(states) > 20, 5.0, 'state from the first MCU')
+
+    unplugged = time.monotonic()
+    first.close()
+    status = wait_diag(ros, diagnostics, lambda s, v: s.message.startswith('link down'), 2.0,
+                       "'link down' on /diagnostics")
+    reported = next(item.time for item in diagnostics.items if item.time >= unplugged and any(
+        s.name == NODE and s.message.startswith('link down') for s in item.msg.status))
+    assert status.level == DiagnosticStatus.ERROR
+    assert reported - unplugged < 0.1, f'loss reported after {reported - unplugged:.3f} s'
+    wait_diag(ros, diagnostics, lambda s, v: int(v['reopen_failures']) >= 2, 5.0,
+              'reopen attempts on the vanished port')
+    assert node.lifecycle_state == 'active'  # the node stays active and keeps retrying
+
+    second = new_mcu(mcus, link)  # replugged: a new pty behind the same path
+    received = len(states)
+    ros.spin_until(lambda: len(states) > received + 20, 5.0, 'state from the second MCU')
+    ros.spin_until(lambda: second.messages(Enable), 5.0, 'ENABLE re-sent')
+    assert [type(m) for m in second.messages() if not isinstance(m, Heartbeat)][:2] == [
+        Config, Enable]
+    wait_diag(ros, diagnostics, lambda s, v: s.level == DiagnosticStatus.OK
+              and v['link'] == 'up' and int(v['reconnects']) >= 1, 5.0, 'link up again')
+
+
+def test_link_timeout_without_state_is_reported(ros: RosHarness, mcus: list[FakeMcu]) -> None:
+    mcu = new_mcu(mcus)
+    bridge(ros, mcu.path, link_timeout_s=0.05)
+    diagnostics = ros.record(DiagnosticArray, '/diagnostics')
+    assert transition(ros, Transition.TRANSITION_CONFIGURE)
+    wait_diag(ros, diagnostics, lambda s, v: v['link'] == 'up')
+    silenced = time.monotonic()
+    mcu.streaming = False
+    wait_diag(ros, diagnostics, lambda s, v: 'no STATE' in s.message, 2.0, 'link timeout')
+    reported = next(item.time for item in diagnostics.items if item.time >= silenced and any(
+        s.name == NODE and 'no STATE' in s.message for s in item.msg.status))
+    assert reported - silenced < 0.1, f'loss reported after {reported - silenced:.3f} s'
+    mcu.streaming = True
+    wait_diag(ros, diagnostics, lambda s, v: v['link'] == 'up'
+              and s.level == DiagnosticStatus.OK, 5.0,
+              'link up after the silence')
+
+
+# ------------------------------------------------------------------------------ process
+
+
+def test_sigterm_zeroes_and_disables_before_exit(mcus: list[FakeMcu]) -> None:
+    mcu = new_mcu(mcus)
+    env = isolated_environment(DOMAIN_ID + 1 if DOMAIN_ID < 101 else 1)
+    process = subprocess.Popen(
+        [sys.executable, '-m', 'spine_hw_bridge.hw_bridge_node', '--ros-args', '-r',
+         '__ns:=/spine', '-p', f'port:={mcu.path}', '-p', f'state_rate_hz:={STATE_RATE_HZ}'],
+        cwd=REPO, env=env, stdout=subprocess.PIPE, stderr=subprocess.STDOUT)
+    try:
+        deadline = time.monotonic() + 20.0
+        while not mcu.messages(Enable) and time.monotonic() < deadline:
+            time.sleep(0.02)
+        assert mcu.messages(Enable) == [Enable(True)], 'autostart did not enable the MCU'
+        mcu.clear()
+        process.send_signal(signal.SIGTERM)
+        code = process.wait(timeout=10.0)
+    finally:
+        if process.poll() is None:
+            process.kill()
+            process.wait()
+    output = process.stdout.read().decode() if process.stdout else ''
+    assert code == 0, output
+    sent = [m for m in mcu.messages() if not isinstance(m, Heartbeat)]
+    assert sent == [Setpoint((0.0,) * 12), Enable(False)], output

@@ -1,0 +1,475 @@
+"""``spine_analyze report``: the bag loader, the run report's figures and summary from the
+data, the model-only report against independent inverse dynamics, and the error paths.
+
+The synthetic bag is written with ``rosbags.rosbag2.Writer`` (MCAP storage) from messages
+serialized by ``rclpy.serialization`` (the middleware's own CDR), so the loader is read back
+against bytes it did not produce itself.
+"""
+
+from __future__ import annotations
+
+import io
+import json
+import math
+import shutil
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from spine_control import analyze, report
+from spine_control.bag_data import BagError, load_npz, load_run
+from spine_control.core.actuator import default_torque_map
+from spine_control.core.allocation import COIL_LAYOUT
+from spine_control.core.dynamics import ExactModel, PaperModel
+from spine_control.core.params import load_spine_params
+from spine_control.report_plots import find_line
+
+PARAMS = load_spine_params()
+TORQUE_MAP = default_torque_map()
+
+RATE_HZ = 500.0
+COUNT = 1001  # 2 s
+T0 = 100.0  # sim-time stamp of the first state, s
+BAG_CLOCK_NS = 1_700_000_000_000_000_000  # receive times on another clock than the stamps
+AMPLITUDE = math.radians(3.0)
+FREQUENCY = 1.0
+PHASE = math.pi / 3
+ERROR_AMPLITUDE = 0.001 * np.arange(1, 6)  # rad, per joint
+ERROR_FREQUENCY = 3.0
+AT_3A_INDEX, AT_3A_COIL = 500, COIL_LAYOUT.index('j3c2')
+TORQUE_LIMIT_INDEX = 300
+STALE_INDEX = 2
+
+
+def synthetic_run() -> dict[str, np.ndarray]:
+    """Known series: sinusoidal references, positions = reference − a known error."""
+    t = np.arange(COUNT) / RATE_HZ
+    omega, omega_e = 2 * math.pi * FREQUENCY, 2 * math.pi * ERROR_FREQUENCY
+    phase = omega * t[:, None] - PHASE * np.arange(5)
+    reference = AMPLITUDE * np.sin(phase)
+    reference_velocity = AMPLITUDE * omega * np.cos(phase)
+    error = ERROR_AMPLITUDE * np.sin(omega_e * t)[:, None]
+    error_velocity = ERROR_AMPLITUDE * omega_e * np.cos(omega_e * t)[:, None]
+    position = reference - error
+    velocity = reference_velocity - error_velocity
+    acceleration = (-AMPLITUDE * omega**2 * np.sin(phase)
+                    + ERROR_AMPLITUDE * omega_e**2 * np.sin(omega_e * t)[:, None])
+    torque = 0.5 * np.sin(phase + 0.3)
+    torque[TORQUE_LIMIT_INDEX, 1] = 1.5
+    command = np.zeros((COUNT, 10))
+    command[:, 0::2] = np.clip(2.0 * np.sin(phase), 0.0, None)  # coil 1 on positive torque
+    command[:, 1::2] = np.clip(-2.0 * np.sin(phase), 0.0, None)
+    current = 0.98 * command + 0.01
+    current[AT_3A_INDEX, AT_3A_COIL] = 3.0
+    return {'t': t, 'reference': reference, 'reference_velocity': reference_velocity,
+            'position': position, 'velocity': velocity, 'acceleration': acceleration,
+            'error': error, 'torque': torque, 'command': command, 'current': current}
+
+
+DIAGNOSTICS = [  # (state index it follows, level, name, message)
+    (0, 0, '/spine/joint_controller', 'running'),
+    (250, 1, '/spine/current_allocator', 'torque clamped'),
+    (600, 2, '/spine/joint_controller', 'joint_states stale (timeout 0.05 s)'),
+    (900, 2, '/spine/sim_plant', 'hard fault'),  # ERROR, but not a stale input
+]
+
+
+def write_bag(path: Path, run: dict[str, np.ndarray]) -> Path:
+    """A rosbag2 MCAP bag of the synthetic run, as bag_recorder would record the graph."""
+    from builtin_interfaces.msg import Time
+    from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus
+    from rclpy.serialization import serialize_message
+    from rosbags.rosbag2 import StoragePlugin, Writer
+    from rosbags.typesys import Stores, get_typestore
+    from sensor_msgs.msg import JointState
+    from std_msgs.msg import Float64MultiArray
+
+    typestore = get_typestore(Stores.ROS2_JAZZY)
+    names = [f'joint_{j}' for j in range(1, 6)]
+
+    def stamp(seconds: float) -> Time:
+        nanoseconds = round(seconds * 1e9)
+        return Time(sec=nanoseconds // 1_000_000_000, nanosec=nanoseconds % 1_000_000_000)
+
+    with Writer(path, version=9, storage_plugin=StoragePlugin.MCAP) as writer:
+        connections = {
+            topic: writer.add_connection(topic, msgtype, typestore=typestore)
+            for topic, msgtype in (
+                ('/spine/joint_states', 'sensor_msgs/msg/JointState'),
+                ('/spine/joint_reference', 'sensor_msgs/msg/JointState'),
+                ('/spine/joint_torque_command', 'std_msgs/msg/Float64MultiArray'),
+                ('/spine/coil_current_command', 'std_msgs/msg/Float64MultiArray'),
+                ('/spine/coil_currents', 'std_msgs/msg/Float64MultiArray'),
+                ('/diagnostics', 'diagnostic_msgs/msg/DiagnosticArray'),
+            )
+        }
+        diagnostics = {index: (level, name, message)
+                       for index, level, name, message in DIAGNOSTICS}
+        for k in range(COUNT):
+            receive = BAG_CLOCK_NS + k * 2_000_000  # 2 ms apart, not the stamps' clock
+            sim = T0 + run['t'][k]
+            state = JointState(name=names, position=run['position'][k].tolist(),
+                               velocity=run['velocity'][k].tolist(), effort=[])
+            state.header.stamp = stamp(sim)
+            reference = JointState(name=names, position=run['reference'][k].tolist(),
+                                   velocity=run['reference_velocity'][k].tolist())
+            reference.header.stamp = stamp(sim)
+            writer.write(connections['/spine/joint_states'], receive,
+                         serialize_message(state))
+            writer.write(connections['/spine/joint_reference'], receive + 100,
+                         serialize_message(reference))
+            for offset, topic, key in ((200, 'joint_torque_command', 'torque'),
+                                       (300, 'coil_current_command', 'command'),
+                                       (400, 'coil_currents', 'current')):
+                message = Float64MultiArray(data=run[key][k].tolist())
+                writer.write(connections[f'/spine/{topic}'], receive + offset,
+                             serialize_message(message))
+            if k in diagnostics:
+                level, name, message = diagnostics[k]
+                array = DiagnosticArray(status=[DiagnosticStatus(
+                    level=bytes([level]), name=name, message=message, hardware_id='spine')])
+                array.header.stamp = stamp(1234.5)  # steady clock: must not be used
+                writer.write(connections['/diagnostics'], receive + 500,
+                             serialize_message(array))
+    return path
+
+
+@pytest.fixture(scope='module')
+def run_data() -> dict[str, np.ndarray]:
+    return synthetic_run()
+
+
+@pytest.fixture(scope='module')
+def bag(tmp_path_factory, run_data) -> Path:
+    return write_bag(tmp_path_factory.mktemp('bags') / 'run', run_data)
+
+
+# --------------------------------------------------------------------------- loader
+
+
+def test_loader_returns_what_was_written(bag, run_data):
+    data = load_run(bag, progress=False)
+    np.testing.assert_allclose(data.times_s, run_data['t'], rtol=0, atol=2e-9)
+    assert data.start_stamp_s == pytest.approx(T0, abs=1e-9)
+    np.testing.assert_array_equal(data.positions_rad, run_data['position'])
+    np.testing.assert_array_equal(data.velocities_rad_s, run_data['velocity'])
+    assert np.isnan(data.efforts_nm).all()  # effort was not sent
+    np.testing.assert_array_equal(data.reference_positions_rad, run_data['reference'])
+    np.testing.assert_array_equal(data.reference_velocities_rad_s,
+                                  run_data['reference_velocity'])
+    np.testing.assert_allclose(data.references_rad, run_data['reference'], rtol=0, atol=1e-15)
+    np.testing.assert_allclose(data.tracking_errors_rad, run_data['error'], rtol=0,
+                               atol=1e-15)
+    np.testing.assert_array_equal(data.torque_commands_nm, run_data['torque'])
+    np.testing.assert_array_equal(data.current_commands_a, run_data['command'])
+    np.testing.assert_array_equal(data.currents_a, run_data['current'])
+    # Unstamped topics carry the stamp of the joint state received just before them.
+    for times in (data.torque_times_s, data.current_command_times_s, data.current_times_s):
+        np.testing.assert_allclose(times, data.times_s, rtol=0, atol=0)
+    assert data.diagnostics_levels.tolist() == [level for _, level, _, _ in DIAGNOSTICS]
+    assert list(data.diagnostics_messages) == [message for *_, message in DIAGNOSTICS]
+    np.testing.assert_array_equal(data.diagnostics_times_s,
+                                  data.times_s[[index for index, *_ in DIAGNOSTICS]])
+    assert data.message_counts['/spine/joint_states'] == COUNT
+    assert data.message_counts['/diagnostics'] == len(DIAGNOSTICS)
+    assert data.duration_s == pytest.approx((COUNT - 1) / RATE_HZ)
+
+
+def test_reference_is_interpolated_to_state_times_and_not_extrapolated():
+    from spine_control.bag_data import align_reference
+
+    times = np.array([-0.5, 0.0, 0.25, 1.0, 1.5])
+    ref_t = np.array([0.0, 0.5, 1.0])
+    ref = np.outer([0.0, 1.0, 3.0], np.arange(1, 6))
+    aligned = align_reference(times, ref_t, ref)
+    assert np.isnan(aligned[[0, 4]]).all()
+    np.testing.assert_allclose(aligned[1:4], np.outer([0.0, 0.5, 3.0], np.arange(1, 6)))
+
+
+def test_progress_bar_on_request(bag):
+    stream = io.StringIO()
+    load_run(bag, progress=True, progress_stream=stream)
+    text = stream.getvalue()
+    assert '100%' in text and f'/{COUNT * 5 + len(DIAGNOSTICS)} messages' in text
+    quiet = io.StringIO()
+    load_run(bag, progress=None, progress_stream=quiet)  # small bag: no bar by default
+    assert quiet.getvalue() == ''
+
+
+def test_demo_npz_loads_like_a_bag(tmp_path, run_data, bag):
+    t = T0 + run_data['t']
+    path = tmp_path / 'demo_run.npz'
+    np.savez_compressed(
+        path, summary=np.array(json.dumps({'motions': [{'stale_reports': []}]})), state_t=t,
+        state_position=run_data['position'], state_velocity=run_data['velocity'],
+        state_effort=np.zeros_like(run_data['position']), ref_t=t,
+        ref_position=run_data['reference'], ref_velocity=run_data['reference_velocity'],
+        torque_t=t, torque=run_data['torque'], command_t=t, command=run_data['command'],
+        current_t=t, current=run_data['current'])
+    from_npz, from_bag = load_npz(path), load_run(bag, progress=False)
+    for name in ('times_s', 'positions_rad', 'references_rad', 'currents_a',
+                 'current_times_s', 'torque_commands_nm'):
+        np.testing.assert_allclose(getattr(from_npz, name), getattr(from_bag, name),
+                                   rtol=0, atol=1e-9, err_msg=name)
+
+
+# --------------------------------------------------------------------------- numerics
+
+
+def test_acceleration_estimate_is_exact_for_linear_velocity_and_known_for_a_sine():
+    t = np.arange(2001) / 1000.0
+    linear = np.outer(0.3 + 2.5 * t, np.arange(1, 6))
+    velocity, acceleration = report.estimate_acceleration(t, linear, 0.1)
+    np.testing.assert_allclose(acceleration, np.tile(2.5 * np.arange(1, 6), (t.size, 1)),
+                               rtol=1e-9)
+    np.testing.assert_allclose(velocity, linear, rtol=1e-9)
+    omega = 2 * math.pi
+    sine = np.tile(np.sin(omega * t)[:, None], (1, 5))
+    _, acceleration = report.estimate_acceleration(t, sine, 0.1)
+    x = math.pi * 0.1
+    gain = 3 * (math.sin(x) - x * math.cos(x)) / x**3  # documented attenuation (0.990)
+    interior = slice(60, -60)
+    np.testing.assert_allclose(acceleration[interior, 0],
+                               gain * omega * np.cos(omega * t[interior]), rtol=0, atol=2e-3)
+
+
+# --------------------------------------------------------------------------- bag report
+
+
+def test_report_cli_writes_figures_and_a_summary_from_the_data(bag, run_data, tmp_path,
+                                                                capsys):
+    out = tmp_path / 'report'
+    assert analyze.main(['report', str(bag), '--out', str(out), '--json']) == 0
+    summary = json.loads(capsys.readouterr().out)
+    for name in ('joint_positions', 'coil_currents_module1', 'torque_vs_position',
+                 'tracking_error', 'limits'):
+        png = out / f'{name}.png'
+        assert png.stat().st_size > 10_000 and png.read_bytes()[:4] == b'\x89PNG'
+        assert summary['figures'][name] == str(png)
+    assert json.loads((out / 'summary.json').read_text()) == summary
+    assert str(out) in (out / 'summary.txt').read_text()
+    # Tracking error: an independent numpy computation on what was written.
+    error = run_data['reference'] - run_data['position']
+    np.testing.assert_allclose(summary['tracking']['rms_error_deg'],
+                               np.degrees(np.sqrt(np.mean(error**2, axis=0))), rtol=1e-12)
+    np.testing.assert_allclose(summary['tracking']['peak_error_deg'],
+                               np.degrees(np.max(np.abs(error), axis=0)), rtol=1e-12)
+    assert summary['tracking']['samples'] == COUNT
+    assert summary['duration_s'] == pytest.approx(2.0)
+    # Peaks per coil and the limit hits.
+    assert summary['peak_current_measured_a'] == dict(zip(
+        COIL_LAYOUT, np.max(run_data['current'], axis=0).tolist(), strict=True))
+    assert summary['peak_current_command_a']['j1c1'] == pytest.approx(2.0, abs=1e-4)
+    hits = summary['limit_hits']
+    at_3a = hits['current_measured_at_limit']
+    assert at_3a['samples'] == 1 and at_3a['which'] == ['j3c2']
+    assert at_3a['first_time_s'] == pytest.approx(run_data['t'][AT_3A_INDEX], abs=1e-9)
+    assert hits['current_command_at_limit']['samples'] == 0
+    assert hits['torque_at_limit']['samples'] == 1 and hits['torque_at_limit']['which'] == [2]
+    assert hits['hard_stop']['samples'] == 0
+    stale = hits['stale_diagnostics']
+    assert stale['count'] == 1 and stale['names'] == ['/spine/joint_controller']
+    assert stale['first_time_s'] == pytest.approx(run_data['t'][600], abs=1e-9)
+    assert any('j3c2' in line and '3 A' in line for line in summary['limits_hit'])
+
+
+def test_report_text_names_the_figures(bag, tmp_path, capsys):
+    out = tmp_path / 'text'
+    assert analyze.main(['report', str(bag), '--out', str(out)]) == 0
+    text = capsys.readouterr().out
+    assert f'Figures in {out}' in text and str(out / 'joint_positions.png') in text
+    assert 'measured coil current at/above 3 A: 1 samples' in text
+
+
+def test_plotted_series_are_the_bag_data(bag, run_data, tmp_path):
+    data = load_run(bag, progress=False)
+    result = report.bag_report(data, PARAMS, TORQUE_MAP, tmp_path / 'figs')
+    figures = result.figures
+    t = run_data['t']
+    for j in range(1, 6):
+        measured = find_line(figures['joint_positions'], f'measured_{j}')
+        np.testing.assert_allclose(measured.get_xdata(), t, atol=2e-9)
+        np.testing.assert_array_equal(measured.get_ydata(),
+                                      np.degrees(run_data['position'][:, j - 1]))
+        reference = find_line(figures['joint_positions'], f'reference_{j}')
+        np.testing.assert_allclose(reference.get_ydata(),
+                                   np.degrees(run_data['reference'][:, j - 1]), atol=1e-12)
+        error = find_line(figures['tracking_error'], f'error_{j}')
+        np.testing.assert_allclose(error.get_ydata(), np.degrees(run_data['error'][:, j - 1]),
+                                   atol=1e-12)
+    for coil in ('j1c1', 'j1c2'):
+        column = COIL_LAYOUT.index(coil)
+        line = find_line(figures['coil_currents_module1'], f'measured_{coil}')
+        np.testing.assert_array_equal(line.get_ydata(), run_data['current'][:, column])
+        line = find_line(figures['coil_currents_module1'], f'command_{coil}')
+        np.testing.assert_array_equal(line.get_ydata(), run_data['command'][:, column])
+    # Fig. 10/11 view: x = recorded position; y = the paper model at the recorded motion.
+    acceleration = result.extra['acceleration_rad_s2']
+    velocity = result.extra['velocity_rad_s']
+    paper = PaperModel(PARAMS).inverse_dynamics(run_data['position'], velocity, acceleration)
+    exact = ExactModel(PARAMS, include_top_core=True).inverse_dynamics(
+        run_data['position'], velocity, acceleration)
+    actuator = exact + run_data['position'] * PARAMS.spring_rates_nm_per_rad
+    analytic = PaperModel(PARAMS).inverse_dynamics(run_data['position'], run_data['velocity'],
+                                                   run_data['acceleration'])
+    view = figures['torque_vs_position']
+    for j in range(1, 6):
+        model = find_line(view, f'model_{j}')
+        np.testing.assert_array_equal(model.get_xdata(), np.degrees(run_data['position'][:, j - 1]))
+        np.testing.assert_allclose(model.get_ydata(), paper[:, j - 1], rtol=1e-12, atol=1e-15)
+        np.testing.assert_allclose(find_line(view, f'multibody_{j}').get_ydata(),
+                                   exact[:, j - 1], rtol=1e-12, atol=1e-15)
+        np.testing.assert_allclose(find_line(view, f'actuator_{j}').get_ydata(),
+                                   actuator[:, j - 1], rtol=1e-12, atol=1e-15)
+        # The estimated acceleration reproduces the true motion's torque (interior samples;
+        # the 3 Hz error component is attenuated by the fit, hence the tolerance).
+        interior = slice(50, -50)
+        peak = np.max(np.abs(analytic[:, j - 1]))
+        np.testing.assert_allclose(model.get_ydata()[interior], analytic[interior, j - 1],
+                                   rtol=0, atol=0.05 * peak + 1e-4)
+    angles, positive, negative = report.capability_curves_deg(TORQUE_MAP, PARAMS)
+    np.testing.assert_array_equal(find_line(view, 'capability_coil1').get_ydata(), positive)
+    np.testing.assert_array_equal(find_line(view, 'capability_coil2').get_ydata(), negative)
+    np.testing.assert_array_equal(find_line(view, 'capability_coil2').get_xdata(), angles)
+    # Limit hits: the one 3 A sample is marked at its time and value.
+    marks = find_line(figures['limits'], 'hits_current_measured')
+    np.testing.assert_allclose(marks.get_xdata(), [t[AT_3A_INDEX]], atol=1e-9)
+    np.testing.assert_allclose(marks.get_ydata(), [3.0])
+    np.testing.assert_allclose(find_line(figures['limits'], 'hits_stale').get_xdata(),
+                               [t[600]], atol=1e-9)
+    np.testing.assert_allclose(find_line(figures['limits'], 'current_measured').get_ydata(),
+                               np.max(run_data['current'], axis=1))
+
+
+def test_window_option_restricts_the_tracking_summary(bag, run_data, tmp_path, capsys):
+    out = tmp_path / 'window'
+    assert analyze.main(['report', str(bag), '--out', str(out), '--json',
+                         '--window', '0.5', '1.5']) == 0
+    summary = json.loads(capsys.readouterr().out)
+    inside = (run_data['t'] >= 0.5 - 1e-9) & (run_data['t'] <= 1.5 + 1e-9)
+    error = run_data['error'][inside]
+    assert summary['tracking']['samples'] == int(inside.sum())
+    np.testing.assert_allclose(summary['tracking']['rms_error_deg'],
+                               np.degrees(np.sqrt(np.mean(error**2, axis=0))), rtol=1e-9)
+
+
+# --------------------------------------------------------------------------- model report
+
+
+def test_model_report_multibody_agrees_with_the_exact_chain(tmp_path):
+    result = report.model_report(PARAMS, TORQUE_MAP, tmp_path / 'model')
+    exact = ExactModel(PARAMS, include_top_core=True)
+    paper = PaperModel(PARAMS)
+    assert set(result.requirements) == {'swing_4p5deg_2hz', 'phase_4p5deg_2hz'}
+    for column, requirement in enumerate(result.requirements.values()):
+        q = requirement.positions_rad
+        omega = 2 * math.pi * 2.0
+        t = requirement.times_s
+        phase_shift = (0.0, math.pi / 3)[column]
+        phase = omega * t[:, None] - phase_shift * np.arange(5)
+        np.testing.assert_allclose(q, math.radians(4.5) * np.sin(phase), atol=1e-15)
+        dq = math.radians(4.5) * omega * np.cos(phase)
+        ddq = -math.radians(4.5) * omega**2 * np.sin(phase)
+        # MuJoCo's mj_inverse (the report's multibody) vs our analytic chain: two engines.
+        np.testing.assert_allclose(requirement.torque_exact_nm, exact.inverse_dynamics(q, dq, ddq),
+                                   rtol=0, atol=1e-9)
+        np.testing.assert_allclose(requirement.torque_paper_nm, paper.inverse_dynamics(q, dq, ddq),
+                                   rtol=0, atol=1e-12)
+        # The Fig. 10 figure plots exactly these series.
+        figure = result.figures['fig10_model_vs_multibody']
+        for j in range(1, 6):
+            np.testing.assert_array_equal(
+                find_line(figure, f'{column}_dashed_{j}').get_ydata(),
+                requirement.torque_exact_nm[:, j - 1])
+            np.testing.assert_array_equal(
+                find_line(figure, f'{column}_solid_{j}').get_xdata(), np.degrees(q[:, j - 1]))
+        traces = result.figures['fig4_torque_traces']
+        np.testing.assert_array_equal(find_line(traces, f'{column}_model_1').get_ydata(),
+                                      requirement.torque_paper_nm[:, 0])
+        capability = result.figures['fig11_capability']
+        np.testing.assert_allclose(
+            find_line(capability, f'{column}_solid_1').get_ydata(),
+            requirement.torque_exact_nm[:, 0] + q[:, 0] * PARAMS.spring_rates_nm_per_rad[0])
+    swing = result.summary['motions'][0]
+    # The paper: the model's torque is "marginally lower than simulation" on every joint.
+    assert all(value > 0 for value in swing['peak_model_below_multibody_percent'])
+    assert swing['peak_torque_multibody_nm'][0] == pytest.approx(1.077, abs=5e-4)
+    assert swing['multibody_vs_exact_max_nm'] < 1e-9
+    assert swing['feasible'] is False and result.summary['motions'][1]['feasible'] is True
+
+
+def test_model_only_cli_writes_its_figures(tmp_path, capsys):
+    out = tmp_path / 'model_cli'
+    assert analyze.main(['report', '--out', str(out), '--json']) == 0
+    summary = json.loads(capsys.readouterr().out)
+    for name in ('fig4_torque_traces', 'fig10_model_vs_multibody', 'fig11_capability',
+                 'requirement_swing_4p5deg_2hz', 'requirement_phase_4p5deg_2hz'):
+        png = out / f'{name}.png'
+        assert png.stat().st_size > 10_000 and summary['figures'][name] == str(png)
+    assert (out / 'summary.txt').read_text().startswith('Model-only report')
+
+
+# --------------------------------------------------------------------------- errors
+
+
+def test_missing_bag_is_a_clear_error(tmp_path, capsys):
+    missing = tmp_path / 'no_such_bag'
+    assert analyze.main(['report', str(missing), '--out', str(tmp_path / 'o')]) == 2
+    err = capsys.readouterr().err
+    assert str(missing) in err and 'no such bag' in err and 'metadata.yaml' in err
+    assert not (tmp_path / 'o').exists()
+
+
+def test_corrupt_bag_is_a_clear_error(tmp_path, bag, capsys):
+    garbage = tmp_path / 'garbage'
+    garbage.mkdir()
+    (garbage / 'metadata.yaml').write_text('rosbag2_bagfile_information: [not, a, bag\n')
+    assert analyze.main(['report', str(garbage)]) == 2
+    err = capsys.readouterr().err
+    assert str(garbage) in err and 'cannot read the bag' in err and 'recover' in err
+
+    broken = tmp_path / 'broken'
+    shutil.copytree(bag, broken)
+    for mcap in broken.glob('*.mcap'):
+        mcap.write_bytes(b'\x89MCAP0\r\n' + b'\x00garbage' * 64)
+    assert analyze.main(['report', str(broken)]) == 2
+    err = capsys.readouterr().err
+    assert str(broken) in err and ('corrupt' in err or 'cannot read' in err)
+
+    no_metadata = tmp_path / 'crashed'
+    no_metadata.mkdir()
+    assert analyze.main(['report', str(no_metadata)]) == 2
+    err = capsys.readouterr().err
+    assert 'no metadata.yaml' in err and 'spine_control.recording recover' in err
+
+
+def test_bag_without_joint_states_names_the_topic(tmp_path):
+    from rosbags.rosbag2 import StoragePlugin, Writer
+    from rosbags.typesys import Stores, get_typestore
+
+    typestore = get_typestore(Stores.ROS2_JAZZY)
+    path = tmp_path / 'other'
+    with Writer(path, version=9, storage_plugin=StoragePlugin.MCAP) as writer:
+        connection = writer.add_connection('/chatter', 'std_msgs/msg/String', typestore=typestore)
+        message = typestore.types['std_msgs/msg/String'](data='hello')
+        writer.write(connection, 1, typestore.serialize_cdr(message, 'std_msgs/msg/String'))
+    with pytest.raises(BagError, match=r'/spine/joint_states.*/chatter'):
+        load_run(path)
+
+
+def test_fast_cdr_end_padding_is_accepted_and_junk_is_not():
+    from rclpy.serialization import serialize_message
+    from rosbags.typesys import Stores, get_typestore
+    from sensor_msgs.msg import JointState
+
+    from spine_control.bag_data import deserialize
+
+    typestore = get_typestore(Stores.ROS2_JAZZY)
+    raw = serialize_message(JointState(name=['a'], position=[0.25], velocity=[0.5], effort=[]))
+    with pytest.raises(Exception, match='size mismatch'):  # why bag_data has its own decoder
+        typestore.deserialize_cdr(raw, 'sensor_msgs/msg/JointState')
+    message = deserialize(typestore, raw, 'sensor_msgs/msg/JointState')
+    assert list(message.name) == ['a'] and message.position.tolist() == [0.25]
+    with pytest.raises(ValueError, match='bytes beyond the message'):
+        deserialize(typestore, raw + b'\x00' * 8, 'sensor_msgs/msg/JointState')
