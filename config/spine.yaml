@@ -9,17 +9,21 @@
     torque_map_file: ''       # '' = shipped config/torque_map_coil1.csv (coil 2 mirrored)
 /**/joint_controller:  # any namespace (nodes run under /spine); a bare 'joint_controller:' key would not match /spine/joint_controller
   ros__parameters:
-    # Eq. 7 PD gains of joints 1..5 (defaults = core DEFAULT_GAINS); run-time changeable.
-    # Candidate for the simulated graph (offline: 1.4-1.5 % RMS, stable with one extra sample
-    # of delay and ±10 % inertia; NOT yet stable in the ROS lockstep graph, see issue 3):
-    #   kp [7.0, 5.7, 4.4, 3.25, 2.4], kd [0.0175, 0.01425, 0.011, 0.008125, 0.006],
-    #   inertial_feedforward: true, dynamics_model: exact  (feed-forward is NOT in the paper)
-    kp: [5.0, 3.7, 2.4, 1.25, 0.4]          # N·m/rad, each in [0, 200]
-    kd: [0.03, 0.022, 0.014, 0.0075, 0.0024]  # N·m·s/rad, each in [0, 10]
+    # Eq. 7 PD gains of joints 1..5; run-time changeable (ros2 param set).
+    # Shipped for the simulated graph: low PD gains + the inertial feed-forward on the exact
+    # model (with the top I-core). The feed-forward is NOT in the paper. Measured in the
+    # lockstep graph (spine_demo, 3 deg / 1 Hz): RMS error 0.8-1.4 % (swing) and 1.1-1.5 %
+    # (pi/3) of the amplitude. The paper's law alone (dynamics_model: paper,
+    # inertial_feedforward: false, core DEFAULT_GAINS kp [5.0, 3.7, 2.4, 1.25, 0.4],
+    # kd [0.03, 0.022, 0.014, 0.0075, 0.0024]) gives 30-47 % and 56-107 %: this plant's
+    # current loop (buck converters cannot reverse voltage) and coupled chain do not allow
+    # PD gains high enough for 5 % (README, "Closed-loop tracking").
+    kp: [7.0, 5.7, 4.4, 3.25, 2.4]                # N·m/rad, each in [0, 200]
+    kd: [0.0175, 0.01425, 0.011, 0.008125, 0.006]  # N·m·s/rad, each in [0, 10]
     gravity_compensation: true    # add g(θ) at the measured θ (Eq. 5, or exact with 'exact')
     spring_compensation: true     # add K·θ (Table I springs) at the measured θ
-    inertial_feedforward: false   # add M·θ̈_ref (+ c(θ, θ̇) with 'exact'); not in the paper
-    dynamics_model: paper         # 'paper' (Eq. 3/5, the paper's) | 'exact' (with the top I-core)
+    inertial_feedforward: true    # add M·θ̈_ref (+ c(θ, θ̇) with 'exact'); not in the paper
+    dynamics_model: exact         # 'paper' (Eq. 3/5, the paper's) | 'exact' (with the top I-core)
     torque_limit_nm: 1.5          # N·m, [0.001, 1.5]
     input_timeout_s: 0.05         # s, [0.001, 1]; stale joint_states → zero torque (steady clock)
     model_file: ''                # '' = shipped config/spine_model.yaml; read at start
@@ -38,3 +42,31 @@
   ros__parameters:
     mode: paced                  # 'paced' | 'lockstep' (spine_bringup --mode sets it)
     rate_hz: 1000                # Hz, step rate (integer, 100..5000)
+
+/**/hw_bridge:
+  ros__parameters:
+    # Serial link (read at configure; change + cleanup/configure to apply)
+    port: /dev/ttyACM0          # device path, pty path or pyserial URL (socket://host:port, loop://)
+    baud_rate: 921600           # UART rate, baud (8N1)
+    read_timeout_s: 0.01        # reader-thread blocking read, s
+    write_timeout_s: 0.01       # blocking write limit, s
+    link_timeout_s: 0.05        # no valid STATE for this long = link down, s (>= 2/state_rate_hz)
+    connect_timeout_s: 0.5      # after an open, wait this long for the first STATE before backing off, s
+    reconnect_min_s: 0.05       # first reopen delay after a loss, s (doubles per failed attempt)
+    reconnect_max_s: 2.0        # longest reopen delay, s
+    heartbeat_rate_hz: 10.0     # HEARTBEAT rate for the round-trip latency, Hz (0 = off)
+    # MCU CONFIG (sent on activate and on every reopen while active; run-time changes re-send it)
+    current_limit_a: 3.0        # set-point clamp and MCU limit, A (<= 3)
+    watchdog_s: 0.05            # MCU set-point watchdog, s
+    pi_kp_v_per_a: 45.0         # current-loop Kp, V/A
+    pi_ki_v_per_a_s: 6000.0     # current-loop Ki, V/(A*s)
+    state_rate_hz: 1000         # MCU STATE rate, Hz
+    # Encoder calibration, joints 1..5: counts = offset + amplitude*sin(gain*theta). Floats!
+    encoder_offset: [2048.0, 2048.0, 2048.0, 2048.0, 2048.0]
+    encoder_amplitude: [1800.0, 1800.0, 1800.0, 1800.0, 1800.0]
+    encoder_gain: [10.0, 10.0, 10.0, 10.0, 10.0]
+    velocity_cutoff_hz: 100.0   # low-pass of the finite-difference velocity, Hz
+    publish_effort: true        # effort = net coil torque from measured currents via the torque map
+    torque_map_file: ''         # coil-1 torque map CSV ('' = shipped)
+    torque_map_coil2_file: ''   # coil-2 torque map CSV ('' = mirror of coil 1)
+    autostart: true             # configure + activate at start (retries a failed configure)

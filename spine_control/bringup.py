@@ -141,6 +141,9 @@ class GraphConfig:
         values: dict[str, ParameterValue] = {}
         if name in CONTROL_NODES and self.sim_time:
             values['use_sim_time'] = True
+        if name == 'trajectory_generator' and self.mode == 'lockstep':
+            # A timer samples a fast, irregular /clock unevenly; the plant's stamps are exact.
+            values['follow_joint_states'] = True
         if name == 'sim_plant':
             values['mode'] = self.mode
             if self.rate_hz is not None:

@@ -544,7 +544,7 @@ def _rewrite_readable(path: Path, keep_original: bool) -> tuple[RecoveredFile, d
     """
     from mcap.exceptions import McapError
     from mcap.records import Channel, Chunk, Message, Schema
-    from mcap.stream_reader import StreamReader
+    from mcap.stream_reader import StreamReader, breakup_chunk
     from mcap.writer import CompressionType
     from mcap.writer import Writer as McapFileWriter
 
@@ -560,8 +560,7 @@ def _rewrite_readable(path: Path, keep_original: bool) -> tuple[RecoveredFile, d
             for record in reader.records:
                 if isinstance(record, Chunk):
                     compression = compression or record.compression
-                    inner = StreamReader(_chunk_payload(record), skip_magic=True)
-                    for item in inner.records:
+                    for item in breakup_chunk(record):
                         _collect(item, schemas, channels, messages)
                 else:
                     _collect(record, schemas, channels, messages)
@@ -604,21 +603,6 @@ def _rewrite_readable(path: Path, keep_original: bool) -> tuple[RecoveredFile, d
     os.replace(tmp, path)
     count = sum(topic['count'] for topic in topics.values())
     return RecoveredFile(path.name, count, False, max(0, size - consumed)), topics
-
-
-def _chunk_payload(chunk: Any) -> Any:
-    from io import BytesIO
-
-    if chunk.compression == 'zstd':
-        import zstandard
-
-        data = zstandard.ZstdDecompressor().decompress(
-            chunk.data, max_output_size=chunk.uncompressed_size)
-    elif chunk.compression == '':
-        data = chunk.data
-    else:
-        raise RecordingError(f'chunk compression {chunk.compression!r} not supported')
-    return BytesIO(data)
 
 
 def _collect(record: Any, schemas: dict[int, Any], channels: dict[int, Any],

@@ -57,9 +57,11 @@ Link supervision (in :class:`SerialLink`): the link is *down* when no valid STAT
 ``link_timeout_s`` (default 50 ms; reported within ``link_timeout_s + read_timeout_s`` ≈
 60 ms) or a read/write raised (the port vanished). The port is then closed and reopened
 with exponential back-off ``reconnect_min_s`` → ``reconnect_max_s`` (doubling per failed
-attempt, reset by the first STATE). On every reopen the decoder and the sequence tracking
-are reset, a lone ``0x00`` is sent and, if the node is active, CONFIG + ENABLE are re-sent
-(ENABLE 1 also resets the MCU's sequence tracking, protocol §5). While the link is down
+attempt, reset by the first STATE). A reopened port counts as a failed attempt when its
+first STATE takes longer than ``connect_timeout_s`` (default 0.5 s). On every reopen the
+decoder and the sequence tracking are reset, a lone ``0x00`` is sent and, if the node is
+active, CONFIG + ENABLE are re-sent (ENABLE 1 also resets the MCU's sequence tracking,
+protocol §5). While the link is down
 set-points are dropped (counted); the MCU watchdog zeroes the currents on its own.
 
 Threading: one reader thread per open port does all reads, decoding, sequence tracking,
@@ -88,6 +90,7 @@ import numpy as np
 import serial
 from builtin_interfaces.msg import Time as TimeMsg
 from rcl_interfaces.msg import SetParametersResult
+from rclpy.impl.implementation_singleton import rclpy_implementation as _rclpy
 from rclpy.lifecycle import LifecycleNode, LifecycleState, TransitionCallbackReturn
 from rclpy.parameter import Parameter
 from sensor_msgs.msg import JointState
@@ -273,7 +276,11 @@ class LinkSettings:
             timeout or stop is noticed.
         write_timeout_s: longest blocking write, s; a timed-out write is counted, dropped and
             the next frame is preceded by a ``0x00`` so the MCU resynchronises at once.
-        link_timeout_s: no valid STATE for this long → link down, s.
+        link_timeout_s: no valid STATE for this long while up → link down, s.
+        connect_timeout_s: after an open, the first STATE may take this long before the
+            attempt counts as failed (port closed, back-off), s. The loss is already
+            reported, so a longer wait delays no report; it only avoids reopen churn with
+            an MCU that is slow to (re)start.
         reconnect_min_s: first reopen delay after a loss, s.
         reconnect_max_s: longest reopen delay (doubling per failed attempt), s.
     """
@@ -283,6 +290,7 @@ class LinkSettings:
     read_timeout_s: float = 0.01
     write_timeout_s: float = 0.01
     link_timeout_s: float = 0.05
+    connect_timeout_s: float = 0.5
     reconnect_min_s: float = 0.05
     reconnect_max_s: float = 2.0
 
@@ -511,11 +519,13 @@ class SerialLink:
                 frames = self.decoder.feed(data)
             for frame in frames:
                 self._dispatch(frame, now)
+        timeout = (self.settings.link_timeout_s if self._up else
+                   max(self.settings.link_timeout_s, self.settings.connect_timeout_s))
         if self._write_failure:
             self._lose(self._write_failure)
-        elif now - self._last_state_at > self.settings.link_timeout_s:
+        elif now - self._last_state_at > timeout:
             age_ms = (now - self._last_state_at) * 1e3
-            self._lose(f'no STATE for {age_ms:.0f} ms')
+            self._lose(f'no STATE for {age_ms:.0f} ms' + ('' if self._up else ' after opening'))
 
     def _dispatch(self, frame: Frame, now: float) -> None:
         # One MCU sequence counter covers every frame type (protocol §5); only a stale STATE
@@ -668,6 +678,9 @@ class HwBridgeNode(LifecycleNode):
                 value_range=(0.0005, 1.0))
         declare(self, 'link_timeout_s', 0.05, 'no valid STATE for this long = link down, s '
                 '(>= 2/state_rate_hz); read at configure', value_range=(0.005, 5.0))
+        declare(self, 'connect_timeout_s', 0.5, 'after an open, wait this long for the first '
+                'STATE before closing and backing off, s; read at configure',
+                value_range=(0.005, 10.0))
         declare(self, 'reconnect_min_s', 0.05, 'first reopen/retry delay after a loss, s; '
                 'read at configure', value_range=(0.01, 10.0))
         declare(self, 'reconnect_max_s', 2.0, 'longest reopen/retry delay (doubling back-off), '
@@ -778,6 +791,7 @@ class HwBridgeNode(LifecycleNode):
             read_timeout_s=float(self._param('read_timeout_s')),
             write_timeout_s=float(self._param('write_timeout_s')),
             link_timeout_s=float(self._param('link_timeout_s')),
+            connect_timeout_s=float(self._param('connect_timeout_s')),
             reconnect_min_s=float(self._param('reconnect_min_s')),
             reconnect_max_s=float(self._param('reconnect_max_s')),
         )
@@ -911,6 +925,17 @@ class HwBridgeNode(LifecycleNode):
 
     # ------------------------------------------------------------------ autostart, enable
 
+    def _trigger(self, transition: Callable[[], TransitionCallbackReturn]) -> bool:
+        """Run a lifecycle transition from inside the node; True on SUCCESS. A SIGINT/SIGTERM
+        arriving during it (rclpy can no longer publish the transition event) ends it
+        quietly: ``destroy_node`` then zeroes and disables."""
+        try:
+            return transition() == TransitionCallbackReturn.SUCCESS
+        except Exception:
+            if self.context.ok():
+                raise
+            return False
+
     def _on_autostart(self) -> None:
         if self.lifecycle_state != 'unconfigured':
             self._stop_autostart()
@@ -918,9 +943,11 @@ class HwBridgeNode(LifecycleNode):
         if time.monotonic() < self._autostart_next:
             return
         self._counts['autostart_attempts'] += 1
-        if self.trigger_configure() == TransitionCallbackReturn.SUCCESS:
+        if self._trigger(self.trigger_configure):
             self._stop_autostart()
-            self.trigger_activate()
+            self._trigger(self.trigger_activate)
+            return
+        if not self.context.ok():
             return
         delay = self._autostart_delay_s
         self._autostart_next = time.monotonic() + delay
@@ -939,13 +966,13 @@ class HwBridgeNode(LifecycleNode):
         self._stop_autostart()
         if request.data:
             if self.lifecycle_state == 'unconfigured':
-                self.trigger_configure()
+                self._trigger(self.trigger_configure)
             if self.lifecycle_state == 'inactive':
-                self.trigger_activate()
+                self._trigger(self.trigger_activate)
             response.success = self.lifecycle_state == 'active'
         else:
             if self.lifecycle_state == 'active':
-                self.trigger_deactivate()
+                self._trigger(self.trigger_deactivate)
             response.success = self.lifecycle_state != 'active'
         response.message = self.lifecycle_state
         if self._port_error and not response.success:
@@ -977,6 +1004,14 @@ class HwBridgeNode(LifecycleNode):
     # ------------------------------------------------------------------ executor side
 
     def _on_wake(self) -> None:
+        try:
+            self._drain()
+        except Exception:
+            if self.context.ok():
+                raise
+            # SIGINT/SIGTERM shut rclpy down while publishing: destroy_node follows.
+
+    def _drain(self) -> None:
         while self.context.ok():
             try:
                 kind, payload, t_mono, stamp = self._rx.popleft()
@@ -1004,8 +1039,6 @@ class HwBridgeNode(LifecycleNode):
             i2 = np.maximum(currents[1::2], 0.0)
             effort = (self._torque_map.torque(1, position, i1)
                       + self._torque_map.torque(2, position, i2))
-        if not self.context.ok():  # SIGINT/SIGTERM: rclpy is shutting down
-            return
         self._state_pub.publish(make_joint_state(stamp or self.get_clock().now().to_msg(),
                                                  position, velocity, effort, JOINT_NAMES))
         self._currents_pub.publish(make_array(currents, COIL_LABELS))
@@ -1188,6 +1221,7 @@ parameters (-p name:=value or --params-file config/spine.yaml):
   read_timeout_s      0.01            reader-thread read timeout, s
   write_timeout_s     0.01            write timeout, s
   link_timeout_s      0.05            no STATE for this long = link down, s
+  connect_timeout_s   0.5             first STATE after an open may take this long, s
   reconnect_min_s     0.05            first reopen delay, s (doubles per failure)
   reconnect_max_s     2.0             longest reopen delay, s
   current_limit_a     3.0             clamp + MCU current limit, A (<= 3)
@@ -1217,8 +1251,18 @@ def main(args: list[str] | None = None) -> None:
 
     Exit code 0 on SIGINT/SIGTERM (after zeroing the currents and disabling the MCU), 2 when
     a parameter is refused at start.
+
+    rclpy's ``spin`` can race its own signal-handler shutdown (``RCLError: ... context is
+    not valid``) after ``run_node`` has already destroyed the node (zeroed, disabled,
+    closed): that is a clean exit too.
     """
-    sys.exit(run_node(HwBridgeNode, args, HELP_DESCRIPTION, HELP_EPILOG))
+    try:
+        code = run_node(HwBridgeNode, args, HELP_DESCRIPTION, HELP_EPILOG)
+    except _rclpy.RCLError as error:
+        if 'context' not in str(error):
+            raise
+        code = 0
+    sys.exit(code)
 
 
 if __name__ == '__main__':

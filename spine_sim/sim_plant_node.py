@@ -245,6 +245,7 @@ class SimPlantNode(Node):
         # Counters for /diagnostics (formatted only when it is published).
         self._received = 0
         self._extra_commands = 0
+        self._zero_commands = 0
         self._early_commands = 0
         self._waiting = False  # a state is published and no command was paired with it yet
         self._published_wall_ns = 0  # system time just before the last state publish
@@ -480,6 +481,14 @@ class SimPlantNode(Node):
         self._last_command_s = arrival_s
         if np.any((currents[0::2] > 0.0) & (currents[1::2] > 0.0)):
             self._both_coils += 1
+        if self._mode == 'lockstep' and not currents.any():
+            # An all-zero command is a stop, not an answer: the controller and allocator
+            # watchdogs send them when their input looks stale, which under load also
+            # happens while the plant is merely slow. Counting one as the answer to the
+            # current state would leave every later command a step late for good; a graph
+            # that only sends zeros is kept going by the idle advance (with zero current).
+            self._zero_commands += 1
+            return
         if not self._waiting:
             self._extra_commands += 1
             return
@@ -587,6 +596,7 @@ class SimPlantNode(Node):
             dropped_steps=self._dropped_steps,
             both_coils_commands=self._both_coils,
             extra_commands=self._extra_commands,
+            zero_commands_not_advancing=self._zero_commands,
             early_commands=self._early_commands,
             unanswered_states=self._unanswered,
             **self._latency_summary(),

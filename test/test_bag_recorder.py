@@ -44,6 +44,11 @@ STATES = '/spine/joint_states'
 CURRENTS = '/spine/coil_currents'
 DIAGNOSTICS = '/diagnostics'
 PROBE_STATUS = 'recorder_test_status'
+LATCHED_QOS = QoSProfile(depth=5000, reliability=ReliabilityPolicy.RELIABLE,
+                         durability=DurabilityPolicy.TRANSIENT_LOCAL)
+"""QoS of the test's state and current publishers: a recorder that matches late still gets
+every message (it adapts to transient local), and a burst never overruns the writer's
+history — so any loss is the recorder's."""
 
 
 @pytest.fixture
@@ -93,14 +98,17 @@ class Publishers:
 
     def __init__(self, ros: RosHarness) -> None:
         self.ros = ros
-        self.states = ros.publisher(JointState, STATES)
-        self.currents = ros.publisher(Float64MultiArray, CURRENTS)
+        self.states = ros.publisher(JointState, STATES, LATCHED_QOS)
+        self.currents = ros.publisher(Float64MultiArray, CURRENTS, LATCHED_QOS)
         self.diagnostics = ros.publisher(DiagnosticArray, DIAGNOSTICS)
         self.sent: dict[str, list[int]] = {STATES: [], CURRENTS: [], DIAGNOSTICS: []}
 
     def wait_for_recorder(self, timeout: float = 20.0) -> None:
         for publisher in (self.states, self.currents, self.diagnostics):
             self.ros.wait_for_subscribers(publisher, timeout=timeout)
+        # Volatile /diagnostics: matched on our side does not yet mean matched on the
+        # recorder's side (discovery is not symmetric); give it time.
+        self.ros.spin_for(1.0)
 
     def publish(self, count: int, start: int = 0, diagnostics_every: int = 10) -> None:
         for index in range(start, start + count):
@@ -232,8 +240,7 @@ def test_recorded_bag_matches_the_published_messages(ros: RosHarness, group: Pro
     start_recorder(group, bag)
     publishers = Publishers(ros)
     delivered: list[bytes] = []  # what the middleware delivers to any raw subscriber
-    ros.probe.create_subscription(JointState, STATES, delivered.append,
-                                  QoSProfile(depth=1000), raw=True)
+    ros.probe.create_subscription(JointState, STATES, delivered.append, LATCHED_QOS, raw=True)
     publishers.wait_for_recorder()
     publishers.publish(300)
     ros.spin_until(lambda: len(delivered) >= 300)
@@ -253,7 +260,7 @@ def test_recorded_bag_matches_the_published_messages(ros: RosHarness, group: Pro
     offered = topics[STATES]['topic_metadata']['offered_qos_profiles']
     assert len(offered) == 1
     assert offered[0]['reliability'] == 'reliable'
-    assert offered[0]['durability'] == 'volatile'
+    assert offered[0]['durability'] == 'transient_local'
     assert set(offered[0]) == {'history', 'depth', 'reliability', 'durability', 'deadline',
                                'lifespan', 'liveliness', 'liveliness_lease_duration',
                                'avoid_ros_namespace_conventions'}
@@ -360,7 +367,7 @@ def test_killed_recorder_bag_is_recovered_up_to_the_last_chunk(
     assert recovered == [state_fields(joint_state(i)) for i in range(len(recovered))]
     by_mcap = read_mcap([bag / 'crash_0.mcap'])
     assert [list(msg.position) for _, msg in by_mcap[STATES]] == [
-        joint_state(i).position for i in range(len(recovered))]
+        list(joint_state(i).position) for i in range(len(recovered))]
     topics = {item['topic_metadata']['name']: item for item in
               metadata['topics_with_message_count']}
     assert topics[STATES]['message_count'] == len(recovered)
@@ -378,7 +385,7 @@ def test_use_sim_time_stamps_follow_clock(ros: RosHarness, group: ProcessGroup,
     bag = tmp_path / 'sim'
     clock = ros.publisher(Clock, '/clock')
     start_recorder(group, bag, STATES, '--use-sim-time')
-    states = ros.publisher(JointState, STATES)
+    states = ros.publisher(JointState, STATES, LATCHED_QOS)
     ros.wait_for_subscribers(clock, timeout=20.0)
     ros.wait_for_subscribers(states, timeout=20.0)
     sim_ns = 5000 * 10**9

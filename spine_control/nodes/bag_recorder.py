@@ -10,7 +10,7 @@ profiles of every recorded topic — through :class:`spine_control.recording.Bag
   ``discovery_period_s`` (1 s), so topics that appear later are picked up.
 - Subscription QoS adapts to the publishers like rosbag2: reliable if every publisher is
   reliable, else best effort; transient local if every publisher is, else volatile;
-  keep-last with a deep queue (``queue_depth``, 1000) so bursts are not lost.
+  keep-last with a deep queue (``queue_depth``, 10000) so bursts are not lost.
 - Messages arrive RAW (serialized CDR, ``raw=True``) and are written byte for byte; the
   stamp of each is its receive time on the node clock (``use_sim_time`` → sim time).
 - Hot path: each subscription callback only appends ``(topic, stamp, bytes)`` to a queue; a
@@ -205,7 +205,7 @@ class BagRecorderNode(Node):
         declare(self, 'storage_preset_profile', 'none',
                 "MCAP preset: 'none', 'fastwrite', 'zstd_fast' or 'zstd_small' (the zstd "
                 'ones compress the MCAP chunks)', read_only=True)
-        declare(self, 'queue_depth', 1000, 'Subscription queue depth (keep-last)',
+        declare(self, 'queue_depth', 10000, 'Subscription queue depth (keep-last)',
                 value_range=(1, 1_000_000), read_only=True)
         declare(self, 'discovery_period_s', 1.0, 'Period of the topic discovery poll, s',
                 value_range=(0.01, 60.0), read_only=True)
@@ -263,7 +263,7 @@ class BagRecorderNode(Node):
         single_publisher.append(len(offered) == 1)
         index = topic.index
 
-        def on_message(data: bytes, info: dict[str, Any]) -> None:
+        def accept(data: bytes, info: dict[str, Any]) -> None:
             put((index, now().nanoseconds, data))
             received[index] += 1
             # Publication sequence numbers count per publisher: with one publisher, a jump
@@ -274,7 +274,24 @@ class BagRecorderNode(Node):
                 lost[index] += sequence - previous - 1
             last_sequence[index] = sequence
 
-        self.create_subscription(msg_class, name, on_message, qos, raw=True)
+        subscription: Any = None
+
+        def on_message(data: bytes, info: dict[str, Any]) -> None:
+            accept(data, info)
+            # The executor rebuilds its wait set for every message it hands out, which caps
+            # an rclpy node at a few thousand messages per second; a burst is taken here in
+            # one go instead (same take call as the executor's, so nothing is reordered).
+            handle = subscription.handle if subscription is not None else None
+            if handle is None:
+                return
+            with handle:
+                for _ in range(self._depth):
+                    taken = handle.take_message(msg_class, True)
+                    if taken is None:
+                        break
+                    accept(*taken)
+
+        subscription = self.create_subscription(msg_class, name, on_message, qos, raw=True)
         self.get_logger().info(
             f'subscribed to {name} [{msgtype}] ({qos.reliability.name.lower()}, '
             f'{qos.durability.name.lower()}, {len(offered)} publisher(s))')
@@ -436,7 +453,7 @@ crash: a killed recorder leaves files readable up to the last flushed chunk (eve
 publishes /diagnostics (received/written per topic, queue high-water mark).
 parameters (also settable with --ros-args -p, read at start): output, topics, all_topics,
   max_bag_duration_s, max_bag_size, compression_mode, compression_format,
-  storage_preset_profile, queue_depth (1000), discovery_period_s (1.0),
+  storage_preset_profile, queue_depth (10000), discovery_period_s (1.0),
   chunk_interval_s (1.0), use_sim_time.
 """
 
@@ -464,8 +481,8 @@ def build_parser(prog: str | None = None) -> argparse.ArgumentParser:
                         help='MCAP preset; zstd_fast/zstd_small compress the chunks')
     parser.add_argument('--use-sim-time', action='store_true', default=None,
                         help='stamp messages with /clock time')
-    parser.add_argument('--max-cache-size', '--queue-depth', dest='queue_depth', type=int,
-                        default=None, metavar='N', help='subscription queue depth (1000)')
+    parser.add_argument('--queue-depth', dest='queue_depth', type=int,
+                        default=None, metavar='N', help='subscription queue depth (10000)')
     parser.add_argument('--executor', choices=('single', 'multi'), default='single',
                         help='rclpy executor (single-threaded by default)')
     parser.add_argument('--recover', metavar='BAG', type=Path, default=None,

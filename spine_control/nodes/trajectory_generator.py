@@ -49,6 +49,7 @@ from rcl_interfaces.msg import ParameterDescriptor, SetParametersResult
 from rclpy.exceptions import ParameterUninitializedException
 from rclpy.node import Node
 from rclpy.parameter import Parameter
+from rclpy.time import Time
 from sensor_msgs.msg import JointState
 from std_msgs.msg import Float64MultiArray
 from std_srvs.srv import Trigger
@@ -154,10 +155,14 @@ class TrajectoryGeneratorNode(Node):
         )
         self.create_service(Trigger, '~/stop', self._on_stop)
         rate = self.get_parameter('publish_rate_hz').value
-        self._timer = self.create_timer(1.0 / rate, self._on_timer)
+        self._period_ns = round(1e9 / rate)
+        self._follow_states = bool(self.get_parameter('follow_joint_states').value)
+        self._timer = None if self._follow_states else self.create_timer(1.0 / rate, self._on_timer)
         self._diagnostics = Diagnostics(self, refresh=self._refresh_diagnostics)
+        trigger = 'on joint_states stamps' if self._follow_states else 'on a timer'
         self.get_logger().info(
-            f'publishing joint_reference at {rate:g} Hz once the first joint_states arrives'
+            f'publishing joint_reference at {rate:g} Hz ({trigger}) once the first joint_states '
+            'arrives'
         )
 
     # ------------------------------------------------------------------ parameters
@@ -165,6 +170,11 @@ class TrajectoryGeneratorNode(Node):
     def _declare_parameters(self) -> None:
         declare(self, 'publish_rate_hz', 500.0, 'Rate of joint_reference, Hz (restart to change)',
                 value_range=(10.0, 2000.0), read_only=True)
+        declare(self, 'follow_joint_states', False,
+                'Publish joint_reference at the stamps of joint_states (every 1/publish_rate_hz '
+                'of their time) instead of on a timer: exact and deterministic in a lockstep '
+                'simulation, whose /clock a timer can only sample irregularly (read only)',
+                read_only=True)
         declare(self, 'joint_range_deg', 4.5, 'Accepted joint range ±deg (mechanical ±4.5 deg)',
                 value_range=(0.1, 4.5), read_only=True)
         declare(self, 'max_frequency_hz', 2.0, 'Highest accepted motion frequency, Hz',
@@ -248,7 +258,10 @@ class TrajectoryGeneratorNode(Node):
     def _on_timer(self) -> None:
         if self._state is None:
             return
-        now_time = self.get_clock().now()
+        self._publish_at(self.get_clock().now())
+
+    def _publish_at(self, now_time: Time) -> None:
+        """Sample the active trajectory at ``now_time`` and publish it as the reference."""
         t = now_time.nanoseconds * 1e-9
         if self._last_t is not None and t < self._last_t:
             self.get_logger().warning(
@@ -267,7 +280,8 @@ class TrajectoryGeneratorNode(Node):
             make_joint_state(now_time.to_msg(), self._state.positions, self._state.velocities)
         )
         self._published += 1
-        if self._published == 1 and self._states_subscription is not None:
+        if (self._published == 1 and self._states_subscription is not None
+                and not self._follow_states):
             self.destroy_subscription(self._states_subscription)
             self._states_subscription = None
 
@@ -275,6 +289,8 @@ class TrajectoryGeneratorNode(Node):
 
     def _on_joint_states(self, msg: JointState) -> None:
         if self._state is not None:
+            if self._follow_states:
+                self._publish_on_state(msg)
             return
         try:
             arrays = joint_state_to_arrays(msg)
@@ -289,6 +305,12 @@ class TrajectoryGeneratorNode(Node):
         )
         if self._start_motion:
             self._start_wave(np.array(self._start_motion), 'start_motion')
+
+    def _publish_on_state(self, msg: JointState) -> None:
+        stamp = Time.from_msg(msg.header.stamp)
+        last_ns = None if self._last_t is None else round(self._last_t * 1e9)
+        if last_ns is None or stamp.nanoseconds - last_ns >= self._period_ns - 1000:
+            self._publish_at(Time(nanoseconds=stamp.nanoseconds, clock_type=stamp.clock_type))
 
     def _on_motion_command(self, msg: Float64MultiArray) -> None:
         try:
