@@ -294,7 +294,7 @@ def test_lockstep_advances_exactly_one_period_per_command(lockstep):
     probe.reset()
     probe.clock.clear()
     start = len(probe.states) - 1
-    states = probe.run_echo(currents(), 200)
+    states = probe.run_echo(currents(j1c1=0.1), 200)
     probe.settle()
     stamps = [to_ns(state.header.stamp) for state in probe.states]
     steps = np.diff(stamps[start:])
@@ -306,13 +306,27 @@ def test_lockstep_advances_exactly_one_period_per_command(lockstep):
     assert all(len(s.position) == len(s.velocity) == len(s.effort) == 5 for s in states)
 
 
+def test_lockstep_all_zero_commands_do_not_advance(lockstep):
+    """Watchdog stops (all zeros) must not count as answers, or the pairing slips a step."""
+    _, probe = lockstep
+    probe.settle()
+    before = len(probe.states)
+    for _ in range(20):
+        probe.send(currents())
+        probe.spin_for(0.002)
+    probe.spin_for(IDLE_S * 0.5)
+    # Twenty zero commands in well under one idle period: no state beyond idle advances.
+    assert len(probe.states) - before <= 1
+    probe.settle()
+
+
 def test_lockstep_rate_figure(lockstep, capsys):
     """Not asserted beyond progress: prints sim-time steps per wall second with an echo."""
     _, probe = lockstep
     probe.settle()
     steps = 1000
     wall = time.monotonic()
-    states = probe.run_echo(currents(), steps)
+    states = probe.run_echo(currents(j1c1=0.1), steps)
     wall = time.monotonic() - wall
     sim = (to_ns(states[-1].header.stamp) - to_ns(states[0].header.stamp)) / 1e9
     with capsys.disabled():

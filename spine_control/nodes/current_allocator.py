@@ -28,6 +28,7 @@ from typing import Any
 import numpy as np
 from rclpy.node import Node
 from rclpy.parameter import Parameter
+from rclpy.time import Time
 from sensor_msgs.msg import JointState
 from std_msgs.msg import Float64MultiArray
 
@@ -99,6 +100,7 @@ class CurrentAllocatorNode(Node):
         timeout = self.get_parameter('input_timeout_s').value
         self._torque_age = StaleInput(timeout)
         self._states_age = StaleInput(timeout)
+        self._theta_stamp_ns = 0
         self._current_limit = float(self.get_parameter('current_limit_a').value)
         self._torque_limit = float(self.get_parameter('torque_limit_nm').value)
         self._theta: np.ndarray | None = None
@@ -150,6 +152,24 @@ class CurrentAllocatorNode(Node):
             self._refuse('joint_states', error)
             return
         self._states_age.mark()
+        self._theta_stamp_ns = Time.from_msg(msg.header.stamp).nanoseconds
+
+    def _theta_outdated(self) -> bool:
+        """Whether the angles are too old to allocate a just-arrived torque command with.
+
+        Steady time decides, except under ``use_sim_time`` while the simulated world stands
+        still: a lockstep plant that is merely slow has not moved since its last state, so
+        that state's angles are current (a torque command arriving proves the loop alive;
+        a dead plant is caught by the watchdog, which stays on steady time).
+        """
+        if self._theta is None:
+            return True
+        if not self._states_age.is_stale:
+            return False
+        if not self.get_parameter('use_sim_time').value:
+            return True
+        sim_age_s = (self.get_clock().now().nanoseconds - self._theta_stamp_ns) * 1e-9
+        return sim_age_s > self._states_age.timeout_s
 
     def _on_torque_command(self, msg: Float64MultiArray) -> None:
         try:
@@ -159,7 +179,7 @@ class CurrentAllocatorNode(Node):
             self._refuse('joint_torque_command', error)
             return
         self._torque_age.mark()
-        if self._theta is None or self._states_age.is_stale:
+        if self._theta_outdated():
             self._publisher.publish(self._zero_msg)
             self._stale_zeros += 1
             return

@@ -309,7 +309,9 @@ class TrajectoryGeneratorNode(Node):
     def _publish_on_state(self, msg: JointState) -> None:
         stamp = Time.from_msg(msg.header.stamp)
         last_ns = None if self._last_t is None else round(self._last_t * 1e9)
-        if last_ns is None or stamp.nanoseconds - last_ns >= self._period_ns - 1000:
+        elapsed_ns = None if last_ns is None else stamp.nanoseconds - last_ns
+        # A restarted plant starts its time again: publish (and hold) rather than wait.
+        if elapsed_ns is None or elapsed_ns < 0 or elapsed_ns >= self._period_ns - 1000:
             self._publish_at(Time(nanoseconds=stamp.nanoseconds, clock_type=stamp.clock_type))
 
     def _on_motion_command(self, msg: Float64MultiArray) -> None:

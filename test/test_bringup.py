@@ -1,0 +1,342 @@
+"""Bringup CLI, single-process mode and process supervision (issue 3, bringup).
+
+Separate from test_system.py so its shared lockstep graph is stopped before these start.
+"""
+
+
+from __future__ import annotations
+
+import math
+import os
+import re
+import signal
+import subprocess
+import sys
+import time
+from collections.abc import Callable, Iterator
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import pytest
+from rcl_interfaces.srv import GetParameters, SetParameters
+from rclpy.parameter import Parameter
+
+from spine_control.bringup import GraphConfig, GraphProbe, SpineGraph
+from spine_control.demo import GraphRecorder, Motion, MotionResult, analyse_motion
+from spine_control.process_group import ChildExited, ProcessGroup
+
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+from ros_harness import domain_id_for, isolated_environment
+
+DOMAIN_ID = domain_id_for(__file__)
+NAMESPACE = '/spine'
+RATE_HZ = 1000
+AMPLITUDE_RAD = math.radians(3.0)
+CYCLES = 3.0  # 1 s ramp up, 1 s at full amplitude (the analysis window), 1 s ramp down
+REST_S = 0.5
+SWING = Motion('swing', AMPLITUDE_RAD, 1.0, 0.0, CYCLES)
+PHASE = Motion('pi/3', AMPLITUDE_RAD, 1.0, math.pi / 3.0, CYCLES)
+TARGET_PERCENT = 5.0
+WATCHDOG_BOUND_S = 0.1
+
+os.environ['ROS_AUTOMATIC_DISCOVERY_RANGE'] = 'LOCALHOST'
+os.environ.pop('ROS_STATIC_PEERS', None)
+
+
+def _alive(pid: int) -> bool:
+    try:
+        os.kill(pid, 0)
+    except ProcessLookupError:
+        return False
+    # A zombie of ours counts as gone once reaped; children here are always reaped by Popen.
+    return True
+
+
+@dataclass
+class Session:
+    """The shared lockstep graph and the observer recording it."""
+
+    graph: SpineGraph
+    recorder: GraphRecorder
+
+    @property
+    def node(self) -> Any:
+        return self.recorder.node
+
+    def wait_sim(self, duration_s: float, timeout_s: float = 60.0) -> None:
+        """Wait until the plant's sim time advanced by ``duration_s``."""
+        until = self.recorder.sim_time_s + duration_s
+        deadline = time.monotonic() + timeout_s
+        while self.recorder.sim_time_s < until:
+            self.graph.check()
+            assert time.monotonic() < deadline, f'sim time stuck at {self.recorder.sim_time_s}'
+            time.sleep(0.01)
+
+    def wait_until(self, predicate: Callable[[], Any], timeout_s: float, what: str) -> Any:
+        deadline = time.monotonic() + timeout_s
+        while True:
+            value = predicate()
+            if value:
+                return value
+            assert time.monotonic() < deadline, f'timed out waiting for {what}'
+            time.sleep(0.01)
+
+    def run_motion(self, motion: Motion, rest_s: float = REST_S) -> MotionResult:
+        """Publish ``motion``, wait until it is over and at rest, analyse it."""
+        t_cmd = self.recorder.publish_motion(motion.command)
+        self.wait_sim(motion.duration_s + rest_s)
+        data = self.recorder.arrays()
+        stale = self.recorder.stale_reports(t_cmd, t_cmd + motion.duration_s)
+        return analyse_motion(data, motion, t_cmd, stale)
+
+    def call(self, srv_type: Any, name: str, request: Any, timeout_s: float = 10.0) -> Any:
+        client = self.node.create_client(srv_type, name)
+        try:
+            assert client.wait_for_service(timeout_sec=timeout_s), f'service {name} not found'
+            future = client.call_async(request)
+            self.wait_until(future.done, timeout_s, f'response of {name}')
+            return future.result()
+        finally:
+            self.node.destroy_client(client)
+
+    def set_parameters(self, node: str, **values: Any) -> list[Any]:
+        request = SetParameters.Request(
+            parameters=[Parameter(k, value=v).to_parameter_msg() for k, v in values.items()]
+        )
+        return list(self.call(SetParameters, f'{NAMESPACE}/{node}/set_parameters', request).results)
+
+    def get_parameter(self, node: str, name: str) -> Any:
+        response = self.call(
+            GetParameters, f'{NAMESPACE}/{node}/get_parameters', GetParameters.Request(names=[name])
+        )
+        return Parameter.from_parameter_msg(
+            _named_parameter(name, response.values[0])
+        ).value
+
+    def latest_diagnostic(self, node_name: str, key: str | None = None) -> Any:
+        for _, _, name, level, message, values in reversed(self.recorder.diagnostics):
+            if name == node_name:
+                return values.get(key) if key is not None else (level, message)
+        return None
+
+
+def _named_parameter(name: str, value: Any) -> Any:
+    from rcl_interfaces.msg import Parameter as ParameterMsg
+
+    return ParameterMsg(name=name, value=value)
+
+
+def _start_graph(config: GraphConfig) -> tuple[SpineGraph, GraphRecorder]:
+    graph = SpineGraph(config, env=isolated_environment(config.domain_id or DOMAIN_ID))
+    recorder: GraphRecorder | None = None
+    try:
+        graph.start()
+        probe = GraphProbe(config.namespace, config.nodes, config.domain_id)
+        try:
+            graph.wait_ready(probe.ready, timeout_s=60.0)
+        finally:
+            probe.close()
+        recorder = GraphRecorder(config.namespace, config.domain_id, node_name='system_test')
+        recorder.start()
+        assert recorder.wait_for_subscribers(), 'motion_command has no subscriber'
+        deadline = time.monotonic() + 20.0
+        while math.isnan(recorder.sim_time_s) or not recorder.command:
+            graph.check()
+            assert time.monotonic() < deadline, 'the observer sees no closed loop'
+            time.sleep(0.01)
+        return graph, recorder
+    except BaseException:
+        if recorder is not None:
+            recorder.close()
+        graph.stop()
+        raise
+
+
+def _stop_graph(graph: SpineGraph, recorder: GraphRecorder) -> None:
+    pids = list(graph.group.pids().values())
+    recorder.close()
+    graph.stop()
+    assert not [pid for pid in pids if _alive(pid)], 'children left running'
+
+
+@pytest.fixture(scope='module')
+def session(tmp_path_factory: pytest.TempPathFactory) -> Iterator[Session]:
+    config = GraphConfig(
+        mode='lockstep',
+        rate_hz=RATE_HZ,
+        domain_id=DOMAIN_ID,
+        log_dir=tmp_path_factory.mktemp('system_logs'),
+    )
+    graph, recorder = _start_graph(config)
+    try:
+        yield Session(graph, recorder)
+    finally:
+        _stop_graph(graph, recorder)
+
+
+@pytest.fixture(scope='module')
+def baseline_swing(session: Session) -> MotionResult:
+    """The 3 deg / 1 Hz swing with the default (full Eq. 7) controller."""
+    return session.run_motion(SWING)
+
+
+def _assert_limits(result: MotionResult) -> None:
+    limits = result.limits
+    assert not limits.over_current_command, limits.peak_command_a
+    assert not limits.over_current_measured, limits.peak_measured_a
+    assert float(np.max(limits.peak_command_a)) <= 3.0
+    assert not limits.both_coils_commanded, f'{limits.both_coils_samples} commands drove both coils'
+    assert not limits.hard_stop.any(), np.degrees(limits.peak_position_rad)
+
+
+# ---------------------------------------------------------------------- bringup CLI
+
+
+def _span_deg(values: np.ndarray) -> np.ndarray:
+    return np.degrees(values.max(axis=0) - values.min(axis=0))
+
+
+def _bringup(args: list[str], domain_id: int) -> subprocess.Popen[str]:
+    return subprocess.Popen(
+        [sys.executable, '-m', 'spine_control.bringup', '--domain-id', str(domain_id), *args],
+        env=isolated_environment(domain_id),
+        stdout=subprocess.PIPE,
+        stderr=subprocess.STDOUT,
+        text=True,
+        start_new_session=True,
+    )
+
+
+def _read_until(process: subprocess.Popen[str], pattern: str, timeout_s: float = 60.0) -> str:
+    import selectors
+
+    assert process.stdout is not None
+    selector = selectors.DefaultSelector()
+    selector.register(process.stdout, selectors.EVENT_READ)
+    text = ''
+    deadline = time.monotonic() + timeout_s
+    while pattern not in text:
+        assert time.monotonic() < deadline, f'no {pattern!r} in:\n{text}'
+        assert process.poll() is None or selector.select(0.1), f'bringup exited:\n{text}'
+        if selector.select(0.1):
+            line = process.stdout.readline()
+            if not line and process.poll() is not None:
+                raise AssertionError(f'bringup exited before {pattern!r}:\n{text}')
+            text += line
+    return text
+
+
+def _child_pids(banner: str) -> dict[str, int]:
+    return {name: int(pid) for name, pid in re.findall(r'^\s+(\w+)\s+pid (\d+)', banner, re.M)}
+
+
+def _finish(process: subprocess.Popen[str], timeout_s: float = 30.0) -> tuple[int, str]:
+    try:
+        out, _ = process.communicate(timeout=timeout_s)
+    except subprocess.TimeoutExpired:
+        os.killpg(process.pid, signal.SIGKILL)
+        out, _ = process.communicate()
+        raise
+    return process.returncode, out
+
+
+def test_bringup_prints_where_it_is_and_ctrl_c_stops_every_child() -> None:
+    domain_id = (DOMAIN_ID % 101) + 1
+    process = _bringup(['--mode', 'lockstep'], domain_id)
+    try:
+        banner = _read_until(process, 'Ctrl-C stops every node')
+        pids = _child_pids(banner)
+        assert set(pids) == {
+            'trajectory_generator', 'joint_controller', 'current_allocator', 'sim_plant'
+        }
+        assert all(_alive(pid) for pid in pids.values())
+        assert f'ROS_DOMAIN_ID   {domain_id}' in banner
+        pub = 'ros2 topic pub --once /spine/motion_command std_msgs/msg/Float64MultiArray'
+        assert pub in banner
+        assert '"{data: [0.0524, 1.0, 0.0, 5.0]}"' in banner
+        assert 'ros2 service call /spine/trajectory_generator/stop std_srvs/srv/Trigger' in banner
+        assert 'spine.yaml' in banner
+        process.send_signal(signal.SIGINT)
+        code, out = _finish(process)
+    finally:
+        if process.poll() is None:
+            os.killpg(process.pid, signal.SIGKILL)
+            process.wait()
+    assert code == 0, out
+    assert 'still running: nothing' in out
+    assert not [name for name, pid in pids.items() if _alive(pid)]
+
+
+def test_bringup_reports_a_dead_child_and_stops_the_rest() -> None:
+    domain_id = ((DOMAIN_ID + 1) % 101) + 1
+    process = _bringup(['--mode', 'lockstep'], domain_id)
+    try:
+        banner = _read_until(process, 'Ctrl-C stops every node')
+        pids = _child_pids(banner)
+        os.kill(pids['joint_controller'], signal.SIGKILL)
+        code, out = _finish(process)
+    finally:
+        if process.poll() is None:
+            os.killpg(process.pid, signal.SIGKILL)
+            process.wait()
+    assert code == 1, out
+    assert 'joint_controller exited unexpectedly (signal SIGKILL)' in out
+    assert not [name for name, pid in pids.items() if _alive(pid)]
+
+
+def test_single_process_graph_closes_the_loop(tmp_path: Path) -> None:
+    domain_id = ((DOMAIN_ID + 2) % 101) + 1
+    config = GraphConfig(
+        mode='lockstep', rate_hz=500, single_process=True, domain_id=domain_id, log_dir=tmp_path
+    )
+    graph, recorder = _start_graph(config)
+    try:
+        assert list(graph.group.children) == ['spine_graph']
+        result_motion = Motion('swing', AMPLITUDE_RAD, 1.0, 0.0, 2.0)
+        t_cmd = recorder.publish_motion(result_motion.command)
+        deadline = time.monotonic() + 60.0
+        while recorder.sim_time_s < t_cmd + 2.2:
+            graph.check()
+            assert time.monotonic() < deadline
+            time.sleep(0.01)
+        data = recorder.arrays()
+        span = _span_deg(data['state_position'][data['state_t'] > t_cmd])
+        assert np.all(span > 3.0), span
+        steps = np.diff(data['state_t'][-100:])
+        assert float(np.median(steps)) == pytest.approx(0.002, abs=1e-6)  # 500 Hz lockstep
+    finally:
+        _stop_graph(graph, recorder)
+
+
+# ---------------------------------------------------------------------- process group
+
+
+def test_process_group_escalates_and_leaves_nothing_running(tmp_path: Path) -> None:
+    stubborn = (
+        'import signal, time; signal.signal(signal.SIGINT, signal.SIG_IGN); '
+        'print("ready", flush=True); time.sleep(60)'
+    )
+    with ProcessGroup(log_dir=tmp_path, interrupt_timeout_s=0.5, terminate_timeout_s=0.5) as group:
+        group.start('polite', [sys.executable, '-c', 'import time; time.sleep(60)'])
+        group.start('stubborn', [sys.executable, '-c', stubborn])
+        group.wait_ready(lambda: 'ready' in (tmp_path / 'stubborn.log').read_text(), 10.0)
+        pids = group.pids()
+        codes = group.stop_all()
+    assert codes['polite'] == -signal.SIGINT or codes['polite'] == 1  # KeyboardInterrupt
+    assert codes['stubborn'] == -signal.SIGTERM
+    assert not [name for name, pid in pids.items() if _alive(pid)]
+
+
+def test_process_group_reports_an_unexpected_exit(tmp_path: Path) -> None:
+    with ProcessGroup(log_dir=tmp_path) as group:
+        crasher = 'print("bad parameter"); raise SystemExit(2)'
+        group.start('crasher', [sys.executable, '-c', crasher])
+        group.start('sleeper', [sys.executable, '-c', 'import time; time.sleep(60)'])
+        with pytest.raises(ChildExited) as error:
+            group.wait_ready(None, 10.0, settle_s=5.0)
+        assert error.value.name == 'crasher' and error.value.returncode == 2
+        assert 'bad parameter' in str(error.value)
+        assert group.running() == ['sleeper']
+    assert group.running() == []
