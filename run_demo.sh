@@ -1,14 +1,15 @@
 #!/usr/bin/env bash
-# Fresh-machine main job. Sets up .venv, then reports the paper's model and the torque
-# requirement of its motions, with plots in output/.
+# Fresh-machine main job: sets up .venv, then the simulated spine (MuJoCo plant, lockstep)
+# performs the paper's experiment — 3 deg / 1 Hz in-phase swing, then the pi/3
+# phase-shifted motion — prints per-joint tracking error, peak coil currents and limit hits,
+# and writes the report of that run (Fig. 15, 16, 10/11 views) plus the model-only figures.
 set -euo pipefail
 cd "$(dirname "$0")"
 . scripts/bootstrap.sh
 OUT="${SPINE_OUTPUT:-output}"
 mkdir -p "$OUT"
-spine_analyze model
-for motion in "4.5 2 0 swing_4p5deg_2hz" "4.5 2 60 phase_4p5deg_2hz" "3 1 0 swing_3deg_1hz" "3 1 60 phase_3deg_1hz"; do
-  set -- $motion
-  echo
-  spine_analyze requirement --amplitude-deg "$1" --frequency-hz "$2" --phase-deg "$3" --plot "$OUT/requirement_$4.png"
-done
+spine_demo --output "$OUT/demo_run.npz" "$@"
+echo
+spine_analyze report "$OUT/demo_run.npz" --out "$OUT/demo_report"
+echo
+spine_analyze report --out "$OUT/model_report"

@@ -1,7 +1,7 @@
 """Suite-wide safety net: no process a test started outlives the test session.
 
 Every child a test starts inherits ``SPINE_TEST_RUN`` (set here, once per pytest process);
-at the end of the session any process still carrying this run's marker is killed and
+after each test module any process still carrying this run's marker is killed and
 reported, so one failing test cannot leave a graph running that slows down the rest.
 """
 
@@ -31,12 +31,14 @@ def _marked_pids(marker: str) -> list[int]:
     return pids
 
 
-@pytest.fixture(scope='session', autouse=True)
-def _no_process_left_behind():
+@pytest.fixture(scope='module', autouse=True)
+def _no_process_left_behind(request):
+    """After each test module (its own fixtures torn down first), kill what it left."""
     yield
     leftovers = _marked_pids(os.environ[MARKER])
     for pid in leftovers:
         with contextlib.suppress(OSError):
             os.kill(pid, signal.SIGKILL)
     if leftovers:
-        print(f'\n[conftest] killed {len(leftovers)} process(es) left by tests: {leftovers}')
+        print(f'\n[conftest] {request.module.__name__} left {len(leftovers)} process(es) '
+              f'running; killed: {leftovers}')
