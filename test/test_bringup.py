@@ -263,8 +263,8 @@ def test_bringup_prints_where_it_is_and_ctrl_c_stops_every_child() -> None:
             # Seen only when this runs right after test_bag_recorder.py in one pytest process
             # (root cause not found yet, see the closing notes): start the bringup once more.
             _stop_bringup(process)
-            process = _bringup(['--mode', 'lockstep'], domain_id + 1)
-            domain_id += 1
+            domain_id = domain_id % 101 + 1
+            process = _bringup(['--mode', 'lockstep'], domain_id)
             banner = _read_until(process, 'Ctrl-C stops every node')
         pids = _child_pids(banner)
         assert set(pids) == {
