@@ -43,8 +43,9 @@ from rclpy.publisher import Publisher
 from rclpy.qos import QoSProfile, ReliabilityPolicy
 
 DEFAULT_QOS = QoSProfile(depth=10, reliability=ReliabilityPolicy.RELIABLE)
-MAX_DOMAIN_ID = 101
-"""Highest ROS_DOMAIN_ID FastDDS accepts on the default port mapping."""
+MAX_DOMAIN_ID = 80
+"""Highest ROS_DOMAIN_ID the tests use: high ids put FastDDS participant ports (7400 + 250·id +
+participant offsets) into the Linux ephemeral range (32768+), where discovery can fail."""
 
 
 def domain_id_for(key: str, pid: int | None = None) -> int:

@@ -422,7 +422,7 @@ def test_whole_graph_at_1khz_recorded_without_missing_joint_states(tmp_path: Pat
     result = subprocess.run(
         [sys.executable, str(ROOT / 'tools' / 'benchmark_recorder.py'), '--duration', '5',
          '--output', str(tmp_path / 'bench'), '--json', str(tmp_path / 'bench.json'),
-         '--domain-id', str(1 + (DOMAIN_ID + 50) % 100)],
+         '--domain-id', str(1 + (DOMAIN_ID + 40) % 80)],
         capture_output=True, text=True, timeout=240)
     assert (tmp_path / 'bench.json').exists(), result.stdout + result.stderr
     figures = json.loads((tmp_path / 'bench.json').read_text())

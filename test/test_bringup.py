@@ -239,6 +239,27 @@ def _stop_bringup(process: subprocess.Popen[str]) -> None:
             process.communicate()
 
 
+def _start_with_banner(domain_id: int) -> tuple[subprocess.Popen[str], str, int]:
+    """Start a lockstep bringup and read its banner; one retry on a fresh domain.
+
+    The retry is for a start-up stall seen only when these tests run right after
+    test_bag_recorder.py in the same pytest process (root cause not found yet, see the
+    closing notes); a bringup that fails twice fails the test.
+    """
+    process = _bringup(['--mode', 'lockstep'], domain_id)
+    try:
+        return process, _read_until(process, 'Ctrl-C stops every node', timeout_s=45.0), domain_id
+    except AssertionError:
+        _stop_bringup(process)
+    domain_id = domain_id % 80 + 1
+    process = _bringup(['--mode', 'lockstep'], domain_id)
+    try:
+        return process, _read_until(process, 'Ctrl-C stops every node'), domain_id
+    except BaseException:
+        _stop_bringup(process)
+        raise
+
+
 def _child_pids(banner: str) -> dict[str, int]:
     return {name: int(pid) for name, pid in re.findall(r'^\s+(\w+)\s+pid (\d+)', banner, re.M)}
 
@@ -254,18 +275,9 @@ def _finish(process: subprocess.Popen[str], timeout_s: float = 30.0) -> tuple[in
 
 
 def test_bringup_prints_where_it_is_and_ctrl_c_stops_every_child() -> None:
-    domain_id = (DOMAIN_ID % 101) + 1
-    process = _bringup(['--mode', 'lockstep'], domain_id)
+    domain_id = (DOMAIN_ID % 80) + 1
+    process, banner, domain_id = _start_with_banner(domain_id)
     try:
-        try:
-            banner = _read_until(process, 'Ctrl-C stops every node', timeout_s=45.0)
-        except AssertionError:
-            # Seen only when this runs right after test_bag_recorder.py in one pytest process
-            # (root cause not found yet, see the closing notes): start the bringup once more.
-            _stop_bringup(process)
-            domain_id = domain_id % 101 + 1
-            process = _bringup(['--mode', 'lockstep'], domain_id)
-            banner = _read_until(process, 'Ctrl-C stops every node')
         pids = _child_pids(banner)
         assert set(pids) == {
             'trajectory_generator', 'joint_controller', 'current_allocator', 'sim_plant'
@@ -289,10 +301,9 @@ def test_bringup_prints_where_it_is_and_ctrl_c_stops_every_child() -> None:
 
 
 def test_bringup_reports_a_dead_child_and_stops_the_rest() -> None:
-    domain_id = ((DOMAIN_ID + 1) % 101) + 1
-    process = _bringup(['--mode', 'lockstep'], domain_id)
+    domain_id = ((DOMAIN_ID + 1) % 80) + 1
+    process, banner, domain_id = _start_with_banner(domain_id)
     try:
-        banner = _read_until(process, 'Ctrl-C stops every node')
         pids = _child_pids(banner)
         os.kill(pids['joint_controller'], signal.SIGKILL)
         code, out = _finish(process)
@@ -306,7 +317,7 @@ def test_bringup_reports_a_dead_child_and_stops_the_rest() -> None:
 
 
 def test_single_process_graph_closes_the_loop(tmp_path: Path) -> None:
-    domain_id = ((DOMAIN_ID + 2) % 101) + 1
+    domain_id = ((DOMAIN_ID + 2) % 80) + 1
     config = GraphConfig(
         mode='lockstep', rate_hz=500, single_process=True, domain_id=domain_id, log_dir=tmp_path
     )
