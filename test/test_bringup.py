@@ -13,18 +13,13 @@ import signal
 import subprocess
 import sys
 import time
-from collections.abc import Callable, Iterator
-from dataclasses import dataclass
 from pathlib import Path
-from typing import Any
 
 import numpy as np
 import pytest
-from rcl_interfaces.srv import GetParameters, SetParameters
-from rclpy.parameter import Parameter
 
 from spine_control.bringup import GraphConfig, GraphProbe, SpineGraph
-from spine_control.demo import GraphRecorder, Motion, MotionResult, analyse_motion
+from spine_control.demo import GraphRecorder, Motion
 from spine_control.process_group import ChildExited, ProcessGroup
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
@@ -52,80 +47,6 @@ def _alive(pid: int) -> bool:
         return False
     # A zombie of ours counts as gone once reaped; children here are always reaped by Popen.
     return True
-
-
-@dataclass
-class Session:
-    """The shared lockstep graph and the observer recording it."""
-
-    graph: SpineGraph
-    recorder: GraphRecorder
-
-    @property
-    def node(self) -> Any:
-        return self.recorder.node
-
-    def wait_sim(self, duration_s: float, timeout_s: float = 60.0) -> None:
-        """Wait until the plant's sim time advanced by ``duration_s``."""
-        until = self.recorder.sim_time_s + duration_s
-        deadline = time.monotonic() + timeout_s
-        while self.recorder.sim_time_s < until:
-            self.graph.check()
-            assert time.monotonic() < deadline, f'sim time stuck at {self.recorder.sim_time_s}'
-            time.sleep(0.01)
-
-    def wait_until(self, predicate: Callable[[], Any], timeout_s: float, what: str) -> Any:
-        deadline = time.monotonic() + timeout_s
-        while True:
-            value = predicate()
-            if value:
-                return value
-            assert time.monotonic() < deadline, f'timed out waiting for {what}'
-            time.sleep(0.01)
-
-    def run_motion(self, motion: Motion, rest_s: float = REST_S) -> MotionResult:
-        """Publish ``motion``, wait until it is over and at rest, analyse it."""
-        t_cmd = self.recorder.publish_motion(motion.command)
-        self.wait_sim(motion.duration_s + rest_s)
-        data = self.recorder.arrays()
-        stale = self.recorder.stale_reports(t_cmd, t_cmd + motion.duration_s)
-        return analyse_motion(data, motion, t_cmd, stale)
-
-    def call(self, srv_type: Any, name: str, request: Any, timeout_s: float = 10.0) -> Any:
-        client = self.node.create_client(srv_type, name)
-        try:
-            assert client.wait_for_service(timeout_sec=timeout_s), f'service {name} not found'
-            future = client.call_async(request)
-            self.wait_until(future.done, timeout_s, f'response of {name}')
-            return future.result()
-        finally:
-            self.node.destroy_client(client)
-
-    def set_parameters(self, node: str, **values: Any) -> list[Any]:
-        request = SetParameters.Request(
-            parameters=[Parameter(k, value=v).to_parameter_msg() for k, v in values.items()]
-        )
-        return list(self.call(SetParameters, f'{NAMESPACE}/{node}/set_parameters', request).results)
-
-    def get_parameter(self, node: str, name: str) -> Any:
-        response = self.call(
-            GetParameters, f'{NAMESPACE}/{node}/get_parameters', GetParameters.Request(names=[name])
-        )
-        return Parameter.from_parameter_msg(
-            _named_parameter(name, response.values[0])
-        ).value
-
-    def latest_diagnostic(self, node_name: str, key: str | None = None) -> Any:
-        for _, _, name, level, message, values in reversed(self.recorder.diagnostics):
-            if name == node_name:
-                return values.get(key) if key is not None else (level, message)
-        return None
-
-
-def _named_parameter(name: str, value: Any) -> Any:
-    from rcl_interfaces.msg import Parameter as ParameterMsg
-
-    return ParameterMsg(name=name, value=value)
 
 
 def _start_graph(config: GraphConfig) -> tuple[SpineGraph, GraphRecorder]:
@@ -159,36 +80,6 @@ def _stop_graph(graph: SpineGraph, recorder: GraphRecorder) -> None:
     recorder.close()
     graph.stop()
     assert not [pid for pid in pids if _alive(pid)], 'children left running'
-
-
-@pytest.fixture(scope='module')
-def session(tmp_path_factory: pytest.TempPathFactory) -> Iterator[Session]:
-    config = GraphConfig(
-        mode='lockstep',
-        rate_hz=RATE_HZ,
-        domain_id=DOMAIN_ID,
-        log_dir=tmp_path_factory.mktemp('system_logs'),
-    )
-    graph, recorder = _start_graph(config)
-    try:
-        yield Session(graph, recorder)
-    finally:
-        _stop_graph(graph, recorder)
-
-
-@pytest.fixture(scope='module')
-def baseline_swing(session: Session) -> MotionResult:
-    """The 3 deg / 1 Hz swing with the default (full Eq. 7) controller."""
-    return session.run_motion(SWING)
-
-
-def _assert_limits(result: MotionResult) -> None:
-    limits = result.limits
-    assert not limits.over_current_command, limits.peak_command_a
-    assert not limits.over_current_measured, limits.peak_measured_a
-    assert float(np.max(limits.peak_command_a)) <= 3.0
-    assert not limits.both_coils_commanded, f'{limits.both_coils_samples} commands drove both coils'
-    assert not limits.hard_stop.any(), np.degrees(limits.peak_position_rad)
 
 
 # ---------------------------------------------------------------------- bringup CLI
