@@ -1,6 +1,6 @@
-"""Launchless bringup of the simulated spine graph (executable ``spine_bringup``).
+"""Launchless bringup of the spine graph (executable ``spine_bringup``).
 
-Starts ``trajectory_generator``, ``joint_controller``, ``current_allocator`` and ``sim_plant``
+Starts ``trajectory_generator``, ``joint_controller``, ``current_allocator`` and a plant node
 either as separate processes (default; each ``python -m <module> --ros-args -r __ns:=/spine
 --params-file config/spine.yaml ...``) or all in one process and one executor
 (``--single-process``), waits until every node is in the ROS graph and the plant publishes
@@ -16,6 +16,12 @@ Lockstep mode (``--mode lockstep``) advances the plant by one control period per
 current command, so simulated time runs as fast as the graph does, not at wall-clock pace:
 every node must then follow ``/clock``, and ``use_sim_time`` is switched on for the three
 control nodes automatically.
+
+Plants. By default the plant is ``sim_plant`` (MuJoCo). ``--port PATH_OR_URL`` (hardware mode)
+starts ``hw_bridge`` on that serial device or pyserial URL instead, and ``--emulator`` starts
+``mcu_emulator`` on a fresh pseudo-terminal and points ``hw_bridge`` at it, so the whole graph
+runs through the real serial path and wire protocol without hardware. Both are real time
+(paced): lockstep needs ``sim_plant``. ``--rate-hz`` is then the MCU's STATE rate.
 """
 
 from __future__ import annotations
@@ -42,9 +48,20 @@ NODE_MODULES: dict[str, str] = {
     'joint_controller': 'spine_control.nodes.joint_controller',
     'current_allocator': 'spine_control.nodes.current_allocator',
     'sim_plant': 'spine_sim.sim_plant_node',
+    'hw_bridge': 'spine_hw_bridge.hw_bridge_node',
 }
 """Node name → Python module (with a ``main()`` and one rclpy Node subclass) of the graph, in
-start order: the plant last, so the loop closes once everyone listens."""
+start order: the plant last, so the loop closes once everyone listens. A graph runs one of
+the two plants, ``sim_plant`` or ``hw_bridge``."""
+
+PLANT_NODES: tuple[str, ...] = ('sim_plant', 'hw_bridge')
+"""The interchangeable plant nodes: same topics, same units."""
+
+EMULATOR_MODULE = 'spine_hw_bridge.mcu_emulator'
+"""Module of the firmware emulator child (a plain process, not a ROS node)."""
+
+EMULATOR_CHILD = 'mcu_emulator'
+"""Name of the emulator child in the process group."""
 
 CONTROL_NODES: tuple[str, ...] = ('trajectory_generator', 'joint_controller', 'current_allocator')
 """Nodes that follow ``/clock`` when ``use_sim_time`` is on (the plant publishes it)."""
@@ -96,9 +113,13 @@ class GraphConfig:
         domain_id: ROS_DOMAIN_ID of the children (inherited when ``None``).
         node_parameters: extra parameters per node name, e.g.
             ``{'joint_controller': {'gravity_compensation': False}}``.
-        nodes: which nodes to start (all four by default).
+        nodes: which nodes to start (default: the three control nodes and the plant).
         log_dir: write each child's output to ``<log_dir>/<name>.log`` instead of the
             terminal.
+        port: hardware mode: serial device path or pyserial URL of the MCU; ``hw_bridge``
+            replaces ``sim_plant``.
+        emulator: emulator mode: start ``mcu_emulator`` on a pty and ``hw_bridge`` on it.
+        emulator_args: extra ``mcu_emulator`` options, e.g. ``['--corrupt-fraction', '0.05']``.
     """
 
     params_files: list[Path] = field(default_factory=list)
@@ -110,12 +131,27 @@ class GraphConfig:
     executor: ExecutorKind = 'single'
     domain_id: int | None = None
     node_parameters: dict[str, dict[str, ParameterValue]] = field(default_factory=dict)
-    nodes: tuple[str, ...] = tuple(NODE_MODULES)
+    nodes: tuple[str, ...] = ()
     log_dir: Path | None = None
+    port: str | None = None
+    emulator: bool = False
+    emulator_args: list[str] = field(default_factory=list)
 
     def __post_init__(self) -> None:
         if self.mode not in ('paced', 'lockstep'):
             raise ValueError(f"mode: expected 'paced' or 'lockstep', got {self.mode!r}")
+        if self.port is not None and self.emulator:
+            raise ValueError('port: --port and --emulator exclude each other (the emulator '
+                             'brings its own pty)')
+        if self.port is not None and not self.port.strip():
+            raise ValueError('port: empty; give a device path (/dev/ttyACM0) or a pyserial URL')
+        if self.emulator_args and not self.emulator:
+            raise ValueError('emulator_args: only with --emulator')
+        if self.hardware and self.sim_time:
+            raise ValueError('mode: lockstep and --use-sim-time need sim_plant (it publishes '
+                             '/clock); the hardware and the emulator run in real time')
+        if not self.nodes:
+            self.nodes = (*CONTROL_NODES, self.plant_node)
         if not self.namespace.startswith('/'):
             self.namespace = '/' + self.namespace
         named = (*self.nodes, *self.node_parameters)
@@ -124,12 +160,28 @@ class GraphConfig:
             raise ValueError(f'unknown node {unknown[0]!r} (known: {", ".join(NODE_MODULES)})')
         if self.domain_id is not None and not 0 <= self.domain_id <= 232:
             raise ValueError(f'domain_id: must be in [0, 232], got {self.domain_id}')
+        plants = [name for name in self.nodes if name in PLANT_NODES]
+        if len(plants) > 1:
+            raise ValueError(f'nodes: one plant at a time, got {", ".join(plants)}')
+        if plants and plants[0] != self.plant_node:
+            hint = 'give --port or --emulator' if plants[0] == 'hw_bridge' else 'drop --port'
+            raise ValueError(f'nodes: {plants[0]} does not fit this plant mode ({hint})')
         if not self.params_files:
             self.params_files = [default_params_file()]
         self.params_files = [Path(path).resolve() for path in self.params_files]
         for path in self.params_files:
             if not path.is_file():
                 raise ValueError(f'params file not found: {path}')
+
+    @property
+    def hardware(self) -> bool:
+        """Whether ``hw_bridge`` is the plant (hardware or emulator mode)."""
+        return self.port is not None or self.emulator
+
+    @property
+    def plant_node(self) -> str:
+        """``hw_bridge`` in hardware and emulator mode, else ``sim_plant``."""
+        return 'hw_bridge' if self.hardware else 'sim_plant'
 
     @property
     def sim_time(self) -> bool:
@@ -148,12 +200,20 @@ class GraphConfig:
             values['mode'] = self.mode
             if self.rate_hz is not None:
                 values['rate_hz'] = int(self.rate_hz)
+        if name == 'hw_bridge':
+            if self.port is not None:
+                values['port'] = self.port
+            if self.rate_hz is not None:
+                values['state_rate_hz'] = int(self.rate_hz)
         values.update(self.node_parameters.get(name, {}))
         return values
 
 
 class SpineGraph:
-    """The simulated graph as supervised processes (see the module docstring).
+    """The graph as supervised processes (see the module docstring).
+
+    In emulator mode the first child is ``mcu_emulator`` (on a pty linked at
+    :attr:`emulator_port`); :meth:`start` waits for that link before starting the nodes.
 
     Args:
         config: what to start.
@@ -169,6 +229,26 @@ class SpineGraph:
         child_env['PYTHONUNBUFFERED'] = '1'
         self.group = ProcessGroup(child_env, log_dir=config.log_dir)
         self._tmp: tempfile.TemporaryDirectory[str] | None = None
+        self._emulator_port: Path | None = None
+
+    @property
+    def emulator_port(self) -> Path | None:
+        """The emulator's pty (a symlink in a private temporary directory), or ``None``."""
+        if self.config.emulator and self._emulator_port is None:
+            self._emulator_port = self._tmp_dir() / 'mcu_pty'
+        return self._emulator_port
+
+    @property
+    def port(self) -> str | None:
+        """The serial port ``hw_bridge`` opens (``None`` with ``sim_plant``)."""
+        if self.config.emulator:
+            return str(self.emulator_port)
+        return self.config.port
+
+    def _tmp_dir(self) -> Path:
+        if self._tmp is None:
+            self._tmp = tempfile.TemporaryDirectory(prefix='spine_bringup_')
+        return Path(self._tmp.name)
 
     @property
     def env(self) -> dict[str, str]:
@@ -186,9 +266,17 @@ class SpineGraph:
         argv += ['-r', f'__ns:={self.config.namespace}']
         for path in self.config.params_files:
             argv += ['--params-file', str(path)]
-        for key, value in self.config.parameters_of(name).items():
+        parameters = self.config.parameters_of(name)
+        if name == 'hw_bridge' and self.config.emulator:
+            parameters['port'] = self.port
+        for key, value in parameters.items():
             argv += ['-p', f'{key}:={format_parameter(value)}']
         return argv
+
+    def emulator_argv(self) -> list[str]:
+        """Command line of ``mcu_emulator`` (emulator mode)."""
+        argv = [sys.executable, '-m', EMULATOR_MODULE, '--pty', '--link', str(self.emulator_port)]
+        return argv + list(self.config.emulator_args)
 
     def single_process_argv(self) -> list[str]:
         """Command line of the one child that runs every node (``--single-process``)."""
@@ -204,6 +292,8 @@ class SpineGraph:
             argv.append('--use-sim-time')
         if self.config.rate_hz is not None:
             argv += ['--rate-hz', str(int(self.config.rate_hz))]
+        if self.port is not None:
+            argv += ['--port', self.port]  # the emulator (if any) is this process's child
         argv += ['--nodes', *self.config.nodes]
         return argv
 
@@ -220,21 +310,35 @@ class SpineGraph:
                 sections[f'{self.config.namespace}/{name}'] = values
         if not sections:
             return None
-        if self._tmp is None:
-            self._tmp = tempfile.TemporaryDirectory(prefix='spine_bringup_')
-        path = Path(self._tmp.name) / 'overrides.yaml'
+        path = self._tmp_dir() / 'overrides.yaml'
         path.write_text(params_yaml(sections))
         return path
 
     # ------------------------------------------------------------------ lifecycle
 
-    def start(self) -> None:
-        """Start every configured node (or the single-process child)."""
+    def start(self, emulator_timeout_s: float = 30.0) -> None:
+        """Start every configured node (or the single-process child), after the emulator.
+
+        Raises:
+            ChildExited: the emulator exited before its pty appeared.
+            TimeoutError: the emulator's pty did not appear within ``emulator_timeout_s``.
+        """
+        if self.config.emulator:
+            self.start_emulator(emulator_timeout_s)
         if self.config.single_process:
             self.group.start('spine_graph', self.single_process_argv())
             return
         for name in self.config.nodes:
             self.start_node(name)
+
+    def start_emulator(self, timeout_s: float = 30.0) -> None:
+        """Start (or restart) ``mcu_emulator`` and wait until its pty link exists."""
+        link = self.emulator_port
+        assert link is not None, 'not in emulator mode'
+        with contextlib.suppress(FileNotFoundError):
+            link.unlink()
+        self.group.start(EMULATOR_CHILD, self.emulator_argv())
+        self.group.wait_ready(link.exists, timeout_s, settle_s=0.0)
 
     def start_node(self, name: str) -> None:
         """Start (or restart, after it exited) node ``name`` as its own process."""
@@ -271,8 +375,15 @@ class SpineGraph:
         self.group.check()
 
     def stop(self) -> dict[str, int | None]:
-        """Stop every child; returns their exit codes."""
-        codes = self.group.stop_all()
+        """Stop every child; returns their exit codes.
+
+        ``hw_bridge`` goes first, while the MCU (or emulator) still listens to its zero
+        set-point and ENABLE 0.
+        """
+        bridge = {}
+        if 'hw_bridge' in self.group and self.group['hw_bridge'].running:
+            bridge['hw_bridge'] = self.group.stop('hw_bridge')
+        codes = {**self.group.stop_all(), **bridge}
         if self._tmp is not None:
             self._tmp.cleanup()
             self._tmp = None
@@ -482,6 +593,13 @@ def try_next_text(config: GraphConfig, domain_id: int | None) -> str:
         f'{ns}/joint_torque_command {ns}/coil_current_command {ns}/coil_currents /diagnostics',
         '  # or without a ROS install: spine_demo (runs the paper experiment and reports)',
     ]
+    if config.hardware:
+        lines += [
+            '  # the MCU link: disable (zero currents) / enable again, link health',
+            f'  {env}ros2 lifecycle set {ns}/hw_bridge deactivate',
+            f'  {env}ros2 service call {ns}/hw_bridge/enable std_srvs/srv/SetBool "{{data: true}}"',
+            f'  {env}ros2 topic echo /diagnostics --field status',
+        ]
     return '\n'.join(lines)
 
 
@@ -489,9 +607,11 @@ def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(
         prog='spine_bringup',
         description=(
-            'Start the simulated spine graph (trajectory_generator, joint_controller, '
-            'current_allocator, sim_plant) without ros2 launch. Separate processes by '
-            'default; Ctrl-C stops all of them.'
+            'Start the spine graph (trajectory_generator, joint_controller, '
+            'current_allocator and a plant) without ros2 launch. The plant is sim_plant '
+            '(MuJoCo) by default, hw_bridge on the real MCU with --port, or hw_bridge on '
+            'mcu_emulator with --emulator. Separate processes by default; Ctrl-C stops all '
+            'of them.'
         ),
         epilog=(
             'Topics (namespace /spine): motion_command, joint_trajectory, setpoint (in), '
@@ -518,7 +638,25 @@ def build_parser() -> argparse.ArgumentParser:
     parser.add_argument(
         '--use-sim-time', action='store_true', help='control nodes follow /clock from sim_plant'
     )
-    parser.add_argument('--rate-hz', type=int, default=None, help='sim_plant step rate, Hz')
+    parser.add_argument(
+        '--rate-hz', type=int, default=None,
+        help='sim_plant step rate, or with --port/--emulator the MCU STATE rate, Hz',
+    )
+    plant = parser.add_mutually_exclusive_group()
+    plant.add_argument(
+        '--port', metavar='PATH_OR_URL', default=None,
+        help='hardware mode: run hw_bridge on this serial device or pyserial URL '
+        '(/dev/ttyACM0, socket://host:port) instead of sim_plant',
+    )
+    plant.add_argument(
+        '--emulator', action='store_true',
+        help='emulator mode: start mcu_emulator on a pty and hw_bridge on it',
+    )
+    parser.add_argument(
+        '--emulator-args', default='', metavar='"OPTIONS"',
+        help='extra mcu_emulator options in one quoted string, e.g. '
+        '"--corrupt-fraction 0.05 --stats-file mcu.json" (see mcu_emulator --help)',
+    )
     parser.add_argument(
         '--single-process', action='store_true', help='run all nodes in this process'
     )
@@ -532,8 +670,8 @@ def build_parser() -> argparse.ArgumentParser:
         '--domain-id', type=int, default=None, help='ROS_DOMAIN_ID (default: inherited)'
     )
     parser.add_argument(
-        '--nodes', nargs='+', choices=tuple(NODE_MODULES), default=list(NODE_MODULES),
-        help='start only these nodes (default: all four)',
+        '--nodes', nargs='+', choices=tuple(NODE_MODULES), default=None,
+        help='start only these nodes (default: the three control nodes and the plant)',
     )
     parser.add_argument(
         '--log-dir', type=Path, default=None, help='write each node\'s output to DIR/<node>.log'
@@ -560,8 +698,11 @@ def config_from_args(args: argparse.Namespace) -> GraphConfig:
         single_process=args.single_process,
         executor=args.executor,
         domain_id=args.domain_id,
-        nodes=tuple(args.nodes),
+        nodes=tuple(args.nodes or ()),
         log_dir=args.log_dir,
+        port=args.port,
+        emulator=args.emulator,
+        emulator_args=shlex.split(args.emulator_args),
     )
 
 
@@ -643,19 +784,33 @@ def supervise(config: GraphConfig, *, ready_timeout_s: float, keep_going: bool, 
             print(f'[spine_bringup] stopped ({summary}); still running: {left or "nothing"}')
 
 
+def plant_text(graph: SpineGraph) -> str:
+    """What drives the joints, in words."""
+    if graph.config.emulator:
+        return f'hw_bridge <-> mcu_emulator on {graph.port} (emulated MCU, real serial path)'
+    if graph.config.port is not None:
+        return f'hw_bridge on {graph.port} (hardware)'
+    return 'sim_plant (MuJoCo simulation)'
+
+
 def banner(graph: SpineGraph) -> str:
     """Where everything is (PIDs, namespace, domain, params files) and what to try next."""
     config = graph.config
-    lines = ['', '[spine_bringup] simulated spine graph is up']
+    lines = ['', f'[spine_bringup] spine graph is up: {plant_text(graph)}']
     for name, pid in graph.group.pids().items():
         lines.append(f'  {name:<22} pid {pid:<8} {shlex.join(graph.group[name].argv[1:4])}')
     lines += [
         f'  namespace       {config.namespace}',
         f'  ROS_DOMAIN_ID   {graph.domain_id}',
         f'  params files    {", ".join(str(path) for path in config.params_files)}',
-        f'  plant mode      {config.mode}'
-        + ('  (control nodes on /clock)' if config.sim_time else ''),
     ]
+    if not config.hardware:
+        lines.append(
+            f'  plant mode      {config.mode}'
+            + ('  (control nodes on /clock)' if config.sim_time else '')
+        )
+    else:
+        lines.append(f'  serial port     {graph.port}')
     if config.log_dir is not None:
         lines.append(f'  logs            {config.log_dir}/<node>.log')
     lines += ['', try_next_text(config, graph.domain_id), '', 'Ctrl-C stops every node.']

@@ -31,7 +31,8 @@ Topics (relative names; the nodes run in ``/spine`` by default):
   second, CRC and framing errors, dropped/out-of-order/duplicate frames (sequence tracking),
   MCU fault flags by name, bus voltage, round-trip latency p50/max over the last
   :data:`LATENCY_WINDOW` HEARTBEATs, ACK errors (last one named), reconnects, command counts.
-  Published every 0.5 s **and at once** on every link change.
+  Published every 0.5 s **and at once** on every link change and every change of the MCU's
+  fault word (e.g. WATCHDOG set or cleared).
 * service ``~/enable`` (std_srvs/SetBool): ``true`` = configure (if needed) + activate,
   ``false`` = deactivate — the same transitions as ``ros2 lifecycle set``.
 
@@ -1049,6 +1050,8 @@ class HwBridgeNode(LifecycleNode):
         if new_faults:
             self.get_logger().warning(f'MCU faults: {", ".join(sorted(new_faults))}',
                                       throttle_duration_sec=_LOG_THROTTLE_S)
+        if state.faults != previous:
+            self._diagnostics.publish()  # a fault (or its clearing) is reported at once
 
     def _handle_ack(self, ack: Ack) -> None:
         is_config = ack.acked_type == MessageType.CONFIG and ack.seq == self._config_seq

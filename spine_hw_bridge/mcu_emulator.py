@@ -46,7 +46,8 @@ Approximations (documented so nobody mistakes them for firmware requirements):
   stored, and their measured current is 0 (plus ``current_noise_a``).
 * STATE ``coil_currents_a`` is the mean of the per-sample currents since the previous STATE.
 * The PI gains of CONFIG, the PI reset and the bus voltage are applied to the plant through
-  :class:`PlantDriver`, which sets SpinePlant's private loop attributes (checked at start).
+  :class:`PlantDriver` and SpinePlant's current-loop API (``set_current_loop``,
+  ``reset_current_loops``).
 * The encoder frozen rule is disabled when ``encoder_noise_counts`` is 0 (a noise-free count
   of a spine at rest would otherwise be reported frozen), like
   ``EncoderFaultDetector(frozen_time_s=0)``.
@@ -154,22 +155,17 @@ LISTEN_PREFIX = 'mcu_emulator: listening on '
 
 
 class PlantDriver:
-    """The firmware's view of a :class:`~spine_sim.plant.SpinePlant`: 12 channels in, currents
-    and true angles out, plus the loop controls SpinePlant has no public API for (PI gains,
-    PI reset, bus voltage), which are set on its private attributes.
+    """The firmware's view of a :class:`~spine_sim.plant.SpinePlant`: 12 wire channels in,
+    currents and true angles out, plus the loop controls of CONFIG (PI gains, PI reset, bus
+    voltage) through the plant's public current-loop API.
 
     Args:
-        plant: the plant; its private attributes ``_kp``, ``_ki_dt``, ``_vbus``,
-            ``_integrators``, ``_dt_e``, ``_currents`` must exist (checked: ``TypeError``
-            otherwise).
+        plant: the plant (anything with SpinePlant's ``step``, ``set_current_loop``,
+            ``reset_current_loops``, ``coil_currents_a``, ``joint_positions_rad`` and
+            ``physics_timestep_s``).
     """
 
-    _REQUIRED = ('_kp', '_ki_dt', '_vbus', '_integrators', '_dt_e', '_currents')
-
     def __init__(self, plant: Any) -> None:
-        missing = [name for name in self._REQUIRED if not hasattr(plant, name)]
-        if missing:
-            raise TypeError(f'SpinePlant internals changed, missing {missing}')
         self.plant = plant
 
     @property
@@ -179,16 +175,15 @@ class PlantDriver:
 
     def set_gains(self, kp_v_per_a: float, ki_v_per_a_s: float) -> None:
         """Current-loop gains of all coils, V/A and V/(A·s), from the next sample."""
-        self.plant._kp = float(kp_v_per_a)
-        self.plant._ki_dt = float(ki_v_per_a_s) * self.plant._dt_e
+        self.plant.set_current_loop(kp_v_per_a=kp_v_per_a, ki_v_per_a_s=ki_v_per_a_s)
 
     def set_bus_voltage(self, volts: float) -> None:
-        """Converter supply, V (the PI output clamp); ≥ 1 V is passed to the plant."""
-        self.plant._vbus = max(1.0, float(volts))
+        """Converter supply, V (the PI output clamp; the plant takes at least 1 V)."""
+        self.plant.set_current_loop(bus_voltage_v=max(0.0, float(volts)))
 
     def reset_integrators(self) -> None:
-        """Zero the twelve PI integrators (with a zero set-point the PWM is then off)."""
-        self.plant._integrators = [0.0] * PLANT_COILS
+        """Zero the PI integrators (with a zero set-point the PWM is then off)."""
+        self.plant.reset_current_loops()
 
     def step(self, outputs_a: Sequence[float], duration_s: float) -> None:
         """Run the plant for ``duration_s`` with the first 10 channel set-points, A."""
@@ -196,11 +191,11 @@ class PlantDriver:
 
     def currents_a(self) -> list[float]:
         """Coil currents of the 12 channels at the end of the last step, A (10, 11 = 0)."""
-        return [*self.plant._currents, 0.0, 0.0]
+        return [*self.plant.coil_currents_a, 0.0, 0.0]
 
     def true_angles_rad(self) -> list[float]:
         """True joint angles 1..6, rad (joint 6 = 0)."""
-        return [*self.plant.data.qpos[:PLANT_JOINTS].tolist(), 0.0]
+        return [*self.plant.joint_positions_rad, 0.0]
 
 
 def make_default_plant(params_path: str | None = None) -> Any:
@@ -769,6 +764,79 @@ class FaultInjector:
         return n
 
 
+class UartWire:
+    """The time a UART at ``baud`` (8N1, 10 bit times per octet) takes to carry the bytes.
+
+    A pty or a TCP socket moves bytes as fast as the processes run; a real serial line does
+    not. One :class:`UartWire` per direction delays each chunk until its last bit would have
+    arrived: a chunk handed over at ``now`` starts when the wire is free (``max(now,
+    free_at)``) and is delivered ``10·len/baud`` later. Transmit side only (the firmware's
+    STATE stream): a STATE still waiting for the wire when a newer STATE arrives is replaced
+    by it, the firmware's §7.10 rule (``replaced``), so a stream faster than the wire
+    degrades to the wire's rate instead of building a backlog.
+
+    Args:
+        baud: line rate, baud (> 0).
+        replace_states: apply the replacement rule (the MCU → host direction).
+    """
+
+    BITS_PER_OCTET = 10
+
+    def __init__(self, baud: float, replace_states: bool = False) -> None:
+        if not (math.isfinite(baud) and baud > 0):
+            raise ValueError(f'baud: must be > 0, got {baud}')
+        self.baud = float(baud)
+        self.replace_states = replace_states
+        self._queue: deque[list[Any]] = deque()  # [start_s, due_s, bytes, is_state]
+        self._free_at = 0.0
+        self.replaced = 0
+        self.octets = 0
+
+    def octet_time_s(self, n: int) -> float:
+        """Time on the wire of ``n`` octets, s."""
+        return n * self.BITS_PER_OCTET / self.baud
+
+    def push(self, data: bytes, now: float) -> None:
+        """Hand ``data`` to the wire at ``now`` (s)."""
+        chunks = split_frames(data) if self.replace_states else [data]
+        for chunk in chunks:
+            if not chunk:
+                continue
+            is_state = self.replace_states and frame_type(chunk) == MessageType.STATE
+            if is_state and self._replace_waiting_state(chunk, now):
+                continue
+            start = max(now, self._free_at)
+            self._free_at = start + self.octet_time_s(len(chunk))
+            self._queue.append([start, self._free_at, chunk, is_state])
+            self.octets += len(chunk)
+
+    def _replace_waiting_state(self, frame: bytes, now: float) -> bool:
+        for entry in reversed(self._queue):
+            if entry[3] and entry[0] > now and len(entry[2]) == len(frame):
+                entry[2] = frame
+                self.replaced += 1
+                return True
+        return False
+
+    def pop_due(self, now: float) -> bytes:
+        """Bytes fully across the wire at ``now`` (s), concatenated."""
+        out = []
+        while self._queue and self._queue[0][1] <= now:
+            out.append(self._queue.popleft()[2])
+        return b''.join(out)
+
+    def next_due(self) -> float | None:
+        """Delivery time of the oldest chunk on the wire, s, or None."""
+        return self._queue[0][1] if self._queue else None
+
+    def clear(self) -> int:
+        """Drop everything on the wire (disconnect); return how many chunks."""
+        n = len(self._queue)
+        self._queue.clear()
+        self._free_at = 0.0
+        return n
+
+
 # --------------------------------------------------------------------------------------------
 # Transports
 # --------------------------------------------------------------------------------------------
@@ -1002,13 +1070,18 @@ class EmulatorRunner:
         reconnect_after_s: reopen this long after the disconnect, s (None = exit instead).
         duration_s: stop after this long, s (None = until a signal).
         stats_file: JSON file written every :data:`STATS_PERIOD_S` and at exit.
+        baud: emulate a UART at this rate in both directions (:class:`UartWire`); ``None``
+            moves bytes at pty/socket speed.
     """
 
     def __init__(self, firmware: McuFirmware, transport: PtyTransport | TcpTransport,
                  injector: FaultInjector, disconnect_after_s: float | None = None,
                  reconnect_after_s: float | None = None, duration_s: float | None = None,
-                 stats_file: str | None = None) -> None:
+                 stats_file: str | None = None, baud: float | None = None) -> None:
         self.firmware = firmware
+        self.baud = baud
+        self.tx_wire = UartWire(baud, replace_states=True) if baud else None
+        self.rx_wire = UartWire(baud) if baud else None
         self.transport = transport
         self.injector = injector
         self.disconnect_after_s = disconnect_after_s
@@ -1037,6 +1110,9 @@ class EmulatorRunner:
         self.transport.close()
         self.port_open = False
         self.frames_discarded += self.injector.clear()
+        for wire in (self.tx_wire, self.rx_wire):
+            if wire is not None:
+                wire.clear()
 
     def run(self) -> None:
         """Run until a signal, ``duration_s`` or a final disconnect."""
@@ -1081,6 +1157,10 @@ class EmulatorRunner:
 
     def _iterate(self, now: float) -> None:
         data = self.transport.read() if self.port_open else b''
+        if self.rx_wire is not None:
+            if data:
+                self.rx_wire.push(data, now)
+            data = self.rx_wire.pop_due(now)
         if data:
             self.firmware.receive(data, now)
         out = self.firmware.tick(now)
@@ -1092,6 +1172,10 @@ class EmulatorRunner:
             self.injector.push(out, now)
             self.corruptions_written += self.injector.corrupted - before
         due = self.injector.pop_due(now)
+        if self.tx_wire is not None:
+            if due:
+                self.tx_wire.push(due, now)
+            due = self.tx_wire.pop_due(now)
         if due and self.port_open:
             for frame in split_frames(due):
                 kind = frame_type(frame)
@@ -1106,9 +1190,10 @@ class EmulatorRunner:
             deadlines.append(next_stats)
         if reconnect_at is not None:
             deadlines.append(reconnect_at)
-        release = self.injector.next_due()
-        if release is not None:
-            deadlines.append(release)
+        for queue in (self.injector, self.tx_wire, self.rx_wire):
+            release = queue.next_due() if queue is not None else None
+            if release is not None:
+                deadlines.append(release)
         if self.disconnect_after_s is not None and self.disconnects == 0:
             deadlines.append(self._start + self.disconnect_after_s)
         timeout = min(deadlines) - now
@@ -1137,6 +1222,8 @@ class EmulatorRunner:
             'tx_overflow_frames': transport.tx.overflow_frames,
             'injected_drops': self.injector.dropped,
             'injected_corruptions': self.corruptions_written,
+            'baud': self.baud,
+            'wire_states_replaced': self.tx_wire.replaced if self.tx_wire else 0,
         }
         out.update(self.firmware.stats())
         return out
@@ -1196,6 +1283,13 @@ def _non_negative(text: str) -> float:
     value = float(text)
     if not (math.isfinite(value) and value >= 0):
         raise argparse.ArgumentTypeError(f'{value} must be a finite number >= 0')
+    return value
+
+
+def _positive(text: str) -> float:
+    value = float(text)
+    if not (math.isfinite(value) and value > 0):
+        raise argparse.ArgumentTypeError(f'{value} must be a finite number > 0')
     return value
 
 
@@ -1261,6 +1355,10 @@ def build_parser() -> argparse.ArgumentParser:
                         'miscalibration); default offset 2048, amplitude 1800, gain 10')
     parser.add_argument('--params', metavar='YAML', help='spine model parameters (default: '
                         'shipped config/spine_model.yaml)')
+    parser.add_argument('--baud', type=_positive, metavar='BAUD',
+                        help='emulate a UART at this rate (8N1) in both directions: bytes take '
+                        'their time on the wire, a STATE waiting for the wire is replaced by a '
+                        'newer one (default: pty/socket speed)')
     parser.add_argument('--seed', type=int, default=0, help='seed of noise and fault injection')
     parser.add_argument('--stats-file', metavar='PATH', help='write counters as JSON every '
                         f'{STATS_PERIOD_S} s and at exit')
@@ -1282,7 +1380,7 @@ def _build(args: argparse.Namespace) -> EmulatorRunner:
     injector = FaultInjector(args.drop_fraction, args.corrupt_fraction, args.latency_ms / 1000,
                              args.fault_all_types, args.seed + 1)
     return EmulatorRunner(firmware, transport, injector, args.disconnect_after,
-                          args.reconnect_after, args.duration, args.stats_file)
+                          args.reconnect_after, args.duration, args.stats_file, args.baud)
 
 
 def _summary(stats: dict[str, Any]) -> str:

@@ -566,6 +566,48 @@ class SpinePlant:
         was clamped to it, shape (10,)."""
         return np.array(self._clamped, dtype=bool)
 
+    @property
+    def coil_currents_a(self) -> list[float]:
+        """Coil currents at the end of the last ``step()``, A, 10 values in COIL_LAYOUT order
+        (exact: no sensor noise)."""
+        return list(self._currents)
+
+    @property
+    def joint_positions_rad(self) -> list[float]:
+        """True joint angles 1..5, rad (no encoder model)."""
+        return self.data.qpos[:N_JOINTS].tolist()
+
+    def set_current_loop(
+        self,
+        kp_v_per_a: float | None = None,
+        ki_v_per_a_s: float | None = None,
+        bus_voltage_v: float | None = None,
+    ) -> None:
+        """Change the PI current loops (all coils) and the bus from the next ``step()``.
+
+        What the MCU's CONFIG and its bus supply change on the running firmware; ``None``
+        keeps a value. The bus voltage is the PI output clamp; values below 1 V are taken as
+        1 V (a converter below that does nothing useful; the MCU's under-voltage rule acts
+        long before).
+
+        Raises:
+            ValueError: a negative or non-finite gain or bus voltage (names it).
+        """
+        for name, value in (('kp_v_per_a', kp_v_per_a), ('ki_v_per_a_s', ki_v_per_a_s),
+                            ('bus_voltage_v', bus_voltage_v)):
+            if value is not None and not (math.isfinite(value) and value >= 0.0):
+                raise ValueError(f'{name}: must be a finite number >= 0, got {value}')
+        if kp_v_per_a is not None:
+            self._kp = float(kp_v_per_a)
+        if ki_v_per_a_s is not None:
+            self._ki_dt = float(ki_v_per_a_s) * self._dt_e
+        if bus_voltage_v is not None:
+            self._vbus = max(1.0, float(bus_voltage_v))
+
+    def reset_current_loops(self) -> None:
+        """Zero the PI integrators of every coil (the firmware's PI reset on disable)."""
+        self._integrators = [0.0] * N_COILS
+
     def reset(self, positions_rad: ArrayLike | None = None) -> None:
         """Restart at time 0, at rest, coils de-energised, encoder noise sequence restarted.
 

@@ -239,10 +239,17 @@ def test_process_group_escalates_and_leaves_nothing_running(tmp_path: Path) -> N
         'import signal, time; signal.signal(signal.SIGINT, signal.SIG_IGN); '
         'print("ready", flush=True); time.sleep(60)'
     )
-    with ProcessGroup(log_dir=tmp_path, interrupt_timeout_s=0.5, terminate_timeout_s=0.5) as group:
-        group.start('polite', [sys.executable, '-c', 'import time; time.sleep(60)'])
+    polite = 'import time; print("ready", flush=True); time.sleep(60)'
+
+    def both_ready() -> bool:
+        return all('ready' in (tmp_path / f'{name}.log').read_text()
+                   for name in ('polite', 'stubborn'))
+
+    # 2 s after SIGINT: a loaded machine may take a while to unwind the KeyboardInterrupt.
+    with ProcessGroup(log_dir=tmp_path, interrupt_timeout_s=2.0, terminate_timeout_s=1.0) as group:
+        group.start('polite', [sys.executable, '-c', polite])
         group.start('stubborn', [sys.executable, '-c', stubborn])
-        group.wait_ready(lambda: 'ready' in (tmp_path / 'stubborn.log').read_text(), 10.0)
+        group.wait_ready(both_ready, 10.0)
         pids = group.pids()
         codes = group.stop_all()
     assert codes['polite'] == -signal.SIGINT or codes['polite'] == 1  # KeyboardInterrupt

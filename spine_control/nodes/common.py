@@ -342,6 +342,9 @@ def run_node(
         ParameterException,
     )
     from rclpy.executors import ExternalShutdownException
+    from rclpy.impl.implementation_singleton import rclpy_implementation
+
+    RCLError = rclpy_implementation.RCLError  # noqa: N806 - an exception class
 
     argv = list(sys.argv if args is None else args)
     parser = argparse.ArgumentParser(
@@ -362,6 +365,11 @@ def run_node(
         rclpy.spin(node)
     except (KeyboardInterrupt, ExternalShutdownException):
         pass
+    except RCLError:
+        # SIGINT shuts the context down from the signal handler, possibly while a callback
+        # is publishing; that publish then fails with "context is invalid". Not an error.
+        if rclpy.ok():
+            raise
     except (
         ParameterError,
         InvalidParameterValueException,
