@@ -273,10 +273,14 @@ class SpineGraph:
             argv += ['-p', f'{key}:={format_parameter(value)}']
         return argv
 
-    def emulator_argv(self) -> list[str]:
-        """Command line of ``mcu_emulator`` (emulator mode)."""
-        argv = [sys.executable, '-m', EMULATOR_MODULE, '--pty', '--link', str(self.emulator_port)]
-        return argv + list(self.config.emulator_args)
+    def emulator_argv(self, args: Sequence[str] | None = None) -> list[str]:
+        """Command line of ``mcu_emulator`` (emulator mode), with ``args`` or the config's
+        ``emulator_args``. ``--realtime`` is always given: the emulated MCU shares the host
+        with the graph and keeps its timing only at a raised priority (it falls back to
+        normal priority, with a note in its log, without the permission)."""
+        argv = [sys.executable, '-m', EMULATOR_MODULE, '--pty', '--link', str(self.emulator_port),
+                '--realtime']
+        return argv + list(self.config.emulator_args if args is None else args)
 
     def single_process_argv(self) -> list[str]:
         """Command line of the one child that runs every node (``--single-process``)."""
@@ -331,13 +335,20 @@ class SpineGraph:
         for name in self.config.nodes:
             self.start_node(name)
 
-    def start_emulator(self, timeout_s: float = 30.0) -> None:
-        """Start (or restart) ``mcu_emulator`` and wait until its pty link exists."""
+    def start_emulator(self, timeout_s: float = 30.0, args: Sequence[str] | None = None) -> None:
+        """Start (or restart) ``mcu_emulator`` and wait until its pty link exists.
+
+        Args:
+            timeout_s: how long the emulator may take to open its pty, s.
+            args: emulator options instead of the config's ``emulator_args`` (a restart
+                with other fault injection, for instance).
+        """
         link = self.emulator_port
-        assert link is not None, 'not in emulator mode'
+        if link is None:
+            raise RuntimeError('not in emulator mode (GraphConfig.emulator is false)')
         with contextlib.suppress(FileNotFoundError):
             link.unlink()
-        self.group.start(EMULATOR_CHILD, self.emulator_argv())
+        self.group.start(EMULATOR_CHILD, self.emulator_argv(args))
         self.group.wait_ready(link.exists, timeout_s, settle_s=0.0)
 
     def start_node(self, name: str) -> None:

@@ -10,8 +10,23 @@ the end a summary per motion: per-joint RMS and peak tracking error after the st
 (deg and % of the amplitude), peak coil currents and which limits were hit (3 A, 1.5 N·m,
 ±4.5 deg hard stop, stale input). The raw series go to ``output/demo_run.npz``.
 
+The run is also recorded as a real rosbag2 bag (``--bag DIR``, default ``output/demo_bag``;
+``--no-bag`` skips it): ``bag_recorder`` runs as one more child of the graph (same ROS
+domain), records every ``/spine/*`` topic (``motion_command`` included) and
+``/diagnostics``, stamped with ``/clock`` time when the graph runs on sim time. It starts once
+the graph is up and before the first motion (the demo waits until the recorder receives the
+graph's streams and listens to ``motion_command``), and is stopped with SIGINT after the last
+rest, before the rest of the graph, so ``metadata.yaml`` is written. The demo then checks the
+bag (metadata, ``motion_command`` count, no joint state missing against the observer over
+the span both saw) and prints, per motion, the ``spine_analyze report BAG --window`` that
+reproduces its tracking numbers from the bag. An existing DIR is refused, as
+``ros2 bag record -o`` does, unless it is the default directory (the demo's own output,
+replaced on every run like ``demo_run.npz``) or ``--replace-bag`` is given; a directory that
+is not a bag is never deleted.
+
 Exit status: 0 when the graph ran the experiment (1 with ``--strict`` if a target was
-missed), 2 when the graph failed (a node died, did not come up, or stopped publishing).
+missed), 2 when the graph failed (a node died, did not come up, or stopped publishing), the
+bag directory was refused, or the bag could not be recorded.
 """
 
 from __future__ import annotations
@@ -42,6 +57,28 @@ TARGET_RMS_PERCENT = 5.0
 
 STALE_WORDS = ('stale', 'timeout', 'timed out')
 """A diagnostics message at ERROR level containing one of these counts as a stale input."""
+
+DEFAULT_BAG = Path('output/demo_bag')
+"""Bag directory of the run when ``--bag`` is not given (replaced on every run)."""
+
+BAG_RECORDER = 'bag_recorder'
+"""Name of the recorder child in the graph's process group and of its ROS node (``/``)."""
+
+BAG_RECORDER_MODULE = 'spine_control.nodes.bag_recorder'
+
+RECORDED_STREAMS = (
+    'joint_states', 'joint_reference', 'joint_torque_command', 'coil_current_command',
+    'coil_currents',
+)
+"""Topics (under the namespace) that must reach the recorder before the first motion."""
+
+MOTION_TOPIC = 'motion_command'
+
+RECORDER_READY_TIMEOUT_S = 30.0
+"""Wall time the recorder gets to discover and subscribe (it polls the graph every 1 s)."""
+
+RECORDER_STOP_TIMEOUT_S = 30.0
+"""Wall time the recorder gets after SIGINT to drain its queue and write metadata.yaml."""
 
 
 @dataclass(frozen=True)
@@ -317,6 +354,13 @@ class GraphRecorder:
             'current': matrix(mc, 2 * N_JOINTS),
         }
 
+    def latest_values(self, status_name: str) -> dict[str, str]:
+        """Key/values of the last DiagnosticStatus named ``status_name`` ({} if none yet)."""
+        for _, _, name, _, _, values in reversed(list(self.diagnostics)):
+            if name == status_name:
+                return values
+        return {}
+
     def stale_reports(self, begin_s: float, end_s: float) -> list[tuple[float, str, str]]:
         """ERROR-level stale-input diagnostics between sim times ``begin_s`` and ``end_s``."""
         return [
@@ -438,6 +482,246 @@ class GraphFailedError(RuntimeError):
     """The graph did not come up or stopped working during the experiment."""
 
 
+# ---------------------------------------------------------------------- bag
+
+
+class BagDirectoryError(ValueError):
+    """The bag directory cannot be used; the message says what to do."""
+
+
+def looks_like_bag(path: Path) -> bool:
+    """Whether directory ``path`` holds a rosbag2 bag (metadata.yaml or MCAP storage files)."""
+    return (path / 'metadata.yaml').is_file() or any(path.glob('*.mcap*'))
+
+
+def prepare_bag_dir(path: Path, *, replace: bool) -> None:
+    """Make ``path`` ready for the recorder to create (it refuses an existing directory).
+
+    A missing ``path`` gets its parent directory. An existing one is refused, as
+    ``ros2 bag record -o`` does, unless ``replace`` is true and it is a bag
+    (:func:`looks_like_bag`), which is then deleted; anything else is never deleted.
+
+    Raises:
+        BagDirectoryError: ``path`` exists and may not or cannot be replaced.
+    """
+    import shutil
+
+    if path.exists() or path.is_symlink():
+        if not replace:
+            raise BagDirectoryError(
+                f'bag directory {path} exists already (ros2 bag record -o refuses too); '
+                'remove it, choose another --bag DIR, or pass --replace-bag')
+        if not path.is_dir() or path.is_symlink() or not looks_like_bag(path):
+            raise BagDirectoryError(
+                f'{path} exists and is not a bag (no metadata.yaml or .mcap file), so it is '
+                'not replaced; remove it yourself or choose another --bag DIR')
+        shutil.rmtree(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+
+
+def recorder_argv(bag: Path, namespace: str, sim_time: bool) -> list[str]:
+    """Command line of the recorder child: ``namespace``/* and /diagnostics into ``bag``.
+
+    The recorder's own selection is ``/spine/*`` + ``/diagnostics`` and follows topics that
+    appear later; another namespace is named topic by topic.
+    """
+    argv = [sys.executable, '-m', BAG_RECORDER_MODULE, '-o', str(bag)]
+    if namespace.rstrip('/') != '/spine':
+        argv += [f'{namespace}/{topic}' for topic in (*RECORDED_STREAMS, MOTION_TOPIC)]
+        argv.append('/diagnostics')
+    if sim_time:
+        argv.append('--use-sim-time')
+    return argv
+
+
+def recorder_missing(observer: GraphRecorder, namespace: str) -> list[str]:
+    """What the recorder does not record yet, from its own ``/diagnostics`` counters.
+
+    A stream counts once the recorder has received a message of it; ``motion_command`` once
+    the recorder subscribed to it (its counters exist) and our publisher matched it.
+    """
+    values = observer.latest_values(f'/{BAG_RECORDER}')
+    if not values:
+        return ['its first /diagnostics status']
+    missing = [topic for topic in RECORDED_STREAMS
+               if int(values.get(f'received {namespace}/{topic}', '0') or 0) == 0]
+    subscribed = f'received {namespace}/{MOTION_TOPIC}' in values
+    # trajectory_generator plus the recorder
+    if not subscribed or observer.motion_publisher.get_subscription_count() < 2:
+        missing.append(MOTION_TOPIC)
+    return missing
+
+
+def start_bag_recorder(
+    graph: SpineGraph, observer: GraphRecorder, bag: Path,
+    timeout_s: float = RECORDER_READY_TIMEOUT_S,
+) -> None:
+    """Start ``bag_recorder`` in the graph's group and wait until it records every stream.
+
+    Raises:
+        GraphFailedError: the recorder (or a node) exited, or it is not recording in time.
+    """
+    namespace = graph.config.namespace
+    graph.group.start(BAG_RECORDER, recorder_argv(bag, namespace, graph.config.sim_time))
+    try:
+        # settle_s: our publisher matching the recorder does not yet mean the recorder
+        # matched us (discovery is not symmetric); half a second more covers that.
+        graph.wait_ready(lambda: not recorder_missing(observer, namespace), timeout_s,
+                         settle_s=0.5)
+    except ChildExited as error:
+        raise GraphFailedError(str(error)) from None
+    except TimeoutError:
+        log = graph.group[BAG_RECORDER].log_path
+        raise GraphFailedError(
+            f'bag_recorder does not record {", ".join(recorder_missing(observer, namespace))} '
+            f'after {timeout_s:g} s; see {log or "its output"}, or run with --no-bag'
+        ) from None
+
+
+@dataclass
+class BagRun:
+    """The bag of a run, checked after the recorder closed it.
+
+    Attributes:
+        path: the bag directory.
+        message_counts: messages per topic (metadata.yaml).
+        state_stamps_s: header stamps of the recorded joint states, sorted, s; the first is
+            t = 0 of ``spine_analyze report``.
+        missing_states: joint states the observer received within the bag's stamp span that
+            are not in the bag (0 when the bag lost nothing).
+        error: '' when the bag is complete; the problem otherwise.
+    """
+
+    path: Path
+    message_counts: dict[str, int] = field(default_factory=dict)
+    state_stamps_s: np.ndarray = field(default_factory=lambda: np.empty(0))
+    missing_states: int = 0
+    error: str = ''
+
+    @property
+    def start_stamp_s(self) -> float:
+        """Stamp of the first recorded joint state (the report's t = 0), s; NaN if none."""
+        return float(self.state_stamps_s[0]) if self.state_stamps_s.size else math.nan
+
+    def window(self, data: dict[str, np.ndarray], window_s: tuple[float, float]) -> tuple[
+            float, float]:
+        """``window_s`` (sim s) as ``spine_analyze report --window`` of this bag, s.
+
+        The bounds sit half a state period outside the first and last joint state inside
+        ``window_s``, so the report takes exactly the demo's samples despite rounding.
+        """
+        t = data['state_t']
+        inside = t[(t >= window_s[0]) & (t <= window_s[1])]
+        if inside.size == 0 or not self.state_stamps_s.size:
+            return math.nan, math.nan
+        half = 0.5 * float(np.median(np.diff(t))) if t.size > 1 else 0.0
+        start = self.start_stamp_s
+        return float(inside[0] - start - half), float(inside[-1] - start + half)
+
+
+def read_state_stamps(bag: Path, topic: str) -> np.ndarray:
+    """Header stamps of every message on JointState ``topic`` of ``bag``, sorted, s."""
+    from rosbags.rosbag2 import Reader
+    from rosbags.typesys import Stores, get_typestore
+
+    from spine_control.bag_data import deserialize
+
+    typestore = get_typestore(Stores.ROS2_JAZZY)
+    with Reader(bag) as reader:
+        connections = [c for c in reader.connections if c.topic == topic]
+        stamps = [_stamp_s(deserialize(typestore, raw, c.msgtype).header.stamp)
+                  for c, _, raw in reader.messages(connections=connections)]
+    return np.sort(np.array(stamps, dtype=float))
+
+
+def stop_bag_recorder(
+    graph: SpineGraph, bag: Path, timeout_s: float = RECORDER_STOP_TIMEOUT_S
+) -> BagRun:
+    """SIGINT the recorder (it drains its queue and writes metadata.yaml), wait, check.
+
+    Escalates to SIGTERM/SIGKILL only after ``timeout_s``. Never raises for a bad bag: the
+    problem is in :attr:`BagRun.error`.
+    """
+    import subprocess
+
+    from spine_control.recording import read_metadata
+
+    group = graph.group
+    group.signal(BAG_RECORDER, signal.SIGINT, expected=True)
+    with contextlib.suppress(subprocess.TimeoutExpired):
+        group[BAG_RECORDER].process.wait(timeout=timeout_s)
+    code = group.stop(BAG_RECORDER)
+    run = BagRun(bag)
+    if not (bag / 'metadata.yaml').is_file():
+        run.error = (f'bag_recorder exited with {code} and wrote no {bag}/metadata.yaml; '
+                     f'recover it with `bag_recorder --recover {bag}`; its log: '
+                     f'{group[BAG_RECORDER].log_path or "above"}')
+        return run
+    try:
+        metadata = read_metadata(bag)
+        run.message_counts = {item['topic_metadata']['name']: int(item['message_count'])
+                              for item in metadata.get('topics_with_message_count', [])}
+        run.state_stamps_s = read_state_stamps(bag, f'{graph.config.namespace}/joint_states')
+    except Exception as error:  # rosbags and ruamel raise several types
+        run.error = (f'cannot read {bag} back ({error or type(error).__name__}); try '
+                     f'`bag_recorder --recover {bag}`')
+        return run
+    if code != 0:
+        run.error = f'bag_recorder exited with {code}; see {group[BAG_RECORDER].log_path}'
+    elif not run.state_stamps_s.size:
+        run.error = f'{bag} holds no joint_states'
+    return run
+
+
+def check_bag(run: BagRun, observer_stamps_s: np.ndarray, motions: int, namespace: str) -> None:
+    """Fill in :attr:`BagRun.missing_states` and flag a bag that lost motions or states.
+
+    The recorder and the observer are independent subscribers that start and stop at
+    different moments, so they are compared over the stamp span both cover.
+    """
+    if run.error:
+        return
+    bag_ns = np.round(run.state_stamps_s * 1e9).astype(np.int64)
+    seen_ns = np.round(observer_stamps_s * 1e9).astype(np.int64)
+    common = seen_ns[(seen_ns >= bag_ns[0]) & (seen_ns <= bag_ns[-1])]
+    run.missing_states = int(np.count_nonzero(~np.isin(common, bag_ns)))
+    recorded_motions = run.message_counts.get(f'{namespace}/{MOTION_TOPIC}', 0)
+    problems = []
+    if recorded_motions != motions:
+        problems.append(f'{recorded_motions} of {motions} motion_command messages')
+    if run.missing_states:
+        problems.append(f'{run.missing_states} joint states fewer than the observer received')
+    if problems:
+        run.error = f'the bag {run.path} holds {" and ".join(problems)}'
+
+
+def format_bag(run: BagRun, namespace: str) -> str:
+    """One line: where the bag is, what it holds, how to report it."""
+    prefix = namespace.rstrip('/') + '/'
+    counts = ', '.join(f'{name.removeprefix(prefix)} {count}'
+                       for name, count in sorted(run.message_counts.items()))
+    verdict = 'none missing against the observer' if not run.error else f'PROBLEM: {run.error}'
+    return (f'[spine_demo] bag: {run.path} ({sum(run.message_counts.values())} messages: '
+            f'{counts}; {verdict}); report: spine_analyze report {run.path}')
+
+
+@dataclass
+class ExperimentRun:
+    """What :func:`run_experiment` returns.
+
+    Attributes:
+        data: the observer's arrays (:meth:`GraphRecorder.arrays`).
+        results: one :class:`MotionResult` per motion.
+        observer: the (closed) observer.
+        bag: the checked bag, or ``None`` without one.
+    """
+
+    data: dict[str, np.ndarray]
+    results: list[MotionResult]
+    observer: GraphRecorder
+    bag: BagRun | None = None
+
+
 def run_experiment(
     config: GraphConfig,
     motions: Sequence[Motion],
@@ -446,7 +730,8 @@ def run_experiment(
     settle_s: float = 0.5,
     ready_timeout_s: float = 60.0,
     progress: bool = True,
-) -> tuple[dict[str, np.ndarray], list[MotionResult], GraphRecorder]:
+    bag: Path | None = None,
+) -> ExperimentRun:
     """Bring up the graph, run ``motions`` one after the other, analyse, stop the graph.
 
     Args:
@@ -456,55 +741,84 @@ def run_experiment(
         settle_s: rest before the first motion, sim s.
         ready_timeout_s: how long the graph may take to come up, wall s.
         progress: print progress lines.
+        bag: record the run into this (not yet existing) bag directory with
+            ``bag_recorder``, from before the first motion until after the last rest.
 
     Returns:
-        The recorded arrays, one :class:`MotionResult` per motion, and the (closed) recorder.
+        The recorded arrays, one :class:`MotionResult` per motion, the (closed) observer and
+        the bag (its problems in :attr:`BagRun.error`, not raised).
 
     Raises:
-        GraphFailedError: a node died, the graph did not come up, or sim time stopped advancing.
+        GraphFailedError: a node or the recorder died, the graph or the recorder did not come
+            up, or sim time stopped advancing.
     """
     graph = SpineGraph(config)
-    recorder: GraphRecorder | None = None
+    observer: GraphRecorder | None = None
     say = print if progress else (lambda *_a, **_k: None)
     try:
-        graph.start()
-        probe = GraphProbe(config.namespace, config.nodes, graph.domain_id)
-        try:
-            graph.wait_ready(probe.ready, ready_timeout_s)
-        except (ChildExited, TimeoutError) as error:
-            raise GraphFailedError(str(error)) from None
-        finally:
-            probe.close()
-        say(f'[spine_demo] graph up ({config.mode}, pids {graph.group.pids()})', flush=True)
-        recorder = GraphRecorder(config.namespace, graph.domain_id)
-        recorder.start()
-        if not recorder.wait_for_subscribers():
-            raise GraphFailedError('trajectory_generator does not subscribe to motion_command')
-        _wait_sim(graph, recorder, _now_or_wait(graph, recorder) + settle_s, 'settle', say)
-        commands: list[float] = []
-        for motion in motions:
-            t_cmd = recorder.publish_motion(motion.command)
-            commands.append(t_cmd)
-            say(
-                f'[spine_demo] sim t = {t_cmd:7.3f} s: {motion.name} '
-                f'{motion.command} ({motion.duration_s:g} s + {rest_s:g} s rest)',
-                flush=True,
-            )
-            _wait_sim(graph, recorder, t_cmd + motion.duration_s + rest_s, motion.name, say)
-        recorder.recording = False
-        data = recorder.arrays()
+        observer = _bring_up(graph, ready_timeout_s, say)
+        if bag is not None:
+            start_bag_recorder(graph, observer, bag)
+            say(f'[spine_demo] recording the bag {bag} (bag_recorder pid '
+                f'{graph.group[BAG_RECORDER].pid}: {config.namespace}/* and /diagnostics'
+                f'{", /clock stamps" if config.sim_time else ""})', flush=True)
+        _wait_sim(graph, observer, _now_or_wait(graph, observer) + settle_s, 'settle', say)
+        commands = _perform(graph, observer, motions, rest_s, say)
+        observer.recording = False
+        bag_run = stop_bag_recorder(graph, bag) if bag is not None else None
+        data = observer.arrays()
+        if bag_run is not None:
+            check_bag(bag_run, data['state_t'], len(motions), config.namespace)
         results = []
         for motion, t_cmd in zip(motions, commands, strict=True):
-            stale = recorder.stale_reports(t_cmd, t_cmd + motion.duration_s)
+            stale = observer.stale_reports(t_cmd, t_cmd + motion.duration_s)
             results.append(analyse_motion(data, motion, t_cmd, stale))
-        return data, results, recorder
+        return ExperimentRun(data, results, observer, bag_run)
     finally:
-        if recorder is not None:
-            recorder.close()
+        if observer is not None:
+            observer.close()
         codes = graph.stop()
         bad = {name: code for name, code in codes.items() if code not in (0, None)}
         if bad and progress:
             print(f'[spine_demo] node exit codes: {codes}', file=sys.stderr)
+
+
+def _bring_up(graph: SpineGraph, ready_timeout_s: float, say: Any) -> GraphRecorder:
+    """Start the graph, wait until it runs, and start the observer (returned, spinning)."""
+    config = graph.config
+    graph.start()
+    probe = GraphProbe(config.namespace, config.nodes, graph.domain_id)
+    try:
+        graph.wait_ready(probe.ready, ready_timeout_s)
+    except (ChildExited, TimeoutError) as error:
+        raise GraphFailedError(str(error)) from None
+    finally:
+        probe.close()
+    say(f'[spine_demo] graph up ({config.mode}, pids {graph.group.pids()})', flush=True)
+    observer = GraphRecorder(config.namespace, graph.domain_id)
+    observer.start()
+    if not observer.wait_for_subscribers():
+        observer.close()
+        raise GraphFailedError('trajectory_generator does not subscribe to motion_command')
+    return observer
+
+
+def _perform(
+    graph: SpineGraph, observer: GraphRecorder, motions: Sequence[Motion], rest_s: float,
+    say: Any,
+) -> list[float]:
+    """Publish each motion and wait out it and its rest; returns the command sim times, s."""
+    commands: list[float] = []
+    for motion in motions:
+        t_cmd = observer.publish_motion(motion.command)
+        commands.append(t_cmd)
+        say(
+            f'[spine_demo] sim t = {t_cmd:7.3f} s: {motion.name} '
+            f'{motion.command} ({motion.duration_s:g} s + {rest_s:g} s rest)',
+            flush=True,
+        )
+        _wait_sim(graph, observer, t_cmd + motion.duration_s + rest_s, motion.name, say)
+    return commands
 
 
 def _now_or_wait(graph: SpineGraph, recorder: GraphRecorder, timeout_s: float = 20.0) -> float:
@@ -553,8 +867,38 @@ def _progress_line(recorder: GraphRecorder, label: str, until_s: float) -> str:
     )
 
 
+def motion_summary(result: MotionResult, data: dict[str, np.ndarray],
+                   bag: BagRun | None) -> dict[str, Any]:
+    """JSON-able summary of one motion; ``bag_window_s`` is its ``report --window`` (s)."""
+    summary: dict[str, Any] = {
+        'name': result.motion.name,
+        'command': result.motion.command,
+        'command_sim_s': result.command_sim_s,
+        'start_s': result.start_s,
+        'tracking': result.tracking.as_dict(),
+        'limits': result.limits.as_dict(),
+        'stale_reports': result.stale,
+        'meets_target': result.meets_target,
+    }
+    if bag is not None:
+        summary['bag_window_s'] = list(bag.window(data, result.tracking.window_s))
+    return summary
+
+
+def bag_summary(bag: BagRun) -> dict[str, Any]:
+    """JSON-able summary of the bag: path, counts, first stamp, the check's verdict."""
+    return {
+        'path': str(bag.path),
+        'message_counts': bag.message_counts,
+        'joint_states': int(bag.state_stamps_s.size),
+        'start_stamp_s': bag.start_stamp_s,
+        'missing_states': bag.missing_states,
+        'error': bag.error,
+    }
+
+
 def save_run(
-    path: Path, data: dict[str, np.ndarray], results: Sequence[MotionResult], config: GraphConfig
+    path: Path, run: ExperimentRun, config: GraphConfig
 ) -> None:
     """Write the raw series and the summary (JSON in ``summary``) to an ``.npz`` file."""
     path.parent.mkdir(parents=True, exist_ok=True)
@@ -562,21 +906,10 @@ def save_run(
         'mode': config.mode,
         'node_parameters': config.node_parameters,
         'coil_layout': list(COIL_LAYOUT),
-        'motions': [
-            {
-                'name': result.motion.name,
-                'command': result.motion.command,
-                'command_sim_s': result.command_sim_s,
-                'start_s': result.start_s,
-                'tracking': result.tracking.as_dict(),
-                'limits': result.limits.as_dict(),
-                'stale_reports': result.stale,
-                'meets_target': result.meets_target,
-            }
-            for result in results
-        ],
+        'motions': [motion_summary(result, run.data, run.bag) for result in run.results],
+        'bag': bag_summary(run.bag) if run.bag is not None else None,
     }
-    np.savez_compressed(path, summary=np.array(json.dumps(summary, default=str)), **data)
+    np.savez_compressed(path, summary=np.array(json.dumps(summary, default=str)), **run.data)
 
 
 # ---------------------------------------------------------------------- command line
@@ -627,6 +960,14 @@ def build_parser() -> argparse.ArgumentParser:
                         help='raw series file (.npz)')
     parser.add_argument('--log-dir', type=Path, default=Path('output/demo_logs'),
                         help="nodes' output goes to DIR/<node>.log")
+    bag = parser.add_mutually_exclusive_group()
+    bag.add_argument('--bag', type=Path, default=None, metavar='DIR',
+                     help=f'record the run into this rosbag2 bag directory (default '
+                     f'{DEFAULT_BAG}, replaced on every run); an existing DIR you name is '
+                     'refused, as ros2 bag record -o does, unless --replace-bag')
+    bag.add_argument('--no-bag', action='store_true', help='do not record a bag')
+    parser.add_argument('--replace-bag', action='store_true',
+                        help='delete an existing bag at --bag DIR first (only if it is a bag)')
     parser.add_argument('--json', action='store_true', help='print the summary as JSON')
     parser.add_argument('--strict', action='store_true',
                         help='exit 1 when a motion misses the tracking/current target')
@@ -636,6 +977,38 @@ def build_parser() -> argparse.ArgumentParser:
 
 def _raise_interrupt(_signum: int, _frame: object) -> None:
     raise KeyboardInterrupt
+
+
+def _bag_dir(options: argparse.Namespace) -> Path | None:
+    """The bag directory of this run, ready for the recorder (``None`` with ``--no-bag``).
+
+    Raises:
+        BagDirectoryError: it exists and may not be replaced.
+    """
+    if options.no_bag:
+        return None
+    bag = options.bag if options.bag is not None else DEFAULT_BAG
+    prepare_bag_dir(bag, replace=options.replace_bag or options.bag is None)
+    return bag
+
+
+def print_summary(run: ExperimentRun, options: argparse.Namespace, config: GraphConfig,
+                  elapsed_s: float) -> None:
+    """The human-readable end of the run: timing, files, bag, one block per motion."""
+    data = run.data
+    sim_span = float(data['state_t'][-1] - data['state_t'][0]) if data['state_t'].size else 0
+    print()
+    print(f'[spine_demo] {sim_span:.1f} s of simulated time in {elapsed_s:.1f} s of wall time '
+          f'({config.mode}); raw series: {options.output}; node logs: {options.log_dir}')
+    if run.bag is not None:
+        print(format_bag(run.bag, config.namespace))
+    for result in run.results:
+        print()
+        print(format_result(result))
+        if run.bag is not None and not run.bag.error:
+            begin, end = run.bag.window(data, result.tracking.window_s)
+            print(f'  the same from the bag: spine_analyze report {run.bag.path} '
+                  f'--window {begin:.4f} {end:.4f}')
 
 
 def main(args: Sequence[str] | None = None) -> int:
@@ -659,12 +1032,17 @@ def main(args: Sequence[str] | None = None) -> int:
         motions = motions[:1]
     elif options.only == 'phase':
         motions = motions[1:]
+    try:
+        bag = _bag_dir(options)
+    except BagDirectoryError as error:
+        print(f'[spine_demo] {error}', file=sys.stderr)
+        return 2
     started = time.monotonic()
     # SIGTERM (e.g. `timeout`, CI) unwinds like Ctrl-C so the graph is always stopped.
     signal.signal(signal.SIGTERM, _raise_interrupt)
     try:
-        data, results, _ = run_experiment(
-            config, motions, rest_s=options.rest_s, progress=not options.quiet
+        run = run_experiment(
+            config, motions, rest_s=options.rest_s, progress=not options.quiet, bag=bag
         )
     except KeyboardInterrupt:
         print('[spine_demo] interrupted; the graph was stopped', file=sys.stderr)
@@ -676,23 +1054,18 @@ def main(args: Sequence[str] | None = None) -> int:
     except ValueError as error:
         print(f'[spine_demo] analysis failed: {error}', file=sys.stderr)
         return 2
-    elapsed = time.monotonic() - started
-    save_run(options.output, data, results, config)
+    save_run(options.output, run, config)
     if options.json:
-        print(json.dumps([
-            {'motion': r.motion.name, 'tracking': r.tracking.as_dict(),
-             'limits': r.limits.as_dict(), 'meets_target': r.meets_target}
-            for r in results
-        ], indent=2))
+        print(json.dumps({
+            'motions': [motion_summary(result, run.data, run.bag) for result in run.results],
+            'bag': bag_summary(run.bag) if run.bag is not None else None,
+        }, indent=2, default=str))
     else:
-        sim_span = float(data['state_t'][-1] - data['state_t'][0]) if data['state_t'].size else 0
-        print()
-        print(f'[spine_demo] {sim_span:.1f} s of simulated time in {elapsed:.1f} s of wall time '
-              f'({config.mode}); raw series: {options.output}; node logs: {options.log_dir}')
-        for result in results:
-            print()
-            print(format_result(result))
-    if options.strict and not all(result.meets_target for result in results):
+        print_summary(run, options, config, time.monotonic() - started)
+    if run.bag is not None and run.bag.error:
+        print(f'[spine_demo] bag failed: {run.bag.error}', file=sys.stderr)
+        return 2
+    if options.strict and not all(result.meets_target for result in run.results):
         return 1
     return 0
 

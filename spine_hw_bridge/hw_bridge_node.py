@@ -65,14 +65,17 @@ active, CONFIG + ENABLE are re-sent (ENABLE 1 also resets the MCU's sequence tra
 protocol §5). While the link is down
 set-points are dropped (counted); the MCU watchdog zeroes the currents on its own.
 
-Threading: one reader thread per open port does all reads, decoding, sequence tracking,
-timeout detection and reopening; it is the only thread that opens or closes the port after
-configure. It hands decoded frames and link events to the executor through a bounded
-thread-safe deque and a guard condition (no polling timer), where all ROS publishing and
-all conversion happens. Writes (set-points, heartbeats, CONFIG/ENABLE) may come from the
-executor or the reader thread (re-enable on reopen) and are serialised by the link's
-transmit lock together with the host sequence counter. Nothing in the executor ever blocks
-on the port for longer than ``write_timeout_s``.
+Threading: one reader thread per open port does all reads, decoding, sequence tracking, timeout
+detection and reopening; it is the only thread that opens or closes the port after configure.
+It also converts each STATE and publishes ``joint_states`` and ``coil_currents`` itself (rclpy
+publishers are thread-safe): waking the executor once per frame would cost a full executor
+iteration per STATE, which on a small machine delayed the ``coil_current_command`` subscription
+behind the frames. Link events, ACKs, HEARTBEAT_ACKs and fault changes go to the executor
+through a bounded thread-safe deque and a guard condition (no polling timer); diagnostics,
+services and lifecycle stay there. Writes (set-points, heartbeats, CONFIG/ENABLE) may come from
+the executor or the reader thread (re-enable on reopen) and are serialised by the link's
+transmit lock together with the host sequence counter. Nothing in the executor ever blocks on
+the port for longer than ``write_timeout_s``.
 """
 
 from __future__ import annotations
@@ -98,7 +101,12 @@ from sensor_msgs.msg import JointState
 from std_msgs.msg import Float64MultiArray
 from std_srvs.srv import SetBool
 
-from spine_control.core.actuator import TorqueMap, default_torque_map, load_torque_map_csv
+from spine_control.core.actuator import (
+    ScalarTorqueGrid,
+    TorqueMap,
+    default_torque_map,
+    load_torque_map_csv,
+)
 from spine_control.core.params import N_JOINTS
 from spine_control.nodes.common import (
     COIL_LABELS,
@@ -213,6 +221,31 @@ def fault_names(faults: int) -> list[str]:
     fault, and is left out)."""
     return [flag.name for flag in FaultFlags
             if flag is not FaultFlags.ENABLED and faults & flag and flag.name]
+
+
+def effort_grids(
+    torque_map: TorqueMap | None,
+) -> tuple[ScalarTorqueGrid, ScalarTorqueGrid] | None:
+    """Scalar interpolants ``(coil 1, coil 2 mirrored)`` of ``torque_map`` for the per-frame
+    effort: ``τ = g1(θ, i1) − g2(−θ, i2)``, the same values as
+    ``torque_map.torque(1, θ, i1) + torque_map.torque(2, θ, i2)``."""
+    if torque_map is None:
+        return None
+    coil1 = ScalarTorqueGrid(torque_map.coil1)
+    if torque_map.coil2 is None:
+        return coil1, coil1
+    coil2 = ScalarTorqueGrid(torque_map.coil2)
+    return coil1, _Negated(coil2)
+
+
+class _Negated:
+    """``-grid(-θ, i)``, so an explicit coil-2 map fits the mirrored formula."""
+
+    def __init__(self, grid: ScalarTorqueGrid) -> None:
+        self.grid = grid
+
+    def __call__(self, theta: float, current: float) -> float:
+        return -self.grid(-theta, current)
 
 
 def host_time_us() -> int:
@@ -618,6 +651,7 @@ class HwBridgeNode(LifecycleNode):
         self.add_post_set_parameters_callback(self._apply_parameters)
 
         self._state_lock = threading.Lock()  # active flag + the frames that go with it
+        self._frame_lock = threading.Lock()  # velocity filter and MCU status (reader thread)
         self._active = False
         self._link: SerialLink | None = None
         self._rx: collections.deque[tuple[str, Any, float, TimeMsg | None]] = (
@@ -628,6 +662,7 @@ class HwBridgeNode(LifecycleNode):
         self._calibrations = self._read_calibrations()
         self._velocity = VelocityFilter(self._param('velocity_cutoff_hz'))
         self._torque_map: TorqueMap | None = None
+        self._effort_grids: tuple[ScalarTorqueGrid, ScalarTorqueGrid] | None = None
         self._limit_a = wire_current_limit(self._param('current_limit_a'))
         self._mcu = McuStatus()
         self._link_state = 'closed'
@@ -822,6 +857,7 @@ class HwBridgeNode(LifecycleNode):
     def on_configure(self, state: LifecycleState) -> TransitionCallbackReturn:
         try:
             self._torque_map = self._load_torque_map() if self._param('publish_effort') else None
+            self._effort_grids = effort_grids(self._torque_map)
         except Exception as error:  # any file problem fails the transition
             self._port_error = f'torque map: {error}'
             self.get_logger().error(f'configure failed: {self._port_error}')
@@ -991,10 +1027,22 @@ class HwBridgeNode(LifecycleNode):
             self._wake.trigger()
 
     def _on_link_frame(self, frame: Frame, t_mono: float) -> None:
-        stamp = self.get_clock().now().to_msg() if frame.type is MessageType.STATE else None
-        self._post(('frame', frame.message, t_mono, stamp))
+        """Reader thread: publish a STATE at once; hand anything else to the executor."""
+        if frame.type is not MessageType.STATE:
+            self._post(('frame', frame.message, t_mono, None))
+            return
+        try:
+            with self._frame_lock:
+                self._handle_state(frame.message, self.get_clock().now().to_msg())
+        except Exception:
+            if self.context.ok():
+                raise
+            # rclpy is shutting down under the reader thread (SIGINT): nothing to publish to.
 
     def _on_link_event(self, event: LinkEvent) -> None:
+        if event.kind == 'up':
+            with self._frame_lock:
+                self._velocity.reset()  # before the first STATE of the new link
         self._post(('event', event, time.monotonic(), None))
 
     def _on_link_reopen(self) -> None:
@@ -1015,13 +1063,13 @@ class HwBridgeNode(LifecycleNode):
     def _drain(self) -> None:
         while self.context.ok():
             try:
-                kind, payload, t_mono, stamp = self._rx.popleft()
+                kind, payload, t_mono, _ = self._rx.popleft()
             except IndexError:
                 return
             if kind == 'event':
                 self._handle_event(payload)
-            elif isinstance(payload, State):
-                self._handle_state(payload, stamp)
+            elif kind == 'faults':
+                self._diagnostics.publish()
             elif isinstance(payload, Ack):
                 self._handle_ack(payload)
             elif isinstance(payload, HeartbeatAck):
@@ -1033,25 +1081,25 @@ class HwBridgeNode(LifecycleNode):
         position = np.array([self._calibrations[j].to_angle(counts[j])
                              for j in range(N_JOINTS)])
         velocity = self._velocity.update(state.mcu_time_us, position)
-        currents = np.asarray(state.coil_currents_a[:N_COILS], dtype=float)
+        currents = state.coil_currents_a[:N_COILS]
         effort = None
-        if self._torque_map is not None:
-            i1 = np.maximum(currents[0::2], 0.0)
-            i2 = np.maximum(currents[1::2], 0.0)
-            effort = (self._torque_map.torque(1, position, i1)
-                      + self._torque_map.torque(2, position, i2))
+        if self._effort_grids is not None:
+            coil1, coil2 = self._effort_grids
+            effort = [coil1(theta, max(currents[2 * j], 0.0))
+                      - coil2(-theta, max(currents[2 * j + 1], 0.0))
+                      for j, theta in enumerate(position.tolist())]
         self._state_pub.publish(make_joint_state(stamp or self.get_clock().now().to_msg(),
                                                  position, velocity, effort, JOINT_NAMES))
         self._currents_pub.publish(make_array(currents, COIL_LABELS))
         previous = self._mcu.faults
         self._mcu = McuStatus(int(state.faults), state.bus_voltage_v, state.mcu_time_us,
                               state.last_setpoint_seq, counts[N_JOINTS])
-        new_faults = set(fault_names(state.faults)) - set(fault_names(previous))
-        if new_faults:
-            self.get_logger().warning(f'MCU faults: {", ".join(sorted(new_faults))}',
-                                      throttle_duration_sec=_LOG_THROTTLE_S)
         if state.faults != previous:
-            self._diagnostics.publish()  # a fault (or its clearing) is reported at once
+            new_faults = set(fault_names(state.faults)) - set(fault_names(previous))
+            if new_faults:
+                self.get_logger().warning(f'MCU faults: {", ".join(sorted(new_faults))}',
+                                          throttle_duration_sec=_LOG_THROTTLE_S)
+            self._post(('faults', None, 0.0, None))  # reported at once, by the executor
 
     def _handle_ack(self, ack: Ack) -> None:
         is_config = ack.acked_type == MessageType.CONFIG and ack.seq == self._config_seq
@@ -1072,7 +1120,6 @@ class HwBridgeNode(LifecycleNode):
     def _handle_event(self, event: LinkEvent) -> None:
         log = self.get_logger()
         if event.kind == 'up':
-            self._velocity.reset()
             self._set_link_state('up', 'receiving STATE')
             log.info('link up')
         elif event.kind == 'down':
@@ -1259,6 +1306,9 @@ def main(args: list[str] | None = None) -> None:
     not valid``) after ``run_node`` has already destroyed the node (zeroed, disabled,
     closed): that is a clean exit too.
     """
+    # The reader thread must get the GIL soon after a frame arrives, not after the default
+    # 5 ms switch interval of a busy executor thread: at a 1 kHz STATE rate that is 5 frames.
+    sys.setswitchinterval(0.0005)
     try:
         code = run_node(HwBridgeNode, args, HELP_DESCRIPTION, HELP_EPILOG)
     except _rclpy.RCLError as error:

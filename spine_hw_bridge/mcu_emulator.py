@@ -21,8 +21,9 @@ Structure:
 
 Firmware timing model. The firmware advances in fixed samples of the plant's physics step
 (0.5 ms by default). Each sample: watchdog check, fault injections, current loops and physics
-(one ``SpinePlant.step``), over-current check, encoder sample (every 1 ms and for every STATE;
-ADC counts from the plant's
+(one ``SpinePlant.step``), over-current check and, when a STATE is due, an encoder sample
+(the encoder fault rules run on these samples, i.e. at the STATE rate; ADC counts from the
+plant's
 *true* joint angles through :class:`~spine_hw_bridge.protocol.EncoderCalibration`, joint 6 at
 0 rad, plus Gaussian ADC noise of ``encoder_noise_counts`` rms, rounded and clipped to
 0..4095) and, when due, a STATE. STATEs are due every ``1 / state_rate_hz`` of MCU time (the
@@ -65,6 +66,7 @@ comes back.
 from __future__ import annotations
 
 import argparse
+import contextlib
 import errno
 import fcntl
 import json
@@ -132,9 +134,6 @@ DEFAULT_ENCODER_NOISE_COUNTS = 2.0
 
 DEFAULT_BUS_VOLTAGE_V = 48.0
 """Bus supply, V (paper: 48 V)."""
-
-ENCODER_SAMPLE_US = 1000
-"""Encoder sample period, µs (1 kHz as in §7.7), plus a sample for every STATE."""
 
 MAX_CATCH_UP_S = 0.02
 """Longest interval :meth:`McuFirmware.tick` replays at once, s; longer stalls re-anchor."""
@@ -272,6 +271,8 @@ class FirmwareCounters:
     setpoints_applied: int = 0
     setpoints_stale: int = 0
     watchdog_trips: int = 0
+    last_watchdog_gap_ms: float | None = None
+    """MCU time from the last valid SETPOINT to the last watchdog trip, ms."""
     over_current_trips: int = 0
     stalls: int = 0
     stalled_s: float = 0.0
@@ -318,6 +319,7 @@ class McuFirmware:
         self.setpoints_a = [0.0] * NUM_COILS
         self.last_setpoint_seq = 0
         self.encoder_faults = [False] * NUM_JOINTS
+        self._encoder_fault_bits = 0
         self._t0: float | None = None
         self._steps = 0
         self._last_valid_us = 0
@@ -373,16 +375,19 @@ class McuFirmware:
     @property
     def faults(self) -> FaultFlags:
         """The STATE fault word now."""
-        flags = FaultFlags.from_encoder_mask(self.encoder_faults)
+        return FaultFlags(self._fault_word())
+
+    def _fault_word(self) -> int:
+        word = self._encoder_fault_bits
         if self.over_current:
-            flags |= FaultFlags.OVER_CURRENT
+            word |= FaultFlags.OVER_CURRENT.value
         if self.watchdog_tripped:
-            flags |= FaultFlags.WATCHDOG
+            word |= FaultFlags.WATCHDOG.value
         if self.under_voltage:
-            flags |= FaultFlags.UNDER_VOLTAGE
+            word |= FaultFlags.UNDER_VOLTAGE.value
         if self.enabled:
-            flags |= FaultFlags.ENABLED
-        return flags
+            word |= FaultFlags.ENABLED.value
+        return word
 
     @property
     def outputs_a(self) -> list[float]:
@@ -464,6 +469,7 @@ class McuFirmware:
             'setpoints_stale': c.setpoints_stale,
             'last_setpoint_seq': self.last_setpoint_seq,
             'watchdog_trips': c.watchdog_trips,
+            'last_watchdog_gap_ms': c.last_watchdog_gap_ms,
             'over_current_trips': c.over_current_trips,
             'stalls': c.stalls,
             'stalled_s': round(c.stalled_s, 3),
@@ -571,10 +577,8 @@ class McuFirmware:
         self._sum_n += 1
         self._check_over_current()
         now_us = self._steps * self._h_us
-        state_due = now_us >= self._next_state_us - 1e-6
-        if state_due or now_us - self._encoder_us >= ENCODER_SAMPLE_US:
+        if now_us >= self._next_state_us - 1e-6:
             self._update_encoders(now_us)
-        if state_due:
             self._emit_state()
 
     def _check_watchdog(self, now_us: int) -> None:
@@ -584,6 +588,7 @@ class McuFirmware:
             self.setpoints_a = [0.0] * NUM_COILS
             self.watchdog_tripped = True
             self.counters.watchdog_trips += 1
+            self.counters.last_watchdog_gap_ms = (now_us - self._last_valid_us) / 1000
 
     def _check_injections(self, now_s: float) -> None:
         at = self.options.over_current_at_s
@@ -641,7 +646,9 @@ class McuFirmware:
             counts[joint - 1] = self._frozen_counts
         self._counts = counts
         mask = self._detector.update(counts, dt_s)
-        self.encoder_faults = [bool(b) for b in mask]
+        if any(mask) or self._encoder_fault_bits:
+            self.encoder_faults = [bool(b) for b in mask]
+            self._encoder_fault_bits = int(FaultFlags.from_encoder_mask(mask))
 
     def _emit_state(self) -> None:
         n = max(1, self._sum_n)
@@ -660,7 +667,7 @@ class McuFirmware:
             encoder_counts=tuple(self._counts),
             coil_currents_a=tuple(round(min(32.767, max(-32.768, c)), 3) for c in currents),
             bus_voltage_v=round(min(655.35, max(0.0, self._bus_voltage_v)), 2),
-            faults=int(self.faults),
+            faults=self._fault_word(),
             last_setpoint_seq=self.last_setpoint_seq,
         )
         self._last_state_sample_us = now_us
@@ -1250,6 +1257,26 @@ def _type_name(kind: int | None) -> str:
 # --------------------------------------------------------------------------------------------
 
 
+def raise_priority() -> str:
+    """Give this process the scheduling priority a dedicated MCU would have; say what it got.
+
+    The firmware's timing is only faithful if the emulator runs when its next sample is due.
+    On a host shared with the ROS graph (a small machine: six busy processes on two cores)
+    a normal-priority emulator wakes several milliseconds late, STATEs are replaced and the
+    watchdog sees gaps that no real MCU would have. Tries ``SCHED_RR`` priority 10 (the
+    process sleeps in ``select`` between samples, and the kernel's real-time throttling
+    keeps 5 % of each core for others), then ``nice -10``; needs CAP_SYS_NICE (root) for
+    either, otherwise it stays at normal priority.
+    """
+    with contextlib.suppress(AttributeError, OSError):
+        os.sched_setscheduler(0, os.SCHED_RR, os.sched_param(10))
+        return 'SCHED_RR priority 10'
+    with contextlib.suppress(AttributeError, OSError):
+        os.setpriority(os.PRIO_PROCESS, 0, -10)
+        return 'nice -10'
+    return 'normal priority (no permission to raise it: run as root or grant CAP_SYS_NICE)'
+
+
 def load_calibrations(path: str) -> list[EncoderCalibration]:
     """Encoder calibrations from YAML: a list of up to 6 ``{offset, amplitude, gain}``
     mappings, or a mapping with keys ``joint_1`` .. ``joint_6`` (missing joints: defaults),
@@ -1359,6 +1386,9 @@ def build_parser() -> argparse.ArgumentParser:
                         help='emulate a UART at this rate (8N1) in both directions: bytes take '
                         'their time on the wire, a STATE waiting for the wire is replaced by a '
                         'newer one (default: pty/socket speed)')
+    parser.add_argument('--realtime', action='store_true',
+                        help='raise the scheduling priority (SCHED_RR, else nice -10) so the '
+                        'emulated MCU keeps its timing on a busy host; needs CAP_SYS_NICE')
     parser.add_argument('--seed', type=int, default=0, help='seed of noise and fault injection')
     parser.add_argument('--stats-file', metavar='PATH', help='write counters as JSON every '
                         f'{STATS_PERIOD_S} s and at exit')
@@ -1406,6 +1436,8 @@ def main(argv: list[str] | None = None) -> int:
         return 2
     signal.signal(signal.SIGINT, runner.request_stop)
     signal.signal(signal.SIGTERM, runner.request_stop)
+    if args.realtime:
+        print(f'mcu_emulator: scheduling: {raise_priority()}', file=sys.stderr, flush=True)
     try:
         runner.run()
     except OSError as error:

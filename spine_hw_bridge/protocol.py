@@ -871,6 +871,9 @@ class EncoderCalibration:
     def to_angle(self, counts: Any) -> Any:
         """Joint angle (rad) from ADC counts (scalar or array). Returns ``float`` for a
         scalar, else a float array."""
+        if isinstance(counts, int | float):  # the per-frame path: plain floats are faster
+            x = (counts - self.offset) / self.amplitude
+            return math.asin(-1.0 if x < -1.0 else 1.0 if x > 1.0 else x) / self.gain
         x = (np.asarray(counts, float) - self.offset) / self.amplitude
         theta = np.arcsin(np.clip(x, -1.0, 1.0)) / self.gain
         return float(theta) if theta.ndim == 0 else theta
@@ -900,30 +903,38 @@ class EncoderFaultDetector:
     rail_time_s: float = ENCODER_RAIL_TIME_S
     frozen_time_s: float = ENCODER_FROZEN_TIME_S
     n_joints: int = NUM_JOINTS
-    _last: np.ndarray | None = field(default=None, init=False, repr=False)
-    _rail_t: np.ndarray = field(init=False, repr=False)
-    _same_t: np.ndarray = field(init=False, repr=False)
+    _last: list[int] | None = field(default=None, init=False, repr=False)
+    _rail_t: list[float] = field(init=False, repr=False)
+    _same_t: list[float] = field(init=False, repr=False)
 
     def __post_init__(self) -> None:
         if not (self.rail_time_s >= 0 and self.frozen_time_s >= 0):
             raise ValueError('rail_time_s and frozen_time_s must be >= 0')
-        self._rail_t = np.zeros(self.n_joints)
-        self._same_t = np.zeros(self.n_joints)
+        self._rail_t = [0.0] * self.n_joints
+        self._same_t = [0.0] * self.n_joints
 
-    def update(self, counts: Any, dt_s: float) -> np.ndarray:
+    def update(self, counts: Any, dt_s: float) -> list[bool]:
         """Account for one sample of all joints taken ``dt_s`` after the previous one;
-        return the per-joint fault mask (bool array)."""
-        c = np.asarray(counts, dtype=np.int64).reshape(self.n_joints)
-        rail = counts_at_rail(c)
-        self._rail_t = np.where(rail, self._rail_t + dt_s, 0.0)
-        if self._last is None:
-            self._same_t = np.zeros(self.n_joints)
-        else:
-            self._same_t = np.where(c == self._last, self._same_t + dt_s, 0.0)
-        self._last = c.copy()
-        fault = rail & (self._rail_t >= self.rail_time_s - 1e-12)
-        if self.frozen_time_s > 0:
-            fault |= self._same_t >= self.frozen_time_s - 1e-12
+        return the per-joint fault mask."""
+        values = [int(c) for c in counts]
+        if len(values) != self.n_joints:
+            raise ValueError(f'counts: expected {self.n_joints} values, got {len(values)}')
+        rail_limit = self.rail_time_s - 1e-12
+        frozen_limit = self.frozen_time_s - 1e-12 if self.frozen_time_s > 0 else math.inf
+        last = self._last
+        fault = [False] * self.n_joints
+        for j, c in enumerate(values):
+            if c <= 0 or c >= ADC_MAX:
+                self._rail_t[j] += dt_s
+                fault[j] = self._rail_t[j] >= rail_limit
+            else:
+                self._rail_t[j] = 0.0
+            if last is not None and c == last[j]:
+                self._same_t[j] += dt_s
+                fault[j] = fault[j] or self._same_t[j] >= frozen_limit
+            else:
+                self._same_t[j] = 0.0
+        self._last = values
         return fault
 
     def flags(self, mask: Iterable[bool]) -> FaultFlags:

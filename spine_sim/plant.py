@@ -36,7 +36,6 @@ module cross-checks the loop against an independent vectorised numpy implementat
 from __future__ import annotations
 
 import math
-from bisect import bisect_right
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass, field, fields
 from typing import Any
@@ -45,7 +44,7 @@ import mujoco
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
-from spine_control.core.actuator import ReluctanceModel, TorqueGrid, TorqueMap
+from spine_control.core.actuator import ReluctanceModel, ScalarTorqueGrid, TorqueMap
 from spine_control.core.allocation import COIL_LAYOUT
 from spine_control.core.params import N_JOINTS, ConfigError, SpineParams
 from spine_sim.chain_model import build_mjcf
@@ -430,52 +429,6 @@ class PlantMeasurement:
             getattr(self, name).setflags(write=False)
 
 
-# --- torque map, scalar -----------------------------------------------------------------------
-
-
-class _ScalarGrid:
-    """:meth:`TorqueGrid.interpolate` for one scalar (angle, current), same arithmetic."""
-
-    def __init__(self, grid: TorqueGrid) -> None:
-        self.angles = grid.angles_rad.tolist()
-        self.currents = grid.currents_a.tolist()
-        self.table = grid.torque_nm.tolist()
-        self.zero_at_zero_current = self.currents[0] == 0.0 and not np.any(grid.torque_nm[:, 0])
-        self.last_row = len(self.angles) - 2
-        self.last_col = len(self.currents) - 2
-
-    def __call__(self, theta: float, current: float) -> float:
-        angles, currents, table = self.angles, self.currents, self.table
-        # Clamp and bracket exactly as TorqueGrid.interpolate (np.clip, searchsorted - 1).
-        if theta < angles[0]:
-            theta = angles[0]
-        elif theta > angles[-1]:
-            theta = angles[-1]
-        if current < 0.0:
-            current = -current
-        if current < currents[0]:
-            current = currents[0]
-        elif current > currents[-1]:
-            current = currents[-1]
-        row = bisect_right(angles, theta) - 1
-        if row > self.last_row:
-            row = self.last_row
-        elif row < 0:
-            row = 0
-        col = bisect_right(currents, current) - 1
-        if col > self.last_col:
-            col = self.last_col
-        elif col < 0:
-            col = 0
-        low_angle, low_current = angles[row], currents[col]
-        u = (theta - low_angle) / (angles[row + 1] - low_angle)
-        v = (current - low_current) / (currents[col + 1] - low_current)
-        lower, upper = table[row], table[row + 1]
-        low = (1.0 - v) * lower[col] + v * lower[col + 1]
-        high = (1.0 - v) * upper[col] + v * upper[col + 1]
-        return (1.0 - u) * low + u * high
-
-
 # --- plant ------------------------------------------------------------------------------------
 
 
@@ -521,11 +474,11 @@ class SpinePlant:
         self._range = params.joint_range_rad
         self._limit = params.current_limit_a
         # Coil c drives joint c // 2; its torque is sign·grid(sign·θ, i) (mirror for coil 2).
-        grid1 = _ScalarGrid(torque_map.coil1)
+        grid1 = ScalarTorqueGrid(torque_map.coil1)
         if torque_map.coil2 is None:
             self._coil_grids = [(grid1, 1.0), (grid1, -1.0)] * N_JOINTS
         else:
-            self._coil_grids = [(grid1, 1.0), (_ScalarGrid(torque_map.coil2), 1.0)] * N_JOINTS
+            self._coil_grids = [(grid1, 1.0), (ScalarTorqueGrid(torque_map.coil2), 1.0)] * N_JOINTS
         loop = config.current_loop
         self._n_sub = config.electrical_substeps
         self._dt_e = self._h / self._n_sub

@@ -235,3 +235,63 @@ def diagnostic_status(recorder: Recorder, name: str) -> Iterator[Any]:
 def diagnostic_values(status: Any) -> dict[str, str]:
     """The key/value pairs of a DiagnosticStatus as a dict."""
     return {item.key: item.value for item in status.values}
+
+
+# ---------------------------------------------------------------------- whole-graph tests
+
+
+def pid_alive(pid: int) -> bool:
+    """Whether process ``pid`` exists (our children are reaped by Popen, so no zombies)."""
+    try:
+        os.kill(pid, 0)
+    except ProcessLookupError:
+        return False
+    return True
+
+
+def start_graph(
+    config: Any, node_name: str = 'system_test', ready_timeout_s: float = 60.0
+) -> tuple[Any, Any]:
+    """Start a :class:`~spine_control.bringup.SpineGraph` in its own domain and an observer.
+
+    Returns ``(graph, recorder)`` once every node is up and the observer sees the loop
+    closed (joint_states and coil_current_command flowing). On any failure everything
+    started is stopped before the error propagates.
+    """
+    import math
+
+    from spine_control.bringup import GraphProbe, SpineGraph
+    from spine_control.demo import GraphRecorder
+
+    assert config.domain_id is not None, 'give the graph its own domain_id'
+    graph = SpineGraph(config, env=isolated_environment(config.domain_id))
+    recorder = None
+    try:
+        graph.start()
+        probe = GraphProbe(config.namespace, config.nodes, config.domain_id)
+        try:
+            graph.wait_ready(probe.ready, timeout_s=ready_timeout_s)
+        finally:
+            probe.close()
+        recorder = GraphRecorder(config.namespace, config.domain_id, node_name=node_name)
+        recorder.start()
+        assert recorder.wait_for_subscribers(), 'motion_command has no subscriber'
+        deadline = time.monotonic() + 20.0
+        while math.isnan(recorder.sim_time_s) or not recorder.command:
+            graph.check()
+            assert time.monotonic() < deadline, 'the observer sees no closed loop'
+            time.sleep(0.01)
+        return graph, recorder
+    except BaseException:
+        if recorder is not None:
+            recorder.close()
+        graph.stop()
+        raise
+
+
+def stop_graph(graph: Any, recorder: Any) -> None:
+    """Close the observer, stop every child and check that none is left running."""
+    pids = list(graph.group.pids().values())
+    recorder.close()
+    graph.stop()
+    assert not [pid for pid in pids if pid_alive(pid)], 'children left running'

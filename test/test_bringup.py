@@ -18,12 +18,12 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from spine_control.bringup import GraphConfig, GraphProbe, SpineGraph
-from spine_control.demo import GraphRecorder, Motion
+from spine_control.bringup import GraphConfig
+from spine_control.demo import Motion
 from spine_control.process_group import ChildExited, ProcessGroup
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
-from ros_harness import domain_id_for, isolated_environment
+from ros_harness import domain_id_for, isolated_environment, pid_alive, start_graph, stop_graph
 
 DOMAIN_ID = domain_id_for(__file__)
 NAMESPACE = '/spine'
@@ -38,48 +38,6 @@ WATCHDOG_BOUND_S = 0.1
 
 os.environ['ROS_AUTOMATIC_DISCOVERY_RANGE'] = 'LOCALHOST'
 os.environ.pop('ROS_STATIC_PEERS', None)
-
-
-def _alive(pid: int) -> bool:
-    try:
-        os.kill(pid, 0)
-    except ProcessLookupError:
-        return False
-    # A zombie of ours counts as gone once reaped; children here are always reaped by Popen.
-    return True
-
-
-def _start_graph(config: GraphConfig) -> tuple[SpineGraph, GraphRecorder]:
-    graph = SpineGraph(config, env=isolated_environment(config.domain_id or DOMAIN_ID))
-    recorder: GraphRecorder | None = None
-    try:
-        graph.start()
-        probe = GraphProbe(config.namespace, config.nodes, config.domain_id)
-        try:
-            graph.wait_ready(probe.ready, timeout_s=60.0)
-        finally:
-            probe.close()
-        recorder = GraphRecorder(config.namespace, config.domain_id, node_name='system_test')
-        recorder.start()
-        assert recorder.wait_for_subscribers(), 'motion_command has no subscriber'
-        deadline = time.monotonic() + 20.0
-        while math.isnan(recorder.sim_time_s) or not recorder.command:
-            graph.check()
-            assert time.monotonic() < deadline, 'the observer sees no closed loop'
-            time.sleep(0.01)
-        return graph, recorder
-    except BaseException:
-        if recorder is not None:
-            recorder.close()
-        graph.stop()
-        raise
-
-
-def _stop_graph(graph: SpineGraph, recorder: GraphRecorder) -> None:
-    pids = list(graph.group.pids().values())
-    recorder.close()
-    graph.stop()
-    assert not [pid for pid in pids if _alive(pid)], 'children left running'
 
 
 # ---------------------------------------------------------------------- bringup CLI
@@ -173,7 +131,7 @@ def test_bringup_prints_where_it_is_and_ctrl_c_stops_every_child() -> None:
         assert set(pids) == {
             'trajectory_generator', 'joint_controller', 'current_allocator', 'sim_plant'
         }
-        assert all(_alive(pid) for pid in pids.values())
+        assert all(pid_alive(pid) for pid in pids.values())
         assert f'ROS_DOMAIN_ID   {domain_id}' in banner
         pub = 'ros2 topic pub --once /spine/motion_command std_msgs/msg/Float64MultiArray'
         assert pub in banner
@@ -188,7 +146,7 @@ def test_bringup_prints_where_it_is_and_ctrl_c_stops_every_child() -> None:
             process.wait()
     assert code == 0, out
     assert 'still running: nothing' in out
-    assert not [name for name, pid in pids.items() if _alive(pid)]
+    assert not [name for name, pid in pids.items() if pid_alive(pid)]
 
 
 def test_bringup_reports_a_dead_child_and_stops_the_rest() -> None:
@@ -204,7 +162,7 @@ def test_bringup_reports_a_dead_child_and_stops_the_rest() -> None:
             process.wait()
     assert code == 1, out
     assert 'joint_controller exited unexpectedly (signal SIGKILL)' in out
-    assert not [name for name, pid in pids.items() if _alive(pid)]
+    assert not [name for name, pid in pids.items() if pid_alive(pid)]
 
 
 def test_single_process_graph_closes_the_loop(tmp_path: Path) -> None:
@@ -212,7 +170,7 @@ def test_single_process_graph_closes_the_loop(tmp_path: Path) -> None:
     config = GraphConfig(
         mode='lockstep', rate_hz=500, single_process=True, domain_id=domain_id, log_dir=tmp_path
     )
-    graph, recorder = _start_graph(config)
+    graph, recorder = start_graph(config)
     try:
         assert list(graph.group.children) == ['spine_graph']
         result_motion = Motion('swing', AMPLITUDE_RAD, 1.0, 0.0, 2.0)
@@ -228,7 +186,7 @@ def test_single_process_graph_closes_the_loop(tmp_path: Path) -> None:
         steps = np.diff(data['state_t'][-100:])
         assert float(np.median(steps)) == pytest.approx(0.002, abs=1e-6)  # 500 Hz lockstep
     finally:
-        _stop_graph(graph, recorder)
+        stop_graph(graph, recorder)
 
 
 # ---------------------------------------------------------------------- process group
@@ -254,7 +212,7 @@ def test_process_group_escalates_and_leaves_nothing_running(tmp_path: Path) -> N
         codes = group.stop_all()
     assert codes['polite'] == -signal.SIGINT or codes['polite'] == 1  # KeyboardInterrupt
     assert codes['stubborn'] == -signal.SIGTERM
-    assert not [name for name, pid in pids.items() if _alive(pid)]
+    assert not [name for name, pid in pids.items() if pid_alive(pid)]
 
 
 def test_process_group_reports_an_unexpected_exit(tmp_path: Path) -> None:

@@ -30,11 +30,11 @@ from rclpy.qos import DurabilityPolicy, QoSProfile, ReliabilityPolicy
 from std_msgs.msg import Float64MultiArray
 from std_srvs.srv import Trigger
 
-from spine_control.bringup import GraphConfig, GraphProbe, SpineGraph
+from spine_control.bringup import GraphConfig, SpineGraph
 from spine_control.demo import GraphRecorder, Motion, MotionResult, analyse_motion
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
-from ros_harness import domain_id_for, isolated_environment
+from ros_harness import domain_id_for, start_graph, stop_graph
 
 DOMAIN_ID = domain_id_for(__file__)
 NAMESPACE = '/spine'
@@ -49,15 +49,6 @@ WATCHDOG_BOUND_S = 0.1
 
 os.environ['ROS_AUTOMATIC_DISCOVERY_RANGE'] = 'LOCALHOST'
 os.environ.pop('ROS_STATIC_PEERS', None)
-
-
-def _alive(pid: int) -> bool:
-    try:
-        os.kill(pid, 0)
-    except ProcessLookupError:
-        return False
-    # A zombie of ours counts as gone once reaped; children here are always reaped by Popen.
-    return True
 
 
 @dataclass
@@ -134,39 +125,6 @@ def _named_parameter(name: str, value: Any) -> Any:
     return ParameterMsg(name=name, value=value)
 
 
-def _start_graph(config: GraphConfig) -> tuple[SpineGraph, GraphRecorder]:
-    graph = SpineGraph(config, env=isolated_environment(config.domain_id or DOMAIN_ID))
-    recorder: GraphRecorder | None = None
-    try:
-        graph.start()
-        probe = GraphProbe(config.namespace, config.nodes, config.domain_id)
-        try:
-            graph.wait_ready(probe.ready, timeout_s=60.0)
-        finally:
-            probe.close()
-        recorder = GraphRecorder(config.namespace, config.domain_id, node_name='system_test')
-        recorder.start()
-        assert recorder.wait_for_subscribers(), 'motion_command has no subscriber'
-        deadline = time.monotonic() + 20.0
-        while math.isnan(recorder.sim_time_s) or not recorder.command:
-            graph.check()
-            assert time.monotonic() < deadline, 'the observer sees no closed loop'
-            time.sleep(0.01)
-        return graph, recorder
-    except BaseException:
-        if recorder is not None:
-            recorder.close()
-        graph.stop()
-        raise
-
-
-def _stop_graph(graph: SpineGraph, recorder: GraphRecorder) -> None:
-    pids = list(graph.group.pids().values())
-    recorder.close()
-    graph.stop()
-    assert not [pid for pid in pids if _alive(pid)], 'children left running'
-
-
 @pytest.fixture(scope='module')
 def session(tmp_path_factory: pytest.TempPathFactory) -> Iterator[Session]:
     config = GraphConfig(
@@ -175,11 +133,11 @@ def session(tmp_path_factory: pytest.TempPathFactory) -> Iterator[Session]:
         domain_id=DOMAIN_ID,
         log_dir=tmp_path_factory.mktemp('system_logs'),
     )
-    graph, recorder = _start_graph(config)
+    graph, recorder = start_graph(config)
     try:
         yield Session(graph, recorder)
     finally:
-        _stop_graph(graph, recorder)
+        stop_graph(graph, recorder)
 
 
 @pytest.fixture(scope='module')

@@ -11,7 +11,8 @@ the firmware's §7.10 rule says), opens the pty with pyserial, sends CONFIG with
 STATE with a SETPOINT, like ``hw_bridge`` does in the graph. It reports:
 
 * STATE frames per second received by the host, and per second of MCU time;
-* SETPOINTs the MCU applied per STATE sent (the loop closed on every sample = 1.0);
+* the fraction of STATEs that report a new SETPOINT applied since the previous STATE
+  (``last_setpoint_seq`` advanced: the loop closed on every sample = 1.0);
 * the loop latency: host time from writing SETPOINT *k* until the first STATE whose
   ``last_setpoint_seq`` is *k* arrives (wire time both ways + the MCU's sample wait);
 * MCU counters: STATEs replaced (for lack of wire time or a late sample), watchdog trips,
@@ -34,6 +35,7 @@ Usage::
 from __future__ import annotations
 
 import argparse
+import itertools
 import json
 import os
 import subprocess
@@ -133,6 +135,7 @@ def _host_loop(process: subprocess.Popen, path: str, stats_path: Path, baud: int
     latencies: list[float] = []
     arrivals: list[float] = []
     mcu_times: list[int] = []
+    applied_seqs: list[int] = []
     answered = -1
     warmup_end = time.monotonic() + 0.5
     end = warmup_end + seconds
@@ -150,6 +153,7 @@ def _host_loop(process: subprocess.Popen, path: str, stats_path: Path, baud: int
             if now >= warmup_end:
                 arrivals.append(now)
                 mcu_times.append(state.mcu_time_us)
+                applied_seqs.append(k)
                 if k in sent_at and k != answered:
                     latencies.append(now - sent_at.pop(k))
                     answered = k
@@ -164,13 +168,13 @@ def _host_loop(process: subprocess.Popen, path: str, stats_path: Path, baud: int
     span = arrivals[-1] - arrivals[0] if len(arrivals) > 1 else float('nan')
     mcu_span = (mcu_times[-1] - mcu_times[0]) * 1e-6 if len(mcu_times) > 1 else float('nan')
     lat = np.array(latencies) * 1e3 if latencies else np.array([np.nan])
-    states_sent = max(1, int(after['states_sent']))
+    advanced = sum(b != a for a, b in itertools.pairwise(applied_seqs))
     return LinkResult(
         baud=baud,
         requested_hz=rate_hz,
         host_state_hz=(len(arrivals) - 1) / span,
         mcu_state_hz=(len(mcu_times) - 1) / mcu_span,
-        applied_per_state=int(after['setpoints_applied']) / states_sent,
+        applied_per_state=advanced / max(1, len(applied_seqs) - 1),
         latency_ms=(float(np.percentile(lat, 50)), float(np.percentile(lat, 99)),
                     float(np.max(lat))),
         replaced=int(after['states_replaced']),

@@ -22,6 +22,7 @@ from __future__ import annotations
 import csv
 import functools
 import math
+from bisect import bisect_right
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -500,3 +501,48 @@ class ReluctanceModel:
         currents = np.asarray(currents_a, dtype=float)
         table = self.torque(angles_rad[:, None], currents[None, :])
         return TorqueMap.from_arrays(angles_rad, currents, table)
+
+
+class ScalarTorqueGrid:
+    """:meth:`TorqueGrid.interpolate` for one scalar (angle, current), same arithmetic, in
+    plain Python: about ten times faster than the vectorised call for a single point (the
+    plant's inner loop and the bridge's per-frame effort estimate)."""
+
+    def __init__(self, grid: TorqueGrid) -> None:
+        self.angles = grid.angles_rad.tolist()
+        self.currents = grid.currents_a.tolist()
+        self.table = grid.torque_nm.tolist()
+        self.zero_at_zero_current = self.currents[0] == 0.0 and not np.any(grid.torque_nm[:, 0])
+        self.last_row = len(self.angles) - 2
+        self.last_col = len(self.currents) - 2
+
+    def __call__(self, theta: float, current: float) -> float:
+        angles, currents, table = self.angles, self.currents, self.table
+        # Clamp and bracket exactly as TorqueGrid.interpolate (np.clip, searchsorted - 1).
+        if theta < angles[0]:
+            theta = angles[0]
+        elif theta > angles[-1]:
+            theta = angles[-1]
+        if current < 0.0:
+            current = -current
+        if current < currents[0]:
+            current = currents[0]
+        elif current > currents[-1]:
+            current = currents[-1]
+        row = bisect_right(angles, theta) - 1
+        if row > self.last_row:
+            row = self.last_row
+        elif row < 0:
+            row = 0
+        col = bisect_right(currents, current) - 1
+        if col > self.last_col:
+            col = self.last_col
+        elif col < 0:
+            col = 0
+        low_angle, low_current = angles[row], currents[col]
+        u = (theta - low_angle) / (angles[row + 1] - low_angle)
+        v = (current - low_current) / (currents[col + 1] - low_current)
+        lower, upper = table[row], table[row + 1]
+        low = (1.0 - v) * lower[col] + v * lower[col + 1]
+        high = (1.0 - v) * upper[col] + v * upper[col + 1]
+        return (1.0 - u) * low + u * high

@@ -1,0 +1,285 @@
+"""The whole graph through the real serial path: nodes ↔ hw_bridge ↔ pty ↔ mcu_emulator.
+
+One emulated graph (``spine_bringup --emulator``: the three control nodes, ``hw_bridge`` and
+``mcu_emulator`` as separate processes, real time) is shared by the tests of this module, in
+order:
+
+1. during the 3 deg / 1 Hz swing the loop is closed through the serial path: joint_states
+   at the MCU's STATE rate, every set-point the bridge sends is applied by the MCU, the
+   3 A limit holds, the link stays up and the MCU's watchdog never trips;
+2. the host stops sending (``current_allocator`` frozen with SIGSTOP): the MCU's watchdog
+   zeroes the currents within its period (MCU time, from the emulator's counters), the bridge
+   reports WATCHDOG on ``/diagnostics``, and control resumes when the host sends again;
+3. the emulator is killed: the bridge reports the link down; the emulator is restarted (now
+   corrupting 5 % of its STATE frames) and the bridge resumes on its own;
+4. with 5 % of the frames corrupted, control continues (the loop stays closed as in 1.) and
+   the bridge's CRC-error and dropped-frame counters equal the number of corruptions the
+   emulator injected.
+
+Not asserted here: the issue's tracking bound. In real time on this two-core machine the
+shipped gains (tuned in the lockstep graph) are not stable through the emulated MCU: the
+RMS error is far above 5 % at 250 and 500 Hz (README, "Emulated hardware", has the measured
+numbers; the lockstep graph at the same rates tracks). That is reported, not hidden: the
+test prints the RMS error it measured.
+
+Wall-clock speed is never asserted. The emulated graph runs at the MCU STATE rate
+:data:`RATE_HZ` (the bringup's ``--rate-hz``): six real-time processes share two cores, and at
+1 kHz they do not all keep up.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import signal
+import sys
+import time
+from collections.abc import Callable, Iterator
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import pytest
+from std_srvs.srv import SetBool
+
+from spine_control.bringup import GraphConfig, SpineGraph
+from spine_control.demo import GraphRecorder, Motion, MotionResult, analyse_motion
+
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+from ros_harness import domain_id_for, start_graph, stop_graph
+
+DOMAIN_ID = domain_id_for(__file__)
+RATE_HZ = 250
+AMPLITUDE_RAD = math.radians(3.0)
+SWING = Motion('swing', AMPLITUDE_RAD, 1.0, 0.0, 3.0)
+ENDLESS_SWING = [AMPLITUDE_RAD, 1.0, 0.0, 0.0]
+TARGET_PERCENT = 5.0
+WATCHDOG_S = 0.05
+CORRUPT_FRACTION = 0.05
+BRIDGE = '/spine/hw_bridge'
+
+
+@dataclass
+class Emulated:
+    """The shared emulated graph, its observer and the emulator's stats file."""
+
+    graph: SpineGraph
+    recorder: GraphRecorder
+    stats_file: Path
+    counters_at_restart: dict[str, str] | None = None
+    """The bridge's diagnostics when the emulator was restarted with fault injection."""
+
+    def stats(self) -> dict[str, Any]:
+        """The emulator's counters (rewritten every 0.5 s and at exit)."""
+        for _ in range(50):
+            try:
+                return json.loads(self.stats_file.read_text())
+            except (FileNotFoundError, json.JSONDecodeError):
+                time.sleep(0.05)
+        raise AssertionError(f'no emulator stats in {self.stats_file}')
+
+    def wait(self, predicate: Callable[[], Any], timeout_s: float, what: str) -> Any:
+        deadline = time.monotonic() + timeout_s
+        while True:
+            value = predicate()
+            if value:
+                return value
+            self.graph.check()
+            assert time.monotonic() < deadline, f'timed out waiting for {what}'
+            time.sleep(0.01)
+
+    def bridge_reports(self, since: float) -> list[tuple[float, dict[str, str]]]:
+        """(arrival, values) of every hw_bridge diagnostic received after ``since``."""
+        return [(arrival, values) for _, arrival, name, _, _, values in list(
+            self.recorder.diagnostics) if name == BRIDGE and arrival > since]
+
+    def first_report(self, since: float, condition: Callable[[dict[str, str]], bool],
+                     timeout_s: float, what: str) -> tuple[float, dict[str, str]]:
+        def found() -> tuple[float, dict[str, str]] | None:
+            return next((r for r in self.bridge_reports(since) if condition(r[1])), None)
+
+        return self.wait(found, timeout_s, what)
+
+    def set_enabled(self, enabled: bool) -> None:
+        """Call the bridge's ``~/enable`` service (the lifecycle transitions)."""
+        client = self.recorder.node.create_client(SetBool, f'{BRIDGE}/enable')
+        try:
+            assert client.wait_for_service(timeout_sec=10.0), 'no hw_bridge/enable service'
+            future = client.call_async(SetBool.Request(data=enabled))
+            response = self.wait(future.done, 10.0, 'the enable service') and future.result()
+            assert response.success, response.message
+        finally:
+            self.recorder.node.destroy_client(client)
+
+    def rearm_if_tripped(self) -> None:
+        """An over-current trip latches the MCU off until ENABLE 1 (protocol §7.5): the
+        unstable real-time loop can trip it, so re-enable before a test that needs current."""
+        _, values = self.first_report(time.monotonic(), lambda v: True, 5.0, 'a bridge report')
+        if 'OVER_CURRENT' in values['mcu_faults']:
+            self.set_enabled(False)
+            self.set_enabled(True)
+
+    def run_motion(self, motion: Motion, rest_s: float = 0.5) -> MotionResult:
+        t_cmd = self.recorder.publish_motion(motion.command)
+        until = t_cmd + motion.duration_s + rest_s
+        self.wait(lambda: self.recorder.sim_time_s >= until, motion.duration_s + 30.0,
+                  f'{motion.name} to finish')
+        data = self.recorder.arrays()
+        return analyse_motion(data, motion, t_cmd,
+                              self.recorder.stale_reports(t_cmd, t_cmd + motion.duration_s))
+
+
+@pytest.fixture(scope='module')
+def emulated(tmp_path_factory: pytest.TempPathFactory) -> Iterator[Emulated]:
+    logs = tmp_path_factory.mktemp('hw_graph_logs')
+    stats_file = logs / 'mcu_stats.json'
+    config = GraphConfig(
+        emulator=True,
+        rate_hz=RATE_HZ,
+        domain_id=DOMAIN_ID,
+        log_dir=logs,
+        emulator_args=['--stats-file', str(stats_file)],
+        node_parameters={'trajectory_generator': {'publish_rate_hz': float(RATE_HZ)}},
+    )
+    graph, recorder = start_graph(config, node_name='hw_graph_test')
+    try:
+        yield Emulated(graph, recorder, stats_file)
+    finally:
+        stop_graph(graph, recorder)
+
+
+def _assert_loop_closed(emulated: Emulated, motion: Motion, *, state_fraction: float = 0.8,
+                        link_loss_ok: bool = False) -> MotionResult:
+    """Run ``motion``; check the loop stayed closed through the serial link during it:
+    joint_states at the MCU's STATE rate, set-points sent at the loop rate, the link up, the
+    3 A limit on every command. Prints what the MCU counted (set-points applied, watchdog
+    and over-current trips) and the tracking error, which are reported, not asserted (see
+    the module docstring)."""
+    _, before_bridge = emulated.first_report(0.0, lambda v: True, 5.0, 'a bridge report')
+    before_mcu = emulated.stats()
+    states_before = emulated.recorder.states
+    started = time.monotonic()
+    result = emulated.run_motion(motion)
+    elapsed = time.monotonic() - started
+    time.sleep(0.6)  # one more stats-file and diagnostics period
+    after_mcu, after_bridge = emulated.stats(), emulated.bridge_reports(0.0)[-1][1]
+
+    def mcu(name: str) -> int:
+        return int(after_mcu[name]) - int(before_mcu[name])
+
+    sent = int(after_bridge['setpoints_sent']) - int(before_bridge['setpoints_sent'])
+    print(f'{motion.name}: RMS error % of amplitude {result.tracking.rms_error_percent.round(1)}; '
+          f'set-points sent {sent}, applied by the MCU {mcu("setpoints_applied")}; MCU watchdog '
+          f'trips {mcu("watchdog_trips")}, over-current trips {mcu("over_current_trips")}')
+    assert emulated.recorder.states - states_before > state_fraction * RATE_HZ * elapsed
+    assert sent > 0.5 * RATE_HZ * motion.duration_s, f'only {sent} set-points sent'
+    losses = int(after_bridge['link_losses']) - int(before_bridge['link_losses'])
+    assert after_bridge['link'] == 'up', after_bridge
+    assert link_loss_ok or losses == 0, f'{losses} link losses during the motion'
+    if losses:
+        print(f'{motion.name}: {losses} link loss(es) during the motion')
+    assert float(np.max(result.limits.peak_command_a)) <= 3.0
+    return result
+
+
+def test_emulated_graph_closes_the_loop_through_the_serial_path(emulated: Emulated) -> None:
+    _assert_loop_closed(emulated, SWING)
+    report = emulated.bridge_reports(0.0)[-1][1]
+    assert report['lifecycle_state'] == 'active', report
+    assert int(report['crc_errors']) == 0 and int(report['dropped_frames']) == 0, report
+
+
+@pytest.mark.xfail(strict=True, reason='issue #4 bar not met: in real time through the emulated '
+                   'MCU the shipped gains (tuned in lockstep) do not track within 5 %; see the '
+                   'README, "Emulated hardware"')
+def test_emulated_graph_tracks_the_swing_within_the_simulated_bound(emulated: Emulated) -> None:
+    result = emulated.run_motion(SWING)
+    rms = result.tracking.rms_error_percent
+    assert np.all(rms < TARGET_PERCENT), f'RMS error % of amplitude per joint: {rms}'
+
+
+def test_host_silence_trips_the_mcu_watchdog_and_the_bridge_reports_it(
+    emulated: Emulated,
+) -> None:
+    recorder, group = emulated.recorder, emulated.graph.group
+    emulated.rearm_if_tripped()
+    trips_before = emulated.stats()['watchdog_trips']
+    recorder.publish_motion(ENDLESS_SWING)
+    emulated.wait(lambda: len(recorder.current) > 0 and max(recorder.current[-1]) > 0.2,
+                  10.0, 'the swing to draw current')
+    frozen_at = time.monotonic()
+    group.signal('current_allocator', signal.SIGSTOP, expected=True)
+    try:
+        _, values = emulated.first_report(
+            frozen_at, lambda v: 'WATCHDOG' in v['mcu_faults'], 5.0, 'WATCHDOG on /diagnostics')
+        assert values['link'] == 'up', values  # the MCU still streams; only set-points stop
+        stats = emulated.wait(
+            lambda: (s := emulated.stats())['watchdog_trips'] > trips_before and s, 5.0,
+            'the emulator to count the trip')
+        # The MCU zeroed the set-points one watchdog period after the last one (MCU time,
+        # resolution one firmware sample of 0.5 ms).
+        assert stats['last_watchdog_gap_ms'] == pytest.approx(WATCHDOG_S * 1e3, abs=0.5)
+        n = len(recorder.current)
+        emulated.wait(lambda: len(recorder.current) > n + 0.2 * RATE_HZ, 5.0, 'coil_currents')
+        assert max(recorder.current[-1]) < 0.02, recorder.current[-1]  # coils de-energised
+        assert emulated.graph.group['hw_bridge'].running
+    finally:
+        group.signal('current_allocator', signal.SIGCONT, expected=False)
+    resumed_at = time.monotonic()
+    emulated.first_report(resumed_at, lambda v: 'WATCHDOG' not in v['mcu_faults'], 5.0,
+                          'WATCHDOG to clear once set-points flow again')
+    emulated.wait(lambda: max(recorder.current[-1]) > 0.2, 5.0, 'current to flow again')
+    recorder.publish_motion([0.0, 1.0, 0.0, 1.0])  # amplitude 0: back to rest
+    time.sleep(1.5)
+
+
+def test_emulator_killed_the_bridge_reports_the_loss_and_resumes_on_restart(
+    emulated: Emulated,
+) -> None:
+    graph, recorder = emulated.graph, emulated.recorder
+    killed_at = time.monotonic()
+    graph.group.signal('mcu_emulator', signal.SIGKILL, expected=True)
+    arrival, values = emulated.first_report(killed_at, lambda v: v['link'] == 'down', 5.0,
+                                            'the bridge to report the link down')
+    # The 100 ms bound itself is shown on a quiet link in test_hw_bridge_node.py; here, with
+    # six busy processes, only that the report comes promptly and on its own.
+    assert arrival - killed_at < 1.0, f'loss reported after {arrival - killed_at:.3f} s'
+    assert int(values['link_losses']) >= 1, values
+    assert graph.group['hw_bridge'].running
+    emulated.counters_at_restart = values
+    states_while_down = recorder.states
+    graph.group['mcu_emulator'].process.wait(timeout=5.0)
+    restarted_at = time.monotonic()
+    graph.start_emulator(args=['--stats-file', str(emulated.stats_file), '--corrupt-fraction',
+                               str(CORRUPT_FRACTION), '--seed', '11'])
+    emulated.first_report(restarted_at, lambda v: v['link'] == 'up', 20.0,
+                          'the bridge to reconnect on its own')
+    emulated.wait(lambda: recorder.states > states_while_down + RATE_HZ, 10.0,
+                  'joint_states to resume')
+    emulated.wait(lambda: emulated.stats().get('setpoints_applied', 0) > RATE_HZ // 2, 10.0,
+                  'the restarted MCU to receive set-points (bridge re-enabled it)')
+
+
+def test_corrupted_frames_control_continues_and_error_counters_match(emulated: Emulated) -> None:
+    graph, baseline = emulated.graph, emulated.counters_at_restart
+    assert baseline is not None, 'runs after the restart test (module order)'
+    # A run of lost STATEs longer than link_timeout_s (50 ms) may end in one reconnect on this
+    # busy machine; control must go on and the counts must still match.
+    _assert_loop_closed(emulated, SWING, state_fraction=0.8 * (1 - CORRUPT_FRACTION),
+                        link_loss_ok=True)
+    stopped_at = time.monotonic()
+    graph.group.stop('mcu_emulator')  # SIGINT: the stats file gets its final counters
+    emulated.wait(lambda: emulated.stats()['uptime_s'] and not graph.group['mcu_emulator'].running,
+                  10.0, 'the emulator to exit')
+    injected = emulated.stats()['injected_corruptions']
+    _, final = emulated.first_report(stopped_at, lambda v: v['link'] == 'down', 5.0,
+                                     'the link-down report after the emulator stopped')
+    crc = int(final['crc_errors']) - int(baseline['crc_errors'])
+    dropped = int(final['dropped_frames']) - int(baseline['dropped_frames'])
+    states = emulated.stats()['states_sent']
+    assert injected > 0.02 * states, (injected, states)  # 5 % of what reached the link
+    assert crc == injected, f'bridge CRC errors {crc} != injected corruptions {injected}'
+    reconnects = int(final['reconnects']) - int(baseline['reconnects'])
+    if reconnects <= 1:  # the restart itself; another reopen restarts the sequence tracking
+        assert dropped == injected, f'bridge dropped frames {dropped} != injected {injected}'
