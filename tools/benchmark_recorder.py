@@ -17,9 +17,17 @@ Drops per topic are measured three independent ways:
   so consecutive recorded stamps must differ by exactly one period; missing = the stamps
   absent between the first and the last recorded one.
 
+``--mode lockstep`` runs the plant in lockstep at ``--rate-hz`` and records ``--duration``
+seconds of *simulated* time (the recorder on ``--use-sim-time``): every topic then carries
+exactly ``rate`` messages per simulated second, whatever the machine's speed, and the
+plant never skips a step, so stamp continuity is an exact check. In paced mode the graph
+runs at wall-clock pace and a machine too slow for the rate makes the plant skip steps
+(reported separately: those messages were never published).
+
 Usage::
 
-    python tools/benchmark_recorder.py                  # 60 s at 1 kHz
+    python tools/benchmark_recorder.py                  # 60 s at 1 kHz, paced
+    python tools/benchmark_recorder.py --mode lockstep  # 60 s of sim time at 1 kHz
     python tools/benchmark_recorder.py --duration 5 --json out.json
 
 Exit status 0 when nothing was lost, 1 otherwise (so it can gate CI).
@@ -127,15 +135,18 @@ def analyse_bag(bag: Path, rate_hz: int, namespace: str = '/spine') -> tuple[lis
 
 
 def run(duration_s: float, rate_hz: int, output: Path, domain_id: int,
-        recorder_args: list[str], quiet: bool = False) -> tuple[list[TopicResult],
-                                                                 dict[str, Any]]:
-    """Graph up, recorder up, swing, record ``duration_s``, stop recorder then graph."""
+        recorder_args: list[str], quiet: bool = False,
+        mode: str = 'paced') -> tuple[list[TopicResult], dict[str, Any]]:
+    """Graph up, recorder up, swing, record ``duration_s`` (sim time in lockstep), stop the
+    recorder, then the graph."""
     from std_msgs.msg import Float64MultiArray
 
     from spine_control.nodes.common import CONTROL_QOS
 
     log_dir = output.parent / f'{output.name}_logs'
-    config = GraphConfig(mode='paced', rate_hz=rate_hz, domain_id=domain_id, log_dir=log_dir)
+    config = GraphConfig(mode=mode, rate_hz=rate_hz, domain_id=domain_id, log_dir=log_dir)
+    if config.sim_time:
+        recorder_args = ['--use-sim-time', *recorder_args]
     env = dict(os.environ, ROS_AUTOMATIC_DISCOVERY_RANGE='LOCALHOST',
                ROS_DOMAIN_ID=str(domain_id), PYTHONUNBUFFERED='1')
     graph = SpineGraph(config, env=env)
@@ -155,11 +166,18 @@ def run(duration_s: float, rate_hz: int, output: Path, domain_id: int,
         if not quiet:
             print(f'[benchmark] recording {duration_s:.0f} s at {rate_hz} Hz into {output}',
                   flush=True)
-        end = time.monotonic() + duration_s
-        while time.monotonic() < end:
+        clock = _SimClock(probe) if config.sim_time else None
+        now = clock.now_s if clock is not None else time.monotonic
+        end = now() + duration_s
+        started, last_print = time.monotonic(), time.monotonic()
+        while now() < end:
             probe.executor.spin_once(timeout_sec=0.2)
             graph.check()
             recorder.check()
+            if not quiet and time.monotonic() - last_print > 10.0:
+                last_print = time.monotonic()
+                print(f'[benchmark] {duration_s - (end - now()):5.1f} of {duration_s:.0f} s '
+                      f'recorded ({time.monotonic() - started:.0f} s wall)', flush=True)
         recorder.stop('bag_recorder')
     finally:
         if probe is not None:
@@ -167,6 +185,27 @@ def run(duration_s: float, rate_hz: int, output: Path, domain_id: int,
         recorder.stop_all()
         graph.stop()
     return analyse_bag(output, rate_hz, config.namespace)
+
+
+class _SimClock:
+    """Sim time from ``joint_states`` stamps, seen by the probe."""
+
+    def __init__(self, probe: GraphProbe) -> None:
+        from sensor_msgs.msg import JointState
+
+        from spine_control.nodes.common import CONTROL_QOS
+
+        self.t = -math.inf
+        probe.node.create_subscription(JointState, 'joint_states', self._on_state, CONTROL_QOS)
+        deadline = time.monotonic() + 10.0
+        while not math.isfinite(self.t) and time.monotonic() < deadline:
+            probe.executor.spin_once(timeout_sec=0.1)
+
+    def _on_state(self, msg: Any) -> None:
+        self.t = msg.header.stamp.sec + msg.header.stamp.nanosec * 1e-9
+
+    def now_s(self) -> float:
+        return self.t
 
 
 def _subscribed(probe: GraphProbe, topics: list[str]) -> bool:
@@ -201,6 +240,8 @@ def main(args: list[str] | None = None) -> int:
         epilog=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     parser.add_argument('--duration', type=float, default=60.0, help='seconds to record (60)')
     parser.add_argument('--rate-hz', type=int, default=1000, help='plant rate, Hz (1000)')
+    parser.add_argument('--mode', choices=('paced', 'lockstep'), default='paced',
+                        help='plant mode (lockstep: --duration is simulated time)')
     parser.add_argument('--output', type=Path, default=None,
                         help='bag directory (default: a temporary directory, removed)')
     parser.add_argument('--domain-id', type=int, default=None,
@@ -213,7 +254,8 @@ def main(args: list[str] | None = None) -> int:
     extra_args = [arg for arg in options.recorder_args if arg != '--']
     with tempfile.TemporaryDirectory(prefix='benchmark_recorder_') as tmp:
         output = options.output or Path(tmp) / 'bag'
-        results, extra = run(options.duration, options.rate_hz, output, domain_id, extra_args)
+        results, extra = run(options.duration, options.rate_hz, output, domain_id, extra_args,
+                             mode=options.mode)
     print(format_results(results, extra))
     if options.json is not None:
         options.json.write_text(json.dumps(
