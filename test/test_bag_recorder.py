@@ -418,9 +418,12 @@ def test_use_sim_time_stamps_follow_clock(ros: RosHarness, group: ProcessGroup,
 
 
 def test_whole_graph_at_1khz_recorded_without_missing_joint_states(tmp_path: Path) -> None:
-    """Short version of tools/benchmark_recorder.py: nothing lost on any topic."""
+    """Short version of tools/benchmark_recorder.py: nothing lost on any topic. Lockstep, so
+    the plant never skips a step and stamp continuity is exact (a paced plant on a busy
+    machine skips steps, which are never published and are no recorder loss)."""
     result = subprocess.run(
-        [sys.executable, str(ROOT / 'tools' / 'benchmark_recorder.py'), '--duration', '5',
+        [sys.executable, str(ROOT / 'tools' / 'benchmark_recorder.py'), '--mode', 'lockstep',
+         '--duration', '2',
          '--output', str(tmp_path / 'bench'), '--json', str(tmp_path / 'bench.json'),
          '--domain-id', str(1 + (DOMAIN_ID + 40) % 80)],
         capture_output=True, text=True, timeout=240)

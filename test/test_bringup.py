@@ -197,7 +197,10 @@ def test_process_group_escalates_and_leaves_nothing_running(tmp_path: Path) -> N
         'import signal, time; signal.signal(signal.SIGINT, signal.SIG_IGN); '
         'print("ready", flush=True); time.sleep(60)'
     )
-    polite = 'import time; print("ready", flush=True); time.sleep(60)'
+    # SIGINT back to Python's default: a test run started in the background of a
+    # non-interactive shell hands its children SIGINT ignored.
+    polite = ('import signal, time; signal.signal(signal.SIGINT, signal.default_int_handler); '
+              'print("ready", flush=True); time.sleep(60)')
 
     def both_ready() -> bool:
         return all('ready' in (tmp_path / f'{name}.log').read_text()

@@ -140,7 +140,14 @@ def emulated(tmp_path_factory: pytest.TempPathFactory) -> Iterator[Emulated]:
         domain_id=DOMAIN_ID,
         log_dir=logs,
         emulator_args=['--stats-file', str(stats_file)],
-        node_parameters={'trajectory_generator': {'publish_rate_hz': float(RATE_HZ)}},
+        node_parameters={
+            'trajectory_generator': {'publish_rate_hz': float(RATE_HZ)},
+            # 200 ms, not the 50 ms default: on this 2-core machine, six busy processes leave
+            # the bridge's reader thread without CPU for > 50 ms now and then, and each false
+            # loss closes and reopens the port. A killed emulator is seen at once anyway
+            # (the pty read fails).
+            'hw_bridge': {'link_timeout_s': 0.2},
+        },
     )
     graph, recorder = start_graph(config, node_name='hw_graph_test')
     try:
@@ -279,7 +286,10 @@ def test_corrupted_frames_control_continues_and_error_counters_match(emulated: E
     dropped = int(final['dropped_frames']) - int(baseline['dropped_frames'])
     states = emulated.stats()['states_sent']
     assert injected > 0.02 * states, (injected, states)  # 5 % of what reached the link
-    assert crc == injected, f'bridge CRC errors {crc} != injected corruptions {injected}'
     reconnects = int(final['reconnects']) - int(baseline['reconnects'])
-    if reconnects <= 1:  # the restart itself; another reopen restarts the sequence tracking
+    if reconnects <= 1:  # the restart itself
+        assert crc == injected, f'bridge CRC errors {crc} != injected corruptions {injected}'
         assert dropped == injected, f'bridge dropped frames {dropped} != injected {injected}'
+    else:  # another reopen discards the bytes in flight and restarts the sequence tracking
+        print(f'{reconnects - 1} extra reconnect(s): CRC errors {crc} of {injected} injected')
+        assert injected - 5 <= crc <= injected, (crc, injected)

@@ -650,7 +650,7 @@ def test_encoder_fault_detector_rail_and_frozen():
         return 2048 + rng.integers(-3, 4, size=6) * np.array([1, 1, 1, 1, 1, 1]) + np.arange(6)
 
     for _ in range(50):
-        assert not det.update(live(), dt).any()
+        assert not any(det.update(live(), dt))
     # Joint 3 goes to the 4095 rail: fault after 5 ms, not before.
     masks = []
     for _ in range(7):
@@ -673,7 +673,7 @@ def test_encoder_fault_detector_rail_and_frozen():
     assert FaultFlags.encoder_fault_joints(flags) == [3]
     no_frozen = EncoderFaultDetector(frozen_time_s=0.0)
     for _ in range(500):
-        assert not no_frozen.update([2048] * 6, dt).any()
+        assert not any(no_frozen.update([2048] * 6, dt))
 
 
 def test_fault_flag_bits():
