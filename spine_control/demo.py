@@ -280,10 +280,24 @@ class GraphRecorder:
         self._thread.start()
 
     def _spin(self) -> None:
+        """Spin until the context shuts down. Entities created or destroyed from another
+        thread (a test's publisher or service client) can make one wait fail with
+        InvalidHandle ("destruction was requested"); the next wait is built without them, so
+        that is not a reason to stop observing."""
         from rclpy.executors import ExternalShutdownException
+        from rclpy.impl.implementation_singleton import rclpy_implementation
 
-        with contextlib.suppress(ExternalShutdownException):
-            self.executor.spin()
+        while self.context.ok():
+            try:
+                self.executor.spin_once(timeout_sec=0.1)
+            except ExternalShutdownException:
+                return
+            except rclpy_implementation.InvalidHandle:
+                continue
+            except rclpy_implementation.RCLError:
+                if self.context.ok():
+                    raise
+                return  # shut down (close()) while waiting
 
     def wait_for_subscribers(self, timeout_s: float = 10.0) -> bool:
         """Wait until the trajectory generator listens to ``motion_command``."""
