@@ -59,21 +59,28 @@ def _bringup(args: list[str], domain_id: int) -> subprocess.Popen[str]:
 
 
 def _read_until(process: subprocess.Popen[str], pattern: str, timeout_s: float = 120.0) -> str:
+    """Read the bringup's output until ``pattern``. Reads the pipe's file descriptor itself:
+    ``readline`` on the text wrapper would pull a whole chunk (the banner) into Python's buffer
+    and return one line, and ``select`` on the descriptor would then wait for output that never
+    comes while the rest of the banner sits in that buffer."""
     import selectors
 
     assert process.stdout is not None
+    fd = process.stdout.fileno()
     selector = selectors.DefaultSelector()
-    selector.register(process.stdout, selectors.EVENT_READ)
+    selector.register(fd, selectors.EVENT_READ)
     text = ''
     deadline = time.monotonic() + timeout_s
     while pattern not in text:
         assert time.monotonic() < deadline, f'no {pattern!r} in:\n{text}'
-        assert process.poll() is None or selector.select(0.1), f'bringup exited:\n{text}'
-        if selector.select(0.1):
-            line = process.stdout.readline()
-            if not line and process.poll() is not None:
-                raise AssertionError(f'bringup exited before {pattern!r}:\n{text}')
-            text += line
+        if not selector.select(0.1):
+            assert process.poll() is None, f'bringup exited:\n{text}'
+            continue
+        chunk = os.read(fd, 65536)
+        if not chunk:
+            raise AssertionError(f'bringup exited before {pattern!r}:\n{text}')
+        text += chunk.decode(errors='replace')
+    selector.close()
     return text
 
 
@@ -89,21 +96,10 @@ def _stop_bringup(process: subprocess.Popen[str]) -> None:
 
 
 def _start_with_banner(domain_id: int) -> tuple[subprocess.Popen[str], str, int]:
-    """Start a lockstep bringup and read its banner; one retry on a fresh domain.
-
-    The retry is for a start-up stall seen only when these tests run right after
-    test_bag_recorder.py in the same pytest process (root cause not found yet, see the
-    closing notes); a bringup that fails twice fails the test.
-    """
+    """Start a lockstep bringup and read its banner (the bringup is stopped on failure)."""
     process = _bringup(['--mode', 'lockstep'], domain_id)
     try:
-        return process, _read_until(process, 'Ctrl-C stops every node', timeout_s=45.0), domain_id
-    except AssertionError:
-        _stop_bringup(process)
-    domain_id = domain_id % 80 + 1
-    process = _bringup(['--mode', 'lockstep'], domain_id)
-    try:
-        return process, _read_until(process, 'Ctrl-C stops every node'), domain_id
+        return process, _read_until(process, 'Ctrl-C stops every node', timeout_s=60.0), domain_id
     except BaseException:
         _stop_bringup(process)
         raise
