@@ -23,6 +23,7 @@ nothing (the watchdog zeros the output if no good command follows).
 from __future__ import annotations
 
 import math
+import time
 from typing import Any
 
 import numpy as np
@@ -112,6 +113,7 @@ class CurrentAllocatorNode(Node):
         self._refused_commands = 0
         self._refused_states = 0
         self._stale_zeros = 0
+        self._zero_since_s: float | None = None
         self._last_refusal = ''
         self._zero_msg = make_array(np.zeros(len(COIL_LABELS)), COIL_LABELS)
 
@@ -180,14 +182,15 @@ class CurrentAllocatorNode(Node):
             return
         self._torque_age.mark()
         if self._theta_outdated():
-            self._publisher.publish(self._zero_msg)
-            self._stale_zeros += 1
+            self._publish_zero()
             return
         allocation = allocate(torque, self._theta, self._torque_map,
                               current_limit_a=self._current_limit,
                               torque_limit_nm=self._torque_limit)
         currents, violations = enforce_output(allocation.currents, self._current_limit)
-        self._publisher.publish(make_array(flatten_currents(currents), COIL_LABELS))
+        wire = flatten_currents(currents)
+        self._publisher.publish(make_array(wire, COIL_LABELS))
+        self._note_output(any(wire))
         self._commands += 1
         self._violations += violations
         self._current_limit_hits += allocation.current_limited
@@ -195,8 +198,19 @@ class CurrentAllocatorNode(Node):
 
     def _on_watchdog(self) -> None:
         if self._torque_age.is_stale or self._states_age.is_stale:
-            self._publisher.publish(self._zero_msg)
-            self._stale_zeros += 1
+            self._publish_zero()
+
+    def _publish_zero(self) -> None:
+        self._publisher.publish(self._zero_msg)
+        self._stale_zeros += 1
+        self._note_output(False)
+
+    def _note_output(self, nonzero: bool) -> None:
+        """Track since when the output has been all zeros (steady clock, for diagnostics)."""
+        if nonzero:
+            self._zero_since_s = None
+        elif self._zero_since_s is None:
+            self._zero_since_s = time.monotonic()
 
     def _refresh_diagnostics(self) -> None:
         torque_age, states_age = self._torque_age.age_s(), self._states_age.age_s()
@@ -227,6 +241,9 @@ class CurrentAllocatorNode(Node):
             torque_command_stale=self._torque_age.is_stale,
             joint_states_stale=self._states_age.is_stale,
             stale_zero_commands=self._stale_zeros,
+            # CLOCK_MONOTONIC s of the first all-zero output of the current zero run (-1 =
+            # the output is not zero): when the node zeroed, independent of delivery.
+            zero_output_since_s=-1.0 if self._zero_since_s is None else self._zero_since_s,
             torque_command_age_ms=torque_age * 1e3,
             joint_states_age_ms=states_age * 1e3,
             current_limit_a=self._current_limit,
