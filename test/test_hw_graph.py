@@ -286,10 +286,14 @@ def test_corrupted_frames_control_continues_and_error_counters_match(emulated: E
     dropped = int(final['dropped_frames']) - int(baseline['dropped_frames'])
     states = emulated.stats()['states_sent']
     assert injected > 0.02 * states, (injected, states)  # 5 % of what reached the link
-    reconnects = int(final['reconnects']) - int(baseline['reconnects'])
-    if reconnects <= 1:  # the restart itself
+    # The final report is the loss caused by stopping the emulator; any other loss since the
+    # restart reopened the port, which discards the bytes in flight and restarts the sequence
+    # tracking (a corrupted frame just before it leaves no gap to count).
+    extra_losses = int(final['link_losses']) - int(baseline['link_losses']) - 1
+    if extra_losses <= 0:
         assert crc == injected, f'bridge CRC errors {crc} != injected corruptions {injected}'
         assert dropped == injected, f'bridge dropped frames {dropped} != injected {injected}'
-    else:  # another reopen discards the bytes in flight and restarts the sequence tracking
-        print(f'{reconnects - 1} extra reconnect(s): CRC errors {crc} of {injected} injected')
+    else:
+        print(f'{extra_losses} extra link loss(es): CRC errors {crc}, dropped {dropped}, '
+              f'injected {injected}')
         assert injected - 5 <= crc <= injected, (crc, injected)
