@@ -102,10 +102,10 @@ from std_msgs.msg import Float64MultiArray
 from std_srvs.srv import SetBool
 
 from spine_control.core.actuator import (
-    ScalarTorqueGrid,
     TorqueMap,
     default_torque_map,
     load_torque_map_csv,
+    scalar_coil_torques,
 )
 from spine_control.core.params import N_JOINTS
 from spine_control.nodes.common import (
@@ -221,31 +221,6 @@ def fault_names(faults: int) -> list[str]:
     fault, and is left out)."""
     return [flag.name for flag in FaultFlags
             if flag is not FaultFlags.ENABLED and faults & flag and flag.name]
-
-
-def effort_grids(
-    torque_map: TorqueMap | None,
-) -> tuple[ScalarTorqueGrid, ScalarTorqueGrid] | None:
-    """Scalar interpolants ``(coil 1, coil 2 mirrored)`` of ``torque_map`` for the per-frame
-    effort: ``τ = g1(θ, i1) − g2(−θ, i2)``, the same values as
-    ``torque_map.torque(1, θ, i1) + torque_map.torque(2, θ, i2)``."""
-    if torque_map is None:
-        return None
-    coil1 = ScalarTorqueGrid(torque_map.coil1)
-    if torque_map.coil2 is None:
-        return coil1, coil1
-    coil2 = ScalarTorqueGrid(torque_map.coil2)
-    return coil1, _Negated(coil2)
-
-
-class _Negated:
-    """``-grid(-θ, i)``, so an explicit coil-2 map fits the mirrored formula."""
-
-    def __init__(self, grid: ScalarTorqueGrid) -> None:
-        self.grid = grid
-
-    def __call__(self, theta: float, current: float) -> float:
-        return -self.grid(-theta, current)
 
 
 def host_time_us() -> int:
@@ -651,7 +626,6 @@ class HwBridgeNode(LifecycleNode):
         self.add_post_set_parameters_callback(self._apply_parameters)
 
         self._state_lock = threading.Lock()  # active flag + the frames that go with it
-        self._frame_lock = threading.Lock()  # velocity filter and MCU status (reader thread)
         self._active = False
         self._link: SerialLink | None = None
         self._rx: collections.deque[tuple[str, Any, float, TimeMsg | None]] = (
@@ -662,7 +636,8 @@ class HwBridgeNode(LifecycleNode):
         self._calibrations = self._read_calibrations()
         self._velocity = VelocityFilter(self._param('velocity_cutoff_hz'))
         self._torque_map: TorqueMap | None = None
-        self._effort_grids: tuple[ScalarTorqueGrid, ScalarTorqueGrid] | None = None
+        self._coil_torques: tuple[Callable[[float, float], float],
+                                  Callable[[float, float], float]] | None = None
         self._limit_a = wire_current_limit(self._param('current_limit_a'))
         self._mcu = McuStatus()
         self._link_state = 'closed'
@@ -857,7 +832,8 @@ class HwBridgeNode(LifecycleNode):
     def on_configure(self, state: LifecycleState) -> TransitionCallbackReturn:
         try:
             self._torque_map = self._load_torque_map() if self._param('publish_effort') else None
-            self._effort_grids = effort_grids(self._torque_map)
+            self._coil_torques = (None if self._torque_map is None
+                                  else scalar_coil_torques(self._torque_map))
         except Exception as error:  # any file problem fails the transition
             self._port_error = f'torque map: {error}'
             self.get_logger().error(f'configure failed: {self._port_error}')
@@ -1031,9 +1007,11 @@ class HwBridgeNode(LifecycleNode):
         if frame.type is not MessageType.STATE:
             self._post(('frame', frame.message, t_mono, None))
             return
+        # No lock: the velocity filter is used only here and in _on_link_event, both on the
+        # reader thread once the link runs, and _mcu is replaced whole (the executor's
+        # diagnostics read one consistent status).
         try:
-            with self._frame_lock:
-                self._handle_state(frame.message, self.get_clock().now().to_msg())
+            self._handle_state(frame.message, self.get_clock().now().to_msg())
         except Exception:
             if self.context.ok():
                 raise
@@ -1041,8 +1019,7 @@ class HwBridgeNode(LifecycleNode):
 
     def _on_link_event(self, event: LinkEvent) -> None:
         if event.kind == 'up':
-            with self._frame_lock:
-                self._velocity.reset()  # before the first STATE of the new link
+            self._velocity.reset()  # reader thread, before the first STATE of the new link
         self._post(('event', event, time.monotonic(), None))
 
     def _on_link_reopen(self) -> None:
@@ -1083,10 +1060,10 @@ class HwBridgeNode(LifecycleNode):
         velocity = self._velocity.update(state.mcu_time_us, position)
         currents = state.coil_currents_a[:N_COILS]
         effort = None
-        if self._effort_grids is not None:
-            coil1, coil2 = self._effort_grids
-            effort = [coil1(theta, max(currents[2 * j], 0.0))
-                      - coil2(-theta, max(currents[2 * j + 1], 0.0))
+        if self._coil_torques is not None:
+            tau1, tau2 = self._coil_torques
+            effort = [tau1(theta, max(currents[2 * j], 0.0))
+                      + tau2(theta, max(currents[2 * j + 1], 0.0))
                       for j, theta in enumerate(position.tolist())]
         self._state_pub.publish(make_joint_state(stamp or self.get_clock().now().to_msg(),
                                                  position, velocity, effort, JOINT_NAMES))

@@ -1,5 +1,5 @@
-"""The emulator's UART wire model (``mcu_emulator --baud``) and the scalar torque-map paths the
-bridge and the plant share: ROS-free unit tests."""
+"""The emulator's UART wire model (``mcu_emulator --baud``) and the scalar torque-map paths of
+the plant and the bridge's effort estimate: ROS-free unit tests."""
 
 from __future__ import annotations
 
@@ -8,8 +8,11 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from spine_control.core.actuator import ScalarTorqueGrid, default_torque_map
-from spine_hw_bridge.hw_bridge_node import effort_grids
+from spine_control.core.actuator import (
+    ScalarTorqueGrid,
+    default_torque_map,
+    scalar_coil_torques,
+)
 from spine_hw_bridge.mcu_emulator import UartWire, split_frames
 from spine_hw_bridge.protocol import (
     FaultFlags,
@@ -90,10 +93,11 @@ def test_scalar_grid_equals_the_vectorised_interpolation(theta: float, current: 
 @settings(max_examples=100, deadline=None)
 @given(theta=st.lists(st.floats(-0.08, 0.08), min_size=5, max_size=5),
        currents=st.lists(st.floats(0.0, 3.0), min_size=10, max_size=10))
-def test_bridge_effort_equals_the_torque_map(theta: list[float], currents: list[float]) -> None:
+def test_scalar_coil_torques_equal_the_torque_map(theta: list[float],
+                                                  currents: list[float]) -> None:
     torque_map = default_torque_map()
-    coil1, coil2 = effort_grids(torque_map)
-    effort = [coil1(t, currents[2 * j]) - coil2(-t, currents[2 * j + 1])
+    tau1, tau2 = scalar_coil_torques(torque_map)
+    effort = [tau1(t, currents[2 * j]) + tau2(t, currents[2 * j + 1])
               for j, t in enumerate(theta)]
     expected = (torque_map.torque(1, np.array(theta), np.array(currents[0::2]))
                 + torque_map.torque(2, np.array(theta), np.array(currents[1::2])))

@@ -23,6 +23,7 @@ import csv
 import functools
 import math
 from bisect import bisect_right
+from collections.abc import Callable
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -546,3 +547,16 @@ class ScalarTorqueGrid:
         low = (1.0 - v) * lower[col] + v * lower[col + 1]
         high = (1.0 - v) * upper[col] + v * upper[col + 1]
         return (1.0 - u) * low + u * high
+
+
+def scalar_coil_torques(
+    torque_map: TorqueMap,
+) -> tuple[Callable[[float, float], float], Callable[[float, float], float]]:
+    """Plain-Python ``(τ₁(θ, i), τ₂(θ, i))``, N·m, signed: the values of
+    ``torque_map.torque(1, θ, i)`` and ``torque_map.torque(2, θ, i)`` for one scalar pair, fast
+    enough for a per-frame estimate (coil 2 mirrored from coil 1 when the map has no coil-2
+    grid)."""
+    coil1 = ScalarTorqueGrid(torque_map.coil1)
+    if torque_map.coil2 is not None:
+        return coil1, ScalarTorqueGrid(torque_map.coil2)
+    return coil1, lambda theta, current: -coil1(-theta, current)
