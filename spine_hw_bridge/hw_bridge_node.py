@@ -625,6 +625,10 @@ class HwBridgeNode(LifecycleNode):
         self.add_on_set_parameters_callback(self._validate_parameters)
         self.add_post_set_parameters_callback(self._apply_parameters)
 
+        # The reader thread must get the GIL soon after a frame arrives, not after the default
+        # 5 ms switch interval of a busy executor thread (5 frames at 1 kHz). Process-wide, so
+        # it is set here: the node may run inside spine_bringup --single-process too.
+        sys.setswitchinterval(min(sys.getswitchinterval(), 0.0005))
         self._state_lock = threading.Lock()  # active flag + the frames that go with it
         self._active = False
         self._link: SerialLink | None = None
@@ -1283,9 +1287,6 @@ def main(args: list[str] | None = None) -> None:
     not valid``) after ``run_node`` has already destroyed the node (zeroed, disabled,
     closed): that is a clean exit too.
     """
-    # The reader thread must get the GIL soon after a frame arrives, not after the default
-    # 5 ms switch interval of a busy executor thread: at a 1 kHz STATE rate that is 5 frames.
-    sys.setswitchinterval(0.0005)
     try:
         code = run_node(HwBridgeNode, args, HELP_DESCRIPTION, HELP_EPILOG)
     except _rclpy.RCLError as error:
