@@ -70,3 +70,4 @@
     torque_map_file: ''         # coil-1 torque map CSV ('' = shipped)
     torque_map_coil2_file: ''   # coil-2 torque map CSV ('' = mirror of coil 1)
     autostart: true             # configure + activate at start (retries a failed configure)
+    clock_source: host          # joint_states stamps: host = ROS time at read; mcu = MCU time, also on /clock (read only)

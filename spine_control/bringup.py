@@ -20,8 +20,14 @@ control nodes automatically.
 Plants. By default the plant is ``sim_plant`` (MuJoCo). ``--port PATH_OR_URL`` (hardware mode)
 starts ``hw_bridge`` on that serial device or pyserial URL instead, and ``--emulator`` starts
 ``mcu_emulator`` on a fresh pseudo-terminal and points ``hw_bridge`` at it, so the whole graph
-runs through the real serial path and wire protocol without hardware. Both are real time
-(paced): lockstep needs ``sim_plant``. ``--rate-hz`` is then the MCU's STATE rate.
+runs through the real serial path and wire protocol without hardware. ``--rate-hz`` is then
+the MCU's STATE rate. Lockstep needs ``sim_plant``: the MCU runs on its own clock. With
+``--use-sim-time`` the bridge publishes the MCU's time on ``/clock`` (``clock_source: mcu``)
+and the control nodes follow it. ``--emulator --time-scale F`` (F < 1) runs the emulated MCU in
+slow motion (``mcu_emulator --time-scale``, F MCU seconds per wall second), implies
+``--use-sim-time``, and stretches the wall-clock timeouts that guard it (the bridge's
+``link_timeout_s``, the nodes' ``input_timeout_s``) by 1/F, so they stay 50 ms of MCU time: a
+host too slow for the real-time loop then has 1/F as much wall time per control period.
 """
 
 from __future__ import annotations
@@ -96,6 +102,14 @@ def format_parameter(value: ParameterValue) -> str:
     return '[' + ', '.join(format_parameter(item) for item in value) + ']'
 
 
+MIN_TIME_SCALE = 0.05
+"""Slowest ``--time-scale`` (``mcu_emulator``'s own limit, not imported: ``--help`` stays
+light)."""
+
+STALE_INPUT_MCU_S = 0.05
+"""Stale-input and link timeouts a slowed emulator keeps in MCU time (the YAML defaults), s."""
+
+
 @dataclass
 class GraphConfig:
     """How to bring the simulated graph up.
@@ -120,6 +134,9 @@ class GraphConfig:
             replaces ``sim_plant``.
         emulator: emulator mode: start ``mcu_emulator`` on a pty and ``hw_bridge`` on it.
         emulator_args: extra ``mcu_emulator`` options, e.g. ``['--corrupt-fraction', '0.05']``.
+        time_scale: emulator mode: MCU seconds per wall second (``mcu_emulator
+            --time-scale``), in [0.05, 1]; below 1 implies ``use_sim_time`` (see the module
+            docstring).
     """
 
     params_files: list[Path] = field(default_factory=list)
@@ -136,6 +153,7 @@ class GraphConfig:
     port: str | None = None
     emulator: bool = False
     emulator_args: list[str] = field(default_factory=list)
+    time_scale: float = 1.0
 
     def __post_init__(self) -> None:
         if self.mode not in ('paced', 'lockstep'):
@@ -147,9 +165,13 @@ class GraphConfig:
             raise ValueError('port: empty; give a device path (/dev/ttyACM0) or a pyserial URL')
         if self.emulator_args and not self.emulator:
             raise ValueError('emulator_args: only with --emulator')
-        if self.hardware and self.sim_time:
-            raise ValueError('mode: lockstep and --use-sim-time need sim_plant (it publishes '
-                             '/clock); the hardware and the emulator run in real time')
+        if self.hardware and self.mode == 'lockstep':
+            raise ValueError('mode: lockstep needs sim_plant (the MCU runs on its own clock); '
+                             'with --emulator, --time-scale F slows the emulated MCU instead')
+        if not MIN_TIME_SCALE <= self.time_scale <= 1.0:
+            raise ValueError(f'time_scale: {self.time_scale!r} is outside [{MIN_TIME_SCALE}, 1]')
+        if self.time_scale != 1.0 and not self.emulator:
+            raise ValueError('time_scale: only with --emulator (it slows the emulated MCU)')
         if not self.nodes:
             self.nodes = (*CONTROL_NODES, self.plant_node)
         if not self.namespace.startswith('/'):
@@ -185,15 +207,19 @@ class GraphConfig:
 
     @property
     def sim_time(self) -> bool:
-        """Whether the control nodes follow ``/clock`` (always in lockstep mode)."""
-        return self.use_sim_time or self.mode == 'lockstep'
+        """Whether the control nodes follow ``/clock`` (always in lockstep mode and with a
+        slowed emulator)."""
+        return self.use_sim_time or self.mode == 'lockstep' or self.time_scale != 1.0
 
     def parameters_of(self, name: str) -> dict[str, ParameterValue]:
         """Every parameter this bringup sets on node ``name`` on top of the YAML files."""
         values: dict[str, ParameterValue] = {}
         if name in CONTROL_NODES and self.sim_time:
             values['use_sim_time'] = True
-        if name == 'trajectory_generator' and self.mode == 'lockstep':
+        if name in ('joint_controller', 'current_allocator') and self.time_scale != 1.0:
+            values['input_timeout_s'] = STALE_INPUT_MCU_S / self.time_scale
+        if name == 'trajectory_generator' and (
+                self.mode == 'lockstep' or (self.hardware and self.sim_time)):
             # A timer samples a fast, irregular /clock unevenly; the plant's stamps are exact.
             values['follow_joint_states'] = True
         if name == 'sim_plant':
@@ -201,6 +227,10 @@ class GraphConfig:
             if self.rate_hz is not None:
                 values['rate_hz'] = int(self.rate_hz)
         if name == 'hw_bridge':
+            if self.sim_time:
+                values['clock_source'] = 'mcu'  # /clock from the MCU's STATE times
+            if self.time_scale != 1.0:
+                values['link_timeout_s'] = STALE_INPUT_MCU_S / self.time_scale
             if self.port is not None:
                 values['port'] = self.port
             if self.rate_hz is not None:
@@ -280,6 +310,8 @@ class SpineGraph:
         normal priority, with a note in its log, without the permission)."""
         argv = [sys.executable, '-m', EMULATOR_MODULE, '--pty', '--link', str(self.emulator_port),
                 '--realtime']
+        if self.config.time_scale != 1.0:
+            argv += ['--time-scale', repr(self.config.time_scale)]
         return argv + list(self.config.emulator_args if args is None else args)
 
     def single_process_argv(self) -> list[str]:
@@ -647,7 +679,8 @@ def build_parser() -> argparse.ArgumentParser:
         help='sim_plant mode: paced to wall time (default) or lockstep (implies --use-sim-time)',
     )
     parser.add_argument(
-        '--use-sim-time', action='store_true', help='control nodes follow /clock from sim_plant'
+        '--use-sim-time', action='store_true',
+        help='control nodes follow /clock (from sim_plant, or the MCU time via hw_bridge)'
     )
     parser.add_argument(
         '--rate-hz', type=int, default=None,
@@ -662,6 +695,12 @@ def build_parser() -> argparse.ArgumentParser:
     plant.add_argument(
         '--emulator', action='store_true',
         help='emulator mode: start mcu_emulator on a pty and hw_bridge on it',
+    )
+    parser.add_argument(
+        '--time-scale', type=float, default=1.0, metavar='F',
+        help='with --emulator: MCU seconds per wall second, in [0.05, 1] (default 1, real '
+        'time); below 1 the emulated spine runs in slow motion, the nodes follow its time on '
+        '/clock and the stale-input/link timeouts stretch by 1/F',
     )
     parser.add_argument(
         '--emulator-args', default='', metavar='"OPTIONS"',
@@ -714,6 +753,7 @@ def config_from_args(args: argparse.Namespace) -> GraphConfig:
         port=args.port,
         emulator=args.emulator,
         emulator_args=shlex.split(args.emulator_args),
+        time_scale=args.time_scale,
     )
 
 

@@ -24,7 +24,12 @@ Topics (relative names; the nodes run in ``/spine`` by default):
   - effort, N·m: estimated net coil torque ``map.torque(1, θ, i₁) + map.torque(2, θ, i₂)``
     from the *measured* currents through the torque map (``torque_map_file``; empty when
     ``publish_effort`` is false);
-  - ``header.stamp``: host (ROS) time at which the frame was read from the port.
+  - ``header.stamp``: host (ROS) time at which the frame was read from the port, or with
+    ``clock_source: mcu`` the MCU's own time (:class:`McuClock`).
+* publishes ``/clock`` (rosgraph_msgs/Clock) only with ``clock_source: mcu``: the MCU time
+  of every STATE, continuous over reconnects and MCU resets (starts at 0), so the control
+  nodes can run on the MCU's time with ``use_sim_time`` — what ``spine_bringup --emulator
+  --mode lockstep`` does with ``mcu_emulator --lockstep``.
 * publishes ``coil_currents`` (std_msgs/Float64MultiArray): the 10 measured currents of
   modules 1..5, A (module 6 dropped), labelled with the COIL_LAYOUT.
 * publishes ``/diagnostics``: lifecycle state, link up/down (+ reason), STATE frames per
@@ -97,6 +102,7 @@ from rcl_interfaces.msg import SetParametersResult
 from rclpy.impl.implementation_singleton import rclpy_implementation as _rclpy
 from rclpy.lifecycle import LifecycleNode, LifecycleState, TransitionCallbackReturn
 from rclpy.parameter import Parameter
+from rosgraph_msgs.msg import Clock as ClockMsg
 from sensor_msgs.msg import JointState
 from std_msgs.msg import Float64MultiArray
 from std_srvs.srv import SetBool
@@ -109,6 +115,7 @@ from spine_control.core.actuator import (
 )
 from spine_control.core.params import N_JOINTS
 from spine_control.nodes.common import (
+    CLOCK_QOS,
     COIL_LABELS,
     CONTROL_QOS,
     JOINT_NAMES,
@@ -146,6 +153,8 @@ from spine_hw_bridge.protocol import (
 )
 
 NODE_NAME = 'hw_bridge'
+CLOCK_SOURCES = ('host', 'mcu')
+"""Values of ``clock_source``: stamps from the host's ROS clock, or the MCU's STATE time."""
 N_COILS = 2 * N_JOINTS
 """Coils driven by the graph (modules 1..5); module 6's two channels are always 0 A."""
 LATENCY_WINDOW = 100
@@ -269,6 +278,37 @@ class VelocityFilter:
         self._time_us = time_us
         self._position = np.array(position, dtype=float)
         return self._velocity.copy()
+
+
+class McuClock:
+    """The MCU's STATE timestamps (µs modulo 2³²) as one continuous time, s from 0.
+
+    Unwraps the 32-bit counter (it wraps every 71.6 min). :meth:`restart` (a new link: the
+    MCU may have been reset and restarted its clock at 0) makes the next timestamp continue
+    1 µs after the last time handed out, so the time never runs backwards or repeats; a
+    timestamp that went backwards on the same link (more than half the counter range ahead
+    counts as backwards) also advances by 1 µs only.
+    """
+
+    def __init__(self) -> None:
+        self._last_raw: int | None = None
+        self._time_us = -1
+
+    def restart(self) -> None:
+        """The next timestamp comes from a new link (or a reset MCU)."""
+        self._last_raw = None
+
+    def update(self, raw_us: int) -> float:
+        """Account for the STATE timestamp ``raw_us`` (µs mod 2³²); return its time, s."""
+        if self._last_raw is None:
+            delta = 1
+        else:
+            delta = (raw_us - self._last_raw) % _U32
+            if delta == 0 or delta >= _U32 // 2:
+                delta = 1
+        self._last_raw = raw_us
+        self._time_us += delta
+        return self._time_us * 1e-6
 
 
 # ------------------------------------------------------------------------------ serial link
@@ -622,6 +662,9 @@ class HwBridgeNode(LifecycleNode):
             [self.get_parameter(name) for name in CALIBRATION_PARAMETERS])
         if not checked.successful:
             raise ParameterError(checked.reason)
+        if self._param('clock_source') not in CLOCK_SOURCES:
+            raise ParameterError(f"clock_source: {self._param('clock_source')!r} is not one of "
+                                 f"{', '.join(CLOCK_SOURCES)}")
         self.add_on_set_parameters_callback(self._validate_parameters)
         self.add_post_set_parameters_callback(self._apply_parameters)
 
@@ -657,6 +700,11 @@ class HwBridgeNode(LifecycleNode):
         self._fps_mark = (time.monotonic(), 0)
 
         self._state_pub = self.create_publisher(JointState, 'joint_states', CONTROL_QOS)
+        self._mcu_clock: McuClock | None = None
+        self._clock_pub = None
+        if self._param('clock_source') == 'mcu':
+            self._mcu_clock = McuClock()
+            self._clock_pub = self.create_publisher(ClockMsg, '/clock', CLOCK_QOS)
         self._currents_pub = self.create_publisher(Float64MultiArray, 'coil_currents',
                                                    CONTROL_QOS)
         self.create_subscription(Float64MultiArray, 'coil_current_command', self._on_command,
@@ -729,6 +777,9 @@ class HwBridgeNode(LifecycleNode):
                 '1); read at configure')
         declare(self, 'autostart', True, 'configure + activate at start, retrying a failed '
                 'configure with back-off', read_only=True)
+        declare(self, 'clock_source', 'host', "joint_states stamps: 'host' (ROS time at "
+                "read) or 'mcu' (the MCU's STATE time, also published on /clock)",
+                read_only=True)
 
     def _validate_parameters(self, parameters: list[Parameter]) -> SetParametersResult:
         """Check ``parameters`` together with the current values of the others."""
@@ -1015,15 +1066,26 @@ class HwBridgeNode(LifecycleNode):
         # reader thread once the link runs, and _mcu is replaced whole (the executor's
         # diagnostics read one consistent status).
         try:
-            self._handle_state(frame.message, self.get_clock().now().to_msg())
+            self._handle_state(frame.message, self._stamp(frame.message))
         except Exception:
             if self.context.ok():
                 raise
             # rclpy is shutting down under the reader thread (SIGINT): nothing to publish to.
 
+    def _stamp(self, state: State) -> TimeMsg:
+        """Reader thread: the stamp of ``state`` (host time, or MCU time also sent on /clock)."""
+        if self._mcu_clock is None:
+            return self.get_clock().now().to_msg()
+        seconds = self._mcu_clock.update(state.mcu_time_us)
+        stamp = TimeMsg(sec=int(seconds), nanosec=round((seconds % 1.0) * 1e9) % 1_000_000_000)
+        self._clock_pub.publish(ClockMsg(clock=stamp))
+        return stamp
+
     def _on_link_event(self, event: LinkEvent) -> None:
         if event.kind == 'up':
             self._velocity.reset()  # reader thread, before the first STATE of the new link
+            if self._mcu_clock is not None:
+                self._mcu_clock.restart()
         self._post(('event', event, time.monotonic(), None))
 
     def _on_link_reopen(self) -> None:
@@ -1238,6 +1300,7 @@ topics (relative names, run with --ros-args -r __ns:=/spine):
                                                          effort N*m (torque-map estimate)
   pub  coil_currents         std_msgs/Float64MultiArray  10 measured currents A
   pub  /diagnostics          diagnostic_msgs/DiagnosticArray  link, errors, faults, latency
+  pub  /clock                rosgraph_msgs/Clock         MCU time, only with clock_source:=mcu
   srv  ~/enable              std_srvs/SetBool            true: configure+activate, false:
                                                          deactivate
 lifecycle: ros2 lifecycle set /spine/hw_bridge configure|activate|deactivate|cleanup|shutdown
@@ -1269,6 +1332,7 @@ parameters (-p name:=value or --params-file config/spine.yaml):
   torque_map_file     ''              coil-1 torque map CSV ('' = shipped)
   torque_map_coil2_file ''            coil-2 torque map CSV ('' = mirror)
   autostart           true            configure + activate at start
+  clock_source        'host'          stamps: 'host' ROS time, or 'mcu' time (+ /clock)
 
 examples:
   hw_bridge --ros-args -r __ns:=/spine -p port:=/dev/ttyACM0

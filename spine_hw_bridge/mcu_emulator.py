@@ -141,6 +141,9 @@ MAX_CATCH_UP_S = 0.02
 STATS_PERIOD_S = 0.5
 """Period of the ``--stats-file`` rewrite while running, s."""
 
+MIN_TIME_SCALE = 0.05
+"""Slowest ``--time-scale``: 1 MCU second per 20 wall seconds."""
+
 TX_BUFFER_LIMIT = 65536
 """Largest backlog of unwritten bytes a transport keeps; older whole frames are dropped, B."""
 
@@ -1079,13 +1082,23 @@ class EmulatorRunner:
         stats_file: JSON file written every :data:`STATS_PERIOD_S` and at exit.
         baud: emulate a UART at this rate in both directions (:class:`UartWire`); ``None``
             moves bytes at pty/socket speed.
+        time_scale: MCU seconds per wall second, in [:data:`MIN_TIME_SCALE`, 1] (1 = real
+            time). Below 1 the firmware, and with it the spine, runs in slow motion: every
+            MCU time (STATE rate, watchdog, current loops, physics) is stretched on the wall
+            clock by ``1 / time_scale``, so a host's wall-clock latency is that much shorter
+            in MCU time. The link (wire time, ``--latency-ms``, disconnect schedule) stays on
+            the wall clock.
     """
 
     def __init__(self, firmware: McuFirmware, transport: PtyTransport | TcpTransport,
                  injector: FaultInjector, disconnect_after_s: float | None = None,
                  reconnect_after_s: float | None = None, duration_s: float | None = None,
-                 stats_file: str | None = None, baud: float | None = None) -> None:
+                 stats_file: str | None = None, baud: float | None = None,
+                 time_scale: float = 1.0) -> None:
+        if not MIN_TIME_SCALE <= time_scale <= 1.0:
+            raise ValueError(f'time_scale: {time_scale!r} is outside [{MIN_TIME_SCALE}, 1]')
         self.firmware = firmware
+        self.time_scale = float(time_scale)
         self.baud = baud
         self.tx_wire = UartWire(baud, replace_states=True) if baud else None
         self.rx_wire = UartWire(baud) if baud else None
@@ -1152,6 +1165,11 @@ class EmulatorRunner:
             if self.stats_file:
                 self.write_stats()
 
+    def mcu_clock(self, wall_s: float) -> float:
+        """The firmware's clock at wall time ``wall_s`` (monotonic s): slowed by
+        ``time_scale`` from the start of :meth:`run`."""
+        return self._start + (wall_s - self._start) * self.time_scale
+
     def _disconnect_due(self, elapsed: float) -> bool:
         due = self.disconnect_after_s is not None and elapsed >= self.disconnect_after_s
         return due and self.disconnects == 0
@@ -1169,8 +1187,8 @@ class EmulatorRunner:
                 self.rx_wire.push(data, now)
             data = self.rx_wire.pop_due(now)
         if data:
-            self.firmware.receive(data, now)
-        out = self.firmware.tick(now)
+            self.firmware.receive(data, self.mcu_clock(now))
+        out = self.firmware.tick(self.mcu_clock(now))
         if out and not (self.port_open and self.transport.connected):
             self.frames_discarded += out.count(0)
             out = b''
@@ -1192,7 +1210,8 @@ class EmulatorRunner:
 
     def _wait(self, next_stats: float, reconnect_at: float | None) -> None:
         now = time.monotonic()
-        deadlines = [now + self.firmware.seconds_until_next_state(now)]
+        deadlines = [now + self.firmware.seconds_until_next_state(self.mcu_clock(now))
+                     / self.time_scale]
         if self.stats_file:
             deadlines.append(next_stats)
         if reconnect_at is not None:
@@ -1231,6 +1250,7 @@ class EmulatorRunner:
             'injected_corruptions': self.corruptions_written,
             'baud': self.baud,
             'wire_states_replaced': self.tx_wire.replaced if self.tx_wire else 0,
+            'time_scale': self.time_scale,
         }
         out.update(self.firmware.stats())
         return out
@@ -1320,6 +1340,13 @@ def _positive(text: str) -> float:
     return value
 
 
+def _time_scale(text: str) -> float:
+    value = float(text)
+    if not (math.isfinite(value) and MIN_TIME_SCALE <= value <= 1.0):
+        raise argparse.ArgumentTypeError(f'{value} must be in [{MIN_TIME_SCALE}, 1]')
+    return value
+
+
 def _joint(text: str) -> int:
     value = int(text)
     if not 1 <= value <= NUM_JOINTS:
@@ -1386,6 +1413,11 @@ def build_parser() -> argparse.ArgumentParser:
                         help='emulate a UART at this rate (8N1) in both directions: bytes take '
                         'their time on the wire, a STATE waiting for the wire is replaced by a '
                         'newer one (default: pty/socket speed)')
+    parser.add_argument('--time-scale', type=_time_scale, default=1.0, metavar='F',
+                        help='MCU seconds per wall second (default 1 = real time; down to '
+                        f'{MIN_TIME_SCALE}): below 1 the MCU and the spine run in slow motion, '
+                        'so a slow host has 1/F as much wall time per STATE period; with '
+                        'hw_bridge clock_source:=mcu the nodes follow the MCU time on /clock')
     parser.add_argument('--realtime', action='store_true',
                         help='raise the scheduling priority (SCHED_RR, else nice -10) so the '
                         'emulated MCU keeps its timing on a busy host; needs CAP_SYS_NICE')
@@ -1410,7 +1442,8 @@ def _build(args: argparse.Namespace) -> EmulatorRunner:
     injector = FaultInjector(args.drop_fraction, args.corrupt_fraction, args.latency_ms / 1000,
                              args.fault_all_types, args.seed + 1)
     return EmulatorRunner(firmware, transport, injector, args.disconnect_after,
-                          args.reconnect_after, args.duration, args.stats_file, args.baud)
+                          args.reconnect_after, args.duration, args.stats_file, args.baud,
+                          args.time_scale)
 
 
 def _summary(stats: dict[str, Any]) -> str:

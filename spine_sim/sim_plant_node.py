@@ -91,7 +91,6 @@ from builtin_interfaces.msg import Time as TimeMsg
 from rcl_interfaces.msg import SetParametersResult
 from rclpy.node import Node
 from rclpy.parameter import Parameter
-from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
 from rclpy.timer import Timer
 from rosgraph_msgs.msg import Clock as ClockMsg
 from sensor_msgs.msg import JointState
@@ -101,6 +100,7 @@ from std_srvs.srv import Trigger
 from spine_control.core.actuator import TorqueMap, default_torque_map, load_torque_map_csv
 from spine_control.core.params import N_JOINTS, ConfigError, SpineParams, load_spine_params
 from spine_control.nodes.common import (
+    CLOCK_QOS,
     COIL_LABELS,
     CONTROL_QOS,
     JOINT_NAMES,
@@ -139,16 +139,6 @@ INITIAL_POSITIONS = 'initial_positions_deg'
 PLANT_FIELDS = tuple(item for item in PLANT_CONFIG_FIELDS if item.name != 'initial_positions_rad')
 """Plant options declared as parameters under their dotted names (``current_loop.kp_v_per_a``,
 nested YAML ``current_loop: {kp_v_per_a: …}``); start positions are ``initial_positions_deg``."""
-
-CLOCK_QOS = QoSProfile(
-    history=HistoryPolicy.KEEP_LAST,
-    depth=1,
-    reliability=ReliabilityPolicy.RELIABLE,
-    durability=DurabilityPolicy.VOLATILE,
-)
-"""``/clock``: only the newest time matters (depth 1); reliable, so that the best-effort
-TimeSource subscriptions and reliable tools (``ros2 topic echo``, bags) all match."""
-
 
 def parse_current_command(data: Sequence[float], limit_a: float) -> np.ndarray:
     """Validate a ``coil_current_command`` payload; return the 10 set-points, A.

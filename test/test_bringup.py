@@ -225,3 +225,49 @@ def test_process_group_reports_an_unexpected_exit(tmp_path: Path) -> None:
         assert 'bad parameter' in str(error.value)
         assert group.running() == ['sleeper']
     assert group.running() == []
+
+
+def test_slowed_emulator_puts_the_graph_on_mcu_time_and_stretches_its_timeouts() -> None:
+    from spine_control.bringup import MIN_TIME_SCALE, SpineGraph
+    from spine_hw_bridge import mcu_emulator
+
+    assert MIN_TIME_SCALE == mcu_emulator.MIN_TIME_SCALE
+    config = GraphConfig(emulator=True, time_scale=0.1, rate_hz=1000)
+    assert config.sim_time
+    bridge = config.parameters_of('hw_bridge')
+    assert bridge['clock_source'] == 'mcu' and bridge['state_rate_hz'] == 1000
+    assert bridge['link_timeout_s'] == pytest.approx(0.5)  # 50 ms of MCU time
+    for name in ('joint_controller', 'current_allocator'):
+        values = config.parameters_of(name)
+        assert values['use_sim_time'] is True
+        assert values['input_timeout_s'] == pytest.approx(0.5)
+    assert config.parameters_of('trajectory_generator')['follow_joint_states'] is True
+    graph = SpineGraph(config)
+    try:
+        argv = graph.emulator_argv()
+        assert argv[argv.index('--time-scale') + 1] == '0.1'
+    finally:
+        graph.stop()
+    # A user's own value still wins over the stretched default.
+    custom = GraphConfig(emulator=True, time_scale=0.5,
+                         node_parameters={'hw_bridge': {'link_timeout_s': 0.3}})
+    assert custom.parameters_of('hw_bridge')['link_timeout_s'] == 0.3
+    # Real time: no /clock from the MCU, no stretched timeouts.
+    real_time = GraphConfig(emulator=True)
+    assert 'clock_source' not in real_time.parameters_of('hw_bridge')
+    assert 'input_timeout_s' not in real_time.parameters_of('joint_controller')
+    # Real hardware on its own clock.
+    assert GraphConfig(port='/dev/ttyACM0', use_sim_time=True).parameters_of(
+        'hw_bridge')['clock_source'] == 'mcu'
+
+
+@pytest.mark.parametrize(('kwargs', 'message'), [
+    ({'emulator': True, 'mode': 'lockstep'}, 'lockstep needs sim_plant'),
+    ({'port': '/dev/ttyACM0', 'mode': 'lockstep'}, 'lockstep needs sim_plant'),
+    ({'time_scale': 0.5}, 'only with --emulator'),
+    ({'emulator': True, 'time_scale': 0.01}, 'outside'),
+    ({'emulator': True, 'time_scale': 2.0}, 'outside'),
+])
+def test_bad_hardware_timing_options_are_refused(kwargs: dict, message: str) -> None:
+    with pytest.raises(ValueError, match=message):
+        GraphConfig(**kwargs)

@@ -37,14 +37,16 @@ from ros_harness import (
     domain_id_for,
     isolated_environment,
 )
+from rosgraph_msgs.msg import Clock
 from sensor_msgs.msg import JointState
 from std_msgs.msg import Float64MultiArray
 from std_srvs.srv import SetBool
 
 from spine_control.core.actuator import default_torque_map
-from spine_control.nodes.common import make_array
+from spine_control.nodes.common import ParameterError, make_array
 from spine_hw_bridge.hw_bridge_node import (
     HwBridgeNode,
+    McuClock,
     VelocityFilter,
     parse_current_command,
 )
@@ -294,6 +296,19 @@ def test_velocity_filter_tracks_a_ramp_across_the_mcu_clock_wrap() -> None:
     assert velocity.update((t0 + 1000 * 200 + 500_000) % (1 << 32), np.array([5.0]))[0] == 0.0
 
 
+def test_mcu_clock_unwraps_and_never_runs_backwards_over_a_new_link() -> None:
+    clock = McuClock()
+    near_wrap = (1 << 32) - 1500
+    assert clock.update(near_wrap) == 0.0  # the first STATE is time 0
+    assert clock.update(near_wrap + 1000) == pytest.approx(1e-3)
+    assert clock.update((near_wrap + 2000) % (1 << 32)) == pytest.approx(2e-3)  # wrapped
+    assert clock.update((near_wrap + 2000) % (1 << 32)) == pytest.approx(2e-3 + 1e-6)
+    clock.restart()  # a reset MCU starts again at 0 µs: the time goes on
+    assert clock.update(0) == pytest.approx(2e-3 + 2e-6)
+    assert clock.update(1000) == pytest.approx(3e-3 + 2e-6)
+    assert clock.update(500) == pytest.approx(3e-3 + 3e-6)  # backwards on one link: +1 µs
+
+
 # ------------------------------------------------------------------------------ lifecycle
 
 
@@ -427,6 +442,32 @@ def test_state_frames_become_joint_states_and_coil_currents(
     assert values['link'] == 'up' and values['lifecycle_state'] == 'inactive'
     assert float(values['state_fps']) > 0.0
     assert values['mcu_faults'] == 'none' and float(values['bus_voltage_v']) == 48.0
+
+
+def test_clock_source_mcu_stamps_states_with_mcu_time_and_publishes_clock(
+    ros: RosHarness, mcus: list[FakeMcu]
+) -> None:
+    mcu = new_mcu(mcus)
+    mcu.time_us = (1 << 32) - 100 * mcu.period_us  # wraps 100 STATEs in
+    bridge(ros, mcu.path, clock_source='mcu')
+    states = ros.record(JointState, '/spine/joint_states')
+    clocks = ros.record(Clock, '/clock')
+    assert transition(ros, Transition.TRANSITION_CONFIGURE)
+    ros.spin_until(lambda: len(states) >= 150 and len(clocks) >= 150, 10.0, 'states + clock')
+    stamps = np.array([m.header.stamp.sec + m.header.stamp.nanosec * 1e-9
+                       for m in states.messages[:150]])
+    # MCU time from 0 at the first STATE (the probe may have missed the first few), exactly
+    # one STATE period apart, across the 32-bit wrap.
+    periods = stamps[0] / (mcu.period_us * 1e-6)
+    assert periods == pytest.approx(round(periods), abs=1e-6) and periods < 100
+    assert np.allclose(np.diff(stamps), mcu.period_us * 1e-6, atol=1e-9)
+    clock_times = {round(m.clock.sec + m.clock.nanosec * 1e-9, 9) for m in clocks.messages}
+    assert set(np.round(stamps, 9).tolist()) <= clock_times  # /clock carries every stamp
+
+
+def test_clock_source_must_be_host_or_mcu(ros: RosHarness) -> None:
+    with pytest.raises(ParameterError, match="clock_source: 'wall'"):
+        HwBridgeNode(**ros.node_kwargs(port='loop://', autostart=False, clock_source='wall'))
 
 
 def test_heartbeat_latency_is_reported(ros: RosHarness, mcus: list[FakeMcu]) -> None:

@@ -598,3 +598,34 @@ def test_disconnect_and_reconnect_on_the_same_link(tmp_path: Path) -> None:
     assert code == 0 and 'disconnected' in out
     assert len(host.states) > 10 and host.states[0].mcu_time_us < 1_000_000  # MCU restarted
     assert first.startswith('/dev/')
+
+
+def test_time_scale_slows_the_mcu_clock_and_its_state_rate(tmp_path: Path) -> None:
+    # --time-scale 0.2: 5 wall seconds per MCU second. Over 1.5 s of wall time the host sees
+    # about 0.3 s of MCU time at the 1 kHz STATE rate of MCU time, i.e. about 300 STATEs.
+    proc, address = _start(['--tcp', '0', '--time-scale', '0.2', '--duration', '20'])
+    try:
+        port = serial.serial_for_url(address.replace('tcp://', 'socket://'), timeout=0)
+        host = SerialHost(port)
+        host.pump(0.2, None)
+        started, first = time.monotonic(), len(host.states)
+        host.pump(1.5, None)
+        wall_s = time.monotonic() - started
+        port.close()
+    finally:
+        code, _ = _stop(proc)
+    assert code == 0
+    states = host.states[first:]
+    mcu_s = (states[-1].mcu_time_us - states[0].mcu_time_us) * 1e-6
+    assert mcu_s / wall_s == pytest.approx(0.2, rel=0.15)
+    gaps = [b.mcu_time_us - a.mcu_time_us for a, b in itertools.pairwise(states)]
+    assert statistics.median(gaps) == 1000 and all(gap % 1000 == 0 for gap in gaps)
+    assert len(states) / wall_s == pytest.approx(200, rel=0.15)  # 1 kHz of MCU time
+
+
+def test_time_scale_outside_its_range_is_refused() -> None:
+    for value in ('0', '1.5', 'nan'):
+        result = subprocess.run([sys.executable, '-m', 'spine_hw_bridge.mcu_emulator',
+                                 '--time-scale', value], cwd=REPO, capture_output=True,
+                                text=True, timeout=30)
+        assert result.returncode == 2 and '--time-scale' in result.stderr, result.stderr

@@ -24,7 +24,7 @@ from rcl_interfaces.msg import (
 from rclpy.clock import Clock, ClockType
 from rclpy.node import Node
 from rclpy.parameter import Parameter
-from rclpy.qos import QoSProfile, ReliabilityPolicy
+from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
 from sensor_msgs.msg import JointState
 from std_msgs.msg import Float64MultiArray, MultiArrayDimension
 
@@ -37,6 +37,17 @@ JOINT_NAMES: tuple[str, ...] = tuple(f'joint_{index}' for index in range(1, N_JO
 CONTROL_QOS = QoSProfile(depth=10, reliability=ReliabilityPolicy.RELIABLE)
 """QoS of every spine topic: reliable, volatile, depth 10, i.e. what ``ros2 topic pub`` and
 ``ros2 bag record`` use by default, so the command-line tools interoperate."""
+
+
+CLOCK_QOS = QoSProfile(
+    history=HistoryPolicy.KEEP_LAST,
+    depth=1,
+    reliability=ReliabilityPolicy.RELIABLE,
+    durability=DurabilityPolicy.VOLATILE,
+)
+"""``/clock`` (sim_plant, hw_bridge with ``clock_source: mcu``): only the newest time matters
+(depth 1); reliable, so that the best-effort TimeSource subscriptions and reliable tools
+(``ros2 topic echo``, bags) all match."""
 
 
 class MessageError(ValueError):
