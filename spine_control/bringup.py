@@ -862,6 +862,10 @@ def banner(graph: SpineGraph) -> str:
         )
     else:
         lines.append(f'  serial port     {graph.port}')
+        if config.time_scale != 1.0:
+            lines.append(f'  MCU time        x{config.time_scale:g} of wall time (slow motion)')
+        if config.sim_time:
+            lines.append("  clock           control nodes on /clock (the MCU's time)")
     if config.log_dir is not None:
         lines.append(f'  logs            {config.log_dir}/<node>.log')
     lines += ['', try_next_text(config, graph.domain_id), '', 'Ctrl-C stops every node.']

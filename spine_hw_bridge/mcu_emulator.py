@@ -39,6 +39,14 @@ starved of CPU or suspended) is not simulated, MCU time is re-anchored to ``now`
 ``stalls``; the MCU appears paused). Replaying a long stall would trip the set-point watchdog
 on SETPOINTs that are in fact waiting unread in the port buffer.
 
+Slow motion (``--time-scale F``, F in [0.05, 1]). The runner hands the firmware the wall clock
+slowed by F (:meth:`EmulatorRunner.mcu_clock`): all MCU time — the STATE rate, the watchdog,
+the current loops and the spine's physics — passes F times as fast as wall time, so a host
+that needs several ms per control cycle spends only F times that in MCU time. Emulator-only:
+real firmware runs at F = 1. The link (wire time of ``--baud``, ``--latency-ms``, the
+disconnect schedule) stays on the wall clock. Give the bridge ``clock_source: mcu`` so the
+nodes follow the MCU's time; ``spine_bringup --emulator --time-scale F`` does all of it.
+
 Approximations (documented so nobody mistakes them for firmware requirements):
 
 * The over-current rule (§7.5, 1 ms above ``limit + 0.5 A``) is evaluated on the plant's

@@ -191,6 +191,7 @@ def _assert_loop_closed(emulated: Emulated, motion: Motion, *, state_fraction: f
     3 A limit on every command. Prints what the MCU counted (set-points applied, watchdog
     and over-current trips) and the tracking error, which are reported, not asserted (see
     the module docstring)."""
+    emulated.rearm_if_tripped()
     _, before_bridge = emulated.first_report(0.0, lambda v: True, 5.0, 'a bridge report')
     before_mcu = emulated.stats()
     states_before = emulated.recorder.states
@@ -253,6 +254,7 @@ def test_emulated_graph_closes_the_loop_through_the_serial_path(emulated: Emulat
 def test_real_time_emulated_graph_tracks_the_swing_within_the_simulated_bound(
     emulated: Emulated,
 ) -> None:
+    emulated.rearm_if_tripped()
     result = emulated.run_motion(SWING)
     rms = result.tracking.rms_error_percent
     assert np.all(rms < TARGET_PERCENT), f'RMS error % of amplitude per joint: {rms}'
