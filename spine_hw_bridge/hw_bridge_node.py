@@ -28,8 +28,9 @@ Topics (relative names; the nodes run in ``/spine`` by default):
     ``clock_source: mcu`` the MCU's own time (:class:`McuClock`).
 * publishes ``/clock`` (rosgraph_msgs/Clock) only with ``clock_source: mcu``: the MCU time
   of every STATE, continuous over reconnects and MCU resets (starts at 0), so the control
-  nodes can run on the MCU's time with ``use_sim_time`` — what ``spine_bringup --emulator
-  --mode lockstep`` does with ``mcu_emulator --lockstep``.
+  nodes can run on the MCU's time with ``use_sim_time`` — what ``spine_bringup
+  --use-sim-time`` sets up, and ``spine_bringup --emulator --time-scale F`` for an emulated
+  MCU in slow motion.
 * publishes ``coil_currents`` (std_msgs/Float64MultiArray): the 10 measured currents of
   modules 1..5, A (module 6 dropped), labelled with the COIL_LAYOUT.
 * publishes ``/diagnostics``: lifecycle state, link up/down (+ reason), STATE frames per
@@ -281,7 +282,7 @@ class VelocityFilter:
 
 
 class McuClock:
-    """The MCU's STATE timestamps (µs modulo 2³²) as one continuous time, s from 0.
+    """The MCU's STATE timestamps (µs modulo 2³²) as one continuous time, µs from 0.
 
     Unwraps the 32-bit counter (it wraps every 71.6 min). :meth:`restart` (a new link: the
     MCU may have been reset and restarted its clock at 0) makes the next timestamp continue
@@ -298,8 +299,8 @@ class McuClock:
         """The next timestamp comes from a new link (or a reset MCU)."""
         self._last_raw = None
 
-    def update(self, raw_us: int) -> float:
-        """Account for the STATE timestamp ``raw_us`` (µs mod 2³²); return its time, s."""
+    def update(self, raw_us: int) -> int:
+        """Account for the STATE timestamp ``raw_us`` (µs mod 2³²); return its time, µs."""
         if self._last_raw is None:
             delta = 1
         else:
@@ -308,7 +309,7 @@ class McuClock:
                 delta = 1
         self._last_raw = raw_us
         self._time_us += delta
-        return self._time_us * 1e-6
+        return self._time_us
 
 
 # ------------------------------------------------------------------------------ serial link
@@ -1076,8 +1077,8 @@ class HwBridgeNode(LifecycleNode):
         """Reader thread: the stamp of ``state`` (host time, or MCU time also sent on /clock)."""
         if self._mcu_clock is None:
             return self.get_clock().now().to_msg()
-        seconds = self._mcu_clock.update(state.mcu_time_us)
-        stamp = TimeMsg(sec=int(seconds), nanosec=round((seconds % 1.0) * 1e9) % 1_000_000_000)
+        sec, micro = divmod(self._mcu_clock.update(state.mcu_time_us), 1_000_000)
+        stamp = TimeMsg(sec=sec, nanosec=micro * 1000)
         self._clock_pub.publish(ClockMsg(clock=stamp))
         return stamp
 

@@ -299,14 +299,14 @@ def test_velocity_filter_tracks_a_ramp_across_the_mcu_clock_wrap() -> None:
 def test_mcu_clock_unwraps_and_never_runs_backwards_over_a_new_link() -> None:
     clock = McuClock()
     near_wrap = (1 << 32) - 1500
-    assert clock.update(near_wrap) == 0.0  # the first STATE is time 0
-    assert clock.update(near_wrap + 1000) == pytest.approx(1e-3)
-    assert clock.update((near_wrap + 2000) % (1 << 32)) == pytest.approx(2e-3)  # wrapped
-    assert clock.update((near_wrap + 2000) % (1 << 32)) == pytest.approx(2e-3 + 1e-6)
+    assert clock.update(near_wrap) == 0  # the first STATE is time 0
+    assert clock.update(near_wrap + 1000) == 1000
+    assert clock.update((near_wrap + 2000) % (1 << 32)) == 2000  # across the wrap
+    assert clock.update((near_wrap + 2000) % (1 << 32)) == 2001  # a repeat: +1 µs
     clock.restart()  # a reset MCU starts again at 0 µs: the time goes on
-    assert clock.update(0) == pytest.approx(2e-3 + 2e-6)
-    assert clock.update(1000) == pytest.approx(3e-3 + 2e-6)
-    assert clock.update(500) == pytest.approx(3e-3 + 3e-6)  # backwards on one link: +1 µs
+    assert clock.update(0) == 2002
+    assert clock.update(1000) == 3002
+    assert clock.update(500) == 3003  # backwards on one link: +1 µs
 
 
 # ------------------------------------------------------------------------------ lifecycle
