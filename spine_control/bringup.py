@@ -633,7 +633,8 @@ def try_next_text(config: GraphConfig, domain_id: int | None) -> str:
         f'  {env}ros2 topic echo {ns}/joint_states',
         f'  {env}ros2 topic echo /diagnostics',
         f'  {env}ros2 bag record -o spine_run {ns}/joint_states {ns}/joint_reference '
-        f'{ns}/joint_torque_command {ns}/coil_current_command {ns}/coil_currents /diagnostics',
+        f'{ns}/joint_torque_command {ns}/coil_current_command {ns}/coil_currents /diagnostics'
+        + (' /clock' if config.sim_time else ''),
         '  # or without a ROS install: spine_demo (runs the paper experiment and reports)',
     ]
     if config.hardware:

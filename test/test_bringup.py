@@ -133,6 +133,8 @@ def test_bringup_prints_where_it_is_and_ctrl_c_stops_every_child() -> None:
         assert pub in banner
         assert '"{data: [0.0524, 1.0, 0.0, 5.0]}"' in banner
         assert 'ros2 service call /spine/trajectory_generator/stop std_srvs/srv/Trigger' in banner
+        bag_line = next(line for line in banner.splitlines() if 'ros2 bag record' in line)
+        assert bag_line.endswith('/diagnostics /clock')  # lockstep: the bag needs sim time
         assert 'spine.yaml' in banner
         process.send_signal(signal.SIGINT)
         code, out = _finish(process)
