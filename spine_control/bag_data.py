@@ -12,6 +12,7 @@ topic (namespace ``/spine``)  type                                   arrays
 ``joint_torque_command``      std_msgs/Float64MultiArray (5, N·m)    torque commands
 ``coil_current_command``      std_msgs/Float64MultiArray (10, A)     current commands
 ``coil_currents``             std_msgs/Float64MultiArray (10, A)     measured currents
+``motion_command``            std_msgs/Float64MultiArray (4)         motion commands
 ``/diagnostics``              diagnostic_msgs/DiagnosticArray        levels, names, messages
 ============================  =====================================  ========================
 
@@ -61,10 +62,14 @@ TOPICS = {
     'torques': 'joint_torque_command',
     'commands': 'coil_current_command',
     'currents': 'coil_currents',
+    'motions': 'motion_command',
 }
 """Relative topic names (under the namespace) of the series :class:`RunData` holds."""
 
 DIAGNOSTICS_TOPIC = '/diagnostics'
+
+MOTION_WIDTH = 4
+"""Elements of a ``motion_command``: amplitude rad, frequency Hz, phase shift rad, cycles."""
 
 PROGRESS_THRESHOLD = 20_000
 """Show the progress bar (``progress=None``) on bags with at least this many messages."""
@@ -102,6 +107,9 @@ class RunData:
         diagnostics_messages: status messages, length D.
         message_counts: messages read per topic.
         skipped: messages ignored per topic (wrong array length), when any.
+        motion_command_times_s: times of the recorded motion commands, s, (C,).
+        motion_commands: ``[amplitude_rad, frequency_hz, phase_shift_rad, cycles]`` as sent
+            (the generator may have refused some), (C, 4).
     """
 
     source: Path
@@ -126,6 +134,8 @@ class RunData:
     diagnostics_messages: tuple[str, ...]
     message_counts: dict[str, int] = field(default_factory=dict)
     skipped: dict[str, int] = field(default_factory=dict)
+    motion_command_times_s: FloatArray = field(default_factory=lambda: np.empty(0))
+    motion_commands: FloatArray = field(default_factory=lambda: np.empty((0, MOTION_WIDTH)))
 
     @property
     def duration_s(self) -> float:
@@ -348,8 +358,9 @@ def _read(
     states: list[tuple[int, float, list[float], list[float], list[float]]] = []
     refs: list[tuple[float, list[float], list[float]]] = []
     arrays: dict[str, list[tuple[int, list[float]]]] = {'torques': [], 'commands': [],
-                                                         'currents': []}
-    widths = {'torques': N_JOINTS, 'commands': N_COILS, 'currents': N_COILS}
+                                                         'currents': [], 'motions': []}
+    widths = {'torques': N_JOINTS, 'commands': N_COILS, 'currents': N_COILS,
+              'motions': MOTION_WIDTH}
     diagnostics: list[tuple[int, int, str, str]] = []
     counts = {topic: 0 for topic in topics.values()}
     skipped: dict[str, int] = {}
@@ -435,6 +446,8 @@ def _read(
         diagnostics_messages=tuple(item[3] for item in diagnostics),
         message_counts=counts,
         skipped=skipped,
+        motion_command_times_s=series['motions'][0],
+        motion_commands=series['motions'][1],
     )
 
 

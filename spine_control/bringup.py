@@ -216,6 +216,8 @@ class GraphConfig:
         values: dict[str, ParameterValue] = {}
         if name in CONTROL_NODES and self.sim_time:
             values['use_sim_time'] = True
+        if name == 'joint_controller' and self.mode == 'lockstep':
+            values['wait_for_reference'] = True  # the generator joins the lockstep step
         if name in ('joint_controller', 'current_allocator') and self.time_scale != 1.0:
             values['input_timeout_s'] = STALE_INPUT_MCU_S / self.time_scale
         if name == 'trajectory_generator' and (

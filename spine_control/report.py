@@ -17,8 +17,11 @@ or, without a bag, from the model and the multibody engine.
 * ``limits.png`` — samples at a limit: coil current ≥ 3 A, torque command at 1.5 N·m,
   |θ| at the 4.5 deg stop, stale diagnostics.
 
-and ``summary.txt`` / ``summary.json``: duration, per-joint RMS and peak tracking error, peak
-current per coil, limit hits, the torque requirement of the recorded motion, and the figures.
+and ``summary.txt`` / ``summary.json``: duration, per-joint RMS and peak tracking error over the
+whole run (or ``--window``), the same **per recorded motion** (:func:`motion_tracking`: every
+wave ``motion_command`` in the bag, over its full-amplitude part, as ``spine_demo`` reports
+it), peak current per coil, limit hits, the torque requirement of the recorded motion, and
+the figures.
 
 **Model only** (no bag; ``--out`` default ``output/report``): the paper's Section III check
 for the 4.5 deg / 2 Hz in-phase swing and π/3 motions. The paper model (Eq. 2) is compared
@@ -433,6 +436,81 @@ def run_tracking(
     )
 
 
+DEFAULT_RAMP_CYCLES = 1.0
+"""The trajectory generator's default ``ramp_cycles`` (envelope ramp, periods). A bag does not
+record the generator's parameters, so :func:`motion_tracking` assumes this one."""
+
+
+@dataclass(frozen=True)
+class RecordedMotion:
+    """One wave ``motion_command`` of a run and the tracking error over its full amplitude.
+
+    Attributes:
+        command: ``(amplitude_rad, frequency_hz, phase_shift_rad, cycles)`` as recorded.
+        commanded_s: when it was recorded (the latest joint-state time), s.
+        start_s: when the reference started moving, s.
+        tracking: error over the full-amplitude window, % of the commanded amplitude.
+    """
+
+    command: tuple[float, float, float, float]
+    commanded_s: float
+    start_s: float
+    tracking: metrics.TrackingMetrics
+
+    def describe(self) -> str:
+        amplitude, frequency, phase, cycles = self.command
+        count = f'{cycles:g} cycles' if cycles > 0 else 'until stopped'
+        return (f'{math.degrees(amplitude):.2f} deg at {frequency:g} Hz, phase '
+                f'{math.degrees(phase):.0f} deg, {count}')
+
+    def as_dict(self) -> dict[str, Any]:
+        return {'command': list(self.command), 'description': self.describe(),
+                'commanded_s': self.commanded_s, 'start_s': self.start_s,
+                'tracking': self.tracking.as_dict()}
+
+
+def motion_tracking(data: RunData,
+                    ramp_cycles: float = DEFAULT_RAMP_CYCLES) -> list[RecordedMotion]:
+    """The tracking error of every wave motion the run recorded, one window per motion.
+
+    For each ``motion_command`` with a positive amplitude and frequency: the start is the
+    first reference sample moving after the command (as ``spine_demo`` finds it), the window
+    its full-amplitude part (:func:`~spine_control.core.metrics.wave_window` with
+    ``ramp_cycles`` periods of ramp; a motion ``until stopped`` or cut short by the next
+    command ends there), the percentages refer to the commanded amplitude. Commands the
+    reference never followed (refused, or a stop) and windows without samples are left out.
+    """
+    motions = []
+    commands = data.motion_commands
+    times = data.motion_command_times_s
+    last_s = float(data.times_s[-1]) if data.times_s.size else 0.0
+    for index, (commanded_s, row) in enumerate(zip(times.tolist(), commands.tolist(),
+                                                   strict=True)):
+        amplitude, frequency, phase, cycles = row
+        if not (amplitude > 0.0 and frequency > 0.0 and cycles >= 0.0):
+            continue
+        start = metrics.detect_motion_start(data.reference_times_s,
+                                            data.reference_velocities_rad_s, commanded_s)
+        if start is None:
+            continue
+        until = float(times[index + 1]) if index + 1 < times.size else last_s
+        if cycles > 0.0:
+            begin, end = metrics.wave_window(start, frequency, cycles, ramp_cycles / frequency)
+            end = min(end, until)
+        else:
+            begin, end = start + ramp_cycles / frequency, until
+        try:
+            tracking = metrics.tracking_error(data.times_s, data.positions_rad,
+                                              data.reference_times_s,
+                                              data.reference_positions_rad, (begin, end),
+                                              amplitude)
+        except ValueError:  # all ramp, or no samples / reference in the window
+            continue
+        motions.append(RecordedMotion((amplitude, frequency, phase, cycles), commanded_s,
+                                      start, tracking))
+    return motions
+
+
 def recorded_requirement(
     data: RunData, params: SpineParams, torque_map: TorqueMap,
     smoothing_s: float = DEFAULT_SMOOTHING_S,
@@ -487,6 +565,7 @@ def bag_report(
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
     tracking = run_tracking(data, window_s)
+    motions = motion_tracking(data)
     hits = find_limit_hits(data, params)
     limits = metrics.limit_report(data.current_commands_a, data.currents_a,
                                   data.torque_commands_nm, data.positions_rad,
@@ -548,6 +627,7 @@ def bag_report(
         'message_counts': data.message_counts,
         'skipped_messages': data.skipped,
         'tracking': tracking.as_dict(),
+        'motions': [motion.as_dict() for motion in motions],
         'peak_current_command_a': _coil_peaks(data.current_commands_a),
         'peak_current_measured_a': _coil_peaks(data.currents_a),
         'over_current_command': limits.over_current_command,
@@ -589,6 +669,18 @@ def format_bag_summary(summary: dict[str, Any]) -> str:
                      f"{tracking['rms_error_percent'][j]:8.2f}  "
                      f"{tracking['peak_error_deg'][j]:11.4f} "
                      f"{tracking['peak_error_percent'][j]:8.2f}")
+    if summary['motions']:
+        lines.append('Per recorded motion_command (error over its full-amplitude part, '
+                     f'{DEFAULT_RAMP_CYCLES:g}-period ramps assumed; % of the commanded '
+                     'amplitude), joints 1..5:')
+    for number, motion in enumerate(summary['motions'], 1):
+        window = motion['tracking']
+        first, last = window['window_s']
+        lines.append(f"  {number}. {motion['description']}: started at "
+                     f"{motion['start_s']:.3f} s, window {first:.3f}..{last:.3f} s "
+                     f"({window['samples']} samples)")
+        lines.append('     RMS  % ' + ' '.join(f'{v:6.2f}' for v in window['rms_error_percent']))
+        lines.append('     peak % ' + ' '.join(f'{v:6.2f}' for v in window['peak_error_percent']))
 
     def coil_line(peaks: dict[str, float | None]) -> str:
         return ' '.join(f'{label}={"-" if value is None else format(value, ".3f")}'

@@ -252,6 +252,22 @@ def test_report_from_the_bag_matches_the_demo_numbers(
     assert np.all(whole_run >= np.array(swing['limits']['peak_command_a']) - 1e-12)
 
 
+def test_report_splits_the_run_into_the_recorded_motions(run: DemoRun, tmp_path: Path) -> None:
+    [swing] = run.summary['motions']
+    data = load_run(run.bag)
+    assert data.motion_commands.shape == (1, 4)
+    np.testing.assert_allclose(data.motion_commands[0], swing['command'], rtol=0, atol=0)
+    written = report.bag_report(data, load_spine_params(), default_torque_map(), tmp_path / 'r')
+    [motion] = written.summary['motions']
+    ours, theirs = swing['tracking'], motion['tracking']
+    # The same start, window and samples as the demo found (a sample on a window edge may
+    # fall either side of it after the report's re-basing of the times).
+    assert abs(theirs['samples'] - ours['samples']) <= 1
+    np.testing.assert_allclose(theirs['rms_error_percent'], ours['rms_error_percent'],
+                               rtol=2e-3)
+    assert 'Per recorded motion_command' in report.format_bag_summary(written.summary)
+
+
 def test_plotted_series_are_the_bag_data(
         run: DemoRun, mcap_messages: dict[str, list[tuple[int, Any]]], tmp_path: Path) -> None:
     """The whole-run figures (what run_demo.sh writes) against the mcap reader's messages."""

@@ -271,3 +271,41 @@ def test_bad_parameter_file_exits_non_zero_naming_the_parameter(tmp_path):
     )
     assert result.returncode == 2
     assert 'kp: expected 5 values, got 4' in result.stderr
+
+
+def test_wait_for_reference_pairs_each_state_with_the_reference_for_its_stamp(ros):
+    rig = Rig(ros, wait_for_reference=True)
+    rig.reference(10.000)
+    rig.reference(10.002)  # the generator's period: 2 ms
+    # A state between two references is answered at once, on the extrapolated reference.
+    torque = rig.step(10.003)
+    expected = core().compute(THETA, DTHETA, REF + REF_V * 0.001, REF_V).torque
+    np.testing.assert_allclose(torque, expected, rtol=0, atol=1e-12)
+    # A state at the next reference's stamp waits for that reference.
+    loops = rig.node._loops
+    rig.torques.clear()
+    rig.states.publish(make_joint_state(stamp(10.004), THETA, DTHETA))
+    ros.spin_until(lambda: rig.node._pending_state is not None, message='the state to wait')
+    ros.spin_for(0.03)
+    assert rig.node._loops == loops  # still waiting (< 0.1 s)
+    later = REF + 0.001
+    rig.references.publish(make_joint_state(stamp(10.004), later, REF_V))
+    ros.spin_until(lambda: rig.node._loops > loops, message='the answer after the reference')
+    expected = core().compute(THETA, DTHETA, later, REF_V).torque
+    np.testing.assert_allclose(rig.answer(), expected, rtol=0, atol=1e-12)
+    # No reference comes: after 0.1 s of steady time the state is answered anyway.
+    loops = rig.node._loops
+    waited = time.monotonic()
+    rig.states.publish(make_joint_state(stamp(10.006), THETA, DTHETA))
+    ros.spin_until(lambda: rig.node._loops > loops, timeout=2.0, message='the timed-out answer')
+    assert time.monotonic() - waited >= 0.1
+    assert rig.node._reference_timeouts == 1
+
+
+def test_without_wait_for_reference_a_state_is_answered_at_once(ros):
+    rig = Rig(ros)
+    rig.reference(10.000)
+    rig.reference(10.002)
+    torque = rig.step(10.004)  # no reference for 10.004 yet: extrapolated, not held
+    expected = core().compute(THETA, DTHETA, REF + REF_V * 0.002, REF_V).torque
+    np.testing.assert_allclose(torque, expected, rtol=0, atol=1e-12)

@@ -18,11 +18,12 @@ import numpy as np
 import pytest
 
 from spine_control import analyze, report
-from spine_control.bag_data import BagError, load_npz, load_run
+from spine_control.bag_data import BagError, RunData, load_npz, load_run
 from spine_control.core.actuator import default_torque_map
 from spine_control.core.allocation import COIL_LAYOUT
 from spine_control.core.dynamics import ExactModel, PaperModel
 from spine_control.core.params import load_spine_params
+from spine_control.core.trajectory import WaveMotion
 from spine_control.report_plots import find_line
 
 PARAMS = load_spine_params()
@@ -473,3 +474,72 @@ def test_fast_cdr_end_padding_is_accepted_and_junk_is_not():
     assert list(message.name) == ['a'] and message.position.tolist() == [0.25]
     with pytest.raises(ValueError, match='bytes beyond the message'):
         deserialize(typestore, raw + b'\x00' * 8, 'sensor_msgs/msg/JointState')
+
+
+def _run_with_motions(commands: list[tuple[float, list[float]]], error_fraction: float,
+                      duration_s: float = 10.0) -> RunData:
+    """1 kHz states following the WaveMotions of ``commands`` (time, motion_command) with a
+    constant error of ``error_fraction`` of each motion's amplitude on every joint."""
+    t = np.arange(round(duration_s * 1000)) / 1000.0
+    reference = np.zeros((t.size, 5))
+    velocity = np.zeros((t.size, 5))
+    error = np.zeros(t.size)
+    for index, (at, (amplitude, frequency, phase, cycles)) in enumerate(commands):
+        if not 0.0 < amplitude <= math.radians(4.5):  # to rest, or refused by the generator
+            continue
+        until = commands[index + 1][0] if index + 1 < len(commands) else duration_s
+        wave = WaveMotion(amplitude, frequency, phase, cycles=cycles, start_time=at)
+        inside = (t >= at) & (t < until)
+        for k in np.flatnonzero(inside):
+            sample = wave.sample(t[k])
+            reference[k], velocity[k] = sample.positions, sample.velocities
+        error[inside] = error_fraction * amplitude
+    empty = np.empty((0, 5))
+    return RunData(
+        source=Path('synthetic'), start_stamp_s=0.0, times_s=t,
+        positions_rad=reference - error[:, None], velocities_rad_s=velocity,
+        efforts_nm=np.full((t.size, 5), np.nan), references_rad=reference,
+        reference_times_s=t, reference_positions_rad=reference,
+        reference_velocities_rad_s=velocity, torque_times_s=np.empty(0),
+        torque_commands_nm=empty, current_command_times_s=np.empty(0),
+        current_commands_a=np.empty((0, 10)), current_times_s=np.empty(0),
+        currents_a=np.empty((0, 10)), diagnostics_times_s=np.empty(0),
+        diagnostics_levels=np.empty(0, dtype=np.int64), diagnostics_names=(),
+        diagnostics_messages=(),
+        motion_command_times_s=np.array([at for at, _ in commands]),
+        motion_commands=np.array([command for _, command in commands], dtype=float),
+    )
+
+
+def test_motion_tracking_reports_each_wave_over_its_full_amplitude_part():
+    amplitude = math.radians(3.0)
+    data = _run_with_motions([
+        (1.0, [amplitude, 1.0, 0.0, 3.0]),          # finite: full amplitude 2..3 s
+        (4.5, [0.0, 1.0, 0.0, 1.0]),                # amplitude 0 (to rest): no window
+        (5.0, [amplitude / 2, 2.0, 1.0472, 0.0]),   # until stopped: 5.5 s .. the next command
+        (8.0, [math.radians(9.0), 1.0, 0.0, 1.0]),  # refused by the generator: never moved
+    ], error_fraction=0.02)
+    first, second = report.motion_tracking(data)
+    # The quintic ramp leaves zero velocity slowly: the start is found a few ms late.
+    assert first.start_s == pytest.approx(1.0, abs=0.01)
+    assert first.tracking.window_s == pytest.approx((2.0, 3.0), abs=0.01)
+    np.testing.assert_allclose(first.tracking.rms_error_percent, 2.0, rtol=1e-9)
+    assert second.describe() == '1.50 deg at 2 Hz, phase 60 deg, until stopped'
+    assert second.tracking.window_s == pytest.approx((5.5, 8.0), abs=0.01)
+    np.testing.assert_allclose(second.tracking.rms_error_percent, 2.0, rtol=1e-3)
+    text = report.format_bag_summary({**_minimal_summary(),
+                                      'motions': [first.as_dict(), second.as_dict()]})
+    assert '1. 3.00 deg at 1 Hz, phase 0 deg, 3 cycles' in text
+    assert '2. 1.50 deg at 2 Hz' in text
+
+
+def _minimal_summary() -> dict:
+    tracking = {'window_s': [0.0, 1.0], 'samples': 1, 'amplitude_rad': 0.05,
+                'rms_error_deg': [0.0] * 5, 'rms_error_percent': [0.0] * 5,
+                'peak_error_deg': [0.0] * 5, 'peak_error_percent': [0.0] * 5}
+    requirement = {'smoothing_s': 0.1, 'peak_required_torque_paper_nm': [0.0] * 5,
+                   'peak_required_torque_exact_nm': [0.0] * 5,
+                   'peak_actuator_torque_nm': [0.0] * 5, 'capability_margin_nm': [0.0] * 5}
+    return {'source': 'synthetic', 'duration_s': 1.0, 'joint_states': 1, 'tracking': tracking,
+            'peak_current_command_a': {}, 'peak_current_measured_a': {},
+            'torque_requirement': requirement, 'limits_hit': [], 'out_dir': 'x', 'figures': {}}

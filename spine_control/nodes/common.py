@@ -376,9 +376,10 @@ def run_node(
         rclpy.spin(node)
     except (KeyboardInterrupt, ExternalShutdownException):
         pass
-    except RCLError:
+    except (RCLError, RuntimeError):
         # SIGINT shuts the context down from the signal handler, possibly while a callback
-        # is publishing; that publish then fails with "context is invalid". Not an error.
+        # is publishing ("context is invalid") or the executor is taking a message (pybind:
+        # "Unable to convert call argument '0' to Python object"). Not an error then.
         if rclpy.ok():
             raise
     except (

@@ -25,6 +25,14 @@ feed-forward is the difference of consecutive reference velocities over their st
   resumes control.
 - Bad messages (missing joint, NaN, no velocity) are refused, counted and logged (throttled)
   naming the field; the last good state is kept.
+- ``wait_for_reference`` (read only, default false; ``spine_bringup --mode lockstep`` sets it):
+  a joint_states whose reference the generator has not published yet (the newest reference
+  is a whole reference period, the shortest recent gap between reference stamps, before
+  it) is held until that reference arrives, at most 0.1 s of steady time, then answered
+  with the extrapolation above (counted as ``reference_wait_timeouts``). In lockstep the
+  plant waits for this node, so the reference generator joins the step instead of falling
+  behind on a busy machine, where extrapolating its stale references disturbed the
+  feed-forward (the demo with the bag recorder running measured twice the error without).
 - Parameters ``kp``, ``kd``, the compensation switches, ``dynamics_model``, ``torque_limit_nm`` and
   ``input_timeout_s`` can be changed at run time (``ros2 param set``); bad values are refused
   with a reason and the old controller stays in use.
@@ -32,7 +40,9 @@ feed-forward is the difference of consecutive reference velocities over their st
 
 from __future__ import annotations
 
+import collections
 import math
+import time
 from typing import Any
 
 import numpy as np
@@ -56,6 +66,7 @@ from spine_control.nodes.common import (
     CONTROL_QOS,
     TORQUE_LABELS,
     Diagnostics,
+    JointArrays,
     MessageError,
     ParameterError,
     StaleInput,
@@ -77,6 +88,12 @@ REFERENCE_STALE_S = 0.5
 """A reference older than this (steady clock) is held at its last position, s."""
 MAX_ACCELERATION_DT_S = 0.1
 """Consecutive references further apart than this give no acceleration estimate, s."""
+REFERENCE_WAIT_S = 0.1
+"""``wait_for_reference``: longest wait (steady clock) for a state's reference, s."""
+REFERENCE_GAPS = 8
+"""Recent reference-stamp gaps whose minimum is taken as the generator's period."""
+STAMP_TOLERANCE_S = 1e-6
+"""Stamps closer than this count as equal, s."""
 
 KP_RANGE = (0.0, 200.0)
 KD_RANGE = (0.0, 10.0)
@@ -126,6 +143,10 @@ class JointControllerNode(Node):
         self._ref_acceleration = np.zeros(N_JOINTS)
         self._ref_stamp = 0.0
         self._ref_from_generator = False
+        self._ref_gaps: collections.deque[float] = collections.deque(maxlen=REFERENCE_GAPS)
+        self._wait_for_reference = bool(self.get_parameter('wait_for_reference').value)
+        self._pending_state: tuple[JointArrays, float, float] | None = None
+        self._reference_timeouts = 0
 
         self._loops = 0
         self._limit_hits = np.zeros(N_JOINTS, dtype=int)
@@ -166,6 +187,13 @@ class JointControllerNode(Node):
         declare(self, 'input_timeout_s', 0.05,
                 'joint_states older than this (steady clock) → zero torque, s',
                 value_range=(0.001, 1.0))
+        declare(self, 'wait_for_reference', False,
+                "Hold each joint_states until the generator's reference for its stamp "
+                f'arrives (at most {REFERENCE_WAIT_S:g} s of steady time, then extrapolate): '
+                'for a lockstep simulation, where the plant waits for this node and a '
+                'generator slowed by a busy machine would otherwise leave it extrapolating '
+                'stale references (read only; spine_bringup --mode lockstep sets it)',
+                read_only=True)
         declare(self, 'model_file', '',
                 "Spine model YAML ('' = shipped config/spine_model.yaml), read at start",
                 read_only=True)
@@ -232,11 +260,25 @@ class JointControllerNode(Node):
                 self._ref_acceleration = (velocity - self._ref_velocity) / dt
             elif dt != 0.0:
                 self._ref_acceleration = np.zeros(N_JOINTS)
+            if dt > 0.0:
+                self._ref_gaps.append(dt)
         self._ref_position = arrays.position
         self._ref_velocity = velocity
         self._ref_stamp = stamp
         self._ref_from_generator = True
         self._reference_age.mark()
+        pending = self._pending_state
+        if pending is not None and not self._reference_behind(pending[1]):
+            self._pending_state = None
+            self._control(pending[0], pending[1])
+
+    def _reference_behind(self, stamp: float) -> bool:
+        """Whether the generator has not yet published the reference for a state at ``stamp``
+        (s): the newest reference is a whole reference period (the shortest recent gap
+        between reference stamps) or more before it. Never while the reference is stale."""
+        if not (self._ref_from_generator and self._ref_gaps) or self._reference_age.is_stale:
+            return False
+        return self._ref_stamp + min(self._ref_gaps) - STAMP_TOLERANCE_S < stamp
 
     def _on_joint_states(self, msg: JointState) -> None:
         try:
@@ -249,6 +291,22 @@ class JointControllerNode(Node):
             return
         self._states_age.mark()
         stamp = stamp_to_seconds(msg.header.stamp)
+        if self._pending_state is not None:  # a newer state: answer the waiting one as is
+            self._answer_pending()
+        if self._wait_for_reference and self._reference_behind(stamp):
+            self._pending_state = (arrays, stamp, time.monotonic())
+            return
+        self._control(arrays, stamp)
+
+    def _answer_pending(self) -> None:
+        """Control with the waiting state now, on the reference extrapolated to its stamp."""
+        arrays, stamp, _ = self._pending_state
+        self._pending_state = None
+        self._reference_timeouts += 1
+        self._control(arrays, stamp)
+
+    def _control(self, arrays: JointArrays, stamp: float) -> None:
+        """One control step for the state ``arrays`` measured at ``stamp`` (s)."""
         if self._ref_position is None:
             # No reference yet: hold the first measured position.
             self._ref_position = arrays.position
@@ -268,6 +326,9 @@ class JointControllerNode(Node):
         self._limit_hits += output.limited
 
     def _on_watchdog(self) -> None:
+        pending = self._pending_state
+        if pending is not None and time.monotonic() - pending[2] >= REFERENCE_WAIT_S:
+            self._answer_pending()
         if self._states_age.is_stale:
             self._publisher.publish(self._zero_msg)
             self._stale_zeros += 1
@@ -306,6 +367,8 @@ class JointControllerNode(Node):
             spring_compensation=options.spring_compensation,
             inertial_feedforward=options.inertial_feedforward,
             dynamics_model=self.get_parameter('dynamics_model').value,
+            wait_for_reference=self._wait_for_reference,
+            reference_wait_timeouts=self._reference_timeouts,
         )
 
 
@@ -323,6 +386,8 @@ parameters (run-time changeable unless noted):
     with the top I-core: exact g(θ), feed-forward M(θ)·θ̈_ref + c(θ, θ̇))
   torque_limit_nm 1.5 [0.001, 1.5], input_timeout_s 0.05 [0.001, 1] (steady clock)
   model_file '' (shipped config/spine_model.yaml; read at start), use_sim_time
+  wait_for_reference false (read only): hold each joint_states until the reference for its
+    stamp arrives, at most 0.1 s (lockstep simulation; spine_bringup --mode lockstep sets it)
 """
 
 
