@@ -27,7 +27,7 @@
     torque_limit_nm: 1.5          # N·m, [0.001, 1.5]
     input_timeout_s: 0.05         # s, [0.001, 1]; stale joint_states → zero torque (steady clock)
     model_file: ''                # '' = shipped config/spine_model.yaml; read at start
-    wait_for_reference: false     # hold a state until its reference arrives (<= 0.1 s); lockstep sets it (read only)
+    wait_for_reference: false     # hold a state until its reference arrives (<= input_timeout_s / 2); lockstep sets it (read only)
 /**/trajectory_generator:  # any namespace (nodes run under /spine); a bare 'trajectory_generator:' key would not match /spine/trajectory_generator
   ros__parameters:
     publish_rate_hz: 500.0            # Hz, [10, 2000], read only (restart to change)

@@ -309,3 +309,23 @@ def test_without_wait_for_reference_a_state_is_answered_at_once(ros):
     torque = rig.step(10.004)  # no reference for 10.004 yet: extrapolated, not held
     expected = core().compute(THETA, DTHETA, REF + REF_V * 0.002, REF_V).torque
     np.testing.assert_allclose(torque, expected, rtol=0, atol=1e-12)
+
+
+def test_a_held_state_is_answered_inside_the_stale_input_stop(ros):
+    # The last state of a plant that dies while its reference is awaited: answered after
+    # half of input_timeout_s at most, before the watchdog's zeros begin, never after them.
+    rig = Rig(ros, wait_for_reference=True, input_timeout_s=0.05)
+    rig.reference(10.000)
+    rig.reference(10.002)
+    rig.step(10.003)
+    loops = rig.node._loops
+    rig.torques.clear()
+    sent = time.monotonic()
+    rig.states.publish(make_joint_state(stamp(10.004), THETA, DTHETA))
+    ros.spin_until(lambda: rig.node._loops > loops, timeout=2.0, message='the held answer')
+    answered = time.monotonic()
+    ros.spin_until(lambda: any(not any(item.msg.data) for item in rig.torques.items),
+                   timeout=2.0, message='the stale-input zeros')
+    data = [any(item.msg.data) for item in rig.torques.items]
+    assert data[0] and not any(data[data.index(False):])  # the answer, then only zeros
+    assert answered - sent < 0.05 + 0.02  # well before the 50 ms stop (+ spin slack)

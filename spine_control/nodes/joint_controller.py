@@ -28,7 +28,8 @@ feed-forward is the difference of consecutive reference velocities over their st
 - ``wait_for_reference`` (read only, default false; ``spine_bringup --mode lockstep`` sets it):
   a joint_states whose reference the generator has not published yet (the newest reference
   is a whole reference period, the shortest recent gap between reference stamps, before
-  it) is held until that reference arrives, at most 0.1 s of steady time, then answered
+  it) is held until that reference arrives, at most half of ``input_timeout_s`` (25 ms by
+  default; never above 0.1 s) of steady time, so the stale-input stop still holds, then answered
   with the extrapolation above (counted as ``reference_wait_timeouts``). In lockstep the
   plant waits for this node, so the reference generator joins the step instead of falling
   behind on a busy machine, where extrapolating its stale references disturbed the
@@ -89,7 +90,8 @@ REFERENCE_STALE_S = 0.5
 MAX_ACCELERATION_DT_S = 0.1
 """Consecutive references further apart than this give no acceleration estimate, s."""
 REFERENCE_WAIT_S = 0.1
-"""``wait_for_reference``: longest wait (steady clock) for a state's reference, s."""
+"""``wait_for_reference``: longest wait (steady clock) for a state's reference, s (and at most
+half of ``input_timeout_s``)."""
 REFERENCE_GAPS = 8
 """Recent reference-stamp gaps whose minimum is taken as the generator's period."""
 STAMP_TOLERANCE_S = 1e-6
@@ -189,7 +191,7 @@ class JointControllerNode(Node):
                 value_range=(0.001, 1.0))
         declare(self, 'wait_for_reference', False,
                 "Hold each joint_states until the generator's reference for its stamp "
-                f'arrives (at most {REFERENCE_WAIT_S:g} s of steady time, then extrapolate): '
+                'arrives (at most half of input_timeout_s of steady time, then extrapolate): '
                 'for a lockstep simulation, where the plant waits for this node and a '
                 'generator slowed by a busy machine would otherwise leave it extrapolating '
                 'stale references (read only; spine_bringup --mode lockstep sets it)',
@@ -298,6 +300,11 @@ class JointControllerNode(Node):
             return
         self._control(arrays, stamp)
 
+    def _reference_wait_s(self) -> float:
+        """Longest hold of a state for its reference (steady clock), s: well inside the
+        stale-input stop, so a held state is never answered after its zeros began."""
+        return min(REFERENCE_WAIT_S, 0.5 * self._states_age.timeout_s)
+
     def _answer_pending(self) -> None:
         """Control with the waiting state now, on the reference extrapolated to its stamp."""
         arrays, stamp, _ = self._pending_state
@@ -327,7 +334,7 @@ class JointControllerNode(Node):
 
     def _on_watchdog(self) -> None:
         pending = self._pending_state
-        if pending is not None and time.monotonic() - pending[2] >= REFERENCE_WAIT_S:
+        if pending is not None and time.monotonic() - pending[2] >= self._reference_wait_s():
             self._answer_pending()
         if self._states_age.is_stale:
             self._publisher.publish(self._zero_msg)
@@ -387,7 +394,7 @@ parameters (run-time changeable unless noted):
   torque_limit_nm 1.5 [0.001, 1.5], input_timeout_s 0.05 [0.001, 1] (steady clock)
   model_file '' (shipped config/spine_model.yaml; read at start), use_sim_time
   wait_for_reference false (read only): hold each joint_states until the reference for its
-    stamp arrives, at most 0.1 s (lockstep simulation; spine_bringup --mode lockstep sets it)
+    stamp arrives, at most input_timeout_s / 2 (lockstep; spine_bringup --mode lockstep sets it)
 """
 
 
