@@ -12,7 +12,7 @@
     # Eq. 7 PD gains of joints 1..5; run-time changeable (ros2 param set).
     # Shipped for the simulated graph: low PD gains + the inertial feed-forward on the exact
     # model (with the top I-core). The feed-forward is NOT in the paper. Measured in the
-    # lockstep graph (spine_demo, 3 deg / 1 Hz): RMS error 0.6-1.4 % (swing) and 0.7-1.3 %
+    # lockstep graph (spine_demo, 3 deg / 1 Hz): RMS error 0.6-1.4 % (swing) and 0.6-1.3 %
     # (pi/3) of the amplitude. The paper's law alone (dynamics_model: paper,
     # inertial_feedforward: false, core DEFAULT_GAINS kp [5.0, 3.7, 2.4, 1.25, 0.4],
     # kd [0.03, 0.022, 0.014, 0.0075, 0.0024]) gives 30-47 % and 56-107 %: this plant's
