@@ -947,21 +947,30 @@ def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(
         prog='spine_demo',
         description=(
-            "Run the paper's experiment on the simulated spine: 3 deg / 1 Hz in-phase swing, "
-            'rest, then the pi/3 phase-shifted motion; print per-joint RMS and peak tracking '
-            'error, peak coil currents and limits hit; save the raw series.'
+            "Run the paper's experiment on the simulated spine (or, with --emulator, through "
+            'the serial path to the emulated MCU): 3 deg / 1 Hz in-phase swing, rest, then '
+            'the pi/3 phase-shifted motion; print per-joint RMS and peak tracking error, peak '
+            'coil currents and limits hit; save the raw series.'
         ),
         epilog='Exit status: 0 ran (1 with --strict and a missed target), 2 graph failure.',
     )
-    parser.add_argument('--mode', choices=('lockstep', 'paced'), default='lockstep',
-                        help='sim_plant mode (default lockstep: deterministic, fast)')
+    parser.add_argument('--mode', choices=('lockstep', 'paced'), default=None,
+                        help='sim_plant mode (default lockstep: deterministic, fast; paced '
+                        'with --emulator)')
     parser.add_argument('--amplitude-deg', type=float, default=3.0, help='amplitude, deg (3)')
     parser.add_argument('--frequency-hz', type=float, default=1.0, help='frequency, Hz (1)')
     parser.add_argument('--cycles', type=float, default=5.0, help='cycles per motion (5)')
     parser.add_argument('--rest-s', type=float, default=1.0, help='rest after each motion, s')
     parser.add_argument('--only', choices=('swing', 'phase'), default=None,
                         help='run only the swing or only the pi/3 motion')
-    parser.add_argument('--rate-hz', type=int, default=None, help='sim_plant rate, Hz')
+    parser.add_argument('--rate-hz', type=int, default=None,
+                        help='sim_plant rate, or with --emulator the MCU STATE rate, Hz')
+    parser.add_argument('--emulator', action='store_true',
+                        help='run the motions through the serial path: hw_bridge <-> pty <-> '
+                        'mcu_emulator instead of sim_plant (spine_bringup --emulator)')
+    parser.add_argument('--time-scale', type=float, default=1.0, metavar='F',
+                        help='with --emulator: MCU seconds per wall second (default 1, real '
+                        'time); e.g. --rate-hz 1000 --time-scale 0.1 on a 2-core machine')
     parser.add_argument('--params-file', action='append', type=Path, default=None,
                         metavar='YAML', help='ros__parameters YAML (repeatable)')
     parser.add_argument('--set', action='append', default=[], metavar='NODE.PARAM=VALUE',
@@ -1025,20 +1034,33 @@ def print_summary(run: ExperimentRun, options: argparse.Namespace, config: Graph
                   f'--window {begin:.4f} {end:.4f}')
 
 
+def graph_config(options: argparse.Namespace) -> GraphConfig:
+    """The graph the command line asks for: lockstep ``sim_plant`` by default; with
+    ``--emulator`` the serial path (paced: the emulated MCU keeps its own time).
+
+    Raises:
+        ValueError: an option the graph refuses (e.g. ``--time-scale`` without
+            ``--emulator``), naming it.
+    """
+    return GraphConfig(
+        params_files=list(options.params_file or []),
+        mode=options.mode or ('paced' if options.emulator else 'lockstep'),
+        rate_hz=options.rate_hz,
+        emulator=options.emulator,
+        time_scale=options.time_scale,
+        single_process=options.single_process,
+        domain_id=options.domain_id,
+        node_parameters=parse_set(options.set),
+        log_dir=options.log_dir,
+    )
+
+
 def main(args: Sequence[str] | None = None) -> int:
     """Entry point of ``spine_demo``."""
     parser = build_parser()
     options = parser.parse_args(args)
     try:
-        config = GraphConfig(
-            params_files=list(options.params_file or []),
-            mode=options.mode,
-            rate_hz=options.rate_hz,
-            single_process=options.single_process,
-            domain_id=options.domain_id,
-            node_parameters=parse_set(options.set),
-            log_dir=options.log_dir,
-        )
+        config = graph_config(options)
     except ValueError as error:
         parser.error(str(error))
     motions = paper_motions(options.amplitude_deg, options.frequency_hz, options.cycles)

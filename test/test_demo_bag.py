@@ -167,6 +167,19 @@ def test_recorder_command_line_records_the_namespace_with_sim_time() -> None:
     assert '--use-sim-time' not in other
 
 
+def test_demo_command_line_picks_the_graph(capsys: pytest.CaptureFixture) -> None:
+    parser = demo.build_parser()
+    default = demo.graph_config(parser.parse_args([]))
+    assert default.mode == 'lockstep' and not default.emulator
+    serial = demo.graph_config(parser.parse_args(['--emulator', '--rate-hz', '1000',
+                                                  '--time-scale', '0.1']))
+    assert serial.mode == 'paced' and serial.emulator and serial.plant_node == 'hw_bridge'
+    assert serial.time_scale == 0.1 and serial.sim_time  # the nodes on the MCU's /clock
+    with pytest.raises(SystemExit):
+        demo.main(['--time-scale', '0.1'])  # slow motion is for the emulated MCU only
+    assert 'only with --emulator' in capsys.readouterr().err
+
+
 # --------------------------------------------------------------------------- tests: the run
 
 
