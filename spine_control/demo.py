@@ -112,12 +112,6 @@ class Motion:
         """Length of the motion, ramps included, s."""
         return self.cycles / self.frequency_hz
 
-    def window(self, start_s: float) -> tuple[float, float]:
-        """Full-amplitude part of the motion started at ``start_s``, s."""
-        return metrics.wave_window(
-            start_s, self.frequency_hz, self.cycles, self.ramp_cycles / self.frequency_hz
-        )
-
 
 def paper_motions(
     amplitude_deg: float = 3.0,
@@ -427,18 +421,12 @@ def analyse_motion(
     Raises:
         ValueError: the reference never moved after the command, or no data in the window.
     """
-    start = metrics.detect_motion_start(data['ref_t'], data['ref_velocity'], command_sim_s)
-    if start is None:
+    found = metrics.wave_tracking(data['state_t'], data['state_position'], data['ref_t'],
+                                  data['ref_position'], data['ref_velocity'], command_sim_s,
+                                  motion.command, motion.ramp_cycles)
+    if found is None:
         raise ValueError(f'{motion.name}: the reference never moved after the command')
-    window = motion.window(start)
-    tracking = metrics.tracking_error(
-        data['state_t'],
-        data['state_position'],
-        data['ref_t'],
-        data['ref_position'],
-        window,
-        motion.amplitude_rad,
-    )
+    start, tracking = found
     begin, end = start, start + motion.duration_s
     limits = metrics.limit_report(
         _between(data['command_t'], data['command'], begin, end),

@@ -475,39 +475,29 @@ def motion_tracking(data: RunData,
 
     For each ``motion_command`` with a positive amplitude and frequency: the start is the
     first reference sample moving after the command (as ``spine_demo`` finds it), the window
-    its full-amplitude part (:func:`~spine_control.core.metrics.wave_window` with
+    its full-amplitude part (:func:`~spine_control.core.metrics.wave_tracking` with
     ``ramp_cycles`` periods of ramp; a motion ``until stopped`` or cut short by the next
     command ends there), the percentages refer to the commanded amplitude. Commands the
     reference never followed (refused, or a stop) and windows without samples are left out.
     """
     motions = []
-    commands = data.motion_commands
-    times = data.motion_command_times_s
-    last_s = float(data.times_s[-1]) if data.times_s.size else 0.0
-    for index, (commanded_s, row) in enumerate(zip(times.tolist(), commands.tolist(),
+    times = data.motion_command_times_s.tolist()
+    for index, (commanded_s, row) in enumerate(zip(times, data.motion_commands.tolist(),
                                                    strict=True)):
         amplitude, frequency, phase, cycles = row
         if not (amplitude > 0.0 and frequency > 0.0 and cycles >= 0.0):
             continue
-        start = metrics.detect_motion_start(data.reference_times_s,
-                                            data.reference_velocities_rad_s, commanded_s)
-        if start is None:
-            continue
-        until = float(times[index + 1]) if index + 1 < times.size else last_s
-        if cycles > 0.0:
-            begin, end = metrics.wave_window(start, frequency, cycles, ramp_cycles / frequency)
-            end = min(end, until)
-        else:
-            begin, end = start + ramp_cycles / frequency, until
+        until = times[index + 1] if index + 1 < len(times) else None
         try:
-            tracking = metrics.tracking_error(data.times_s, data.positions_rad,
-                                              data.reference_times_s,
-                                              data.reference_positions_rad, (begin, end),
-                                              amplitude)
+            found = metrics.wave_tracking(data.times_s, data.positions_rad,
+                                          data.reference_times_s, data.reference_positions_rad,
+                                          data.reference_velocities_rad_s, commanded_s, row,
+                                          ramp_cycles, until)
         except ValueError:  # all ramp, or no samples / reference in the window
             continue
-        motions.append(RecordedMotion((amplitude, frequency, phase, cycles), commanded_s,
-                                      start, tracking))
+        if found is not None:
+            motions.append(RecordedMotion((amplitude, frequency, phase, cycles), commanded_s,
+                                          *found))
     return motions
 
 

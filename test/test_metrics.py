@@ -167,3 +167,26 @@ def test_limit_report_exactly_at_current_limit_is_allowed() -> None:
     assert not report.over_current_command
     assert np.isnan(report.peak_measured_a).all()
     assert not report.over_current_measured
+
+
+def test_wave_tracking_finds_the_start_and_the_window_of_a_command() -> None:
+    t = np.arange(6000) / 1000.0
+    wave = WaveMotion(AMPLITUDE, 1.0, 0.0, cycles=0.0, start_time=1.0)  # until stopped
+    samples = [wave.sample(x) for x in t]
+    reference = np.array([s.positions for s in samples])
+    velocity = np.array([s.velocities for s in samples])
+    positions = reference - 0.03 * AMPLITUDE
+    found = metrics.wave_tracking(t, positions, t, reference, velocity, 0.5,
+                                  (AMPLITUDE, 1.0, 0.0, 0.0))
+    assert found is not None
+    start, tracking = found
+    assert start == pytest.approx(1.0, abs=0.01)
+    assert tracking.window_s == pytest.approx((start + 1.0, t[-1]), abs=1e-3)  # to the end
+    np.testing.assert_allclose(tracking.rms_error_percent, 3.0, rtol=1e-9)
+    _, cut = metrics.wave_tracking(t, positions, t, reference, velocity, 0.5,
+                                   (AMPLITUDE, 1.0, 0.0, 0.0), until_s=4.0)
+    assert cut.window_s[1] == pytest.approx(4.0, abs=1e-3)
+    # Commanded after the reference stopped moving: nothing to report.
+    at_rest = np.zeros_like(velocity)
+    assert metrics.wave_tracking(t, positions, t, reference, at_rest, 0.5,
+                                 (AMPLITUDE, 1.0, 0.0, 0.0)) is None

@@ -14,6 +14,7 @@ after its start ramp and before its stop ramp (:func:`wave_window`).
 from __future__ import annotations
 
 import math
+from collections.abc import Sequence
 from dataclasses import dataclass
 
 import numpy as np
@@ -212,6 +213,53 @@ def tracking_error(
         rms_error_rad=np.sqrt(np.mean(error**2, axis=0)),
         peak_error_rad=np.max(np.abs(error), axis=0),
     )
+
+
+def wave_tracking(
+    state_times_s: ArrayLike,
+    positions: ArrayLike,
+    reference_times_s: ArrayLike,
+    reference_positions: ArrayLike,
+    reference_velocities: ArrayLike,
+    commanded_s: float,
+    command: Sequence[float],
+    ramp_cycles: float = 1.0,
+    until_s: float | None = None,
+) -> tuple[float, TrackingMetrics] | None:
+    """Start and full-amplitude tracking error of one wave ``motion_command``.
+
+    The start is the first reference sample moving after ``commanded_s``
+    (:func:`detect_motion_start`); the window is the motion's full-amplitude part
+    (:func:`wave_window` with ``ramp_cycles`` periods of ramp), or for ``cycles`` 0 (until
+    stopped) everything after the start ramp; ``until_s`` (e.g. the next command) ends it
+    earlier. Percentages refer to the commanded amplitude.
+
+    Args:
+        command: ``(amplitude_rad, frequency_hz, phase_shift_rad, cycles)``, amplitude and
+            frequency > 0, cycles >= 0; the other series as in :func:`tracking_error`,
+            ``reference_velocities`` rad/s, (m, 5).
+
+    Returns:
+        ``(start_s, metrics)``, or ``None`` when the reference never moved after the command.
+
+    Raises:
+        ValueError: as :func:`tracking_error` (e.g. an all-ramp motion: no samples).
+    """
+    amplitude, frequency, _, cycles = (float(value) for value in command)
+    start = detect_motion_start(reference_times_s, reference_velocities, commanded_s)
+    if start is None:
+        return None
+    ramp_s = ramp_cycles / frequency
+    if cycles > 0.0:
+        begin, end = wave_window(start, frequency, cycles, ramp_s)
+    else:  # until stopped: up to the end of the recorded series
+        begin = start + ramp_s
+        end = min(float(np.max(_series('state_times_s', state_times_s))),
+                  float(np.max(_series('reference_times_s', reference_times_s))))
+    if until_s is not None:
+        end = min(end, until_s)
+    return start, tracking_error(state_times_s, positions, reference_times_s,
+                                 reference_positions, (begin, end), amplitude)
 
 
 @dataclass(frozen=True)
