@@ -240,6 +240,22 @@ def diagnostic_values(status: Any) -> dict[str, str]:
 # ---------------------------------------------------------------------- whole-graph tests
 
 
+def poll_until(predicate: Callable[[], Any], timeout_s: float, what: str,
+               check: Callable[[], None] | None = None) -> Any:
+    """Poll ``predicate`` every 10 ms until it returns something truthy (returned) or
+    ``timeout_s`` passes (AssertionError naming ``what``); ``check`` runs between polls
+    (e.g. ``SpineGraph.check``, which raises when a child died)."""
+    deadline = time.monotonic() + timeout_s
+    while True:
+        value = predicate()
+        if value:
+            return value
+        if check is not None:
+            check()
+        assert time.monotonic() < deadline, f'timed out waiting for {what}'
+        time.sleep(0.01)
+
+
 def pid_alive(pid: int) -> bool:
     """Whether process ``pid`` exists (our children are reaped by Popen, so no zombies)."""
     try:

@@ -53,7 +53,7 @@ from spine_control.bringup import GraphConfig, SpineGraph
 from spine_control.demo import GraphRecorder, Motion, MotionResult, analyse_motion
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
-from ros_harness import domain_id_for, start_graph, stop_graph
+from ros_harness import domain_id_for, poll_until, start_graph, stop_graph
 
 DOMAIN_ID = domain_id_for(__file__)
 RATE_HZ = 250
@@ -90,14 +90,7 @@ class Emulated:
         raise AssertionError(f'no emulator stats in {self.stats_file}')
 
     def wait(self, predicate: Callable[[], Any], timeout_s: float, what: str) -> Any:
-        deadline = time.monotonic() + timeout_s
-        while True:
-            value = predicate()
-            if value:
-                return value
-            self.graph.check()
-            assert time.monotonic() < deadline, f'timed out waiting for {what}'
-            time.sleep(0.01)
+        return poll_until(predicate, timeout_s, what, check=self.graph.check)
 
     def bridge_reports(self, since: float) -> list[tuple[float, dict[str, str]]]:
         """(arrival, values) of every hw_bridge diagnostic received after ``since``."""

@@ -34,7 +34,7 @@ from spine_control.bringup import GraphConfig, SpineGraph
 from spine_control.demo import GraphRecorder, Motion, MotionResult, analyse_motion
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
-from ros_harness import domain_id_for, start_graph, stop_graph
+from ros_harness import domain_id_for, poll_until, start_graph, stop_graph
 
 DOMAIN_ID = domain_id_for(__file__)
 NAMESPACE = '/spine'
@@ -72,13 +72,7 @@ class Session:
             time.sleep(0.01)
 
     def wait_until(self, predicate: Callable[[], Any], timeout_s: float, what: str) -> Any:
-        deadline = time.monotonic() + timeout_s
-        while True:
-            value = predicate()
-            if value:
-                return value
-            assert time.monotonic() < deadline, f'timed out waiting for {what}'
-            time.sleep(0.01)
+        return poll_until(predicate, timeout_s, what)
 
     def run_motion(self, motion: Motion, rest_s: float = REST_S) -> MotionResult:
         """Publish ``motion``, wait until it is over and at rest, analyse it."""
