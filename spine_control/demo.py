@@ -613,7 +613,7 @@ class BagRun:
         ``window_s``, so the report takes exactly the demo's samples despite rounding.
         """
         t = data['state_t']
-        inside = t[(t >= window_s[0]) & (t <= window_s[1])]
+        inside = t[metrics.in_window(t, window_s)]
         if inside.size == 0 or not self.state_stamps_s.size:
             return math.nan, math.nan
         half = 0.5 * float(np.median(np.diff(t))) if t.size > 1 else 0.0

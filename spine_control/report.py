@@ -417,7 +417,7 @@ def run_tracking(
     errors = data.tracking_errors_rad
     usable = np.all(np.isfinite(errors), axis=1)
     if window_s is not None:
-        usable &= (data.times_s >= window_s[0]) & (data.times_s <= window_s[1])
+        usable &= metrics.in_window(data.times_s, window_s)
     if not usable.any():
         where = '' if window_s is None else f' in [{window_s[0]:g}, {window_s[1]:g}] s'
         raise BagError(f'{data.source}: no joint state with a recorded reference{where}; '

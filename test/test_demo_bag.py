@@ -273,11 +273,11 @@ def test_report_splits_the_run_into_the_recorded_motions(run: DemoRun, tmp_path:
     written = report.bag_report(data, load_spine_params(), default_torque_map(), tmp_path / 'r')
     [motion] = written.summary['motions']
     ours, theirs = swing['tracking'], motion['tracking']
-    # The same start, window and samples as the demo found (a sample on a window edge may
-    # fall either side of it after the report's re-basing of the times).
-    assert abs(theirs['samples'] - ours['samples']) <= 1
+    # The same start, window and samples as the demo found (window edges land on samples;
+    # the edge tolerance keeps them inside in both time bases): equal up to float rounding.
+    assert theirs['samples'] == ours['samples']
     np.testing.assert_allclose(theirs['rms_error_percent'], ours['rms_error_percent'],
-                               rtol=2e-3)
+                               rtol=1e-9)
     assert 'Per recorded motion_command' in report.format_bag_summary(written.summary)
 
 

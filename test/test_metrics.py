@@ -190,3 +190,12 @@ def test_wave_tracking_finds_the_start_and_the_window_of_a_command() -> None:
     at_rest = np.zeros_like(velocity)
     assert metrics.wave_tracking(t, positions, t, reference, at_rest, 0.5,
                                  (AMPLITUDE, 1.0, 0.0, 0.0)) is None
+
+
+def test_a_sample_on_a_window_edge_is_inside_in_any_time_base() -> None:
+    # 2.3 - 1.3 is 0.9999999999999998 in floating point: a window 1.3 + 1.0 computed from a
+    # re-based start must still take the sample at 2.3.
+    times = np.array([1.299, 1.3, 2.3, 2.301])
+    assert metrics.in_window(times, (0.3 + 1.0, 1.3 + 1.0)).tolist() == [False, True, True, False]
+    assert metrics.in_window(times - 0.1, (1.2, (1.3 - 0.1) + 1.0)).tolist() == [
+        False, True, True, False]

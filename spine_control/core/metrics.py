@@ -161,6 +161,19 @@ class TrackingMetrics:
         }
 
 
+EDGE_TOLERANCE_S = 1e-9
+"""A sample this close outside a window edge counts as inside, s: window edges computed from
+sample times (start + ramp) land on samples, and which side rounding puts them on must not
+depend on the time base (absolute sim stamps in the demo, re-based times in a bag)."""
+
+
+def in_window(times_s: ArrayLike, window_s: tuple[float, float]) -> NDArray[np.bool_]:
+    """Which of ``times_s`` lie in ``[begin, end]`` (within :data:`EDGE_TOLERANCE_S`)."""
+    t = np.asarray(times_s, dtype=float)
+    return (t >= float(window_s[0]) - EDGE_TOLERANCE_S) & (
+        t <= float(window_s[1]) + EDGE_TOLERANCE_S)
+
+
 def tracking_error(
     state_times_s: ArrayLike,
     positions: ArrayLike,
@@ -193,12 +206,12 @@ def tracking_error(
     if not (amplitude_rad > 0.0 and math.isfinite(amplitude_rad)):
         raise ValueError(f'amplitude_rad: must be finite and > 0, got {amplitude_rad!r}')
     begin, end = float(window_s[0]), float(window_s[1])
-    inside = (t >= begin) & (t <= end)
+    inside = in_window(t, (begin, end))
     if not inside.any():
         raise ValueError(f'no measured samples in the window [{begin:.4f}, {end:.4f}] s')
     order = np.argsort(tr, kind='stable')
     tr, qr = tr[order], qr[order]
-    if tr.size == 0 or tr[0] > begin or tr[-1] < end:
+    if tr.size == 0 or tr[0] > begin + EDGE_TOLERANCE_S or tr[-1] < end - EDGE_TOLERANCE_S:
         covered = f'[{tr[0]:.4f}, {tr[-1]:.4f}]' if tr.size else 'nothing'
         raise ValueError(
             f'the reference covers {covered} s, not the window [{begin:.4f}, {end:.4f}] s'
