@@ -84,7 +84,9 @@ import random
 import select
 import signal
 import socket
+import struct
 import sys
+import termios
 import time
 import tty
 from collections import Counter, deque
@@ -148,6 +150,11 @@ MAX_CATCH_UP_S = 0.02
 
 STATS_PERIOD_S = 0.5
 """Period of the ``--stats-file`` rewrite while running, s."""
+
+STOP_DRAIN_S = 0.5
+"""At a normal exit (signal, ``--duration``), the longest wait for the frames still queued
+(``--latency-ms``, ``--baud``, a full port) to be written and for the client to read them, s:
+closing a pty master discards whatever the slave has not read yet."""
 
 MIN_TIME_SCALE = 0.05
 """Slowest ``--time-scale``: 1 MCU second per 20 wall seconds."""
@@ -879,6 +886,11 @@ class _TxBuffer:
         self.data.clear()
 
 
+def _unread_bytes(fd: int) -> int:
+    """Bytes waiting to be read on terminal ``fd`` (``TIOCINQ``)."""
+    return struct.unpack('i', fcntl.ioctl(fd, termios.TIOCINQ, b'\0' * 4))[0]
+
+
 class PtyTransport:
     """A pseudo-terminal: the emulator holds the master, a client opens the slave path.
 
@@ -964,6 +976,29 @@ class PtyTransport:
             self._set_connected(False)
             return
         del self.tx.data[:written]
+
+    def flush(self, deadline: float) -> bool:
+        """Write what is queued and wait until the client has read it all, or until
+        ``deadline`` (monotonic s). Returns whether everything was read."""
+        if self.master is None or not self.connected:
+            return True
+        try:
+            slave = os.open(self.path, os.O_RDWR | os.O_NOCTTY | os.O_NONBLOCK)
+        except OSError:
+            return False
+        try:
+            while True:
+                self.read()  # keeps the client's writes flowing; notices a hang-up
+                self.write(b'')
+                if not self.connected:
+                    return False
+                if not self.tx.data and _unread_bytes(slave) == 0:
+                    return True
+                if time.monotonic() >= deadline:
+                    return False
+                time.sleep(0.002)
+        finally:
+            os.close(slave)
 
     def close(self) -> None:
         if self.master is not None:
@@ -1062,6 +1097,16 @@ class TcpTransport:
             self._drop_client()
             return
         del self.tx.data[:sent]
+
+    def flush(self, deadline: float) -> bool:
+        """Write what is queued (the kernel delivers what it accepted after the close), or
+        until ``deadline`` (monotonic s). Returns whether everything was written."""
+        while self.client is not None and self.tx.data:
+            if time.monotonic() >= deadline:
+                return False
+            self.write(b'')
+            time.sleep(0.002)
+        return True
 
     def close(self) -> None:
         self._drop_client()
@@ -1167,6 +1212,8 @@ class EmulatorRunner:
                     self.write_stats()
                     next_stats = now + STATS_PERIOD_S
                 self._wait(next_stats, reconnect_at)
+            if self.port_open:
+                self._drain()
         finally:
             if self.port_open:
                 self._close()
@@ -1204,6 +1251,10 @@ class EmulatorRunner:
             before = self.injector.corrupted
             self.injector.push(out, now)
             self.corruptions_written += self.injector.corrupted - before
+        self._write_due(now)
+
+    def _write_due(self, now: float) -> None:
+        """Move the frames due by ``now`` through the link faults and the wire to the port."""
         due = self.injector.pop_due(now)
         if self.tx_wire is not None:
             if due:
@@ -1215,6 +1266,20 @@ class EmulatorRunner:
                 self.frames_out[_type_name(kind)] += 1
             self.bytes_out += len(due)
             self.transport.write(due)
+
+    def _drain(self) -> None:
+        """Normal exit: no more STATEs; write the frames still queued as they come due and
+        let the client read them (at most :data:`STOP_DRAIN_S`)."""
+        deadline = time.monotonic() + STOP_DRAIN_S
+        while True:
+            now = time.monotonic()
+            self._write_due(now)
+            pending = [release for queue in (self.injector, self.tx_wire) if queue is not None
+                       and (release := queue.next_due()) is not None]
+            if not pending or now >= deadline:
+                break
+            time.sleep(max(0.0002, min(min(pending), deadline) - now))
+        self.transport.flush(deadline)
 
     def _wait(self, next_stats: float, reconnect_at: float | None) -> None:
         now = time.monotonic()
@@ -1373,7 +1438,8 @@ def build_parser() -> argparse.ArgumentParser:
             'spine (SpinePlant with PI current loops).\n\n'
             f'The first stdout line is "{LISTEN_PREFIX}<path or tcp://127.0.0.1:PORT>"; open it '
             'with pyserial (a pty path, or socket://127.0.0.1:PORT). Counters are printed at '
-            'exit (SIGINT/SIGTERM: clean exit, link removed).'),
+            'exit (SIGINT/SIGTERM: clean exit; frames already produced are delivered first, '
+            f'waiting at most {STOP_DRAIN_S:g} s for the client to read them; link removed).'),
     )
     where = parser.add_mutually_exclusive_group()
     where.add_argument('--pty', action='store_true', help='serve on a new pseudo-terminal '

@@ -185,7 +185,8 @@ def _assert_loop_closed(emulated: Emulated, motion: Motion, *, state_fraction: f
     and over-current trips) and the tracking error, which are reported, not asserted (see
     the module docstring)."""
     emulated.rearm_if_tripped()
-    _, before_bridge = emulated.first_report(0.0, lambda v: True, 5.0, 'a bridge report')
+    _, before_bridge = emulated.first_report(time.monotonic(), lambda v: True, 5.0,
+                                             'a bridge report')
     before_mcu = emulated.stats()
     states_before = emulated.recorder.states
     started = time.monotonic()
@@ -333,14 +334,17 @@ def test_corrupted_frames_control_continues_and_error_counters_match(emulated: E
     dropped = int(final['dropped_frames']) - int(baseline['dropped_frames'])
     states = emulated.stats()['states_sent']
     assert injected > 0.02 * states, (injected, states)  # 5 % of what reached the link
-    # The final report is the loss caused by stopping the emulator; any other loss since the
-    # restart reopened the port, which discards the bytes in flight and restarts the sequence
-    # tracking (a corrupted frame just before it leaves no gap to count).
+    # A corrupted frame shows as a sequence gap only when a good frame follows it on the same
+    # connection: the first STATE after the restart's reopen (the tracker starts afresh) and the
+    # last one before the stop can each be corrupted with no gap to count. The final report is
+    # the loss caused by stopping the emulator; any other loss since the restart reopened the
+    # port, which discards the bytes in flight and restarts the sequence tracking again.
     extra_losses = int(final['link_losses']) - int(baseline['link_losses']) - 1
+    print(f'corruption: injected {injected} of {states} STATEs; bridge CRC errors {crc}, '
+          f'dropped {dropped}, extra link losses {max(extra_losses, 0)}')
     if extra_losses <= 0:
         assert crc == injected, f'bridge CRC errors {crc} != injected corruptions {injected}'
-        assert dropped == injected, f'bridge dropped frames {dropped} != injected {injected}'
+        assert injected - 2 <= dropped <= injected, (
+            f'bridge dropped frames {dropped} != injected {injected} (at most 2 fewer)')
     else:
-        print(f'{extra_losses} extra link loss(es): CRC errors {crc}, dropped {dropped}, '
-              f'injected {injected}')
         assert injected - 5 <= crc <= injected, (crc, injected)

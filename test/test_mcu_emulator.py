@@ -629,3 +629,31 @@ def test_time_scale_outside_its_range_is_refused() -> None:
                                  '--time-scale', value], cwd=REPO, capture_output=True,
                                 text=True, timeout=30)
         assert result.returncode == 2 and '--time-scale' in result.stderr, result.stderr
+
+
+def test_clean_exit_delivers_every_frame_written_before_closing_the_pty(tmp_path: Path) -> None:
+    # Closing a pty master discards the slave's unread input: a host that is slow to read at
+    # the moment of SIGTERM must still get every STATE the emulator counts as written.
+    stats_path = tmp_path / 'stats.json'
+    proc, path = _start(['--pty', '--stats-file', str(stats_path)])
+    try:
+        port = serial.Serial(path, 921600, timeout=0)
+        host = SerialHost(port)
+        host.pump(0.5, None)
+        proc.send_signal(signal.SIGTERM)
+        time.sleep(0.2)  # not reading: STATEs pile up unread in the pty
+        deadline = time.monotonic() + 5.0
+        while time.monotonic() < deadline:
+            try:
+                host.pump(0.05, None)
+            except serial.SerialException:
+                break  # the emulator closed the pty after we read everything
+            if proc.poll() is not None and not port.in_waiting:
+                break
+        port.close()
+    finally:
+        code, _ = _stop(proc)
+    assert code == 0
+    final = json.loads(stats_path.read_text())
+    assert len(host.states) > 100 and host.decoder.crc_errors == 0
+    assert len(host.states) == final['frames_out_by_type']['STATE']
