@@ -232,6 +232,10 @@ def test_stale_joint_states_give_zeros_within_100_ms_and_error_then_recover(ros)
                    status.message for status in diagnostic_status(diagnostics, NAME))
 
     ros.spin_until(error, timeout=2.0, message='ERROR on /diagnostics')
+    stopped = next(status for status in diagnostic_status(diagnostics, NAME)
+                   if status.level == DiagnosticStatus.ERROR)
+    zero_since = float({v.key: v.value for v in stopped.values}['zero_output_since_s'])
+    assert last_state < zero_since <= first_zero.time  # the node's own record of the stop
     torque = rig.step(10.1)
     assert np.max(np.abs(torque)) > 1e-3
     diagnostics.clear()
@@ -239,10 +243,11 @@ def test_stale_joint_states_give_zeros_within_100_ms_and_error_then_recover(ros)
     def ok_while_states_flow() -> bool:
         rig.references.publish(make_joint_state(stamp(10.1), REF, REF_V))
         rig.states.publish(make_joint_state(stamp(10.1), THETA, DTHETA))
-        return any(status.level == DiagnosticStatus.OK for status in
-                   diagnostic_status(diagnostics, NAME))
+        return any(status.level == DiagnosticStatus.OK and
+                   {v.key: v.value for v in status.values}['zero_output_since_s'] == '-1'
+                   for status in diagnostic_status(diagnostics, NAME))
 
-    ros.spin_until(ok_while_states_flow, timeout=10.0, message='OK again')
+    ros.spin_until(ok_while_states_flow, timeout=10.0, message='OK again, output non-zero')
 
 
 def test_messages_as_ros2_topic_pub_sends_them_are_accepted(ros):

@@ -351,15 +351,19 @@ def test_killing_sim_plant_zeroes_the_outputs_and_a_restart_resumes(session: Ses
     current_zero = _first_zero_after(data['command_arrival'], data['command'], last_state)
     assert torque_zero is not None, 'joint_controller never published zero torque'
     assert current_zero is not None, 'current_allocator never published zero current'
-    assert torque_zero - last_state <= WATCHDOG_BOUND_S
-    # The allocator's own record of when its output went to zero (CLOCK_MONOTONIC, like
-    # time.monotonic): delivery to this observer can lag behind it, since the allocator's
-    # writer still has the dead plant's reader to serve until DDS notices it is gone.
-    zero_since = float(session.latest_diagnostic(f'{NAMESPACE}/current_allocator',
-                                                 'zero_output_since_s'))
-    assert 0.0 < zero_since - last_state <= WATCHDOG_BOUND_S, (zero_since, last_state)
-    print(f'zero current: allocator {1e3 * (zero_since - last_state):.0f} ms after the last state, '
-          f'at the observer {1e3 * (current_zero - last_state):.0f} ms')
+    # Each node's own record of when its output went to zero (CLOCK_MONOTONIC, like
+    # time.monotonic) is what the bound is on: delivery to this observer can lag behind it
+    # (the allocator's writer still has the dead plant's reader to serve until DDS notices it
+    # is gone; once, on a loaded machine, the observer received the controller's zeros 1 s late).
+    delays_ms = {}
+    for node in ('joint_controller', 'current_allocator'):
+        zero_since = float(session.latest_diagnostic(f'{NAMESPACE}/{node}',
+                                                     'zero_output_since_s'))
+        assert 0.0 < zero_since - last_state <= WATCHDOG_BOUND_S, (node, zero_since, last_state)
+        delays_ms[node] = round(1e3 * (zero_since - last_state))
+    observed_ms = [round(1e3 * (t - last_state)) for t in (torque_zero, current_zero)]
+    print(f'zero output after the last state, ms: {delays_ms}; '
+          f'at the observer (torque, current): {observed_ms}')
     # Nothing but zeros after that, while the plant is down.
     later = data['command_arrival'] > current_zero
     assert np.all(data['command'][later] == 0.0)

@@ -254,6 +254,34 @@ class StaleInput:
         return self.age_s() > self.timeout_s
 
 
+class ZeroOutputSince:
+    """Since when a node's output has been all zeros, on the steady clock (s): the node's own
+    record of when its safety stop began, reported on ``/diagnostics`` as
+    ``zero_output_since_s`` (-1 while the last output was not all zeros), so the stop can be
+    timed without the delivery delay to whoever observes the output."""
+
+    def __init__(self, clock: Callable[[], float] = time.monotonic) -> None:
+        self._clock = clock
+        self._since: float | None = None
+
+    def note(self, nonzero: bool) -> None:
+        """Record one published output: whether any of its values was non-zero."""
+        if nonzero:
+            self._since = None
+        elif self._since is None:
+            self._since = self._clock()
+
+    @property
+    def value(self) -> float:
+        """Steady time of the first of the current run of all-zero outputs, s; -1 if none."""
+        return -1.0 if self._since is None else self._since
+
+    def report(self) -> str:
+        """:attr:`value` for diagnostics, to the microsecond (``.6g`` would round a steady
+        time of hours to 0.1 s)."""
+        return '-1' if self._since is None else f'{self._since:.6f}'
+
+
 class Diagnostics:
     """Publishes one DiagnosticStatus for the node on ``/diagnostics`` at a fixed rate.
 

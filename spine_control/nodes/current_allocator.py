@@ -23,7 +23,6 @@ nothing (the watchdog zeros the output if no good command follows).
 from __future__ import annotations
 
 import math
-import time
 from typing import Any
 
 import numpy as np
@@ -43,6 +42,7 @@ from spine_control.nodes.common import (
     MessageError,
     ParameterError,
     StaleInput,
+    ZeroOutputSince,
     declare,
     finite_vector,
     joint_state_to_arrays,
@@ -113,7 +113,7 @@ class CurrentAllocatorNode(Node):
         self._refused_commands = 0
         self._refused_states = 0
         self._stale_zeros = 0
-        self._zero_since_s: float | None = None
+        self._zero_output = ZeroOutputSince()
         self._last_refusal = ''
         self._zero_msg = make_array(np.zeros(len(COIL_LABELS)), COIL_LABELS)
 
@@ -190,7 +190,7 @@ class CurrentAllocatorNode(Node):
         currents, violations = enforce_output(allocation.currents, self._current_limit)
         wire = flatten_currents(currents)
         self._publisher.publish(make_array(wire, COIL_LABELS))
-        self._note_output(any(wire))
+        self._zero_output.note(any(wire))
         self._commands += 1
         self._violations += violations
         self._current_limit_hits += allocation.current_limited
@@ -203,14 +203,7 @@ class CurrentAllocatorNode(Node):
     def _publish_zero(self) -> None:
         self._publisher.publish(self._zero_msg)
         self._stale_zeros += 1
-        self._note_output(False)
-
-    def _note_output(self, nonzero: bool) -> None:
-        """Track since when the output has been all zeros (steady clock, for diagnostics)."""
-        if nonzero:
-            self._zero_since_s = None
-        elif self._zero_since_s is None:
-            self._zero_since_s = time.monotonic()
+        self._zero_output.note(False)
 
     def _refresh_diagnostics(self) -> None:
         torque_age, states_age = self._torque_age.age_s(), self._states_age.age_s()
@@ -243,7 +236,7 @@ class CurrentAllocatorNode(Node):
             stale_zero_commands=self._stale_zeros,
             # CLOCK_MONOTONIC s of the first all-zero output of the current zero run (-1 =
             # the output is not zero): when the node zeroed, independent of delivery.
-            zero_output_since_s=-1.0 if self._zero_since_s is None else self._zero_since_s,
+            zero_output_since_s=self._zero_output.report(),
             torque_command_age_ms=torque_age * 1e3,
             joint_states_age_ms=states_age * 1e3,
             current_limit_a=self._current_limit,

@@ -71,6 +71,7 @@ from spine_control.nodes.common import (
     MessageError,
     ParameterError,
     StaleInput,
+    ZeroOutputSince,
     check_ranges,
     declare,
     joint_state_to_arrays,
@@ -155,6 +156,7 @@ class JointControllerNode(Node):
         self._refused_states = 0
         self._refused_references = 0
         self._stale_zeros = 0
+        self._zero_output = ZeroOutputSince()
         self._last_refusal = ''
         self._zero_msg = make_array(np.zeros(N_JOINTS), TORQUE_LABELS)
 
@@ -329,6 +331,7 @@ class JointControllerNode(Node):
             arrays.position, arrays.velocity, theta_ref, dtheta_ref, ddtheta_ref
         )
         self._publisher.publish(make_array(output.torque, TORQUE_LABELS))
+        self._zero_output.note(bool(np.any(output.torque)))
         self._loops += 1
         self._limit_hits += output.limited
 
@@ -339,6 +342,7 @@ class JointControllerNode(Node):
         if self._states_age.is_stale:
             self._publisher.publish(self._zero_msg)
             self._stale_zeros += 1
+            self._zero_output.note(False)
 
     # ------------------------------------------------------------------ diagnostics
 
@@ -368,6 +372,7 @@ class JointControllerNode(Node):
             refused_joint_references=self._refused_references,
             last_refusal=self._last_refusal or '-',
             stale_zero_commands=self._stale_zeros,
+            zero_output_since_s=self._zero_output.report(),
             joint_states_age_ms=age * 1e3,
             reference_age_ms=reference_age * 1e3,
             gravity_compensation=options.gravity_compensation,
