@@ -26,7 +26,8 @@ the MCU's STATE rate. Lockstep needs ``sim_plant``: the MCU runs on its own cloc
 and the control nodes follow it. ``--emulator --time-scale F`` (F < 1) runs the emulated MCU in
 slow motion (``mcu_emulator --time-scale``, F MCU seconds per wall second), implies
 ``--use-sim-time``, and stretches the wall-clock timeouts that guard it (the bridge's
-``link_timeout_s``, the nodes' ``input_timeout_s``) by 1/F, so they stay 50 ms of MCU time: a
+``link_timeout_s``, the nodes' ``input_timeout_s``) by 1/F, so they keep their params-file
+values (50 ms by default) in MCU time: a
 host too slow for the real-time loop then has 1/F as much wall time per control period.
 """
 
@@ -37,6 +38,7 @@ import contextlib
 import importlib
 import math
 import os
+import re
 import shlex
 import signal
 import sys
@@ -86,6 +88,46 @@ def default_params_file() -> Path:
     return config_path('spine.yaml')
 
 
+def yaml_parameter(params_files: Sequence[Path], namespace: str, node: str,
+                   name: str) -> Any:
+    """The value of parameter ``name`` that node ``namespace/node`` gets from ``params_files``
+    (ROS 2 rules: node keys are fully qualified names where ``/**`` stands for any namespace
+    and ``*`` for one name token, a key without a leading ``/`` is in the root namespace; later
+    keys and later files win), or ``None`` when none sets it.
+
+    Raises:
+        ValueError: a file is not YAML of ``node: {ros__parameters: {...}}`` sections.
+    """
+    import yaml
+
+    fqn = f'{namespace.rstrip("/")}/{node}'
+    found = None
+    for path in params_files:
+        try:
+            data = yaml.safe_load(Path(path).read_text())
+        except (OSError, yaml.YAMLError) as error:
+            raise ValueError(f'params file {path}: cannot read it ({error})') from None
+        if data is None:
+            continue
+        if not isinstance(data, dict):
+            raise ValueError(f'params file {path}: expected node sections at the top level')
+        for key, section in data.items():
+            if not _node_key_matches(str(key), fqn):
+                continue
+            parameters = section.get('ros__parameters') if isinstance(section, dict) else None
+            if isinstance(parameters, dict) and name in parameters:
+                found = parameters[name]
+    return found
+
+
+def _node_key_matches(key: str, fqn: str) -> bool:
+    key = key if key.startswith('/') else '/' + key
+    pattern = ''.join(
+        '(/[^/]+)*' if token == '/**' else '/[^/]+' if token == '/*' else re.escape(token)
+        for token in re.split(r'(/\*\*|/\*)(?=/|$)', key) if token)
+    return re.fullmatch(pattern, fqn) is not None
+
+
 def format_parameter(value: ParameterValue) -> str:
     """A parameter value as the YAML text of ``-p name:=value`` (floats keep their dot)."""
     if isinstance(value, bool):
@@ -107,7 +149,16 @@ MIN_TIME_SCALE = 0.05
 light)."""
 
 STALE_INPUT_MCU_S = 0.05
-"""Stale-input and link timeouts a slowed emulator keeps in MCU time (the YAML defaults), s."""
+"""The nodes' declared default of the timeouts a slowed emulator stretches, s (used when no
+params file sets them)."""
+
+STRETCHED_TIMEOUTS: dict[tuple[str, str], float] = {
+    ('joint_controller', 'input_timeout_s'): 1.0,
+    ('current_allocator', 'input_timeout_s'): 1.0,
+    ('hw_bridge', 'link_timeout_s'): 5.0,
+}
+"""(node, parameter) → the parameter's declared maximum, s: the wall-clock timeouts that
+``--time-scale F`` divides by F so they keep their params-file value in MCU time."""
 
 
 @dataclass
@@ -194,6 +245,27 @@ class GraphConfig:
         for path in self.params_files:
             if not path.is_file():
                 raise ValueError(f'params file not found: {path}')
+        self._stretched = self._stretch_timeouts()
+
+    def _stretch_timeouts(self) -> dict[tuple[str, str], float]:
+        """Wall-clock values of :data:`STRETCHED_TIMEOUTS` for this ``time_scale`` (none at
+        real time); a value the user sets in ``node_parameters`` is theirs, not stretched."""
+        if self.time_scale == 1.0:
+            return {}
+        stretched = {}
+        for (node, name), maximum in STRETCHED_TIMEOUTS.items():
+            if name in self.node_parameters.get(node, {}):
+                continue
+            mcu_s = yaml_parameter(self.params_files, self.namespace, node, name)
+            mcu_s = STALE_INPUT_MCU_S if mcu_s is None else float(mcu_s)
+            wall_s = mcu_s / self.time_scale
+            if wall_s > maximum * (1 + 1e-9):
+                raise ValueError(
+                    f'time_scale: {node} {name} {mcu_s:g} s of MCU time is {wall_s:g} s of '
+                    f'wall time at x{self.time_scale:g}, above its maximum {maximum:g} s; give '
+                    f'a larger --time-scale or a shorter {name}')
+            stretched[node, name] = wall_s
+        return stretched
 
     @property
     def hardware(self) -> bool:
@@ -218,8 +290,9 @@ class GraphConfig:
             values['use_sim_time'] = True
         if name == 'joint_controller' and self.mode == 'lockstep':
             values['wait_for_reference'] = True  # the generator joins the lockstep step
-        if name in ('joint_controller', 'current_allocator') and self.time_scale != 1.0:
-            values['input_timeout_s'] = STALE_INPUT_MCU_S / self.time_scale
+        for (node, parameter), wall_s in self._stretched.items():
+            if node == name:
+                values[parameter] = wall_s
         if name == 'trajectory_generator' and (
                 self.mode == 'lockstep' or (self.hardware and self.sim_time)):
             # A timer samples a fast, irregular /clock unevenly; the plant's stamps are exact.
@@ -231,8 +304,6 @@ class GraphConfig:
         if name == 'hw_bridge':
             if self.sim_time:
                 values['clock_source'] = 'mcu'  # /clock from the MCU's STATE times
-            if self.time_scale != 1.0:
-                values['link_timeout_s'] = STALE_INPUT_MCU_S / self.time_scale
             if self.port is not None:
                 values['port'] = self.port
             if self.rate_hz is not None:

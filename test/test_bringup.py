@@ -18,7 +18,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from spine_control.bringup import GraphConfig
+from spine_control.bringup import GraphConfig, default_params_file
 from spine_control.demo import Motion
 from spine_control.process_group import ChildExited, ProcessGroup
 
@@ -261,6 +261,52 @@ def test_slowed_emulator_puts_the_graph_on_mcu_time_and_stretches_its_timeouts()
     # Real hardware on its own clock.
     assert GraphConfig(port='/dev/ttyACM0', use_sim_time=True).parameters_of(
         'hw_bridge')['clock_source'] == 'mcu'
+
+
+def test_time_scale_stretches_the_params_file_timeouts_not_the_defaults(tmp_path: Path) -> None:
+    own = tmp_path / 'own.yaml'
+    own.write_text('/spine/joint_controller:\n  ros__parameters:\n    input_timeout_s: 0.02\n'
+                   '/**/hw_bridge:\n  ros__parameters:\n    link_timeout_s: 0.1\n'
+                   'current_allocator:\n  ros__parameters:\n    input_timeout_s: 0.03\n')
+    config = GraphConfig(params_files=[default_params_file(), own], emulator=True,
+                         time_scale=0.1)
+    assert config.parameters_of('joint_controller')['input_timeout_s'] == pytest.approx(0.2)
+    assert config.parameters_of('hw_bridge')['link_timeout_s'] == pytest.approx(1.0)
+    # 'current_allocator:' names a node in the root namespace: the shipped value applies.
+    assert config.parameters_of('current_allocator')['input_timeout_s'] == pytest.approx(0.5)
+    too_long = tmp_path / 'long.yaml'
+    too_long.write_text('/**/current_allocator:\n  ros__parameters:\n    input_timeout_s: 0.2\n')
+    with pytest.raises(ValueError, match=r'current_allocator input_timeout_s 0\.2 s .* 2 s of '
+                                         r'wall time at x0\.1, above its maximum 1 s'):
+        GraphConfig(params_files=[too_long], emulator=True, time_scale=0.1)
+    # A node_parameters value is the user's wall-clock value: neither stretched nor checked.
+    GraphConfig(params_files=[too_long], emulator=True, time_scale=0.1,
+                node_parameters={'current_allocator': {'input_timeout_s': 0.9}})
+    broken = tmp_path / 'broken.yaml'
+    broken.write_text('/**/hw_bridge: [unclosed\n')
+    with pytest.raises(ValueError, match=r'broken\.yaml: cannot read it'):
+        GraphConfig(params_files=[broken], emulator=True, time_scale=0.5)
+
+
+@pytest.mark.parametrize(('key', 'fqn', 'matches'), [
+    ('/**/joint_controller', '/spine/joint_controller', True),
+    ('/**/joint_controller', '/joint_controller', True),
+    ('/**/joint_controller', '/a/b/joint_controller', True),
+    ('joint_controller', '/joint_controller', True),
+    ('joint_controller', '/spine/joint_controller', False),
+    ('/spine/joint_controller', '/spine/joint_controller', True),
+    ('/*/joint_controller', '/spine/joint_controller', True),
+    ('/*/joint_controller', '/a/b/joint_controller', False),
+    ('/spine/*', '/spine/hw_bridge', True),
+    ('/**', '/spine/hw_bridge', True),
+    ('/**/hw_bridge', '/spine/joint_controller', False),
+    ('/sp.ne/hw_bridge', '/spine/hw_bridge', False),
+])
+def test_params_file_node_keys_match_as_ros2_matches_them(key: str, fqn: str,
+                                                          matches: bool) -> None:
+    from spine_control.bringup import _node_key_matches
+
+    assert _node_key_matches(key, fqn) is matches
 
 
 @pytest.mark.parametrize(('kwargs', 'message'), [
