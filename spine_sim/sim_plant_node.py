@@ -42,9 +42,16 @@ Modes (parameter ``mode``):
   clock), the plant advances one period with zero current (``lockstep_advance_when_idle``,
   default) or only re-publishes the current state, and repeats that every
   ``lockstep_idle_s``: a graph that starts later gets going, and a dead controller cannot
-  freeze a test. The protocol is one command per state: two publishers of
-  ``coil_current_command`` or a command delayed beyond ``lockstep_idle_s`` break the
-  pairing (``idle_steps`` on ``/diagnostics`` counts the latter).
+  freeze a test. Once a controller has answered, the plant idles no sooner than
+  ``lockstep_stall_tolerance_s`` (1 s) after its last answer: a controller stalled by a busy
+  machine then finds its state still waiting. After a longer stall the controller still
+  answers the states the plant idled past (up to its queue depth): those late answers are
+  counted (``late_answers_not_advancing``) and not paired with the newer state, where each
+  would otherwise have left every later command a step late for good (measured: two 0.35 s
+  controller stalls with a 0.1 s idle and no such care took the swing from 1 % to 38-78 %
+  RMS error). The protocol is one command per state: two publishers of
+  ``coil_current_command`` break the pairing (``idle_steps`` on ``/diagnostics`` counts idle
+  advances).
 
   Pairing. Float64MultiArray has no header, so a command cannot name the state it answers;
   the plant uses causality instead. Every command's DDS ``source_timestamp`` (the
@@ -136,6 +143,11 @@ LATENCY_WINDOW = 200_000
 """States over which the state → command latency percentiles are reported."""
 INITIAL_POSITIONS = 'initial_positions_deg'
 
+LATE_ANSWERS_MAX = CONTROL_QOS.depth - 1
+"""Lockstep: most late answers expected after idle advances. A stalled controller answers at
+most the states its ``joint_states`` queue holds (CONTROL_QOS depth), the newest of which is
+the current state."""
+
 PLANT_FIELDS = tuple(item for item in PLANT_CONFIG_FIELDS if item.name != 'initial_positions_rad')
 """Plant options declared as parameters under their dotted names (``current_loop.kp_v_per_a``,
 nested YAML ``current_loop: {kp_v_per_a: …}``); start positions are ``initial_positions_deg``."""
@@ -211,6 +223,7 @@ class SimPlantNode(Node):
         self._real_time_factor = float(get('real_time_factor').value)
         self._input_timeout_s = float(get('input_timeout_s').value)
         self._lockstep_idle_s = float(get('lockstep_idle_s').value)
+        self._stall_tolerance_s = float(get('lockstep_stall_tolerance_s').value)
         self._advance_when_idle = bool(get('lockstep_advance_when_idle').value)
         self._causal_pairing = bool(get('lockstep_causal_pairing').value)
 
@@ -237,6 +250,10 @@ class SimPlantNode(Node):
         self._extra_commands = 0
         self._zero_commands = 0
         self._early_commands = 0
+        self._late_due = 0  # answers still to come for states left behind (idle, reset)
+        self._command_for_state = False  # a non-zero command arrived since the last publish
+        self._late_answers = 0
+        self._last_answer_s = -math.inf  # steady time of the last non-zero command
         self._waiting = False  # a state is published and no command was paired with it yet
         self._published_wall_ns = 0  # system time just before the last state publish
         self._published_steady_s = -math.inf  # steady time just before the last state publish
@@ -315,6 +332,10 @@ class SimPlantNode(Node):
         declare(self, 'lockstep_idle_s', 0.1, 'lockstep mode: after this long without a '
                 'step (steady clock) the plant idles, see lockstep_advance_when_idle, s',
                 value_range=(0.005, 10.0))
+        declare(self, 'lockstep_stall_tolerance_s', 1.0, 'lockstep mode: once a controller '
+                'has answered, wait at least this long (steady clock) after its last answer '
+                'before idling, so a controller stalled by a busy machine finds its state '
+                'still waiting, s', value_range=(0.0, 10.0))
         declare(self, 'lockstep_advance_when_idle', True, 'lockstep mode, when idle: advance '
                 'one step with zero current (true) or only re-publish the state (false)')
         declare(self, 'lockstep_causal_pairing', True, 'lockstep mode: apply only a command '
@@ -364,6 +385,8 @@ class SimPlantNode(Node):
                 restart = True
             elif parameter.name == 'input_timeout_s':
                 self._input_timeout_s = float(parameter.value)
+            elif parameter.name == 'lockstep_stall_tolerance_s':
+                self._stall_tolerance_s = float(parameter.value)
             elif parameter.name == 'lockstep_advance_when_idle':
                 self._advance_when_idle = bool(parameter.value)
             elif parameter.name == 'lockstep_causal_pairing':
@@ -447,8 +470,12 @@ class SimPlantNode(Node):
 
     def _on_idle_tick(self) -> None:
         """Lockstep mode: keep the graph (and /clock) going when no command comes."""
-        if time.monotonic() - self._last_step_s < self._lockstep_idle_s:
+        now = time.monotonic()
+        if now - self._last_step_s < self._lockstep_idle_s:
             return
+        if now - self._last_answer_s < self._stall_tolerance_s:
+            return  # a controller that answered this recently is stalled, not gone
+        self._expect_late_answer(now)
         if self._advance_when_idle:
             self._idle_steps += 1
             self._advance(self._zero)
@@ -479,6 +506,13 @@ class SimPlantNode(Node):
             # that only sends zeros is kept going by the idle advance (with zero current).
             self._zero_commands += 1
             return
+        if self._mode == 'lockstep':
+            late = self._is_late_answer(arrival_s)
+            self._last_answer_s = arrival_s
+            self._command_for_state = True
+            if late:
+                self._late_answers += 1
+                return
         if not self._waiting:
             self._extra_commands += 1
             return
@@ -492,6 +526,33 @@ class SimPlantNode(Node):
             self._latencies_s.append(arrival_s - self._published_steady_s)
         if self._mode == 'lockstep':
             self._advance(currents)
+
+    def _late_answer_horizon_s(self) -> float:
+        """Longest controller silence after which late answers are still expected, s: the
+        stall tolerance plus the time its queue of states takes to fill at one idle advance
+        per idle period. After a longer silence the controller counts as gone (a new one
+        answers only new states)."""
+        return self._stall_tolerance_s + (LATE_ANSWERS_MAX + 1) * self._lockstep_idle_s
+
+    def _expect_late_answer(self, now: float) -> None:
+        """A new state is about to replace the unanswered current one (idle advance, reset):
+        if no command at all came for it but a controller answered recently, that controller
+        is stalled, not gone, and will still answer the old state; that answer must not be
+        paired with the new state. (A state that got a command taken for a late answer
+        expects none: so a wrong guess costs one idle period, never a loop.)"""
+        silent = self._waiting and not self._command_for_state
+        if silent and now - self._last_answer_s < self._late_answer_horizon_s():
+            self._late_due = min(self._late_due + 1, LATE_ANSWERS_MAX)
+
+    def _is_late_answer(self, now: float) -> bool:
+        """Whether a non-zero command arriving at ``now`` answers a state already left behind
+        (none are expected after a silence longer than the horizon)."""
+        if now - self._last_answer_s > self._late_answer_horizon_s():
+            self._late_due = 0
+        if not self._late_due:
+            return False
+        self._late_due -= 1
+        return True
 
     def _advance(self, currents: np.ndarray) -> None:
         """Apply ``currents`` (A) for one period of sim time, then publish the new state."""
@@ -513,6 +574,7 @@ class SimPlantNode(Node):
         stamp.sec, stamp.nanosec = seconds, nanoseconds
         if self._waiting and self._received:
             self._unanswered += 1
+        self._command_for_state = False
         self._previous_answered = not self._waiting
         self._waiting = True
         self._published_wall_ns = time.time_ns()
@@ -539,6 +601,8 @@ class SimPlantNode(Node):
         self._command = self._zero
         self._last_command_s = -math.inf
         self._at_hard_stop = np.zeros(N_JOINTS, dtype=bool)
+        if self._mode == 'lockstep':
+            self._expect_late_answer(time.monotonic())
         self._publish_state(self._plant.measure())
         degrees = ', '.join(f'{math.degrees(angle):g}' for angle in positions)
         response.success = True
@@ -588,6 +652,7 @@ class SimPlantNode(Node):
             extra_commands=self._extra_commands,
             zero_commands_not_advancing=self._zero_commands,
             early_commands=self._early_commands,
+            late_answers_not_advancing=self._late_answers,
             unanswered_states=self._unanswered,
             **self._latency_summary(),
             hard_stop_hits=[int(count) for count in self._hard_stop_hits],
@@ -647,6 +712,7 @@ parameters (-p name:=value or --params-file config/spine.yaml):
   real_time_factor            1.0       paced: sim s per wall s
   input_timeout_s             0.05      paced: older command -> zero current (steady clock)
   lockstep_idle_s             0.1       lockstep: idle step after this long without a step
+  lockstep_stall_tolerance_s  1.0       lockstep: but not sooner after a controller's last answer
   lockstep_advance_when_idle  true      lockstep idle: step with zero current | re-publish
   lockstep_causal_pairing     true      lockstep: apply only commands published after the state
   model_file                  ''        spine model YAML ('' = shipped)

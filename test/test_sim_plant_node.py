@@ -41,6 +41,7 @@ DOMAIN_ID = domain_id_for(__file__)
 RATE_HZ = 1000
 PERIOD_NS = 1_000_000_000 // RATE_HZ
 IDLE_S = 0.3
+STALL_S = 0.6  # lockstep_stall_tolerance_s: no idle advance sooner after an answer
 NAMESPACE = '/spine'
 PACED_NAMESPACE = '/spine_paced'  # both plants live at once in the module's domain
 
@@ -194,7 +195,7 @@ def lockstep(tmp_path_factory) -> Iterator[tuple[PlantProcess, Probe]]:
     tmp = tmp_path_factory.mktemp('sim_plant_lockstep')
     plant = PlantProcess(
         tmp, 'lockstep', 'mode:=lockstep', f'rate_hz:={RATE_HZ}', f'lockstep_idle_s:={IDLE_S}',
-        'use_sim_time:=true',
+        f'lockstep_stall_tolerance_s:={STALL_S}', 'use_sim_time:=true',
     )
     probe = Probe()
     try:
@@ -320,6 +321,53 @@ def test_lockstep_all_zero_commands_do_not_advance(lockstep):
     probe.settle()
 
 
+def test_lockstep_late_answer_to_an_idled_state_does_not_advance_the_new_one(lockstep):
+    """A stalled controller still answers the state the plant idled past; pairing that
+    answer with the new state would leave every later command a step late for good."""
+    _, probe = lockstep
+    probe.reset()
+    probe.run_echo(currents(j1c1=0.1), 20)  # a live controller
+    probe.settle()
+    count = len(probe.states)
+    # A stall past the tolerance: the plant idles on.
+    assert probe.spin_until(lambda: len(probe.states) > count, STALL_S + 2 * IDLE_S)
+    idled = len(probe.states)
+    probe.send(currents(j1c1=0.1))  # the late answer to the state left behind
+    probe.spin_for(0.25 * IDLE_S)
+    assert len(probe.states) == idled, 'a late answer advanced the new state'
+    probe.send(currents(j1c1=0.1))  # the answer to the new state
+    assert probe.spin_until(lambda: len(probe.states) > idled, 0.5 * IDLE_S)
+    probe.settle()
+
+
+def test_lockstep_waits_out_a_controller_stall_shorter_than_the_tolerance(lockstep):
+    _, probe = lockstep
+    probe.reset()
+    probe.run_echo(currents(j1c1=0.1), 5)
+    probe.settle()
+    waiting = len(probe.states)
+    probe.spin_for(STALL_S - 0.25)  # longer than lockstep_idle_s, shorter than the tolerance
+    assert len(probe.states) == waiting, 'idled during a short controller stall'
+    probe.send(currents(j1c1=0.1))  # the stalled controller's answer: paired, one step
+    assert probe.spin_until(lambda: len(probe.states) > waiting, 0.5 * IDLE_S)
+    probe.settle()
+
+
+def test_lockstep_first_answer_of_a_new_controller_advances_after_a_dead_one(lockstep):
+    """No late answers are expected once no controller answered for the horizon (the stall
+    tolerance plus ten idle periods): a controller started later is paired from its first
+    command."""
+    _, probe = lockstep
+    probe.reset()
+    probe.run_echo(currents(j1c1=0.1), 5)
+    probe.spin_for(STALL_S + 12 * IDLE_S)  # the controller is gone; the plant idles on
+    probe.settle()
+    idled = len(probe.states)
+    probe.send(currents(j1c1=0.1))
+    assert probe.spin_until(lambda: len(probe.states) > idled, 0.5 * IDLE_S)
+    probe.settle()
+
+
 def test_lockstep_rate_figure(lockstep, capsys):
     """Not asserted beyond progress: prints sim-time steps per wall second with an echo."""
     _, probe = lockstep
@@ -431,6 +479,8 @@ def test_parameter_sets_are_validated(lockstep):
     assert not gain.successful
     (idle,) = probe.set_parameter(lockstep_idle_s=IDLE_S)
     assert idle.successful
+    (stall,) = probe.set_parameter(lockstep_stall_tolerance_s=-1.0)
+    assert not stall.successful
     assert plant.process.poll() is None
 
 
