@@ -172,6 +172,45 @@ def test_closed_loop_tracks_the_phase_shifted_motion(session: Session) -> None:
 # ---------------------------------------------------------------------- (b) ablation
 
 
+def test_controller_stalls_leave_the_lockstep_pairing_intact(session: Session) -> None:
+    # On a starved machine the controller can stall past sim_plant's lockstep_idle_s (0.1 s).
+    # Before the fix the plant idled on and paired the stalled controller's late answers with
+    # newer states, leaving every later command a step late for good (measured: two 0.35 s
+    # stalls, then this swing at 38-78 % RMS error). Now the plant waits out stalls up to
+    # lockstep_stall_tolerance_s (1 s) and, past it, counts the late answers as such.
+    # (Before the ablation test: after a swing without compensation the next swings carry a
+    # decaying residual for several seconds, 7 % then 4 % then 2.4 % here.)
+    def plant(key: str) -> int:
+        return int(session.latest_diagnostic(f'{NAMESPACE}/sim_plant', key))
+
+    def stall(seconds: float) -> None:
+        session.graph.group.signal('joint_controller', signal.SIGSTOP, expected=False)
+        try:
+            time.sleep(seconds)
+        finally:
+            session.graph.group.signal('joint_controller', signal.SIGCONT, expected=False)
+        time.sleep(0.6)  # a diagnostics period
+
+    keys = ('idle_steps', 'late_answers_not_advancing', 'early_commands', 'extra_commands',
+            'zero_commands_not_advancing', 'unanswered_states', 'commands_received')
+    counters_before = {key: plant(key) for key in keys}
+    idle_before = plant('idle_steps')
+    for _ in range(2):
+        stall(0.35)
+    assert plant('idle_steps') == idle_before, 'the plant idled during a short stall'
+    late_before = plant('late_answers_not_advancing')
+    stall(1.3)  # past the tolerance: a few idle advances, then late answers
+    assert plant('idle_steps') > idle_before
+    late = plant('late_answers_not_advancing') - late_before
+    result = session.run_motion(SWING)
+    rms = result.tracking.rms_error_percent
+    counters = {key: plant(key) - counters_before[key] for key in keys}
+    print(f'after controller stalls (2 x 0.35 s, 1.3 s): RMS % {rms.round(2)}; sim_plant '
+          f'counters during stalls and swing: {counters}')
+    assert late >= 1
+    assert np.all(rms < TARGET_PERCENT), f'RMS error % of amplitude per joint: {rms}'
+
+
 def test_without_gravity_and_spring_compensation_tracking_is_worse(
     session: Session, baseline_swing: MotionResult
 ) -> None:
@@ -196,39 +235,6 @@ def test_without_gravity_and_spring_compensation_tracking_is_worse(
 
 
 # ---------------------------------------------------------------------- (c) commands
-
-
-def test_controller_stalls_leave_the_lockstep_pairing_intact(session: Session) -> None:
-    # On a starved machine the controller can stall past sim_plant's lockstep_idle_s (0.1 s).
-    # Before the fix the plant idled on and paired the stalled controller's late answers with
-    # newer states, leaving every later command a step late for good (measured: two 0.35 s
-    # stalls, then this swing at 38-78 % RMS error). Now the plant waits out stalls up to
-    # lockstep_stall_tolerance_s (1 s) and, past it, counts the late answers as such.
-    def plant(key: str) -> int:
-        return int(session.latest_diagnostic(f'{NAMESPACE}/sim_plant', key))
-
-    def stall(seconds: float) -> None:
-        session.graph.group.signal('joint_controller', signal.SIGSTOP, expected=False)
-        try:
-            time.sleep(seconds)
-        finally:
-            session.graph.group.signal('joint_controller', signal.SIGCONT, expected=False)
-        time.sleep(0.6)  # a diagnostics period
-
-    idle_before = plant('idle_steps')
-    for _ in range(2):
-        stall(0.35)
-    assert plant('idle_steps') == idle_before, 'the plant idled during a short stall'
-    late_before = plant('late_answers_not_advancing')
-    stall(1.3)  # past the tolerance: a few idle advances, then late answers
-    assert plant('idle_steps') > idle_before
-    late = plant('late_answers_not_advancing') - late_before
-    result = session.run_motion(SWING)
-    rms = result.tracking.rms_error_percent
-    print(f'after controller stalls (2 x 0.35 s, 1.3 s): RMS % {rms.round(2)}; '
-          f'idle steps {plant("idle_steps") - idle_before}, late answers {late}')
-    assert late >= 1
-    assert np.all(rms < TARGET_PERCENT), f'RMS error % of amplitude per joint: {rms}'
 
 
 ROS2_TOPIC_PUB_QOS = QoSProfile(
