@@ -104,10 +104,12 @@ def _in_square_law_cell(torque_map: TorqueMap, coil: int, theta: float, current:
 @settings(max_examples=400, deadline=None)
 @given(
     theta=in_range_angles,
-    magnitude=st.floats(1e-3, 1.5),
+    target_current=st.floats(MIN_RESOLVED_CURRENT_A, 3.0),
     negative=st.booleans(),
 )
-def test_map_of_allocation_returns_the_torque_in_the_unsaturated_region(theta, magnitude, negative):
+def test_map_of_allocation_returns_the_torque_in_the_unsaturated_region(
+    theta, target_current, negative
+):
     """Evaluating the produced current through the same map gives the torque back within 1 %.
 
     Eq. (6) uses the 1 A curve with a square law, ``tau = tau(theta, 1 A)·i²``. The map equals
@@ -123,13 +125,17 @@ def test_map_of_allocation_returns_the_torque_in_the_unsaturated_region(theta, m
       allocator, is the error source.
 
     So the property is asserted for unlimited allocations whose current is resolved by the
-    grid and whose map cell is square-law at all four corners.
+    grid and whose map cell is square-law at all four corners. The torque is drawn as the
+    map's torque at a current in that range (uniform torques were mostly filtered out, and
+    hypothesis's filter health check failed the test on a slow run).
     """
+    coil = 2 if negative else 1
+    magnitude = abs(float(MAP.torque(coil, theta, target_current)))
+    assume(magnitude <= 1.5)  # the allocator's torque limit
     torque = -magnitude if negative else magnitude
     commanded = np.full(N_JOINTS, torque)
     angles = np.full(N_JOINTS, theta)
     result = allocate(commanded, angles, MAP)
-    coil = 2 if negative else 1
     current = float(result.currents[0, coil - 1])
     assume(not result.current_limited[0])
     assume(current >= MIN_RESOLVED_CURRENT_A)
