@@ -977,25 +977,21 @@ class PtyTransport:
             return
         del self.tx.data[:written]
 
-    def flush(self, deadline: float) -> bool:
-        """Write what is queued and wait until the client has read it all, or until
-        ``deadline`` (monotonic s). Returns whether everything was read."""
+    def flush(self, deadline: float) -> None:
+        """Write what is queued and wait until the client has read it all (or has gone), at
+        most until ``deadline`` (monotonic s)."""
         if self.master is None or not self.connected:
-            return True
+            return
         try:
             slave = os.open(self.path, os.O_RDWR | os.O_NOCTTY | os.O_NONBLOCK)
         except OSError:
-            return False
+            return
         try:
-            while True:
+            while time.monotonic() < deadline:
                 self.read()  # keeps the client's writes flowing; notices a hang-up
                 self.write(b'')
-                if not self.connected:
-                    return False
-                if not self.tx.data and _unread_bytes(slave) == 0:
-                    return True
-                if time.monotonic() >= deadline:
-                    return False
+                if not self.connected or (not self.tx.data and _unread_bytes(slave) == 0):
+                    return
                 time.sleep(0.002)
         finally:
             os.close(slave)
@@ -1098,15 +1094,12 @@ class TcpTransport:
             return
         del self.tx.data[:sent]
 
-    def flush(self, deadline: float) -> bool:
-        """Write what is queued (the kernel delivers what it accepted after the close), or
-        until ``deadline`` (monotonic s). Returns whether everything was written."""
-        while self.client is not None and self.tx.data:
-            if time.monotonic() >= deadline:
-                return False
+    def flush(self, deadline: float) -> None:
+        """Write what is queued (the kernel delivers what it accepted after the close), at
+        most until ``deadline`` (monotonic s)."""
+        while self.client is not None and self.tx.data and time.monotonic() < deadline:
             self.write(b'')
             time.sleep(0.002)
-        return True
 
     def close(self) -> None:
         self._drop_client()

@@ -271,14 +271,9 @@ class ZeroOutputSince:
         elif self._since is None:
             self._since = self._clock()
 
-    @property
-    def value(self) -> float:
-        """Steady time of the first of the current run of all-zero outputs, s; -1 if none."""
-        return -1.0 if self._since is None else self._since
-
     def report(self) -> str:
-        """:attr:`value` for diagnostics, to the microsecond (``.6g`` would round a steady
-        time of hours to 0.1 s)."""
+        """Steady time of the first of the current run of all-zero outputs, s, to the
+        microsecond (``.6g`` would round a steady time of hours to 0.1 s); '-1' if none."""
         return '-1' if self._since is None else f'{self._since:.6f}'
 
 
