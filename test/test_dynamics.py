@@ -18,6 +18,7 @@ from spine_control.core.dynamics import (
     DynamicsModel,
     ExactModel,
     PaperModel,
+    ScalarExactModel,
     fit_link_inertia,
     relative_error_percent,
 )
@@ -299,3 +300,100 @@ def test_chain_geometry_describes_the_urdf_tree():
     assert geometry.bodies[-1].joint_name == 'joint_6'
     assert geometry.bodies[-1].joint_type == 'fixed'
     assert len(ChainGeometry.from_params(PARAMS, include_top_core=False).bodies) == N_JOINTS
+
+
+# --- ScalarExactModel: the plain-float O(n) kernels against ExactModel ------------------------
+
+wide_angles = st.lists(st.floats(-math.pi, math.pi), min_size=N_JOINTS, max_size=N_JOINTS)
+"""Any configuration (the recursions do not assume small angles), as plain floats."""
+scalar_angles = st.one_of(
+    st.lists(st.floats(-RANGE, RANGE), min_size=N_JOINTS, max_size=N_JOINTS), wide_angles
+)
+scalar_velocities = st.lists(st.floats(-10.0, 10.0), min_size=N_JOINTS, max_size=N_JOINTS)
+scalar_accelerations = st.lists(st.floats(-200.0, 200.0), min_size=N_JOINTS, max_size=N_JOINTS)
+SCALAR = {core: ScalarExactModel(PARAMS, include_top_core=core) for core in (False, True)}
+EXACT = {core: ExactModel(PARAMS, include_top_core=core) for core in (False, True)}
+
+
+def _assert_close(actual, expected, scale: float) -> None:
+    """Equal to 1e-12 relative, elementwise; ``scale`` (the size of the summed terms) bounds
+    the absolute error of entries that cancel to near zero."""
+    assert all(type(value) is float for value in np.ravel(np.asarray(actual, dtype=object)))
+    np.testing.assert_allclose(actual, expected, rtol=1e-12, atol=1e-12 * scale)
+
+
+@pytest.mark.parametrize('core', [False, True])
+@settings(max_examples=300, deadline=None)
+@given(theta=scalar_angles, dtheta=scalar_velocities, ddtheta=scalar_accelerations)
+def test_scalar_inverse_dynamics_terms_equal_the_exact_model(core, theta, dtheta, ddtheta):
+    scalar, exact = SCALAR[core], EXACT[core]
+    mass = exact.mass_matrix(theta)
+    coriolis = exact.coriolis(theta, dtheta)
+    gravity = exact.gravity(theta)
+    inertial = mass @ ddtheta
+    scale = float(np.abs(mass).max() * np.abs(ddtheta).sum() + np.abs(coriolis).max()
+                  + np.abs(gravity).max())
+    _assert_close(scalar.gravity(theta), gravity, float(np.abs(gravity).max()))
+    _assert_close(scalar.coriolis(theta, dtheta), coriolis, scale)
+    _assert_close(scalar.mass_matrix(theta), mass, float(np.abs(mass).max()))
+    _assert_close(scalar.inverse_dynamics(theta, dtheta, ddtheta),
+                  exact.inverse_dynamics(theta, dtheta, ddtheta), scale)
+    _assert_close(scalar.inverse_dynamics(theta, dtheta, ddtheta, gravity=False),
+                  inertial + coriolis, scale)
+    feedforward, gravity_term = scalar.feedforward_and_gravity(theta, dtheta, ddtheta)
+    _assert_close(feedforward, inertial + coriolis, scale)
+    _assert_close(gravity_term, gravity, float(np.abs(gravity).max()))
+
+
+@pytest.mark.parametrize('core', [False, True])
+@settings(max_examples=300, deadline=None)
+@given(theta=scalar_angles, dtheta=scalar_velocities,
+       tau=st.lists(st.floats(-1.5, 1.5), min_size=N_JOINTS, max_size=N_JOINTS))
+def test_scalar_forward_dynamics_equals_the_exact_model(core, theta, dtheta, tau):
+    expected = EXACT[core].forward_dynamics(theta, dtheta, tau)
+    _assert_close(SCALAR[core].forward_dynamics(theta, dtheta, tau), expected,
+                  float(np.abs(expected).max()))
+
+
+@settings(max_examples=200, deadline=None)
+@given(theta=scalar_angles, dtheta=scalar_velocities, ddtheta=scalar_accelerations)
+def test_scalar_forward_dynamics_inverts_scalar_inverse_dynamics(theta, dtheta, ddtheta):
+    # Independent of ExactModel: the articulated-body solve undoes Newton-Euler.
+    model = SCALAR[True]
+    tau = model.inverse_dynamics(theta, dtheta, ddtheta)
+    np.testing.assert_allclose(model.forward_dynamics(theta, dtheta, tau), ddtheta,
+                               rtol=1e-9, atol=1e-9 * max(1.0, max(map(abs, ddtheta))))
+
+
+@given(theta=scalar_angles)
+def test_scalar_gravity_equals_the_paper_gravity_without_the_top_core(theta):
+    expected = PaperModel(PARAMS).gravity(theta)
+    _assert_close(SCALAR[False].gravity(theta), expected, float(np.abs(expected).max()))
+
+
+def test_scalar_mass_matrix_at_zero_reproduces_eq3():
+    mass = np.array(SCALAR[False].mass_matrix([0.0] * N_JOINTS))
+    assert np.abs(mass - PAPER_MASS_MATRIX).max() <= 1e-4
+
+
+def test_scalar_model_takes_numpy_vectors_and_tuples():
+    theta = np.full(N_JOINTS, 0.03)
+    expected = SCALAR[True].inverse_dynamics([0.03] * 5, [0.5] * 5, [3.0] * 5)
+    assert SCALAR[True].inverse_dynamics(theta, (0.5,) * 5, np.full(5, 3.0)) == pytest.approx(
+        expected, rel=1e-15
+    )
+
+
+@pytest.mark.parametrize(
+    ('call', 'name'),
+    [
+        (lambda m: m.gravity([0.0] * 4), 'theta'),
+        (lambda m: m.coriolis([0.0] * 5, [0.0] * 6), 'dtheta'),
+        (lambda m: m.inverse_dynamics([0.0] * 5, [0.0] * 5, [0.0] * 3), 'ddtheta'),
+        (lambda m: m.forward_dynamics([0.0] * 5, [0.0] * 5, []), 'tau'),
+        (lambda m: m.mass_matrix([]), 'theta'),
+    ],
+)
+def test_scalar_model_refuses_wrong_lengths_naming_the_argument(call, name):
+    with pytest.raises(ValueError, match=rf'^{name}: expected 5 values'):
+        call(SCALAR[True])
