@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import math
+import sys
 import xml.etree.ElementTree as ET
 
 import mujoco
@@ -315,11 +316,28 @@ SCALAR = {core: ScalarExactModel(PARAMS, include_top_core=core) for core in (Fal
 EXACT = {core: ExactModel(PARAMS, include_top_core=core) for core in (False, True)}
 
 
+GRAVITY_SCALE_NM = (
+    PARAMS.gravity_mps2
+    * (N_JOINTS * PARAMS.module_mass_kg + PARAMS.top_core_mass_kg)
+    * (N_JOINTS + 1) * PARAMS.link_length_m
+)
+"""Size of the terms that sum to g(θ) (weight × chain length): near straight they cancel to
+~1e-12 N·m, where both models keep only their rounding of these terms."""
+
+
+def _scales(mass: np.ndarray, dtheta, ddtheta) -> tuple[float, float]:
+    """Sizes of the summed terms of M·θ̈ and of c(θ, θ̇) (≈ M·θ̇², before cancellation)."""
+    largest = float(np.abs(mass).max())
+    return largest * float(np.abs(ddtheta).sum()), largest * float(np.abs(dtheta).sum()) ** 2
+
+
 def _assert_close(actual, expected, scale: float) -> None:
     """Equal to 1e-12 relative, elementwise; ``scale`` (the size of the summed terms) bounds
-    the absolute error of entries that cancel to near zero."""
+    the absolute error of entries that cancel to near zero, and results that underflow to
+    subnormals (velocities of 1e-159 rad/s) may differ below the smallest normal float."""
     assert all(type(value) is float for value in np.ravel(np.asarray(actual, dtype=object)))
-    np.testing.assert_allclose(actual, expected, rtol=1e-12, atol=1e-12 * scale)
+    np.testing.assert_allclose(actual, expected, rtol=1e-12,
+                               atol=1e-12 * scale + sys.float_info.min)
 
 
 @pytest.mark.parametrize('core', [False, True])
@@ -331,18 +349,18 @@ def test_scalar_inverse_dynamics_terms_equal_the_exact_model(core, theta, dtheta
     coriolis = exact.coriolis(theta, dtheta)
     gravity = exact.gravity(theta)
     inertial = mass @ ddtheta
-    scale = float(np.abs(mass).max() * np.abs(ddtheta).sum() + np.abs(coriolis).max()
-                  + np.abs(gravity).max())
-    _assert_close(scalar.gravity(theta), gravity, float(np.abs(gravity).max()))
-    _assert_close(scalar.coriolis(theta, dtheta), coriolis, scale)
+    inertial_scale, coriolis_scale = _scales(mass, dtheta, ddtheta)
+    motion_scale = inertial_scale + coriolis_scale
+    _assert_close(scalar.gravity(theta), gravity, GRAVITY_SCALE_NM)
+    _assert_close(scalar.coriolis(theta, dtheta), coriolis, coriolis_scale)
     _assert_close(scalar.mass_matrix(theta), mass, float(np.abs(mass).max()))
     _assert_close(scalar.inverse_dynamics(theta, dtheta, ddtheta),
-                  exact.inverse_dynamics(theta, dtheta, ddtheta), scale)
+                  exact.inverse_dynamics(theta, dtheta, ddtheta), motion_scale + GRAVITY_SCALE_NM)
     _assert_close(scalar.inverse_dynamics(theta, dtheta, ddtheta, gravity=False),
-                  inertial + coriolis, scale)
+                  inertial + coriolis, motion_scale)
     feedforward, gravity_term = scalar.feedforward_and_gravity(theta, dtheta, ddtheta)
-    _assert_close(feedforward, inertial + coriolis, scale)
-    _assert_close(gravity_term, gravity, float(np.abs(gravity).max()))
+    _assert_close(feedforward, inertial + coriolis, motion_scale)
+    _assert_close(gravity_term, gravity, GRAVITY_SCALE_NM)
 
 
 @pytest.mark.parametrize('core', [False, True])
@@ -350,9 +368,14 @@ def test_scalar_inverse_dynamics_terms_equal_the_exact_model(core, theta, dtheta
 @given(theta=scalar_angles, dtheta=scalar_velocities,
        tau=st.lists(st.floats(-1.5, 1.5), min_size=N_JOINTS, max_size=N_JOINTS))
 def test_scalar_forward_dynamics_equals_the_exact_model(core, theta, dtheta, tau):
-    expected = EXACT[core].forward_dynamics(theta, dtheta, tau)
-    _assert_close(SCALAR[core].forward_dynamics(theta, dtheta, tau), expected,
-                  float(np.abs(expected).max()))
+    exact = EXACT[core]
+    mass = exact.mass_matrix(theta)
+    # θ̈ = M⁻¹·(τ − c − g): its size before cancellation is |M⁻¹|·(|τ| + |c| + |g|).
+    scale = float(np.abs(np.linalg.inv(mass)).max()) * (
+        float(np.abs(tau).sum()) + _scales(mass, dtheta, [0.0])[1] + GRAVITY_SCALE_NM
+    )
+    _assert_close(SCALAR[core].forward_dynamics(theta, dtheta, tau),
+                  exact.forward_dynamics(theta, dtheta, tau), scale)
 
 
 @settings(max_examples=200, deadline=None)
@@ -368,7 +391,7 @@ def test_scalar_forward_dynamics_inverts_scalar_inverse_dynamics(theta, dtheta, 
 @given(theta=scalar_angles)
 def test_scalar_gravity_equals_the_paper_gravity_without_the_top_core(theta):
     expected = PaperModel(PARAMS).gravity(theta)
-    _assert_close(SCALAR[False].gravity(theta), expected, float(np.abs(expected).max()))
+    _assert_close(SCALAR[False].gravity(theta), expected, GRAVITY_SCALE_NM)
 
 
 def test_scalar_mass_matrix_at_zero_reproduces_eq3():
