@@ -17,6 +17,7 @@ from spine_control.core.actuator import (
     TorqueMap,
     default_torque_map,
     load_torque_map_csv,
+    scalar_unit_current_torques,
     write_torque_map_csv,
 )
 from spine_control.core.params import TABLE_I_NM_PER_DEG, ConfigError
@@ -245,6 +246,50 @@ def test_separate_coil2_grid_is_used_and_must_be_negative():
 def test_bad_coil_number_is_refused():
     with pytest.raises(ValueError, match='coil must be 1 or 2'):
         default_torque_map().torque(3, 0.0, 1.0)
+
+
+def _unit_curve_maps() -> dict[str, TorqueMap]:
+    base = _random_map(4)
+    shifted = base.angles_rad[1:] + 0.003  # coil 2 on its own grid, not a mirror image
+    coil2 = TorqueGrid(shifted, base.currents_a, -1.5 * base.coil1.torque_nm[1:])
+    return {'default': default_torque_map(), 'random': base, 'separate coil 2': TorqueMap(
+        base.coil1, coil2)}
+
+
+UNIT_CURVE_MAPS = _unit_curve_maps()
+
+
+@pytest.mark.parametrize('name', list(UNIT_CURVE_MAPS))
+@settings(max_examples=300, deadline=None)
+@given(
+    theta=st.one_of(
+        st.floats(-0.2, 0.2),
+        st.floats(allow_nan=False),
+        st.sampled_from([0.0, -0.0, math.inf, -math.inf]),
+    )
+)
+def test_scalar_unit_curves_equal_unit_current_torque_bit_for_bit(name, theta):
+    torque_map = UNIT_CURVE_MAPS[name]
+    curves = scalar_unit_current_torques(torque_map)
+    for coil in (1, 2):
+        expected = float(torque_map.unit_current_torque(coil, theta))
+        actual = curves[coil - 1](theta)
+        assert type(actual) is float
+        assert actual == expected  # same arithmetic, not merely close
+
+
+@pytest.mark.parametrize('name', list(UNIT_CURVE_MAPS))
+def test_scalar_unit_curves_on_every_grid_angle_and_nan(name):
+    torque_map = UNIT_CURVE_MAPS[name]
+    curves = scalar_unit_current_torques(torque_map)
+    grids = [torque_map.coil1.angles_rad]
+    if torque_map.coil2 is not None:
+        grids.append(torque_map.coil2.angles_rad)
+    angles = np.concatenate([grid for grid in grids] + [-grid for grid in grids])
+    for coil in (1, 2):
+        expected = torque_map.unit_current_torque(coil, angles)
+        assert [curves[coil - 1](angle) for angle in angles.tolist()] == expected.tolist()
+        assert math.isnan(curves[coil - 1](math.nan))
 
 
 # --- CSV ---------------------------------------------------------------------------------------

@@ -244,7 +244,9 @@ class TorqueMap:
         """``|tau_coil(theta, 1 A)|``, N·m: the Eq. (6) look-up table, always > 0.
 
         Linear interpolation along angle of the 1 A column (itself interpolated in current if
-        1 A is not a grid current); angles outside the grid are clamped to its edge.
+        1 A is not a grid current); angles outside the grid are clamped to its edge. For one
+        scalar angle in a hot loop use :func:`scalar_unit_current_torques` (same values, plain
+        floats, ~7× faster).
         """
         _check_coil(coil)
         theta = np.asarray(theta, dtype=float)
@@ -560,3 +562,58 @@ def scalar_coil_torques(
     if torque_map.coil2 is not None:
         return coil1, ScalarTorqueGrid(torque_map.coil2)
     return coil1, lambda theta, current: -coil1(-theta, current)
+
+
+class ScalarUnitCurve:
+    """One coil's Eq. (6) look-up ``|tau_c(theta, 1 A)|`` at one scalar angle, in plain Python.
+
+    Calling it with ``theta`` (rad, a float) returns the float N·m that
+    :meth:`TorqueMap.unit_current_torque` returns for that coil and angle, bit for bit: the
+    same clamping to the grid edges and the same arithmetic as ``np.interp``
+    (``slope·(x − x_j) + y_j`` with ``slope = (y_{j+1} − y_j)/(x_{j+1} − x_j)``, here
+    precomputed; the cell found by bisection; a grid so fine that a slope overflows would
+    differ on its grid points, no real map). NaN gives NaN. Build both coils' curves with
+    :func:`scalar_unit_current_torques`.
+
+    Args:
+        angles_rad: the coil's angle grid, rad, strictly increasing.
+        values_nm: the 1 A torque magnitude at each grid angle, N·m, > 0.
+        mirrored: look the curve up at ``-theta`` (coil 2 as the mirror of coil 1).
+    """
+
+    __slots__ = ('_angles', '_first', '_last', '_mirrored', '_slopes', '_values')
+
+    def __init__(self, angles_rad: ArrayLike, values_nm: ArrayLike, mirrored: bool) -> None:
+        self._angles: list[float] = np.asarray(angles_rad, dtype=float).tolist()
+        self._values: list[float] = np.asarray(values_nm, dtype=float).tolist()
+        angles, values = self._angles, self._values
+        self._slopes = [
+            (values[j + 1] - values[j]) / (angles[j + 1] - angles[j])
+            for j in range(len(angles) - 1)
+        ]
+        self._first, self._last = angles[0], angles[-1]
+        self._mirrored = mirrored
+
+    def __call__(self, theta: float) -> float:
+        x = -theta if self._mirrored else theta
+        if x < self._last:
+            if x <= self._first:
+                return self._values[0]
+            j = bisect_right(self._angles, x) - 1
+            return self._slopes[j] * (x - self._angles[j]) + self._values[j]
+        if x >= self._last:
+            return self._values[-1]
+        return math.nan
+
+
+def scalar_unit_current_torques(torque_map: TorqueMap) -> tuple[ScalarUnitCurve, ScalarUnitCurve]:
+    """Plain-Python ``(coil 1, coil 2)`` Eq. (6) look-ups: ``curves[c - 1](theta)`` is
+    ``float(torque_map.unit_current_torque(c, theta))`` for a float ``theta`` (rad), N·m, > 0,
+    bit for bit; 0.34 µs per call instead of 2.3 µs (measured min, this machine). The curves
+    copy the map's (immutable) tables."""
+    # The map's own precomputed 1 A columns (same module).
+    unit1, unit2 = torque_map._unit
+    coil1 = ScalarUnitCurve(torque_map.coil1.angles_rad, unit1, mirrored=False)
+    if torque_map.coil2 is not None:
+        return coil1, ScalarUnitCurve(torque_map.coil2.angles_rad, unit2, mirrored=False)
+    return coil1, ScalarUnitCurve(torque_map.coil1.angles_rad, unit2, mirrored=True)
