@@ -9,11 +9,17 @@ import pytest
 from hypothesis import assume, given, settings
 from hypothesis import strategies as st
 
-from spine_control.core.actuator import TorqueMap, default_torque_map
+from spine_control.core.actuator import (
+    TorqueGrid,
+    TorqueMap,
+    default_torque_map,
+    scalar_unit_current_torques,
+)
 from spine_control.core.allocation import (
     COIL_LAYOUT,
     TORQUE_DEAD_BAND_NM,
     allocate,
+    allocate_currents,
     flatten_currents,
     unflatten_currents,
 )
@@ -265,3 +271,115 @@ def test_flatten_rejects_bad_shapes():
         flatten_currents(np.zeros((2, 5)))
     with pytest.raises(ValueError, match='10 values'):
         unflatten_currents([0.0] * 9)
+
+
+# --- the plain-float hot path against the reference ---------------------------------------------
+
+CURVES = scalar_unit_current_torques(MAP)
+
+
+def _separate_coil2_map() -> TorqueMap:
+    """A map whose coil 2 has its own (coarser, shifted) grid and is not a mirror image."""
+    angles = np.radians([-5.0, -2.0, 0.5, 4.0])
+    currents = np.array([0.0, 1.0, 3.0])
+    coil1 = TorqueGrid(angles, currents, [[0.0, 0.02, 0.2], [0.0, 0.05, 0.4], [0.0, 0.1, 0.9],
+                                          [0.0, 0.3, 2.5]])
+    coil2 = TorqueGrid(angles[1:] + 0.01, currents,
+                       [[0.0, -0.4, -3.0], [0.0, -0.1, -0.8], [0.0, -0.03, -0.25]])
+    return TorqueMap(coil1, coil2)
+
+
+MAPS = {'default (mirrored)': MAP, 'separate coil 2': _separate_coil2_map()}
+
+# Torques around every boundary: zero of both signs, the dead band, the limits, beyond them.
+special_torques = st.sampled_from(
+    [0.0, -0.0, TORQUE_DEAD_BAND_NM, -TORQUE_DEAD_BAND_NM, 0.5 * TORQUE_DEAD_BAND_NM,
+     1.5, -1.5, math.nextafter(1.5, 2.0), 3.0, -1e300, 1e-300]
+)
+hot_torques = st.one_of(special_torques, st.floats(-3.0, 3.0), finite)
+# Angles inside, on and beyond the grid (the default grid ends at ±4.5 deg).
+hot_angles = st.one_of(
+    st.sampled_from([0.0, -0.0, RANGE_RAD, -RANGE_RAD, math.radians(4.6), -1e300]),
+    st.floats(-2 * RANGE_RAD, 2 * RANGE_RAD),
+    finite,
+)
+
+
+def _masks(flags: np.ndarray) -> int:
+    return sum(1 << joint for joint, flag in enumerate(flags) if flag)
+
+
+@pytest.mark.parametrize('map_name', list(MAPS))
+@settings(max_examples=1000, deadline=None)
+@given(
+    torque=st.lists(hot_torques, min_size=N_JOINTS, max_size=N_JOINTS),
+    theta=st.lists(hot_angles, min_size=N_JOINTS, max_size=N_JOINTS),
+    current_limit=st.one_of(st.just(3.0), st.floats(0.01, 10.0)),
+    torque_limit=st.one_of(st.just(1.5), st.floats(0.001, 10.0)),
+    dead_band=st.one_of(st.just(TORQUE_DEAD_BAND_NM), st.just(0.0), st.floats(0.0, 0.5)),
+)
+def test_allocate_currents_is_bit_identical_to_allocate(
+    map_name, torque, theta, current_limit, torque_limit, dead_band
+):
+    torque_map = MAPS[map_name]
+    limits = {'current_limit_a': current_limit, 'torque_limit_nm': torque_limit,
+              'dead_band_nm': dead_band}
+    reference = allocate(torque, theta, torque_map, **limits)
+    out = [math.nan] * (2 * N_JOINTS)
+    flags = allocate_currents(
+        torque, theta, scalar_unit_current_torques(torque_map), out, **limits
+    )
+    expected = flatten_currents(reference.currents)
+    assert all(type(value) is float for value in out)
+    # Bit for bit, signed zeros included.
+    assert np.array(out).tobytes() == np.array(expected).tobytes()
+    assert flags == (_masks(reference.torque_limited), _masks(reference.current_limited))
+
+
+def test_allocate_currents_flags_and_layout_by_hand():
+    out = [9.0] * 10
+    # Joint 1 beyond the torque limit at coil 1's strong end (1.5 N·m needs 2.1 A), joint 2 at
+    # its weak end (current limited), joint 3 negative, joint 4 in the dead band, joint 5 zero.
+    torque_limited, current_limited = allocate_currents(
+        [2.0, 1.0, -0.2, 1e-9, 0.0], [RANGE_RAD, -RANGE_RAD, 0.0, 0.0, 0.0], CURVES, out
+    )
+    assert torque_limited == 0b00001
+    assert current_limited == 0b00010
+    assert out[2:4] == [3.0, 0.0]
+    assert out[4] == 0.0 and out[5] == pytest.approx(math.sqrt(0.2 / CURVES[1](0.0)))
+    assert out[6:] == [0.0] * 4
+    assert out[0] == pytest.approx(math.sqrt(1.5 / CURVES[0](RANGE_RAD))) and out[1] == 0.0
+    # A current exactly at the limit is not "limited" (allocate: wanted > limit).
+    exact = math.sqrt(0.2 / CURVES[1](0.0))
+    assert allocate_currents([-0.2] * 5, [0.0] * 5, CURVES, out, current_limit_a=exact) == (0, 0)
+    assert out[1::2] == [exact] * 5
+    assert not allocate([-0.2] * 5, [0.0] * 5, MAP, current_limit_a=exact).current_limited.any()
+
+
+@pytest.mark.parametrize('field', ['torque_nm', 'theta'])
+@pytest.mark.parametrize('bad', [math.nan, math.inf, -math.inf])
+def test_allocate_currents_refuses_non_finite_input_like_allocate(field, bad):
+    values = {'torque_nm': [0.1] * 5, 'theta': [0.0] * 5}
+    values[field][2] = bad
+    with pytest.raises(ValueError, match=rf'^{field}: joint 3 is not finite'):
+        allocate_currents(values['torque_nm'], values['theta'], CURVES, [0.0] * 10)
+
+
+@pytest.mark.parametrize(
+    ('kwargs', 'message'),
+    [
+        ({'theta': [0.0] * 4}, 'same length'),
+        ({'torque_nm': [], 'theta': []}, 'same length'),
+        ({'out': [0.0] * 9}, 'out: expected 10'),
+        ({'current_limit_a': 0.0}, 'current_limit_a'),
+        ({'torque_limit_nm': math.nan}, 'torque_limit_nm'),
+        ({'dead_band_nm': -1e-9}, 'dead_band_nm'),
+        ({'dead_band_nm': math.inf}, 'dead_band_nm'),
+    ],
+)
+def test_allocate_currents_refuses_bad_shapes_and_limits(kwargs, message):
+    arguments = {'torque_nm': [0.0] * 5, 'theta': [0.0] * 5, 'out': [0.0] * 10, **kwargs}
+    out = arguments.pop('out')
+    with pytest.raises(ValueError, match=message):
+        allocate_currents(arguments.pop('torque_nm'), arguments.pop('theta'), CURVES, out,
+                          **arguments)

@@ -18,6 +18,10 @@ Edge cases, by design:
   at larger amplitude still alternates coils, as the paper's controller does (Fig. 16).
 - **Non-finite input.** NaN or ±inf torque or angle raises ``ValueError`` naming the joint and
   the field; an allocation never contains NaN.
+
+Two implementations with identical results: :func:`allocate` (NumPy, any number of joints,
+returns an :class:`Allocation`; the reference, used by the analysis code) and
+:func:`allocate_currents` (plain floats into a preallocated list, for the 1 kHz hot path).
 """
 
 from __future__ import annotations
@@ -29,7 +33,7 @@ from dataclasses import dataclass
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
-from spine_control.core.actuator import TorqueMap
+from spine_control.core.actuator import ScalarUnitCurve, TorqueMap
 from spine_control.core.params import N_JOINTS
 
 TORQUE_DEAD_BAND_NM = 1e-6
@@ -138,6 +142,96 @@ def allocate(
     currents[:, 0] = np.where(positive, current, 0.0)
     currents[:, 1] = np.where(positive, 0.0, current)
     return Allocation(currents, torque_limited, current_limited, commanded)
+
+
+def allocate_currents(
+    torque_nm: Sequence[float],
+    theta: Sequence[float],
+    unit_curves: tuple[ScalarUnitCurve, ScalarUnitCurve],
+    out: list[float],
+    *,
+    current_limit_a: float = 3.0,
+    torque_limit_nm: float = 1.5,
+    dead_band_nm: float = TORQUE_DEAD_BAND_NM,
+) -> tuple[int, int]:
+    """:func:`allocate` in plain floats for the hot path: writes the currents into ``out``.
+
+    Same rule, same edge cases and bit-identical currents and flags as :func:`allocate`
+    (property-tested), without NumPy or an :class:`Allocation` object: 4.5 µs for 5 joints
+    instead of 43 µs for ``flatten_currents(allocate(...).currents)`` (measured min, this
+    machine).
+
+    Args:
+        torque_nm: commanded actuator torque per joint, N·m, ``n >= 1`` floats.
+        theta: measured joint angle per joint, rad, ``n`` floats (clamped to the map's grid
+            for the look-up).
+        unit_curves: the map's ``(coil 1, coil 2)`` 1 A look-ups, made once with
+            :func:`~spine_control.core.actuator.scalar_unit_current_torques`.
+        out: preallocated list of ``2·n`` floats; on return it holds the currents in A in the
+            wire layout :data:`COIL_LAYOUT` ``[j1c1, j1c2, …]`` (what
+            ``flatten_currents(allocate(...).currents)`` gives). Left partly written when an
+            error is raised.
+        current_limit_a: coil current limit, A, finite and > 0.
+        torque_limit_nm: actuator torque limit, N·m, finite and > 0.
+        dead_band_nm: ``|tau|`` below this gives zero current in both coils, N·m, >= 0.
+
+    Returns:
+        ``(torque_limited, current_limited)`` as bit masks: bit ``k`` (``mask >> k & 1``) is
+        set when joint ``k + 1`` was torque limited / current limited, as
+        :attr:`Allocation.torque_limited` and :attr:`Allocation.current_limited`. Both are 0
+        in normal operation, so ``if torque_limited or current_limited:`` is the cheap test.
+
+    Raises:
+        ValueError: as :func:`allocate` (non-finite torque or angle naming the field and the
+            joint, mismatched lengths, a bad limit), or ``out`` not of length ``2·n``.
+    """
+    count = len(torque_nm)
+    if count == 0 or len(theta) != count:
+        raise ValueError(
+            f'torque_nm ({count}) and theta ({len(theta)}) must have the same length >= 1'
+        )
+    if len(out) != 2 * count:
+        raise ValueError(f'out: expected {2 * count} currents, got {len(out)}')
+    if not 0.0 < current_limit_a < math.inf:
+        raise ValueError(f'current_limit_a: must be finite and > 0, got {current_limit_a!r}')
+    if not 0.0 < torque_limit_nm < math.inf:
+        raise ValueError(f'torque_limit_nm: must be finite and > 0, got {torque_limit_nm!r}')
+    if not 0.0 <= dead_band_nm < math.inf:
+        raise ValueError(f'dead_band_nm: must be finite and >= 0, got {dead_band_nm!r}')
+    isfinite = math.isfinite
+    for name, values in (('torque_nm', torque_nm), ('theta', theta)):
+        for joint, value in enumerate(values, start=1):
+            if not isfinite(value):
+                raise ValueError(f'{name}: joint {joint} is not finite ({value!r})')
+    coil1, coil2 = unit_curves
+    sqrt = math.sqrt
+    torque_limited = current_limited = 0
+    for joint in range(count):
+        torque = torque_nm[joint]
+        if torque > torque_limit_nm:
+            torque = torque_limit_nm
+            torque_limited |= 1 << joint
+        elif torque < -torque_limit_nm:
+            torque = -torque_limit_nm
+            torque_limited |= 1 << joint
+        slot = 2 * joint
+        if abs(torque) < dead_band_nm:
+            out[slot] = out[slot + 1] = 0.0
+        elif torque > 0.0:
+            current = sqrt(torque / coil1(theta[joint]))
+            if current > current_limit_a:
+                current = current_limit_a
+                current_limited |= 1 << joint
+            out[slot] = current
+            out[slot + 1] = 0.0
+        else:
+            current = sqrt(abs(torque) / coil2(theta[joint]))  # abs: +0.0 when dead band is 0
+            if current > current_limit_a:
+                current = current_limit_a
+                current_limited |= 1 << joint
+            out[slot] = 0.0
+            out[slot + 1] = current
+    return torque_limited, current_limited
 
 
 def flatten_currents(currents: ArrayLike) -> list[float]:
