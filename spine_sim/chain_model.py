@@ -36,16 +36,20 @@ JOINT_VELOCITY_LIMIT_RAD_S = 2.0
 """Joint speed limit written to the URDF, rad/s. Not enforced anywhere; informative. About
 twice the fastest reference the paper considers (4.5 deg at 2 Hz peaks at 0.99 rad/s)."""
 
-HARD_STOP_SOLIMP = (0.999, 0.9999, 0.001)
-"""MuJoCo ``solimplimit`` of the hard stops: impedance 0.999 → 0.9999 over 1 mrad. With the
-stiff ``solreflimit`` of :func:`build_mjcf`, joints held against their stops by 2.5 N·m each
-(about the strongest coil at 3 A) sink in by ≤ 0.0014 deg at rest (measured, MuJoCo 3.4; the
-MuJoCo defaults give 0.5 deg). A fast impact overshoots by about one integration step of
-travel before it is stopped."""
+HARD_STOP_SOLIMP = (0.9999, 0.9999, 0.001)
+"""MuJoCo ``solimplimit`` of the hard stops: a constant impedance of 0.9999 (MuJoCo's maximum),
+i.e. a rigid constraint: an active stop row gets 99.99 % of the acceleration it asks for."""
 
-HARD_STOP_TIMECONST_STEPS = 2.0
-"""Hard-stop constraint time constant in integration steps (MuJoCo's own lower bound is 2
-steps); critically damped, so the stop neither rings nor bounces noticeably."""
+HARD_STOP_SOLREF_STIFFNESS_STEPS = 1.0
+"""Hard-stop ``solreflimit`` in direct form ``(−k/h², 0)`` with this ``k``: stiffness
+``1/h²``, no damping, so an active row with violation ``r`` demands a separating acceleration
+of ``−r/h²``, i.e. it removes the violation in one semi-implicit step. With the per-step
+margins of :class:`spine_sim.plant.SpinePlant` this lands a joint on its stop at the end of
+the step in which it arrives and holds it there (measured: ≤ 0.012 deg beyond ±range for
+impacts up to 31 rad/s; the previous critically damped ``solref = (2h, 1)`` let a joint
+travel about one step beyond, 0.5-1.3 deg at the 30-45 rad/s the light upper joints reach
+when the spine slams its stops). Without those margins (another user of this MJCF) a
+penetrating joint is returned to the surface in one step."""
 
 Vector3 = tuple[float, float, float]
 
@@ -173,7 +177,6 @@ def build_mjcf(
     damping: bool = False,
     joint_limits: bool = False,
     timestep: float = DEFAULT_TIMESTEP_S,
-    limit_solref: tuple[float, float] | None = None,
 ) -> str:
     """MuJoCo MJCF XML of the spine chain.
 
@@ -184,30 +187,29 @@ def build_mjcf(
         springs: give joints 1..5 their Table I torsion stiffness (N·m/rad), spring
             reference 0 (straight).
         damping: give joints 1..5 the pin damping ``pin_damping_nms_per_rad``.
-        joint_limits: limit joints 1..5 to ±``joint_range_deg`` (hard stops).
+        joint_limits: limit joints 1..5 to ±``joint_range_deg`` (hard stops: rigid limit
+            rows, :data:`HARD_STOP_SOLIMP` and :data:`HARD_STOP_SOLREF_STIFFNESS_STEPS`; the
+            plant drives their margins step by step).
         timestep: integration step, s.
-        limit_solref: MuJoCo ``solreflimit`` ``(timeconst_s, dampratio)`` of the hard stops;
-            ``None`` gives the stiffest MuJoCo allows, ``(2·timestep, 1)`` (critically
-            damped), with :data:`HARD_STOP_SOLIMP`. MuJoCo's default (0.02 s) would let a
-            joint sink ≈ 0.5 deg into its stop under the strong coil.
 
     Returns:
         The XML text; load with ``mujoco.MjModel.from_xml_string``. Joints are named
         ``joint_1`` .. ``joint_5`` and ``qpos`` follows that order. Every body has an
         explicit ``inertial`` element, so geoms (visual only, no contacts) carry no mass.
+        Integrator ``implicitfast`` (joint damping implicit: stable for any pin damping);
+        collision detection is disabled (the geoms are visual only).
     """
     if not (math.isfinite(timestep) and timestep > 0.0):
         raise ValueError(f'timestep: must be a positive number of seconds, got {timestep!r}')
-    if limit_solref is None:
-        limit_solref = (HARD_STOP_TIMECONST_STEPS * timestep, 1.0)
-    if len(limit_solref) != 2 or not all(math.isfinite(v) and v > 0.0 for v in limit_solref):
-        raise ValueError(f'limit_solref: expected two positive numbers, got {limit_solref!r}')
+    limit_solref = (-HARD_STOP_SOLREF_STIFFNESS_STEPS / timestep**2, 0.0)
     geometry = ChainGeometry.from_params(params, include_top_core=include_top_core)
     lines = [
         '<mujoco model="spine">',
         '  <compiler angle="radian" autolimits="true" inertiafromgeom="false"/>',
         f'  <option timestep="{timestep!r}" gravity="0 0 {-params.gravity_mps2!r}"'
-        ' integrator="implicitfast"/>',
+        ' integrator="implicitfast">',
+        '    <flag contact="disable"/>',
+        '  </option>',
         '  <default>',
         '    <geom type="box" contype="0" conaffinity="0" rgba="0.6 0.6 0.65 1"/>',
         '  </default>',

@@ -6,15 +6,25 @@
 * **Multibody** (MuJoCo, :func:`~spine_sim.chain_model.build_mjcf`): six links (the I-core
   of module 6 welded to link 5, i.e. joint 6 held at 0), Table I torsion springs as joint
   stiffness with spring reference 0, the pin damping, and hard stops at ±``joint_range_deg``
-  as stiff MuJoCo joint limits. Integrator ``implicitfast``, step
+  (steel pins: rigid, see below). Integrator ``implicitfast``, step
   :attr:`PlantConfig.physics_timestep_s` (default 0.5 ms).
+* **Hard stops**: rigid MuJoCo limit rows whose margins the plant sets before every physics
+  step (:func:`_stop_margins`), so that a joint due to reach its stop within the step lands
+  on it at the end of that step instead of travelling one step beyond (MuJoCo instantiates
+  a limit only once it is violated). A step with a joint near a stop gets a second
+  constraint pass (:meth:`SpinePlant._secured_physics_step`) for a joint pushed in through
+  the chain by another stop's impulse. The stop takes energy out and never puts it in
+  (perfectly inelastic). Measured: ≤ 0.012 deg beyond ±range for impacts up to 31 rad/s
+  (3 A from the opposite stop), ≤ 0.021 deg at 30-41 rad/s in an unstable closed loop
+  slamming the stops (the previous stiff-spring stops: 0.17-0.44 and 0.9-1.3 deg), a joint
+  held by 3 A sits 2e-5 to 1.5e-4 deg in.
 * **Actuator torque** from the full 2-D :class:`~spine_control.core.actuator.TorqueMap`
   (angle × current, including its saturation region), applied through ``qfrc_applied``:
   ``τ_j = map.torque(1, θ_j, i_j1) + map.torque(2, θ_j, i_j2)``. Within a physics step the
   torque uses the joint angle at the start of the step and the coil currents averaged over
   the step's electrical sub-steps. The map is evaluated by a scalar re-implementation of
   :meth:`TorqueGrid.interpolate <spine_control.core.actuator.TorqueGrid.interpolate>` with
-  the same arithmetic (the test checks equality with ``map.torque``).
+  the same arithmetic (:func:`_grid_torque`; the test checks equality with ``map.torque``).
 * **Coil current loops** (the F28379D's PI loop per coil feeding a buck converter), one per
   coil, simulated at :attr:`CurrentLoopConfig.rate_hz` (default 20 kHz, i.e. 10 electrical
   sub-steps per physics step) — see :class:`CurrentLoopConfig` for the model.
@@ -25,12 +35,18 @@ Safety: every coil set-point is clamped to ``params.current_limit_a`` (3 A, the 
 limit) before it reaches the current loop, in both the modelled and the ideal-current mode,
 and the modelled converter trips at that current (:class:`CurrentLoopConfig`).
 
-Implementation note. The electrical sub-steps and the map look-ups run as plain Python float
-loops over the coils, skipping idle coils (zero set-point, current and integrator, which
-provably stay zero) and advancing a free-wheeling coil (PI output ≤ 0 all step) in closed
-form. A vectorised numpy sub-step loop was measured ≈ 3× slower here: on 10-element arrays
-each numpy call costs ≈ 0.7 µs of overhead and a sub-step needs about ten of them. The test
-module cross-checks the loop against an independent vectorised numpy implementation.
+Implementation note. Everything of a physics step but MuJoCo itself (set-point checks, the
+10 × 10 electrical sub-steps, the torque map, the stop margins, the encoder) runs in numba-
+compiled kernels (``cache=True``: compiled once per machine, then loaded from
+``__pycache__``), on one float64 state vector and one parameter vector, with MuJoCo's
+arrays passed as zero-copy views: one kernel call and one ``mj_step`` per physics step, and
+one kernel call per :meth:`SpinePlant.measure`. The kernels keep the arithmetic of the
+earlier plain-Python loops (identical results to the last bit over a 4 s closed-loop swing,
+measured). Idle coils (zero set-point, current and integrator, which provably stay zero)
+are skipped and a free-wheeling coil (PI output ≤ 0 all step) is advanced in closed form.
+Measured CPU per 1 ms (2 physics steps + ``measure()``) on a swing with switching coils:
+see ``tools/benchmark_plant.py`` and the README. The test module cross-checks the current
+loops against an independent vectorised numpy implementation.
 """
 
 from __future__ import annotations
@@ -41,10 +57,11 @@ from dataclasses import dataclass, field, fields
 from typing import Any
 
 import mujoco
+import numba
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
-from spine_control.core.actuator import ReluctanceModel, ScalarTorqueGrid, TorqueMap
+from spine_control.core.actuator import ReluctanceModel, TorqueMap
 from spine_control.core.allocation import COIL_LAYOUT
 from spine_control.core.params import N_JOINTS, ConfigError, SpineParams
 from spine_sim.chain_model import build_mjcf
@@ -53,7 +70,10 @@ N_COILS = len(COIL_LAYOUT)
 """Coils of the spine, two per joint, in :data:`COIL_LAYOUT` order."""
 
 HARD_STOP_TOLERANCE_RAD = math.radians(0.01)
-"""A joint counts as at its hard stop when its true angle is within this of ±range, rad."""
+"""A joint counts as at its hard stop when its true angle is within this of ±range, rad.
+The rigid stops hold a pressed joint within 2e-4 deg of ±range; 0.01 deg also covers the
+few thousandths of a degree the links above can lift a held joint off its stop while they
+still swing after an impact (measured up to 0.008 deg), so that is not counted as a new hit."""
 
 CURRENT_FLOOR_A = 1e-9
 """A coil with zero set-point and integrator whose current has decayed below this (A) is set
@@ -396,7 +416,8 @@ def plant_config_from_mapping(data: Mapping[str, Any]) -> PlantConfig:
 
 @dataclass(frozen=True, eq=False)
 class PlantMeasurement:
-    """One encoder-modelled sample of the plant (arrays are read-only).
+    """One encoder-modelled sample of the plant (arrays are read-only: :meth:`SpinePlant.measure`
+    gives views of one read-only snapshot and shared read-only flag arrays).
 
     Attributes:
         time_s: simulation time of the sample, s.
@@ -418,15 +439,447 @@ class PlantMeasurement:
     coil_currents_a: NDArray[np.float64]
     at_hard_stop: NDArray[np.bool_]
 
-    def __post_init__(self) -> None:
-        for name in (
-            'positions_rad',
-            'velocities_rad_s',
-            'effort_nm',
-            'coil_currents_a',
-            'at_hard_stop',
-        ):
-            getattr(self, name).setflags(write=False)
+
+def _read_only_flags(mask: int) -> NDArray[np.bool_]:
+    flags = np.array([bool(mask >> joint & 1) for joint in range(N_JOINTS)])
+    flags.flags.writeable = False
+    return flags
+
+
+_AT_HARD_STOP_PATTERNS = tuple(_read_only_flags(mask) for mask in range(1 << N_JOINTS))
+"""Every possible ``PlantMeasurement.at_hard_stop`` (index = bit mask), read-only, shared."""
+
+
+# --- compiled kernels -------------------------------------------------------------------------
+#
+# The plant's numerical state lives in one float64 vector (layout below) and its constants in
+# another, so that each kernel call crosses the Python/numba boundary with a handful of
+# arrays (numba's dispatch costs ~0.1 µs per array argument). The MuJoCo arrays (qpos, qvel,
+# qacc, qfrc_applied, jnt_margin) are passed as the bindings' zero-copy views.
+
+# State vector. The first _MEASUREMENT_SIZE entries are what measure() snapshots.
+_ENC_POS = 0
+"""Encoder positions, rad (5)."""
+_ENC_VEL = 5
+"""Filtered velocity estimate, rad/s (5)."""
+_TORQUE = 10
+"""Coil torque applied over the last physics step, N·m (5)."""
+_CURRENT = 15
+"""Coil currents, A (10)."""
+_MEASUREMENT_SIZE = 25
+_INTEGRATOR = 30
+"""PI integrators, V (10)."""
+_VOLTAGE = 40
+"""PI output of the last electrical sub-step, V (10)."""
+_SETPOINT = 50
+"""Set-points of the current step(), clamped to the limit, A (10)."""
+_CLAMPED = 60
+"""1.0 where the set-point was above the limit (10)."""
+_MEAN = 70
+"""Mean coil current over the physics step, A (10): what the torque map is evaluated at."""
+_NOISE_INDEX = 80
+"""Next unused row of the encoder noise block."""
+_PENDING = 81
+"""1.0 while the encoder has not sampled the state after the last physics step."""
+_NOISE = 82
+"""Standard-normal encoder noise, NOISE_ROWS × 5, drawn in blocks by the plant's generator."""
+NOISE_ROWS = 1024
+"""Rows of the encoder noise block (one generator call per 1024 samples)."""
+_STATE_SIZE = _NOISE + NOISE_ROWS * N_JOINTS
+
+# Parameter vector.
+_KP, _KI_DT, _VBUS, _DT_E, _N_SUB, _LIMIT = 0, 1, 2, 3, 4, 5
+_GAP, _L0, _L_SIGMA, _RESISTANCE, _SIN_RANGE, _COIL_RANGE = 6, 7, 8, 9, 10, 11
+_H, _RANGE, _SIGMA, _RESOLUTION, _ALPHA, _IDEAL = 12, 13, 14, 15, 16, 17
+_GRIDS = 18
+"""Torque grids: per grid g (0 = coil 1, 1 = coil 2 when the map has one) a header of six
+(angles, currents, zero-at-zero-current flag, then the offsets of the angle, current and
+row-major table data), then coil 2's grid index and sign, then the data."""
+_GRID_HEADER = 6
+_COIL2_GRID = _GRIDS + 2 * _GRID_HEADER
+_COIL2_SIGN = _COIL2_GRID + 1
+_GRID_DATA = _COIL2_SIGN + 1
+
+# Status bits returned by the kernels.
+_NEAR_STOP = 1
+"""(_begin_physics_step) A joint may reach its hard stop within this physics step: secure
+the stops (second constraint pass)."""
+_STOP_MASK = (1 << N_JOINTS) - 1
+"""(_finish_sample) Bit j set: joint j + 1 at its hard stop."""
+_REFILL = 1 << N_JOINTS
+"""The encoder noise block is used up: draw the next one before the next kernel call."""
+
+STOP_RECOVERY = 0.25
+"""Fraction of a hard-stop penetration removed per physics step (only an unpredicted push
+penetrates, see :func:`_stop_margins`)."""
+
+STOP_CONTACT_ZONE_RAD = 1e-5
+"""A joint this close to (or beyond) its stop keeps its stop constraint active, rad, so that
+a push through the chain in the same step cannot drive it in."""
+
+STOP_NEAR_ZONE_RAD = math.radians(1.0)
+"""Distance from a stop within which a physics step is secured by the predicting second
+constraint pass, on top of one step of travel, rad. Covers one step of acceleration up to
+h⁻²·1 deg = 7e4 rad/s² (the strongest coil on the lightest mode reaches 6e4 rad/s²)."""
+
+_STOP_EPSILON_RAD = 1e-9
+"""Margin above the landing target that makes MuJoCo instantiate a stop row, rad."""
+
+
+@numba.njit(cache=True)
+def _bisect_right(values: NDArray[np.float64], start: int, count: int, x: float) -> int:
+    """``bisect.bisect_right`` on ``values[start:start + count]``."""
+    low, high = 0, count
+    while low < high:
+        middle = (low + high) // 2
+        if x < values[start + middle]:
+            high = middle
+        else:
+            low = middle + 1
+    return low
+
+
+@numba.njit(cache=True)
+def _grid_torque(params: NDArray[np.float64], grid: int, theta: float, current: float) -> float:
+    """:class:`~spine_control.core.actuator.ScalarTorqueGrid` of grid ``grid`` in ``params``:
+    the same clamping, bracketing and arithmetic as ``TorqueGrid.interpolate``, N·m."""
+    header = _GRIDS + _GRID_HEADER * grid
+    n_angles, n_currents = int(params[header]), int(params[header + 1])
+    angles, currents = int(params[header + 3]), int(params[header + 4])
+    table = int(params[header + 5])
+    if theta < params[angles]:
+        theta = params[angles]
+    elif theta > params[angles + n_angles - 1]:
+        theta = params[angles + n_angles - 1]
+    if current < 0.0:
+        current = -current
+    if current < params[currents]:
+        current = params[currents]
+    elif current > params[currents + n_currents - 1]:
+        current = params[currents + n_currents - 1]
+    row = min(max(_bisect_right(params, angles, n_angles, theta) - 1, 0), n_angles - 2)
+    col = min(max(_bisect_right(params, currents, n_currents, current) - 1, 0), n_currents - 2)
+    low_angle, low_current = params[angles + row], params[currents + col]
+    u = (theta - low_angle) / (params[angles + row + 1] - low_angle)
+    v = (current - low_current) / (params[currents + col + 1] - low_current)
+    lower = table + row * n_currents + col
+    upper = lower + n_currents
+    low = (1.0 - v) * params[lower] + v * params[lower + 1]
+    high = (1.0 - v) * params[upper] + v * params[upper + 1]
+    return (1.0 - u) * low + u * high
+
+
+@numba.njit(cache=True)
+def _coil_torques(
+    params: NDArray[np.float64],
+    theta: NDArray[np.float64],
+    currents: NDArray[np.float64],
+    torque: NDArray[np.float64],
+) -> None:
+    """Net coil torque per joint (N·m) into ``torque`` (5,), for angles (5,) and currents (10,):
+    ``τ_j = map.torque(1, θ_j, i_j1) + map.torque(2, θ_j, i_j2)``."""
+    coil2_grid, coil2_sign = int(params[_COIL2_GRID]), params[_COIL2_SIGN]
+    for joint in range(N_JOINTS):
+        torque[joint] = 0.0
+    for coil in range(N_COILS):
+        current = currents[coil]
+        grid, sign = (coil2_grid, coil2_sign) if coil & 1 else (0, 1.0)
+        if current == 0.0 and params[_GRIDS + _GRID_HEADER * grid + 2] != 0.0:
+            continue
+        joint = coil >> 1
+        torque[joint] += sign * _grid_torque(params, grid, sign * theta[joint], current)
+
+
+@numba.njit(cache=True)
+def _electrical(
+    state: NDArray[np.float64],
+    params: NDArray[np.float64],
+    theta: NDArray[np.float64],
+    omega: NDArray[np.float64],
+) -> None:
+    """Advance every coil's PI loop over one physics step (:class:`CurrentLoopConfig`); the
+    mean currents go to ``state[_MEAN:]``. Idle coils (zero set-point, integrator and
+    current, which provably stay zero) are skipped; a free-wheeling coil (PI output ≤ 0 all
+    step) is advanced in closed form."""
+    kp, ki_dt, vbus = params[_KP], params[_KI_DT], params[_VBUS]
+    dt, n_sub, limit = params[_DT_E], int(params[_N_SUB]), params[_LIMIT]
+    gap, l0, l_sigma = params[_GAP], params[_L0], params[_L_SIGMA]
+    resistance, sin_range, coil_range = params[_RESISTANCE], params[_SIN_RANGE], params[_COIL_RANGE]
+    for index in range(N_COILS):
+        target = state[_SETPOINT + index]
+        current = state[_CURRENT + index]
+        integral = state[_INTEGRATOR + index]
+        if target == 0.0 and integral == 0.0 and current <= CURRENT_FLOOR_A:
+            state[_CURRENT + index] = 0.0
+            state[_VOLTAGE + index] = 0.0
+            state[_MEAN + index] = 0.0
+            continue
+        joint = index >> 1
+        sign = -1.0 if index & 1 else 1.0
+        angle = sign * theta[joint]  # clamped: a stop impact may overshoot the range
+        if angle > coil_range:
+            angle = coil_range
+        elif angle < -coil_range:
+            angle = -coil_range
+        gamma = 1.0 - gap * math.sin(angle) / sin_range
+        inductance = l_sigma + l0 / gamma
+        slope = sign * l0 * gap * math.cos(angle) / (sin_range * gamma * gamma)  # dL/dθ_j
+        r_eff = resistance + slope * omega[joint]
+        x = r_eff * dt / inductance
+        decay = math.exp(-x)
+        if decay < 1.0 and kp * (target - current * decay ** float(n_sub - 1)) + integral <= 0.0:
+            # The PI output stays <= 0 for the whole step (it rises as the current decays,
+            # so its last sample is its largest): v = 0, the integrator is frozen
+            # (error <= 0) and the current decays freely, i_k = decay^k·i_0, closed form.
+            power = decay ** float(n_sub)
+            state[_MEAN + index] = current * decay * (1.0 - power) / (1.0 - decay) / n_sub
+            state[_CURRENT + index] = current * power
+            state[_VOLTAGE + index] = 0.0
+            continue
+        gain = -math.expm1(-x) / r_eff if abs(x) > 1e-12 else dt / inductance
+        total = 0.0
+        voltage = 0.0
+        for _ in range(n_sub):
+            error = target - current
+            output = kp * error + integral
+            if 0.0 < output < vbus:
+                new = decay * current + gain * output
+                if new <= limit:  # linear region: the common case, kept short
+                    current = new
+                    voltage = output
+                    integral += ki_dt * error
+                    if integral < 0.0:
+                        integral = 0.0
+                    elif integral > vbus:
+                        integral = vbus
+                    total += current
+                    continue
+            if output <= 0.0:
+                voltage = 0.0
+                current *= decay
+                if error > 0.0:
+                    integral += ki_dt * error
+                    if integral > vbus:
+                        integral = vbus
+            else:
+                voltage = output if output < vbus else vbus
+                new = decay * current + gain * voltage
+                if new > limit:  # over-current trip: the PWM is cut at the limit
+                    free = decay * current
+                    if free >= limit:
+                        voltage, new = 0.0, free
+                    else:
+                        voltage, new = (limit - free) / gain, limit
+                    saturated = True
+                else:
+                    saturated = output >= vbus
+                current = new
+                if not saturated or error < 0.0:
+                    integral += ki_dt * error
+                    if integral < 0.0:
+                        integral = 0.0
+                    elif integral > vbus:
+                        integral = vbus
+            total += current
+        state[_CURRENT + index] = current
+        state[_INTEGRATOR + index] = integral
+        state[_VOLTAGE + index] = voltage
+        state[_MEAN + index] = total / n_sub
+
+
+@numba.njit(cache=True)
+def _sample_encoder(
+    state: NDArray[np.float64], params: NDArray[np.float64], theta: NDArray[np.float64],
+    filter_velocity: bool,
+) -> None:
+    """One encoder reading of the true angles (:class:`EncoderConfig`): noise, ADC
+    quantisation, then (``filter_velocity``) the low-passed finite-difference velocity."""
+    sigma, step = params[_SIGMA], params[_RESOLUTION]
+    alpha, rate = params[_ALPHA], 1.0 / params[_H]
+    row = _NOISE + N_JOINTS * int(state[_NOISE_INDEX])
+    if sigma > 0.0:
+        state[_NOISE_INDEX] += 1.0
+    for joint in range(N_JOINTS):
+        value = theta[joint]
+        if sigma > 0.0:
+            value = value + sigma * state[row + joint]
+        if step != 0.0:
+            value = step * math.floor(value / step + 0.5)
+        if filter_velocity:
+            velocity = state[_ENC_VEL + joint]
+            state[_ENC_VEL + joint] = velocity + alpha * (
+                (value - state[_ENC_POS + joint]) * rate - velocity
+            )
+        state[_ENC_POS + joint] = value
+
+
+@numba.njit(cache=True)
+def _stop_margins(
+    params: NDArray[np.float64],
+    qpos: NDArray[np.float64],
+    qvel: NDArray[np.float64],
+    margin: NDArray[np.float64],
+) -> bool:
+    """Per-step MuJoCo limit margins of the hard stops (speculative stops); True when a joint
+    is near enough to a stop for the step to be secured by :func:`_secure_stops`.
+
+    The stop rows use ``solref = (−1/h², 0)`` with a constant impedance
+    (:func:`~spine_sim.chain_model.build_mjcf`), so an active row with violation
+    ``r = dist − margin < 0`` demands a separating acceleration of at least ``−r/h²``: the
+    joint must end the (semi-implicit Euler) step no further in than ``dist − h·v_c − r``.
+    Choosing ``margin = h·v_c + T`` makes that bound the landing target ``T``: the stop
+    itself (``T = 0``) for a joint outside it, ``(1 − STOP_RECOVERY)·dist`` for one inside.
+    The row exists exactly when the joint's current velocity would carry it past the target
+    within the step (``dist < margin``), and the solver pushes only as much as needed
+    (MuJoCo limit rows are inequalities): a joint due to hit its stop lands on it at the end
+    of the step instead of one step of travel beyond, at any speed below range/h. Only the
+    nearer stop of each joint is watched (the margin is capped at the range, the other stop
+    being at least that far)."""
+    step, limit = params[_H], params[_RANGE]
+    near = False
+    for joint in range(N_JOINTS):
+        side = 1.0 if qpos[joint] >= 0.0 else -1.0
+        distance = limit - side * qpos[joint]
+        closing = side * qvel[joint]
+        value = step * closing + (1.0 - STOP_RECOVERY) * min(distance, 0.0) + _STOP_EPSILON_RAD
+        if distance < STOP_CONTACT_ZONE_RAD:
+            value = max(value, distance + _STOP_EPSILON_RAD)
+        margin[joint] = min(value, limit)
+        if distance < step * max(closing, 0.0) + STOP_NEAR_ZONE_RAD:
+            near = True
+    return near
+
+
+@numba.njit(cache=True)
+def _secure_stops(
+    params: NDArray[np.float64],
+    qpos: NDArray[np.float64],
+    qvel: NDArray[np.float64],
+    qacc: NDArray[np.float64],
+    margin: NDArray[np.float64],
+) -> bool:
+    """Second pass of a step near a stop, after ``mj_forward`` with :func:`_stop_margins`:
+    a joint without a stop row whose predicted end-of-step position (``qacc`` includes what
+    the other constraints do to it through the chain) passes its landing target gets a row
+    (``margin = dist + ε``: no acceleration towards the stop in this step). True when a row
+    was added (``mj_forward`` must run again)."""
+    step, limit = params[_H], params[_RANGE]
+    added = False
+    for joint in range(N_JOINTS):
+        side = 1.0 if qpos[joint] >= 0.0 else -1.0
+        distance = limit - side * qpos[joint]
+        if distance < margin[joint]:
+            continue
+        closing = side * (qvel[joint] + step * qacc[joint])
+        target = (1.0 - STOP_RECOVERY) * min(distance, 0.0)
+        if distance - step * closing < target - _STOP_EPSILON_RAD:
+            margin[joint] = min(distance + _STOP_EPSILON_RAD, limit)
+            added = True
+    return added
+
+
+@numba.njit(cache=True)
+def _load_setpoints(
+    state: NDArray[np.float64], params: NDArray[np.float64], setpoints: NDArray[np.float64]
+) -> int:
+    """Clamp and store the set-points of a ``step()``; return the index of the first
+    invalid one (not finite or negative: nothing is stored) or −1."""
+    for index in range(N_COILS):
+        value = setpoints[index]
+        if not (math.isfinite(value) and value >= 0.0):
+            return index
+    limit = params[_LIMIT]
+    for index in range(N_COILS):
+        value = setpoints[index]
+        state[_CLAMPED + index] = 1.0 if value > limit else 0.0
+        state[_SETPOINT + index] = min(value, limit)
+    return -1
+
+
+@numba.njit(cache=True)
+def _begin_physics_step(
+    state: NDArray[np.float64],
+    params: NDArray[np.float64],
+    setpoints: NDArray[np.float64],
+    qpos: NDArray[np.float64],
+    qvel: NDArray[np.float64],
+    qfrc_applied: NDArray[np.float64],
+    margin: NDArray[np.float64],
+) -> int:
+    """Everything of one physics step but the multibody: the set-points (as
+    :func:`_load_setpoints`; an invalid one returns ``−1 − index`` with the state untouched),
+    the encoder sample of the previous step (if pending), the current loops (or ideal
+    currents), the coil torque into ``qfrc_applied`` (angle at the start of the step, mean
+    currents over it) and the stop margins. Returns the status bits (_NEAR_STOP, _REFILL)."""
+    bad = _load_setpoints(state, params, setpoints)
+    if bad >= 0:
+        return -1 - bad
+    if state[_PENDING] != 0.0:
+        _sample_encoder(state, params, qpos, True)
+    if params[_IDEAL] != 0.0:
+        for index in range(N_COILS):
+            state[_CURRENT + index] = state[_SETPOINT + index]
+            state[_MEAN + index] = state[_SETPOINT + index]
+    else:
+        _electrical(state, params, qpos, qvel)
+    _coil_torques(params, qpos, state[_MEAN:_MEAN + N_COILS], state[_TORQUE:_TORQUE + N_JOINTS])
+    for joint in range(N_JOINTS):
+        qfrc_applied[joint] = state[_TORQUE + joint]
+    status = _NEAR_STOP if _stop_margins(params, qpos, qvel, margin) else 0
+    state[_PENDING] = 1.0
+    if state[_NOISE_INDEX] >= NOISE_ROWS:
+        status |= _REFILL
+    return status
+
+
+@numba.njit(cache=True)
+def _finish_sample(
+    state: NDArray[np.float64], params: NDArray[np.float64], qpos: NDArray[np.float64]
+) -> int:
+    """Bring the measurement part of ``state`` up to date (the pending encoder sample).
+    Returns the hard-stop flags (_STOP_MASK bits: true angle within HARD_STOP_TOLERANCE_RAD
+    of, or beyond, ±range) and the _REFILL bit."""
+    if state[_PENDING] != 0.0:
+        _sample_encoder(state, params, qpos, True)
+        state[_PENDING] = 0.0
+    at_stop = params[_RANGE] - HARD_STOP_TOLERANCE_RAD
+    status = _REFILL if state[_NOISE_INDEX] >= NOISE_ROWS else 0
+    for joint in range(N_JOINTS):
+        if abs(qpos[joint]) >= at_stop:
+            status |= 1 << joint
+    return status
+
+
+@numba.njit(cache=True)
+def _restart_encoder(
+    state: NDArray[np.float64], params: NDArray[np.float64], qpos: NDArray[np.float64]
+) -> None:
+    """Encoder after a reset: one sample of the rest pose, velocity estimate 0."""
+    _sample_encoder(state, params, qpos, False)
+    for joint in range(N_JOINTS):
+        state[_ENC_VEL + joint] = 0.0
+    state[_PENDING] = 0.0
+
+
+def _pack_grids(torque_map: TorqueMap) -> list[float]:
+    """The torque grids as the ``params[_GRIDS:]`` block read by :func:`_grid_torque`."""
+    grids = [torque_map.coil1] if torque_map.coil2 is None else [torque_map.coil1,
+                                                                 torque_map.coil2]
+    header = [0.0] * (_GRID_DATA - _GRIDS)
+    data: list[float] = []
+    for index, grid in enumerate(grids):
+        n_angles, n_currents = grid.angles_rad.size, grid.currents_a.size
+        zero = grid.currents_a[0] == 0.0 and not np.any(grid.torque_nm[:, 0])
+        start = _GRID_DATA + len(data)
+        header[_GRID_HEADER * index:_GRID_HEADER * (index + 1)] = [
+            n_angles, n_currents, float(zero), start, start + n_angles,
+            start + n_angles + n_currents,
+        ]
+        data += [*grid.angles_rad.tolist(), *grid.currents_a.tolist(),
+                 *grid.torque_nm.ravel().tolist()]
+    # Coil 2: its own grid, or coil 1's mirrored, tau_2(theta, i) = -tau_1(-theta, i).
+    header[_COIL2_GRID - _GRIDS:] = [1.0, 1.0] if torque_map.coil2 is not None else [0.0, -1.0]
+    return header + data
 
 
 # --- plant ------------------------------------------------------------------------------------
@@ -473,26 +926,39 @@ class SpinePlant:
         self._h = config.physics_timestep_s
         self._range = params.joint_range_rad
         self._limit = params.current_limit_a
-        # Coil c drives joint c // 2; its torque is sign·grid(sign·θ, i) (mirror for coil 2).
-        grid1 = ScalarTorqueGrid(torque_map.coil1)
-        if torque_map.coil2 is None:
-            self._coil_grids = [(grid1, 1.0), (grid1, -1.0)] * N_JOINTS
-        else:
-            self._coil_grids = [(grid1, 1.0), (ScalarTorqueGrid(torque_map.coil2), 1.0)] * N_JOINTS
-        loop = config.current_loop
-        self._n_sub = config.electrical_substeps
-        self._dt_e = self._h / self._n_sub
-        self._kp = loop.kp_v_per_a
-        self._ki_dt = loop.ki_v_per_a_s * self._dt_e
-        self._vbus = loop.bus_voltage_v
-        coil = self.coil_model
-        self._sin_range = math.sin(math.radians(coil.range_deg))
-        self._coil_range = math.radians(coil.range_deg)
-        enc = config.encoder
-        self._sigma = enc.noise_std_rad
-        self._resolution = enc.resolution_rad
-        self._alpha = -math.expm1(-2.0 * math.pi * enc.velocity_cutoff_hz * self._h)
-        self._noise_block: list[list[float]] = []
+        loop, coil, enc = config.current_loop, self.coil_model, config.encoder
+        n_sub = config.electrical_substeps
+        self._dt_e = self._h / n_sub
+        values = [0.0] * _GRIDS
+        values[_KP] = loop.kp_v_per_a
+        values[_KI_DT] = loop.ki_v_per_a_s * self._dt_e
+        values[_VBUS] = loop.bus_voltage_v
+        values[_DT_E] = self._dt_e
+        values[_N_SUB] = n_sub
+        values[_LIMIT] = self._limit
+        values[_GAP] = coil.gap_coefficient
+        values[_L0] = coil.l0_h
+        values[_L_SIGMA] = coil.l_sigma_h
+        values[_RESISTANCE] = coil.resistance_ohm
+        values[_SIN_RANGE] = math.sin(math.radians(coil.range_deg))
+        values[_COIL_RANGE] = math.radians(coil.range_deg)
+        values[_H] = self._h
+        values[_RANGE] = self._range
+        values[_SIGMA] = enc.noise_std_rad
+        values[_RESOLUTION] = enc.resolution_rad
+        values[_ALPHA] = -math.expm1(-2.0 * math.pi * enc.velocity_cutoff_hz * self._h)
+        values[_IDEAL] = float(config.ideal_current)
+        self._params = np.array(values + _pack_grids(torque_map))
+        self._state = np.zeros(_STATE_SIZE)
+        self._noise = self._state[_NOISE:]
+        # Zero-copy views of the MuJoCo arrays the kernels read and write (valid for the
+        # lifetime of model and data; mj_resetData does not reallocate).
+        self._qpos = self.data.qpos
+        self._qvel = self.data.qvel
+        self._qacc = self.data.qacc
+        self._qfrc = self.data.qfrc_applied
+        self._margin = self.model.jnt_margin
+        self._measurement: PlantMeasurement | None = None
         self.reset()
 
     # --- public API ---------------------------------------------------------------------------
@@ -511,24 +977,31 @@ class SpinePlant:
     def coil_voltages_v(self) -> NDArray[np.float64]:
         """PI output voltage of each coil in the last electrical sub-step, V, shape (10,);
         always in ``[0, bus_voltage_v]``; zeros in ideal-current mode."""
-        return np.array(self._voltages)
+        return self._state[_VOLTAGE:_VOLTAGE + N_COILS].copy()
 
     @property
     def current_limited(self) -> NDArray[np.bool_]:
         """Per coil, True where the last ``step()`` set-point exceeded the current limit and
         was clamped to it, shape (10,)."""
-        return np.array(self._clamped, dtype=bool)
+        return self._state[_CLAMPED:_CLAMPED + N_COILS] != 0.0
 
     @property
     def coil_currents_a(self) -> list[float]:
         """Coil currents at the end of the last ``step()``, A, 10 values in COIL_LAYOUT order
         (exact: no sensor noise)."""
-        return list(self._currents)
+        return self._state[_CURRENT:_CURRENT + N_COILS].tolist()
 
     @property
     def joint_positions_rad(self) -> list[float]:
         """True joint angles 1..5, rad (no encoder model)."""
-        return self.data.qpos[:N_JOINTS].tolist()
+        return self._qpos.tolist()
+
+    @property
+    def current_loop_gains(self) -> tuple[float, float, float]:
+        """The PI loop in effect (after :meth:`set_current_loop`): ``(kp V/A, ki V/(A·s),
+        bus voltage V)``."""
+        params = self._params
+        return float(params[_KP]), float(params[_KI_DT]) / self._dt_e, float(params[_VBUS])
 
     def set_current_loop(
         self,
@@ -551,15 +1024,15 @@ class SpinePlant:
             if value is not None and not (math.isfinite(value) and value >= 0.0):
                 raise ValueError(f'{name}: must be a finite number >= 0, got {value}')
         if kp_v_per_a is not None:
-            self._kp = float(kp_v_per_a)
+            self._params[_KP] = kp_v_per_a
         if ki_v_per_a_s is not None:
-            self._ki_dt = float(ki_v_per_a_s) * self._dt_e
+            self._params[_KI_DT] = ki_v_per_a_s * self._dt_e
         if bus_voltage_v is not None:
-            self._vbus = max(1.0, float(bus_voltage_v))
+            self._params[_VBUS] = max(1.0, bus_voltage_v)
 
     def reset_current_loops(self) -> None:
         """Zero the PI integrators of every coil (the firmware's PI reset on disable)."""
-        self._integrators = [0.0] * N_COILS
+        self._state[_INTEGRATOR:_INTEGRATOR + N_COILS] = 0.0
 
     def reset(self, positions_rad: ArrayLike | None = None) -> None:
         """Restart at time 0, at rest, coils de-energised, encoder noise sequence restarted.
@@ -577,19 +1050,15 @@ class SpinePlant:
             [0.0] * N_JOINTS if positions_rad is None else self._check_positions(positions_rad)
         )
         mujoco.mj_resetData(self.model, self.data)
-        self.data.qpos[:] = positions
+        self._margin[:] = 0.0
+        self._qpos[:] = positions
         mujoco.mj_forward(self.model, self.data)
         self._steps = 0
-        self._currents = [0.0] * N_COILS
-        self._integrators = [0.0] * N_COILS
-        self._voltages = [0.0] * N_COILS
-        self._clamped = [False] * N_COILS
-        self._torque = [0.0] * N_JOINTS
+        self._state[:] = 0.0
         self._rng = np.random.default_rng(self.config.encoder.seed)
-        self._noise_block = []
-        self._noise_index = 0
-        self._encoder_positions = self._sample(positions)
-        self._encoder_velocities = [0.0] * N_JOINTS
+        self._rng.standard_normal(out=self._noise)
+        _restart_encoder(self._state, self._params, self._qpos)
+        self._measurement = None
 
     def step(self, current_setpoints_a: ArrayLike, duration_s: float) -> None:
         """Apply coil current set-points for ``duration_s`` of simulation time.
@@ -602,43 +1071,72 @@ class SpinePlant:
                 physics steps (so 1 ms = 2 steps by default; less than half a step = none).
 
         Raises:
-            ValueError: wrong length, or an element that is not a finite number ≥ 0 (the
-                message names the element and its coil label); a bad ``duration_s``. The
+            ValueError: a bad ``duration_s``; wrong length, or an element that is not a
+                finite number ≥ 0 (the message names the element and its coil label). The
                 plant state is unchanged.
         """
-        setpoints = self._check_setpoints(current_setpoints_a)
-        if isinstance(duration_s, bool) or not isinstance(duration_s, int | float):
+        if isinstance(duration_s, bool) or not isinstance(duration_s, (int, float)):
             raise ValueError(f'duration_s: expected a number of seconds, got {duration_s!r}')
         if not (math.isfinite(duration_s) and duration_s >= 0.0):
             raise ValueError(f'duration_s: must be finite and >= 0, got {duration_s!r}')
-        limit = self._limit
-        self._clamped = [value > limit for value in setpoints]
-        setpoints = [min(value, limit) for value in setpoints]
-        for _ in range(round(duration_s / self._h)):
-            self._physics_step(setpoints)
+        setpoints = self._as_setpoints(current_setpoints_a)
+        state, params = self._state, self._params
+        count = round(duration_s / self._h)
+        if count == 0:
+            self._raise_bad_setpoint(setpoints, _load_setpoints(state, params, setpoints))
+            return
+        model, data = self.model, self.data
+        qpos, qvel, qfrc, margin = self._qpos, self._qvel, self._qfrc, self._margin
+        for _ in range(count):
+            status = _begin_physics_step(state, params, setpoints, qpos, qvel, qfrc, margin)
+            if status:
+                if status < 0:  # first step only: nothing has changed yet
+                    self._raise_bad_setpoint(setpoints, -1 - status)
+                if status & _REFILL:
+                    self._refill_noise()
+                if status & _NEAR_STOP:
+                    self._secured_physics_step()
+                    continue
+            mujoco.mj_step(model, data)
+        self._measurement = None
+        self._steps += count
 
     def measure(self) -> PlantMeasurement:
-        """Encoder-modelled sample at :attr:`time_s` (the last physics step's sample)."""
-        true_positions = self.data.qpos
-        return PlantMeasurement(
-            time_s=self.time_s,
-            positions_rad=np.array(self._encoder_positions),
-            velocities_rad_s=np.array(self._encoder_velocities),
-            effort_nm=np.array(self._torque),
-            coil_currents_a=np.array(self._currents),
-            at_hard_stop=np.abs(true_positions) >= self._range - HARD_STOP_TOLERANCE_RAD,
-        )
+        """Encoder-modelled sample at :attr:`time_s` (the last physics step's sample).
+
+        Cheap: one compiled call and one copy; repeated calls between steps return the
+        same (immutable) measurement."""
+        if self._measurement is None:
+            status = _finish_sample(self._state, self._params, self._qpos)
+            if status & _REFILL:
+                self._refill_noise()
+            values = self._state[:_MEASUREMENT_SIZE].copy()
+            values.setflags(write=False)
+            self._measurement = PlantMeasurement(
+                self._steps * self._h,
+                values[_ENC_POS:_ENC_POS + N_JOINTS],
+                values[_ENC_VEL:_ENC_VEL + N_JOINTS],
+                values[_TORQUE:_TORQUE + N_JOINTS],
+                values[_CURRENT:_CURRENT + N_COILS],
+                _AT_HARD_STOP_PATTERNS[status & _STOP_MASK],
+            )
+        return self._measurement
 
     def true_state(self) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
         """Exact joint angles (rad) and velocities (rad/s) 1..5, copies, shape (5,) each."""
-        return self.data.qpos.copy(), self.data.qvel.copy()
+        return self._qpos.copy(), self._qvel.copy()
 
     def coil_torques(self, theta: ArrayLike, currents_a: ArrayLike) -> NDArray[np.float64]:
         """Net coil torque per joint, N·m, shape (5,), for angles (5,) and currents (10,),
         exactly as the plant applies it (no clamping here)."""
-        theta_list = np.asarray(theta, dtype=float).reshape(N_JOINTS).tolist()
-        currents = np.asarray(currents_a, dtype=float).reshape(N_COILS).tolist()
-        return np.array(self._torques(theta_list, currents))
+        torque = np.zeros(N_JOINTS)
+        _coil_torques(
+            self._params,
+            np.ascontiguousarray(theta, dtype=np.float64).reshape(N_JOINTS),
+            np.ascontiguousarray(currents_a, dtype=np.float64).reshape(N_COILS),
+            torque,
+        )
+        return torque
 
     # --- internals ----------------------------------------------------------------------------
 
@@ -655,9 +1153,9 @@ class SpinePlant:
         return array.tolist()
 
     @staticmethod
-    def _check_setpoints(values: ArrayLike) -> list[float]:
+    def _as_setpoints(values: ArrayLike) -> NDArray[np.float64]:
         try:
-            array = np.asarray(values, dtype=float)
+            array = np.ascontiguousarray(values, dtype=np.float64)
         except (TypeError, ValueError):
             raise ValueError(
                 f'current_setpoints_a: expected {N_COILS} numbers (A), got {values!r}'
@@ -667,155 +1165,33 @@ class SpinePlant:
                 f'current_setpoints_a: expected {N_COILS} set-points in the order '
                 f'{", ".join(COIL_LAYOUT)}, got shape {array.shape}'
             )
-        setpoints = array.tolist()
-        for index, value in enumerate(setpoints):
-            if not (math.isfinite(value) and value >= 0.0):
-                raise ValueError(
-                    f'current_setpoints_a[{index}] ({COIL_LAYOUT[index]}): must be a finite '
-                    f'current >= 0 A (coils carry only positive current), got {value!r}'
-                )
-        return setpoints
+        return array
 
-    def _next_noise(self) -> list[float]:
-        if self._noise_index >= len(self._noise_block):
-            # Drawn in blocks: one generator call per 1024 samples instead of per sample.
-            self._noise_block = self._rng.standard_normal((1024, N_JOINTS)).tolist()
-            self._noise_index = 0
-        row = self._noise_block[self._noise_index]
-        self._noise_index += 1
-        return row
+    @staticmethod
+    def _raise_bad_setpoint(setpoints: NDArray[np.float64], index: int) -> None:
+        """Raise the ValueError for ``setpoints[index]`` (nothing when ``index`` < 0)."""
+        if index >= 0:
+            raise ValueError(
+                f'current_setpoints_a[{index}] ({COIL_LAYOUT[index]}): must be a finite '
+                f'current >= 0 A (coils carry only positive current), got '
+                f'{float(setpoints[index])!r}'
+            )
 
-    def _torques(self, theta: list[float], currents: list[float]) -> list[float]:
-        torque = [0.0] * N_JOINTS
-        for coil, (grid, sign) in enumerate(self._coil_grids):
-            current = currents[coil]
-            if current == 0.0 and grid.zero_at_zero_current:
-                continue
-            joint = coil >> 1
-            torque[joint] += sign * grid(sign * theta[joint], current)
-        return torque
+    def _refill_noise(self) -> None:
+        """Draw the next block of encoder noise (the sequence continues the generator's)."""
+        self._rng.standard_normal(out=self._noise)
+        self._state[_NOISE_INDEX] = 0.0
 
-    def _electrical(
-        self, setpoints: list[float], theta: list[float], omega: list[float]
-    ) -> list[float]:
-        """Advance every coil's PI loop over one physics step; return the mean currents."""
-        coil = self.coil_model
-        gap, l0, l_sigma, resistance = (
-            coil.gap_coefficient,
-            coil.l0_h,
-            coil.l_sigma_h,
-            coil.resistance_ohm,
-        )
-        sin_range, coil_range = self._sin_range, self._coil_range
-        kp, ki_dt, vbus, dt, n_sub = self._kp, self._ki_dt, self._vbus, self._dt_e, self._n_sub
-        limit = self._limit
-        currents, integrators, voltages = self._currents, self._integrators, self._voltages
-        mean = [0.0] * N_COILS
-        for index in range(N_COILS):
-            target, current, integral = setpoints[index], currents[index], integrators[index]
-            if target == 0.0 and integral == 0.0 and current <= CURRENT_FLOOR_A:
-                currents[index] = 0.0
-                voltages[index] = 0.0
-                continue
-            joint = index >> 1
-            sign = -1.0 if index & 1 else 1.0
-            angle = sign * theta[joint]  # clamped: a stop impact may overshoot the range
-            if angle > coil_range:
-                angle = coil_range
-            elif angle < -coil_range:
-                angle = -coil_range
-            gamma = 1.0 - gap * math.sin(angle) / sin_range
-            inductance = l_sigma + l0 / gamma
-            slope = sign * l0 * gap * math.cos(angle) / (sin_range * gamma * gamma)  # dL/dθ_j
-            r_eff = resistance + slope * omega[joint]
-            x = r_eff * dt / inductance
-            decay = math.exp(-x)
-            gain = -math.expm1(-x) / r_eff if abs(x) > 1e-12 else dt / inductance
-            if decay < 1.0 and kp * (target - current * decay ** (n_sub - 1)) + integral <= 0.0:
-                # The PI output stays <= 0 for the whole step (it rises as the current decays,
-                # so its last sample is its largest): v = 0, the integrator is frozen
-                # (error <= 0) and the current decays freely, i_k = decay^k·i_0, closed form.
-                power = decay**n_sub
-                mean[index] = current * decay * (1.0 - power) / (1.0 - decay) / n_sub
-                currents[index] = current * power
-                voltages[index] = 0.0
-                continue
-            total = 0.0
-            voltage = 0.0
-            for _ in range(n_sub):
-                error = target - current
-                output = kp * error + integral
-                if 0.0 < output < vbus:
-                    new = decay * current + gain * output
-                    if new <= limit:  # linear region: the common case, kept short
-                        current = new
-                        voltage = output
-                        integral += ki_dt * error
-                        if integral < 0.0:
-                            integral = 0.0
-                        elif integral > vbus:
-                            integral = vbus
-                        total += current
-                        continue
-                if output <= 0.0:
-                    voltage = 0.0
-                    current *= decay
-                    if error > 0.0:
-                        integral += ki_dt * error
-                        if integral > vbus:
-                            integral = vbus
-                else:
-                    voltage = output if output < vbus else vbus
-                    new = decay * current + gain * voltage
-                    if new > limit:  # over-current trip: the PWM is cut at the limit
-                        free = decay * current
-                        if free >= limit:
-                            voltage, new = 0.0, free
-                        else:
-                            voltage, new = (limit - free) / gain, limit
-                        saturated = True
-                    else:
-                        saturated = output >= vbus
-                    current = new
-                    if not saturated or error < 0.0:
-                        integral += ki_dt * error
-                        if integral < 0.0:
-                            integral = 0.0
-                        elif integral > vbus:
-                            integral = vbus
-                total += current
-            currents[index], integrators[index], voltages[index] = current, integral, voltage
-            mean[index] = total / n_sub
-        return mean
-
-    def _physics_step(self, setpoints: list[float]) -> None:
-        data = self.data
-        theta = data.qpos.tolist()
-        if self.config.ideal_current:
-            self._currents = list(setpoints)
-            mean = self._currents
-        else:
-            mean = self._electrical(setpoints, theta, data.qvel.tolist())
-        self._torque = self._torques(theta, mean)
-        data.qfrc_applied[:] = self._torque
-        mujoco.mj_step(self.model, data)
-        self._steps += 1
-        self._sample_encoder(data.qpos.tolist())
-
-    def _sample(self, theta: list[float]) -> list[float]:
-        """One encoder reading of the true angles: noise, then ADC quantisation."""
-        sigma, step = self._sigma, self._resolution
-        if sigma > 0.0:
-            noise = self._next_noise()
-            theta = [value + sigma * n for value, n in zip(theta, noise, strict=True)]
-        if step == 0.0:
-            return theta
-        return [step * math.floor(value / step + 0.5) for value in theta]
-
-    def _sample_encoder(self, theta: list[float]) -> None:
-        sample = self._sample(theta)
-        previous, velocity = self._encoder_positions, self._encoder_velocities
-        alpha, rate = self._alpha, 1.0 / self._h
-        for joint in range(N_JOINTS):
-            velocity[joint] += alpha * ((sample[joint] - previous[joint]) * rate - velocity[joint])
-        self._encoder_positions = sample
+    def _secured_physics_step(self) -> None:
+        """A physics step with a joint near its stop: ``mj_forward`` with the stop margins,
+        then, while a joint without a stop row is predicted past its stop (pushed through
+        the chain by another stop, or by a large acceleration), add its row and solve again;
+        then integrate (``mj_implicit``, the model's ``implicitfast``: ``mj_step`` is
+        ``mj_forward`` + ``mj_implicit``). Each pass adds a row, so at most one pass per
+        joint is added."""
+        model, data = self.model, self.data
+        for _ in range(N_JOINTS + 1):
+            mujoco.mj_forward(model, data)
+            if not _secure_stops(self._params, self._qpos, self._qvel, self._qacc, self._margin):
+                break
+        mujoco.mj_implicit(model, data)

@@ -199,7 +199,8 @@ def test_config_range_errors_refused_whole_and_valid_config_applied() -> None:
     seq = host.send(Config(current_limit_a=2.5, pi_kp_v_per_a=30.0, pi_ki_v_per_a_s=4000.0,
                            watchdog_s=0.02, state_rate_hz=500))
     assert host.acks[-1] == Ack(seq, MessageType.CONFIG, AckStatus.OK)
-    assert host.fw.config.watchdog_s == 0.02 and host.fw.driver.plant._kp == 30.0
+    assert host.fw.config.watchdog_s == 0.02
+    assert host.fw.driver.plant.current_loop_gains[:2] == pytest.approx((30.0, 4000.0))
     host.states.clear()
     host.run(0.2)
     assert len(host.states) == 100  # 500 Hz

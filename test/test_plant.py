@@ -107,11 +107,72 @@ def test_hard_stops_hold_at_the_range_under_the_strong_coil_at_3_a(label, sign):
             held.append(sign * theta)
             assert plant.measure().at_hard_stop.all(), step
     held = np.degrees(np.array(held))
-    # Pressed by ≈ 2.8 N·m minus the spring: it stops at 4.5 deg and stays there.
-    assert np.all(held >= 4.5 - 0.01)
-    assert np.all(held <= 4.5 + 0.01)
-    assert math.degrees(peak) < 4.5 + 0.5  # impact overshoot, about one step of travel
+    # Pressed by ≈ 2.8 N·m minus the spring: it stops at 4.5 deg and stays there (a rigid
+    # stop: 2e-5 to 1.5e-4 deg in, measured).
+    assert np.all(held >= 4.5 - 0.001)
+    assert np.all(held <= 4.5 + 0.001)
+    assert math.degrees(peak) < 4.5 + 0.05  # impacts at up to ~30 rad/s (0.008 deg measured)
     np.testing.assert_allclose(plant.measure().coil_currents_a, setpoints, atol=1e-6)
+
+
+@pytest.mark.parametrize('label', ['j1c1', 'j3c2', 'j5c1'])
+def test_a_joint_driven_into_its_stop_at_speed_stops_there_and_settles(label):
+    """3 A on one coil from the opposite stop: the joint crosses its range in 10-70 ms and
+    hits the stop at 2 (joint 1) to 31 rad/s (joint 5, the lightest), the links above it
+    whipping. A rigid stop: no joint goes more than a few hundredths of a degree beyond
+    ±range (old soft stop: 0.17-0.44 deg; one step of travel), and the joint ends at rest on
+    the stop, where the plant reports it."""
+    coil = COIL_LAYOUT.index(label)
+    joint, side = coil // 2, (1.0 if label.endswith('c1') else -1.0)
+    plant = SpinePlant(PARAMS, MAP)
+    start = np.zeros(N_JOINTS)
+    start[joint] = -side * RANGE
+    plant.reset(start)
+    assert plant.measure().at_hard_stop[joint]  # at the opposite stop
+    setpoints = coils(**{label: 3.0})
+    overshoot, left, impact_speed, previous_speed = 0.0, False, 0.0, 0.0
+    for _ in range(round(0.4 / H)):
+        plant.step(setpoints, H)
+        theta, dtheta = plant.true_state()
+        assert np.all(np.isfinite(theta)) and np.all(np.isfinite(dtheta))
+        overshoot = max(overshoot, float(np.max(np.abs(theta))) - RANGE)
+        at_stop = plant.measure().at_hard_stop[joint]
+        left = left or not at_stop
+        if left and at_stop and impact_speed == 0.0:
+            impact_speed = previous_speed
+        previous_speed = abs(dtheta[joint])
+    print(f'{label}: impact {impact_speed:.1f} rad/s, overshoot {math.degrees(overshoot):.4f} deg')
+    assert impact_speed > 1.0  # it did arrive at speed
+    assert math.degrees(overshoot) < 0.05
+    theta, dtheta = plant.true_state()
+    assert side * theta[joint] == pytest.approx(RANGE, abs=math.radians(0.001))
+    assert abs(dtheta[joint]) < 0.05  # at rest on the stop
+    assert plant.measure().at_hard_stop[joint]
+
+
+@pytest.mark.parametrize(('joint', 'speed'), [(0, 3.0), (2, 10.0), (4, 3.0)])
+def test_a_free_impact_on_a_stop_never_gains_energy(joint, speed):
+    """No current, the joint launched at its stop: the stop may only take energy out (no
+    bounce growth, no NaN); springs, gravity and damping then settle the spine."""
+    plant = SpinePlant(PARAMS, MAP, PlantConfig(ideal_current=True, encoder=QUIET))
+    start = np.zeros(N_JOINTS)
+    start[joint] = RANGE - 0.002
+    plant.reset(start)
+    plant.data.qvel[joint] = speed
+    energy0 = mechanical_energy(PARAMS, *plant.true_state())
+    energies, overshoot = [], 0.0
+    for _ in range(round(1.0 / H)):
+        plant.step(np.zeros(10), H)
+        theta, dtheta = plant.true_state()
+        assert np.all(np.isfinite(theta))
+        energies.append(mechanical_energy(PARAMS, theta, dtheta))
+        overshoot = max(overshoot, float(np.max(np.abs(theta))) - RANGE)
+    energies = np.array(energies) / energy0
+    print(f'joint {joint + 1}: max E/E0 {energies.max():.4f}, overshoot '
+          f'{math.degrees(overshoot):.4f} deg')
+    assert energies.max() <= 1.0
+    assert energies[-1] < 0.5
+    assert math.degrees(overshoot) < 0.05
 
 
 def test_static_equilibrium_balances_spring_gravity_and_map_torque():
@@ -404,6 +465,44 @@ def test_velocity_estimate_is_the_documented_filtered_difference():
         np.testing.assert_allclose(plant.measure().velocities_rad_s, estimate, atol=1e-12)
         true_speed.append(dtheta)
     assert np.max(np.abs(true_speed)) > 0.5  # it did measure a motion
+
+
+def test_measurement_is_an_immutable_snapshot():
+    plant = SpinePlant(PARAMS, MAP)
+    plant.step(coils(j1c1=1.0, j4c2=2.0), 0.02)
+    sample = plant.measure()
+    assert plant.measure() is sample  # no step in between: the same sample
+    kept = {name: getattr(sample, name).copy() for name in (
+        'positions_rad', 'velocities_rad_s', 'effort_nm', 'coil_currents_a', 'at_hard_stop')}
+    for name in kept:
+        array = getattr(sample, name)
+        assert not array.flags.writeable
+        with pytest.raises(ValueError):
+            array[0] = 1.0
+    with pytest.raises(dataclasses.FrozenInstanceError):
+        sample.time_s = 0.0
+    plant.step(coils(j1c1=3.0, j4c2=0.0), 0.02)
+    later = plant.measure()
+    assert later is not sample and later.time_s == pytest.approx(sample.time_s + 0.02)
+    for name, values in kept.items():
+        np.testing.assert_array_equal(getattr(sample, name), values)  # unchanged by the step
+    assert not np.array_equal(later.coil_currents_a, sample.coil_currents_a)
+    np.testing.assert_array_equal(later.coil_currents_a, plant.coil_currents_a)
+
+
+def test_set_current_loop_changes_gains_and_bus_from_the_next_step():
+    plant = SpinePlant(PARAMS, MAP, PlantConfig(encoder=QUIET))
+    assert plant.current_loop_gains == pytest.approx((45.0, 6000.0, 48.0))
+    plant.set_current_loop(bus_voltage_v=12.0)
+    plant.step(coils(j1c1=2.0), H)
+    assert plant.coil_voltages_v[0] == pytest.approx(12.0)  # saturated at the new bus
+    plant.set_current_loop(kp_v_per_a=30.0, ki_v_per_a_s=4000.0, bus_voltage_v=0.2)
+    assert plant.current_loop_gains == pytest.approx((30.0, 4000.0, 1.0))  # bus >= 1 V
+    with pytest.raises(ValueError, match='ki_v_per_a_s'):
+        plant.set_current_loop(ki_v_per_a_s=-1.0)
+    plant.reset_current_loops()
+    plant.step(coils(), 0.5)
+    assert max(plant.coil_currents_a) < 1e-3 and plant.coil_voltages_v.max() == 0.0
 
 
 # --- validation ---------------------------------------------------------------------------
