@@ -7,6 +7,8 @@ either as separate processes (default; each ``python -m <module> --ros-args -r _
 ``joint_states``, prints where everything is and what to try next, and on Ctrl-C / SIGTERM
 stops every child (SIGINT, then SIGTERM, then SIGKILL; each child in its own process group).
 If a child dies on its own, it says which one and stops the rest with a non-zero exit code.
+Every node process, and the one process of ``--single-process``, spins rclpy's EventsExecutor
+unless ``--executor`` says otherwise (:func:`spine_control.nodes.common.create_executor`).
 
 :class:`SpineGraph` is the reusable part (the demo, the system tests and the benchmark start
 the graph through it); :class:`~spine_control.process_group.ProcessGroup` does the process
@@ -76,7 +78,10 @@ CONTROL_NODES: tuple[str, ...] = ('trajectory_generator', 'joint_controller', 'c
 
 DEFAULT_NAMESPACE = '/spine'
 Mode = Literal['paced', 'lockstep']
-ExecutorKind = Literal['single', 'multi', 'events']
+ExecutorKind = Literal['events', 'single', 'multi']
+EXECUTORS: tuple[str, ...] = ('events', 'single', 'multi')
+"""The executor kinds (:data:`spine_control.nodes.common.EXECUTORS`, not imported: ``--help``
+stays light)."""
 
 ParameterValue = bool | int | float | str | Sequence[bool] | Sequence[int] | Sequence[float]
 
@@ -173,8 +178,11 @@ class GraphConfig:
         use_sim_time: control nodes follow ``/clock`` (forced on in lockstep mode).
         rate_hz: ``sim_plant`` step rate override, Hz, integer (the YAML value when ``None``).
         single_process: all nodes in one process and one executor.
-        executor: executor of the single-process mode: 'single' (SingleThreadedExecutor),
-            'multi' (MultiThreadedExecutor) or 'events' (rclpy.experimental.EventsExecutor).
+        executor: what every node process (``--executor`` of the nodes) or the single
+            process spins: 'events' (rclpy.experimental.EventsExecutor, the default),
+            'single' (SingleThreadedExecutor) or 'multi' (MultiThreadedExecutor); see
+            :func:`spine_control.nodes.common.create_executor` (a node with guard
+            conditions, ``hw_bridge``, falls back from 'events' to 'single').
         domain_id: ROS_DOMAIN_ID of the children (inherited when ``None``).
         node_parameters: extra parameters per node name, e.g.
             ``{'joint_controller': {'gravity_compensation': False}}``.
@@ -196,7 +204,7 @@ class GraphConfig:
     use_sim_time: bool = False
     rate_hz: int | None = None
     single_process: bool = False
-    executor: ExecutorKind = 'single'
+    executor: ExecutorKind = 'events'
     domain_id: int | None = None
     node_parameters: dict[str, dict[str, ParameterValue]] = field(default_factory=dict)
     nodes: tuple[str, ...] = ()
@@ -209,6 +217,9 @@ class GraphConfig:
     def __post_init__(self) -> None:
         if self.mode not in ('paced', 'lockstep'):
             raise ValueError(f"mode: expected 'paced' or 'lockstep', got {self.mode!r}")
+        if self.executor not in EXECUTORS:
+            raise ValueError(f'executor: expected one of {", ".join(EXECUTORS)}, got '
+                             f'{self.executor!r}')
         if self.port is not None and self.emulator:
             raise ValueError('port: --port and --emulator exclude each other (the emulator '
                              'brings its own pty)')
@@ -365,7 +376,8 @@ class SpineGraph:
 
     def node_argv(self, name: str) -> list[str]:
         """Command line of node ``name`` as a separate process."""
-        argv = [sys.executable, '-m', NODE_MODULES[name], '--ros-args']
+        argv = [sys.executable, '-m', NODE_MODULES[name], '--executor', self.config.executor,
+                '--ros-args']
         argv += ['-r', f'__ns:={self.config.namespace}']
         for path in self.config.params_files:
             argv += ['--params-file', str(path)]
@@ -618,65 +630,59 @@ def run_single_process(config: GraphConfig, *, quiet: bool = False) -> int:
 
     The params files and ``__ns`` remap are global arguments of the process's rclpy context,
     so every node receives its own section (and ``/**``) of the YAML files; the per-node
-    extras of :meth:`GraphConfig.parameters_of` become ``parameter_overrides``.
+    extras of :meth:`GraphConfig.parameters_of` become ``parameter_overrides``. The executor
+    and the signal handling are those of a node process
+    (:func:`~spine_control.nodes.common.create_executor`,
+    :class:`~spine_control.nodes.common.ShutdownRequest`).
 
     Returns:
         0 after a clean shutdown, 1 when a node could not be built (e.g. a bad parameter).
     """
     import rclpy
-    from rclpy.executors import (
-        ExternalShutdownException,
-        MultiThreadedExecutor,
-        SingleThreadedExecutor,
-    )
+    from rclpy.executors import ExternalShutdownException
     from rclpy.parameter import Parameter
+    from rclpy.signals import SignalHandlerOptions
+
+    from spine_control.nodes.common import ShutdownRequest, create_executor, spin_until_shutdown
 
     args = ['spine_bringup', '--ros-args', '-r', f'__ns:={config.namespace}']
     for path in config.params_files:
         args += ['--params-file', str(path)]
-    init_kwargs: dict[str, Any] = {}
+    init_kwargs: dict[str, Any] = {'signal_handler_options': SignalHandlerOptions.NO}
     if config.domain_id is not None:
         init_kwargs['domain_id'] = config.domain_id
-    rclpy.init(args=args, **init_kwargs)
     nodes = []
     executor: Any = None
-    try:
+    with ShutdownRequest() as request:
+        rclpy.init(args=args, **init_kwargs)
         try:
-            classes = node_classes(config.nodes)
-            for name in config.nodes:
-                overrides = [
-                    Parameter(key, value=_parameter_value(value))
-                    for key, value in config.parameters_of(name).items()
-                ]
-                nodes.append(classes[name](parameter_overrides=overrides))
-        except (SystemExit, Exception) as error:
-            print(f'[spine_bringup] could not start the graph: {error}', file=sys.stderr)
-            return 1
-        if config.executor == 'multi':
-            executor = MultiThreadedExecutor()
-        elif config.executor == 'events':
-            from rclpy.experimental import EventsExecutor
-
-            executor = EventsExecutor()
-        else:
-            executor = SingleThreadedExecutor()
-        for node in nodes:
-            executor.add_node(node)
-        if not quiet:
-            print(
-                f'[spine_bringup] single process (pid {os.getpid()}), {config.executor} executor: '
-                + ', '.join(node.get_fully_qualified_name() for node in nodes),
-                flush=True,
-            )
-        with contextlib.suppress(KeyboardInterrupt, ExternalShutdownException):
-            executor.spin()
-        return 0
-    finally:
-        if executor is not None:
-            executor.shutdown()
-        for node in nodes:
-            node.destroy_node()
-        rclpy.try_shutdown()
+            try:
+                classes = node_classes(config.nodes)
+                for name in config.nodes:
+                    overrides = [
+                        Parameter(key, value=_parameter_value(value))
+                        for key, value in config.parameters_of(name).items()
+                    ]
+                    nodes.append(classes[name](parameter_overrides=overrides))
+            except (SystemExit, Exception) as error:
+                print(f'[spine_bringup] could not start the graph: {error}', file=sys.stderr)
+                return 1
+            executor, kind = create_executor(config.executor, nodes)
+            if not quiet:
+                print(
+                    f'[spine_bringup] single process (pid {os.getpid()}), {kind} executor: '
+                    + ', '.join(node.get_fully_qualified_name() for node in nodes),
+                    flush=True,
+                )
+            with contextlib.suppress(ExternalShutdownException):
+                spin_until_shutdown(executor, request)
+            return 0
+        finally:
+            if executor is not None:
+                executor.shutdown()
+            for node in nodes:
+                node.destroy_node()
+            rclpy.try_shutdown()
 
 
 def _parameter_value(value: ParameterValue) -> Any:
@@ -786,9 +792,11 @@ def build_parser() -> argparse.ArgumentParser:
     )
     parser.add_argument(
         '--executor',
-        choices=('single', 'multi', 'events'),
-        default='single',
-        help='executor of --single-process: SingleThreaded (default), MultiThreaded, Events',
+        choices=EXECUTORS,
+        default='events',
+        help='rclpy executor of every node process, or of the one process with '
+        '--single-process: events (EventsExecutor, default), single (SingleThreaded), multi '
+        '(MultiThreaded); hw_bridge (guard conditions) falls back from events to single',
     )
     parser.add_argument(
         '--domain-id', type=int, default=None, help='ROS_DOMAIN_ID (default: inherited)'
@@ -923,7 +931,7 @@ def banner(graph: SpineGraph) -> str:
     config = graph.config
     lines = ['', f'[spine_bringup] spine graph is up: {plant_text(graph)}']
     for name, pid in graph.group.pids().items():
-        lines.append(f'  {name:<22} pid {pid:<8} {shlex.join(graph.group[name].argv[1:4])}')
+        lines.append(f'  {name:<22} pid {pid:<8} {shlex.join(graph.group[name].argv[1:5])}')
     lines += [
         f'  namespace       {config.namespace}',
         f'  ROS_DOMAIN_ID   {graph.domain_id}',

@@ -313,6 +313,18 @@ class ProcessGroup:
         self.stop_all()
 
 
+def cpu_seconds(pid: int) -> float:
+    """User + system CPU time process ``pid`` has used so far, s (``/proc/<pid>/stat``,
+    Linux); the difference over a window divided by its wall time is the cores it used.
+
+    Raises:
+        OSError: there is no such process.
+    """
+    # The command name (field 2) may hold spaces and parentheses: split after its ')'.
+    fields = Path(f'/proc/{pid}/stat').read_text().rsplit(')', 1)[1].split()
+    return (int(fields[11]) + int(fields[12])) / os.sysconf('SC_CLK_TCK')
+
+
 def _killpg(pgid: int, signum: int) -> None:
     with contextlib.suppress(ProcessLookupError, PermissionError):
         os.killpg(pgid, signum)

@@ -265,6 +265,16 @@ def pid_alive(pid: int) -> bool:
     return True
 
 
+def cpu_cores(pid: int, seconds: float) -> float:
+    """CPU (user + system) process ``pid`` uses over the next ``seconds`` of wall time, in
+    cores."""
+    from spine_control.process_group import cpu_seconds
+
+    start_cpu, start = cpu_seconds(pid), time.monotonic()
+    time.sleep(seconds)
+    return (cpu_seconds(pid) - start_cpu) / (time.monotonic() - start)
+
+
 def start_graph(
     config: Any, node_name: str = 'system_test', ready_timeout_s: float = 60.0
 ) -> tuple[Any, Any]:

@@ -23,7 +23,13 @@ from spine_control.demo import Motion
 from spine_control.process_group import ChildExited, ProcessGroup
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
-from ros_harness import domain_id_for, isolated_environment, pid_alive, start_graph, stop_graph
+from ros_harness import (
+    domain_id_for,
+    isolated_environment,
+    pid_alive,
+    start_graph,
+    stop_graph,
+)
 
 DOMAIN_ID = domain_id_for(__file__)
 NAMESPACE = '/spine'
@@ -136,6 +142,10 @@ def test_bringup_prints_where_it_is_and_ctrl_c_stops_every_child() -> None:
         bag_line = next(line for line in banner.splitlines() if 'ros2 bag record' in line)
         assert bag_line.endswith('/diagnostics /clock')  # lockstep: the bag needs sim time
         assert 'spine.yaml' in banner
+        for name in pids:
+            line = next(line for line in banner.splitlines() if f' {name} ' in line
+                        and ' pid ' in line)
+            assert line.endswith('--executor events'), line  # the default executor
         process.send_signal(signal.SIGINT)
         code, out = _finish(process)
     finally:

@@ -353,6 +353,119 @@ class ParameterError(ValueError):
     """A parameter value is refused at start; the text names the parameter and the range."""
 
 
+EXECUTORS: tuple[str, ...] = ('events', 'single', 'multi')
+"""Executors a spine process can spin: rclpy's ``experimental.EventsExecutor`` (callbacks
+dispatched from C++; measured here at a third of the SingleThreadedExecutor's CPU per message),
+``SingleThreadedExecutor`` and ``MultiThreadedExecutor``."""
+
+DEFAULT_EXECUTOR = 'events'
+"""What every node process and ``spine_bringup --single-process`` spin by default."""
+
+SPIN_SLICE_S = 0.1
+"""Longest single ``spin`` call, s. A signal handler only runs when Python code runs in the main
+thread, so this bounds how late an idle executor notices SIGINT/SIGTERM. It is also needed:
+rclpy 7.1's EventsExecutor busy-waits (a whole core) when spun without a timeout."""
+
+
+class ShutdownRequest:
+    """SIGINT and SIGTERM, while in its ``with`` block, complete :attr:`future` (with the
+    signal number) instead of raising or shutting rclpy down from the signal handler.
+
+    The spinning executor is then stopped by the future (see :func:`spin_until_shutdown`) and
+    the context is shut down after it, never under it. rclpy's own handlers shut the context
+    down from the signal and then raise KeyboardInterrupt, which under the EventsExecutor
+    mostly lands inside a callback: the executor logs it as a FATAL callback exception with
+    its traceback, and a publish or take in progress fails on the invalid context. The first
+    signal restores the previous handlers, so a second one acts as usual (Ctrl-C twice
+    forces a KeyboardInterrupt, a second SIGTERM terminates).
+    """
+
+    def __init__(self) -> None:
+        import signal
+
+        from rclpy.task import Future
+
+        self.future = Future()
+        self._signals = (signal.SIGINT, signal.SIGTERM)
+        self._previous: dict[int, Any] = {}
+
+    def __enter__(self) -> ShutdownRequest:
+        import signal
+
+        self._previous = {signum: signal.signal(signum, self._handle) for signum in self._signals}
+        return self
+
+    def __exit__(self, *exc_info: object) -> None:
+        self._restore()
+
+    def _handle(self, signum: int, _frame: object) -> None:
+        self._restore()
+        if not self.future.done():
+            self.future.set_result(signum)
+
+    def _restore(self) -> None:
+        import signal
+
+        for signum, handler in self._previous.items():
+            signal.signal(signum, handler)
+        self._previous = {}
+
+
+def create_executor(kind: str, nodes: Sequence[Node]) -> tuple[Any, str]:
+    """An executor of ``kind`` (one of :data:`EXECUTORS`) with ``nodes`` added to it, and the
+    kind actually used.
+
+    rclpy 7.1's EventsExecutor refuses guard conditions (it raises on its first spin), so for
+    nodes that have one (``hw_bridge``'s reader-thread wake-up) 'events' falls back to
+    'single', which the first such node logs.
+
+    Raises:
+        ValueError: ``kind`` is not one of :data:`EXECUTORS`.
+    """
+    from rclpy.executors import MultiThreadedExecutor, SingleThreadedExecutor
+
+    if kind not in EXECUTORS:
+        raise ValueError(f'executor: expected one of {", ".join(EXECUTORS)}, got {kind!r}')
+    guarded = [node for node in nodes if list(node.guards)]
+    if kind == 'events' and guarded:
+        guarded[0].get_logger().info(
+            'spinning with the SingleThreadedExecutor: this rclpy\'s EventsExecutor does not '
+            'support guard conditions')
+        kind = 'single'
+    executor: Any
+    if kind == 'events':
+        from rclpy.experimental import EventsExecutor
+
+        executor = EventsExecutor()
+    elif kind == 'multi':
+        executor = MultiThreadedExecutor()
+    else:
+        executor = SingleThreadedExecutor()
+    for node in nodes:
+        executor.add_node(node)
+    return executor, kind
+
+
+def spin_until_shutdown(executor: Any, request: ShutdownRequest) -> None:
+    """Spin ``executor`` until ``request`` sees SIGINT/SIGTERM or its context is shut down.
+
+    The EventsExecutor spins until the request's future completes (it stops at once when the
+    signal handler runs inside one of its callbacks); rclpy's Python executors spin one
+    callback at a time, as ``rclpy.spin`` does (their ``spin_until_future_complete`` would
+    leave two done-callbacks on the future per call).
+
+    Raises:
+        ExternalShutdownException: the context was shut down while spinning (EventsExecutor).
+    """
+    from rclpy.executors import Executor
+
+    while not request.future.done() and executor.context.ok():
+        if isinstance(executor, Executor):
+            executor.spin_once(timeout_sec=SPIN_SLICE_S)
+        else:
+            executor.spin_until_future_complete(request.future, timeout_sec=SPIN_SLICE_S)
+
+
 def run_node(
     factory: Callable[[], Node],
     args: Sequence[str] | None,
@@ -361,8 +474,9 @@ def run_node(
 ) -> int:
     """The shared ``main`` of the spine nodes; returns the process exit code.
 
-    Parses ``--help`` with argparse before ROS starts (everything else goes to rclpy), builds
-    the node with ``factory``, spins until SIGINT/SIGTERM (rclpy's default signal handlers)
+    Parses ``--help`` and ``--executor`` (one of :data:`EXECUTORS`, default
+    :data:`DEFAULT_EXECUTOR`) with argparse before ROS starts (everything else goes to rclpy),
+    builds the node with ``factory``, spins until SIGINT/SIGTERM (:class:`ShutdownRequest`)
     and shuts down cleanly (exit 0). A parameter refused at start (out of range, wrong
     length, unreadable file) is logged with its reason and gives exit code 2.
     """
@@ -377,6 +491,7 @@ def run_node(
     )
     from rclpy.executors import ExternalShutdownException
     from rclpy.impl.implementation_singleton import rclpy_implementation
+    from rclpy.signals import SignalHandlerOptions
 
     RCLError = rclpy_implementation.RCLError  # noqa: N806 - an exception class
 
@@ -387,34 +502,42 @@ def run_node(
         epilog=epilog,
         formatter_class=argparse.RawDescriptionHelpFormatter,
     )
+    parser.add_argument(
+        '--executor', choices=EXECUTORS, default=DEFAULT_EXECUTOR,
+        help=f'rclpy executor to spin with (default {DEFAULT_EXECUTOR}: EventsExecutor)')
     # Only the arguments before --ros-args are ours; ROS arguments go to rclpy untouched.
     ros_start = argv.index('--ros-args') if '--ros-args' in argv else len(argv)
-    _, remaining = parser.parse_known_args(argv[1:ros_start])
+    options, remaining = parser.parse_known_args(argv[1:ros_start])
     remaining += argv[ros_start:]
     node: Node | None = None
+    executor: Any = None
     code = 0
-    try:
-        rclpy.init(args=[argv[0] if argv else 'node', *remaining])
-        node = factory()
-        rclpy.spin(node)
-    except (KeyboardInterrupt, ExternalShutdownException):
-        pass
-    except (RCLError, RuntimeError):
-        # SIGINT shuts the context down from the signal handler, possibly while a callback
-        # is publishing ("context is invalid") or the executor is taking a message (pybind:
-        # "Unable to convert call argument '0' to Python object"). Not an error then.
-        if rclpy.ok():
-            raise
-    except (
-        ParameterError,
-        InvalidParameterValueException,
-        InvalidParameterTypeException,
-        ParameterException,
-    ) as error:
-        print(f'[ERROR] parameter refused: {error}', file=sys.stderr)
-        code = 2
-    finally:
-        if node is not None:
-            node.destroy_node()
-        rclpy.try_shutdown()
+    with ShutdownRequest() as request:
+        try:
+            rclpy.init(args=[argv[0] if argv else 'node', *remaining],
+                       signal_handler_options=SignalHandlerOptions.NO)
+            node = factory()
+            executor, _ = create_executor(options.executor, [node])
+            spin_until_shutdown(executor, request)
+        except ExternalShutdownException:
+            pass
+        except (RCLError, RuntimeError):
+            # A context shut down by other means than our signals (a callback) can leave a
+            # publish or take failing on the invalid context: not an error then.
+            if rclpy.ok():
+                raise
+        except (
+            ParameterError,
+            InvalidParameterValueException,
+            InvalidParameterTypeException,
+            ParameterException,
+        ) as error:
+            print(f'[ERROR] parameter refused: {error}', file=sys.stderr)
+            code = 2
+        finally:
+            if executor is not None:
+                executor.shutdown()
+            if node is not None:
+                node.destroy_node()
+            rclpy.try_shutdown()
     return code
