@@ -857,8 +857,17 @@ class _StopRequest:
             signal.signal(signum, handler)
 
 
+SUPERVISE_POLL_S = 0.2
+"""Period at which the supervisor checks its children once the graph is up, s."""
+
+
 def supervise(config: GraphConfig, *, ready_timeout_s: float, keep_going: bool, quiet: bool) -> int:
-    """Start the separate-process graph, print the banner, watch it until asked to stop."""
+    """Start the separate-process graph, print the banner, watch it until asked to stop.
+
+    The :class:`GraphProbe` lives only until the graph is ready: kept, it would take every
+    ``joint_states`` message (1 kHz) for nothing. After that the supervisor only polls its
+    children every :data:`SUPERVISE_POLL_S` (it is a plain process again, no ROS).
+    """
     stop = _StopRequest()
     graph = SpineGraph(config)
     probe: GraphProbe | None = None
@@ -880,10 +889,12 @@ def supervise(config: GraphConfig, *, ready_timeout_s: float, keep_going: bool, 
                     file=sys.stderr,
                 )
                 return 1
+        probe.close()
+        probe = None
         if not quiet:
             print(banner(graph), flush=True)
         while stop.signum is None:
-            probe.executor.spin_once(timeout_sec=0.2)
+            time.sleep(SUPERVISE_POLL_S)
             exited = graph.group.poll()
             for name, returncode in exited:
                 graph.group[name].expected_exit = True

@@ -24,6 +24,7 @@ from spine_control.process_group import ChildExited, ProcessGroup
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 from ros_harness import (
+    cpu_cores,
     domain_id_for,
     isolated_environment,
     pid_alive,
@@ -41,6 +42,7 @@ SWING = Motion('swing', AMPLITUDE_RAD, 1.0, 0.0, CYCLES)
 PHASE = Motion('pi/3', AMPLITUDE_RAD, 1.0, math.pi / 3.0, CYCLES)
 TARGET_PERCENT = 5.0
 WATCHDOG_BOUND_S = 0.1
+SUPERVISOR_IDLE_CORES = 0.05
 
 os.environ['ROS_AUTOMATIC_DISCOVERY_RANGE'] = 'LOCALHOST'
 os.environ.pop('ROS_STATIC_PEERS', None)
@@ -155,6 +157,25 @@ def test_bringup_prints_where_it_is_and_ctrl_c_stops_every_child() -> None:
     assert code == 0, out
     assert 'still running: nothing' in out
     assert not [name for name, pid in pids.items() if pid_alive(pid)]
+
+
+def test_the_supervisor_of_a_running_graph_only_polls_its_children() -> None:
+    """Once the graph is up the supervisor has no ROS node left: its readiness probe, kept,
+    took every 1 kHz joint_states message (0.2-0.3 of a core, measured)."""
+    domain_id = ((DOMAIN_ID + 3) % 80) + 1
+    process = _bringup(['--mode', 'paced', '--rate-hz', str(RATE_HZ)], domain_id)
+    try:
+        _read_until(process, 'Ctrl-C stops every node', timeout_s=60.0)
+        cores = cpu_cores(process.pid, 3.0)
+        assert cores < SUPERVISOR_IDLE_CORES, f'supervisor used {cores:.3f} cores'
+        process.send_signal(signal.SIGINT)
+        code, out = _finish(process)
+    finally:
+        if process.poll() is None:
+            os.killpg(process.pid, signal.SIGKILL)
+            process.wait()
+    assert code == 0, out
+    assert 'still running: nothing' in out
 
 
 def test_bringup_reports_a_dead_child_and_stops_the_rest() -> None:
