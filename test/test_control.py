@@ -13,6 +13,7 @@ from spine_control.core.control import (
     DynamicsModel,
     Gains,
     JointController,
+    make_dynamics_model,
 )
 from spine_control.core.params import N_JOINTS, TABLE_I_NM_PER_DEG, SpineParams
 
@@ -412,3 +413,30 @@ def test_paper_model_controller_is_unchanged_and_not_state_dependent() -> None:
     ddref = np.array([1.0, -0.5, 0.7, 0.2, -1.1])
     out = controller.compute(np.zeros(5), np.ones(5), np.zeros(5), np.ones(5), ddref)
     np.testing.assert_allclose(out.feedforward, model.mass_matrix() @ ddref, rtol=1e-12)
+
+
+@pytest.mark.parametrize('model_name', ['paper', 'exact'])
+@pytest.mark.parametrize('options', [
+    ControlOptions(),
+    ControlOptions(inertial_feedforward=True),
+    ControlOptions(gravity_compensation=False, inertial_feedforward=True),
+    ControlOptions(spring_compensation=False, torque_limit_nm=0.2),
+    ControlOptions(gravity_compensation=False, spring_compensation=False),
+])
+def test_torque_into_equals_compute(model_name: str, options: ControlOptions) -> None:
+    """The plain-float hot path gives compute()'s torques and limit mask, also when limiting,
+    with the reference acceleration given or None."""
+    params = SpineParams()
+    control = JointController(make_dynamics_model(params, model_name),
+                              params.spring_rates_nm_per_rad,
+                              Gains((7.0, 5.7, 4.4, 3.25, 2.4), (0.02,) * N_JOINTS), options)
+    rng = np.random.default_rng(7)
+    out = [0.0] * N_JOINTS
+    for trial in range(100):
+        args = [rng.uniform(-0.08, 0.08, N_JOINTS).tolist() for _ in range(2)]
+        args += [rng.uniform(-1.0, 1.0, N_JOINTS).tolist() for _ in range(2)]
+        args.append(None if trial % 4 == 0 else rng.uniform(-20.0, 20.0, N_JOINTS).tolist())
+        mask = control.torque_into(*args, out)
+        reference = control.compute(*args)
+        np.testing.assert_allclose(out, reference.torque, rtol=0.0, atol=1e-12)
+        assert mask == sum(1 << k for k in range(N_JOINTS) if reference.limited[k])

@@ -18,14 +18,19 @@ in N·m, Kp in N·m/rad, Kd in N·m·s/rad.
 from __future__ import annotations
 
 import math
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
 from typing import Protocol, runtime_checkable
 
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
-from spine_control.core.dynamics import ExactModel, PaperModel
+from spine_control.core.dynamics import (
+    ZERO_CONFIGURATION_OFFSET_RAD,
+    ExactModel,
+    PaperModel,
+    ScalarExactModel,
+)
 from spine_control.core.params import N_JOINTS, SpineParams
 
 FloatArray = NDArray[np.float64]
@@ -244,6 +249,57 @@ class ControlOutput:
         return bool(self.limited.any())
 
 
+_ZEROS = (0.0,) * N_JOINTS
+
+
+@dataclass(frozen=True)
+class _ScalarTerms:
+    """The model terms of :meth:`JointController.torque_into` in plain floats."""
+
+    springs: tuple[float, ...]
+    mass_rows: tuple[tuple[float, ...], ...]
+    exact: ScalarExactModel | None
+    gravity: Callable[[Sequence[float]], list[float]]
+
+    @classmethod
+    def of(cls, model: DynamicsModel, springs: FloatArray, mass: FloatArray) -> _ScalarTerms:
+        if isinstance(model, ExactModel):
+            exact = ScalarExactModel(model.params, include_top_core=model.include_top_core)
+            gravity = exact.gravity
+        elif isinstance(model, PaperModel):
+            exact, gravity = None, _paper_gravity(model)
+        else:  # any other DynamicsModel: its own (NumPy) gravity
+            exact = None
+
+            def gravity(theta: Sequence[float]) -> list[float]:
+                return as_joint_vector('model.gravity', model.gravity(np.asarray(theta))).tolist()
+
+        return cls(tuple(springs.tolist()), tuple(tuple(row) for row in mass.tolist()), exact,
+                   gravity)
+
+
+def _paper_gravity(model: PaperModel) -> Callable[[Sequence[float]], list[float]]:
+    """Eq. (5) of ``model`` for one state in plain floats."""
+    weight = model.params.module_mass_kg * model.params.gravity_mps2
+    length, lc = model.params.link_length_m, model.params.com_distance_m
+    arms = [weight * ((N_JOINTS - 1 - k) * length + lc) for k in range(N_JOINTS)]
+    cos = math.cos
+
+    def gravity(theta: Sequence[float]) -> list[float]:
+        phi = ZERO_CONFIGURATION_OFFSET_RAD
+        sigma = []
+        for arm, angle in zip(arms, theta, strict=True):
+            phi += angle
+            sigma.append(arm * cos(phi))
+        tail, out = 0.0, [0.0] * N_JOINTS
+        for k in range(N_JOINTS - 1, -1, -1):
+            tail += sigma[k]
+            out[k] = tail
+        return out
+
+    return gravity
+
+
 class JointController:
     """The paper's per-joint PD with gravity and spring compensation (Eq. 7).
 
@@ -296,6 +352,7 @@ class JointController:
         self._mass = _readonly(mass)
         self._options = options if options is not None else ControlOptions()
         self._gains = self._check_gains(gains)
+        self._scalar = _ScalarTerms.of(model, springs, mass)
 
     @staticmethod
     def _check_gains(gains: object) -> Gains:
@@ -337,6 +394,52 @@ class JointController:
     def set_gains(self, gains: Gains) -> None:
         """Replace the gains in place (validated first; the old gains stay on error)."""
         self._gains = self._check_gains(gains)
+
+    def torque_into(
+        self,
+        theta: Sequence[float],
+        dtheta: Sequence[float],
+        theta_ref: Sequence[float],
+        dtheta_ref: Sequence[float],
+        ddtheta_ref: Sequence[float] | None,
+        out: list[float],
+    ) -> int:
+        """:meth:`compute` for the control-rate hot path, in plain floats.
+
+        Writes the limited torques, N·m, into ``out`` (a list of 5) and returns the bit mask
+        of the joints whose torque was clipped (bit k = joint k + 1). Arguments are sequences
+        of 5 floats in the units of :meth:`compute`; they are not checked (the node checks a
+        message once, on arrival). Equal to ``compute(...).torque`` to rounding (tested),
+        about 15 µs with the exact model instead of over 100 µs.
+        """
+        gains, options, terms = self._gains, self._options, self._scalar
+        kp, kd = gains.kp, gains.kd
+        total = [kp[k] * (theta_ref[k] - theta[k]) + kd[k] * (dtheta_ref[k] - dtheta[k])
+                 for k in range(N_JOINTS)]
+        feedforward = options.inertial_feedforward
+        if feedforward and terms.exact is not None:
+            inertial, gravity = terms.exact.feedforward_and_gravity(
+                theta, dtheta, ddtheta_ref if ddtheta_ref is not None else _ZEROS)
+            total = [a + b for a, b in zip(total, inertial, strict=True)]
+        else:
+            gravity = terms.gravity(theta) if options.gravity_compensation else None
+            if feedforward and ddtheta_ref is not None:
+                total = [value + sum(m * a for m, a in zip(row, ddtheta_ref, strict=True))
+                         for value, row in zip(total, terms.mass_rows, strict=True)]
+        if options.gravity_compensation:
+            total = [a + b for a, b in zip(total, gravity, strict=True)]
+        if options.spring_compensation:
+            springs = terms.springs
+            total = [value + springs[k] * theta[k] for k, value in enumerate(total)]
+        limit = options.torque_limit_nm
+        limited = 0
+        for k, value in enumerate(total):
+            if value > limit:
+                value, limited = limit, limited | 1 << k
+            elif value < -limit:
+                value, limited = -limit, limited | 1 << k
+            out[k] = value
+        return limited
 
     def with_gains(self, gains: Gains) -> JointController:
         """A new controller identical to this one but with ``gains``."""

@@ -11,7 +11,7 @@ import time
 from collections.abc import Callable, Iterable, Sequence
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Any
+from typing import Any, NamedTuple
 
 import numpy as np
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
@@ -29,6 +29,11 @@ from sensor_msgs.msg import JointState
 from std_msgs.msg import Float64MultiArray, MultiArrayDimension
 
 from spine_control.core.allocation import COIL_LAYOUT
+from spine_control.core.cdr import (
+    CdrError,
+    Float64MultiArrayCodec,
+    JointStateCodec,
+)
 from spine_control.core.params import N_JOINTS
 
 JOINT_NAMES: tuple[str, ...] = tuple(f'joint_{index}' for index in range(1, N_JOINTS + 1))
@@ -144,6 +149,145 @@ def make_array(values: Sequence[float], labels: Sequence[str]) -> Float64MultiAr
 
 TORQUE_LABELS = JOINT_NAMES
 COIL_LABELS: tuple[str, ...] = tuple(COIL_LAYOUT)
+
+
+# --------------------------------------------------------------------------- raw messages
+#
+# The control-rate topics are subscribed with ``raw=True`` and published as serialized bytes
+# (spine_control.core.cdr): rclpy's conversion between a message's C and Python forms costs
+# 10-20 µs per message each way, several times the work the nodes do with it.
+
+
+class JointSample(NamedTuple):
+    """One JointState in joint order (joint_1..joint_5) as plain floats.
+
+    ``velocity`` and ``effort`` are empty tuples when the message had none.
+    """
+
+    sec: int
+    nanosec: int
+    position: tuple[float, ...]
+    velocity: tuple[float, ...]
+    effort: tuple[float, ...]
+
+    @property
+    def stamp_s(self) -> float:
+        """header.stamp as float seconds."""
+        return self.sec + self.nanosec * 1e-9
+
+    @property
+    def stamp_ns(self) -> int:
+        """header.stamp as integer nanoseconds."""
+        return self.sec * 1_000_000_000 + self.nanosec
+
+
+def _check_finite(values: tuple[float, ...], field: str) -> None:
+    # sum() is finite exactly when no element is NaN/inf (barring overflow, re-checked).
+    if math.isfinite(sum(values)):
+        return
+    for index, value in enumerate(values):
+        if not math.isfinite(value):
+            raise MessageError(f'{field}[{index}]: not a finite number ({value})')
+
+
+class JointStateReader:
+    """Reads serialized sensor_msgs/JointState (a ``raw=True`` subscription) in joint order.
+
+    The layout the plants publish (``joint_names`` in order with position, velocity and
+    effort) is read by the fixed-layout codec in about 2 µs; any other (``ros2 topic pub``,
+    another joint order, absent velocity or effort) by the general decoder, then reordered
+    and checked like :func:`joint_state_to_arrays` (all joints required).
+
+    Args:
+        joint_names: the joints, in the order of the returned tuples.
+        require_velocity: refuse a message without one velocity per joint.
+    """
+
+    def __init__(
+        self, joint_names: Sequence[str] = JOINT_NAMES, *, require_velocity: bool = False
+    ) -> None:
+        self._names = tuple(joint_names)
+        self._codec = JointStateCodec(self._names, velocity=True, effort=True)
+        self._require_velocity = require_velocity
+
+    def read(self, data: bytes) -> JointSample:
+        """The message in joint order.
+
+        Raises:
+            MessageError: naming the field: malformed bytes, an unknown, duplicate or missing
+                joint, a length mismatch, a non-finite value, no velocity when required.
+        """
+        try:
+            msg = self._codec.decode(data)
+        except CdrError as error:
+            raise MessageError(str(error)) from None
+        if msg.name is self._names:
+            position, velocity, effort = msg.position, msg.velocity, msg.effort
+        else:
+            position, velocity, effort = self._reorder(msg.name, msg.position, msg.velocity,
+                                                       msg.effort)
+        _check_finite(position, 'position')
+        if velocity:
+            _check_finite(velocity, 'velocity')
+        elif self._require_velocity:
+            raise MessageError(f'velocity: required ({len(self._names)} values), got none')
+        if effort:
+            _check_finite(effort, 'effort')
+        return JointSample(msg.sec, msg.nanosec, position, velocity, effort)
+
+    def _reorder(
+        self, names: tuple[str, ...], *fields: tuple[float, ...]
+    ) -> tuple[tuple[float, ...], ...]:
+        if len(set(names)) != len(names):
+            raise MessageError(f'name: duplicate joint names in {list(names)}')
+        for name in names:
+            if name not in self._names:
+                raise MessageError(
+                    f'name: unknown joint {name!r} (known: {", ".join(self._names)})')
+        for name in self._names:
+            if name not in names:
+                raise MessageError(f'name: missing joint {name!r}')
+        order = [names.index(name) for name in self._names]
+        out = []
+        for field, values in zip(('position', 'velocity', 'effort'), fields, strict=True):
+            if field != 'position' and not values:
+                out.append(())
+                continue
+            if len(values) != len(names):
+                raise MessageError(
+                    f'{field}: expected {len(names)} values, got {len(values)}')
+            out.append(tuple(values[index] for index in order))
+        return tuple(out)
+
+
+class ArrayReader:
+    """Reads a serialized std_msgs/Float64MultiArray of a fixed length, any layout.
+
+    Args:
+        labels: element names; the layout the nodes publish (one dimension labelled with
+            them, :func:`make_array`) takes the codec's fast path.
+    """
+
+    def __init__(self, labels: Sequence[str]) -> None:
+        self._length = len(labels)
+        self._codec = Float64MultiArrayCodec.labelled(labels)
+
+    def read(self, data: bytes, field: str = 'data') -> tuple[float, ...]:
+        """The ``data`` values.
+
+        Raises:
+            MessageError: naming the field: malformed bytes, a wrong length, a non-finite
+                value.
+        """
+        try:
+            values = self._codec.decode(data).data
+        except CdrError as error:
+            raise MessageError(str(error)) from None
+        if len(values) != self._length:
+            raise MessageError(f'{field}: expected {self._length} values, got {len(values)}')
+        _check_finite(values, field)
+        return values
+
 
 
 # --------------------------------------------------------------------------- parameters

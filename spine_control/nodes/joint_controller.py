@@ -46,13 +46,13 @@ import math
 import time
 from typing import Any
 
-import numpy as np
 from rcl_interfaces.msg import SetParametersResult
 from rclpy.node import Node
 from rclpy.parameter import Parameter
 from sensor_msgs.msg import JointState
 from std_msgs.msg import Float64MultiArray
 
+from spine_control.core.cdr import Float64MultiArrayCodec
 from spine_control.core.control import (
     DEFAULT_GAINS,
     DEFAULT_TORQUE_LIMIT_NM,
@@ -67,17 +67,15 @@ from spine_control.nodes.common import (
     CONTROL_QOS,
     TORQUE_LABELS,
     Diagnostics,
-    JointArrays,
+    JointSample,
+    JointStateReader,
     MessageError,
     ParameterError,
     StaleInput,
     ZeroOutputSince,
     check_ranges,
     declare,
-    joint_state_to_arrays,
-    make_array,
     run_node,
-    stamp_to_seconds,
     steady_clock,
 )
 
@@ -103,6 +101,7 @@ KD_RANGE = (0.0, 10.0)
 LIST_RANGES = {'kp': KP_RANGE, 'kd': KD_RANGE}
 LIST_LENGTHS = {'kp': N_JOINTS, 'kd': N_JOINTS}
 _LOG_THROTTLE_S = 1.0
+_ZEROS = (0.0,) * N_JOINTS
 
 
 class JointControllerNode(Node):
@@ -141,31 +140,37 @@ class JointControllerNode(Node):
         timeout = self.get_parameter('input_timeout_s').value
         self._states_age = StaleInput(timeout)
         self._reference_age = StaleInput(REFERENCE_STALE_S)
-        self._ref_position: np.ndarray | None = None
-        self._ref_velocity = np.zeros(N_JOINTS)
-        self._ref_acceleration = np.zeros(N_JOINTS)
+        self._ref_position: tuple[float, ...] | None = None
+        self._ref_velocity: tuple[float, ...] = _ZEROS
+        self._ref_acceleration: tuple[float, ...] = _ZEROS
         self._ref_stamp = 0.0
         self._ref_from_generator = False
         self._ref_gaps: collections.deque[float] = collections.deque(maxlen=REFERENCE_GAPS)
         self._wait_for_reference = bool(self.get_parameter('wait_for_reference').value)
-        self._pending_state: tuple[JointArrays, float, float] | None = None
+        self._pending_state: tuple[JointSample, float] | None = None
         self._reference_timeouts = 0
 
         self._loops = 0
-        self._limit_hits = np.zeros(N_JOINTS, dtype=int)
+        self._limit_hits = [0] * N_JOINTS
         self._refused_states = 0
         self._refused_references = 0
         self._stale_zeros = 0
         self._zero_output = ZeroOutputSince()
         self._last_refusal = ''
-        self._zero_msg = make_array(np.zeros(N_JOINTS), TORQUE_LABELS)
+        self._states_reader = JointStateReader(require_velocity=True)
+        self._reference_reader = JointStateReader()
+        self._torque_codec = Float64MultiArrayCodec.labelled(TORQUE_LABELS)
+        self._torque = [0.0] * N_JOINTS
+        self._zero_msg = self._torque_codec.encode(_ZEROS)
 
+        # Raw subscriptions and bytes publishing: see nodes.common, "raw messages".
         self._publisher = self.create_publisher(
             Float64MultiArray, 'joint_torque_command', CONTROL_QOS
         )
-        self.create_subscription(JointState, 'joint_states', self._on_joint_states, CONTROL_QOS)
+        self.create_subscription(JointState, 'joint_states', self._on_joint_states, CONTROL_QOS,
+                                 raw=True)
         self.create_subscription(
-            JointState, 'joint_reference', self._on_joint_reference, CONTROL_QOS
+            JointState, 'joint_reference', self._on_joint_reference, CONTROL_QOS, raw=True
         )
         self._watchdog = self.create_timer(WATCHDOG_PERIOD_S, self._on_watchdog,
                                            clock=steady_clock())
@@ -249,32 +254,33 @@ class JointControllerNode(Node):
         self.get_logger().warning(f'{topic} refused: {error}',
                                   throttle_duration_sec=_LOG_THROTTLE_S)
 
-    def _on_joint_reference(self, msg: JointState) -> None:
+    def _on_joint_reference(self, data: bytes) -> None:
         try:
-            arrays = joint_state_to_arrays(msg)
+            reference = self._reference_reader.read(data)
         except MessageError as error:
             self._refused_references += 1
             self._refuse('joint_reference', error)
             return
-        velocity = arrays.velocity if arrays.velocity is not None else np.zeros(N_JOINTS)
-        stamp = stamp_to_seconds(msg.header.stamp)
+        velocity = reference.velocity or _ZEROS
+        stamp = reference.stamp_s
         if self._ref_from_generator:
             dt = stamp - self._ref_stamp
             if 0.0 < dt <= MAX_ACCELERATION_DT_S:
-                self._ref_acceleration = (velocity - self._ref_velocity) / dt
+                self._ref_acceleration = tuple(
+                    (new - old) / dt for new, old in zip(velocity, self._ref_velocity, strict=True))
             elif dt != 0.0:
-                self._ref_acceleration = np.zeros(N_JOINTS)
+                self._ref_acceleration = _ZEROS
             if dt > 0.0:
                 self._ref_gaps.append(dt)
-        self._ref_position = arrays.position
+        self._ref_position = reference.position
         self._ref_velocity = velocity
         self._ref_stamp = stamp
         self._ref_from_generator = True
         self._reference_age.mark()
         pending = self._pending_state
-        if pending is not None and not self._reference_behind(pending[1]):
+        if pending is not None and not self._reference_behind(pending[0].stamp_s):
             self._pending_state = None
-            self._control(pending[0], pending[1])
+            self._control(pending[0])
 
     def _reference_behind(self, stamp: float) -> bool:
         """Whether the generator has not yet published the reference for a state at ``stamp``
@@ -284,23 +290,20 @@ class JointControllerNode(Node):
             return False
         return self._ref_stamp + min(self._ref_gaps) - STAMP_TOLERANCE_S < stamp
 
-    def _on_joint_states(self, msg: JointState) -> None:
+    def _on_joint_states(self, data: bytes) -> None:
         try:
-            arrays = joint_state_to_arrays(msg)
-            if arrays.velocity is None:
-                raise MessageError('velocity: required (5 values), got none')
+            state = self._states_reader.read(data)
         except MessageError as error:
             self._refused_states += 1
             self._refuse('joint_states', error)
             return
         self._states_age.mark()
-        stamp = stamp_to_seconds(msg.header.stamp)
         if self._pending_state is not None:  # a newer state: answer the waiting one as is
             self._answer_pending()
-        if self._wait_for_reference and self._reference_behind(stamp):
-            self._pending_state = (arrays, stamp, time.monotonic())
+        if self._wait_for_reference and self._reference_behind(state.stamp_s):
+            self._pending_state = (state, time.monotonic())
             return
-        self._control(arrays, stamp)
+        self._control(state)
 
     def _reference_wait_s(self) -> float:
         """Longest hold of a state for its reference (steady clock), s: well inside the
@@ -309,35 +312,37 @@ class JointControllerNode(Node):
 
     def _answer_pending(self) -> None:
         """Control with the waiting state now, on the reference extrapolated to its stamp."""
-        arrays, stamp, _ = self._pending_state
+        state, _ = self._pending_state
         self._pending_state = None
         self._reference_timeouts += 1
-        self._control(arrays, stamp)
+        self._control(state)
 
-    def _control(self, arrays: JointArrays, stamp: float) -> None:
-        """One control step for the state ``arrays`` measured at ``stamp`` (s)."""
+    def _control(self, state: JointSample) -> None:
+        """One control step for the measured ``state``."""
+        stamp = state.stamp_s
         if self._ref_position is None:
             # No reference yet: hold the first measured position.
-            self._ref_position = arrays.position
+            self._ref_position = state.position
             self._ref_stamp = stamp
         if self._ref_from_generator and self._reference_age.is_stale:
-            theta_ref, dtheta_ref, ddtheta_ref = (
-                self._ref_position, np.zeros(N_JOINTS), np.zeros(N_JOINTS))
+            theta_ref, dtheta_ref, ddtheta_ref = self._ref_position, _ZEROS, _ZEROS
         else:
             dt = min(max(stamp - self._ref_stamp, 0.0), MAX_EXTRAPOLATION_S)
-            theta_ref = self._ref_position + self._ref_velocity * dt
             dtheta_ref, ddtheta_ref = self._ref_velocity, self._ref_acceleration
-        output = self._controller.compute(
-            arrays.position, arrays.velocity, theta_ref, dtheta_ref, ddtheta_ref
-        )
-        self._publisher.publish(make_array(output.torque, TORQUE_LABELS))
-        self._zero_output.note(bool(np.any(output.torque)))
+            theta_ref = [p + v * dt for p, v in zip(self._ref_position, dtheta_ref, strict=True)]
+        torque = self._torque
+        limited = self._controller.torque_into(
+            state.position, state.velocity, theta_ref, dtheta_ref, ddtheta_ref, torque)
+        self._publisher.publish(self._torque_codec.encode(torque))
+        self._zero_output.note(any(torque))
         self._loops += 1
-        self._limit_hits += output.limited
+        if limited:
+            for k in range(N_JOINTS):
+                self._limit_hits[k] += limited >> k & 1
 
     def _on_watchdog(self) -> None:
         pending = self._pending_state
-        if pending is not None and time.monotonic() - pending[2] >= self._reference_wait_s():
+        if pending is not None and time.monotonic() - pending[1] >= self._reference_wait_s():
             self._answer_pending()
         if self._states_age.is_stale:
             self._publisher.publish(self._zero_msg)
@@ -367,7 +372,7 @@ class JointControllerNode(Node):
             level,
             message,
             loops=self._loops,
-            torque_limit_hits=self._limit_hits.tolist(),
+            torque_limit_hits=self._limit_hits,
             refused_joint_states=self._refused_states,
             refused_joint_references=self._refused_references,
             last_refusal=self._last_refusal or '-',
