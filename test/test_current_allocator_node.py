@@ -93,15 +93,14 @@ def test_output_equals_core_allocate_and_respects_the_limits(ros):
         assert np.all(pairs >= 0.0) and np.all(pairs <= 3.0)
         assert not np.any((pairs[:, 0] > 0) & (pairs[:, 1] > 0))
     assert rig.currents.last.layout.dim[0].label == ','.join(COIL_LAYOUT)
-    assert rig.node._current_limit_hits.sum() > 0
-    assert rig.node._torque_limit_hits.sum() > 0
+    assert sum(rig.node._current_limit_hits) > 0
+    assert sum(rig.node._torque_limit_hits) > 0
 
 
 def test_enforce_output_clamps_and_never_drives_both_coils():
-    raw = np.array([[4.0, 0.0], [0.5, 0.7], [0.0, -1.0], [math.nan, 1.0], [0.0, 2.0]])
-    safe, violations = enforce_output(raw, 3.0)
-    np.testing.assert_array_equal(safe, [[3.0, 0.0], [0.0, 0.0], [0.0, 0.0], [0.0, 1.0],
-                                         [0.0, 2.0]])
+    currents = [4.0, 0.0, 0.5, 0.7, 0.0, -1.0, math.nan, 1.0, 0.0, 2.0]
+    violations = enforce_output(currents, 3.0)
+    assert currents == [3.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 1.0, 0.0, 2.0]
     assert violations == 1
 
 

@@ -25,28 +25,32 @@ from __future__ import annotations
 import math
 from typing import Any
 
-import numpy as np
 from rclpy.node import Node
 from rclpy.parameter import Parameter
-from rclpy.time import Time
 from sensor_msgs.msg import JointState
 from std_msgs.msg import Float64MultiArray
 
-from spine_control.core.actuator import TorqueMap, default_torque_map, load_torque_map_csv
-from spine_control.core.allocation import allocate, flatten_currents
+from spine_control.core.actuator import (
+    TorqueMap,
+    default_torque_map,
+    load_torque_map_csv,
+    scalar_unit_current_torques,
+)
+from spine_control.core.allocation import allocate_currents
+from spine_control.core.cdr import Float64MultiArrayCodec
 from spine_control.core.params import N_JOINTS, ConfigError
 from spine_control.nodes.common import (
     COIL_LABELS,
     CONTROL_QOS,
+    TORQUE_LABELS,
+    ArrayReader,
     Diagnostics,
+    JointStateReader,
     MessageError,
     ParameterError,
     StaleInput,
     ZeroOutputSince,
     declare,
-    finite_vector,
-    joint_state_to_arrays,
-    make_array,
     run_node,
     steady_clock,
 )
@@ -59,15 +63,22 @@ MAX_TORQUE_NM = 1.5
 _LOG_THROTTLE_S = 1.0
 
 
-def enforce_output(currents: np.ndarray, current_limit_a: float) -> tuple[np.ndarray, int]:
-    """Clamp ``(5, 2)`` currents to [0, limit] and zero any joint with both coils on.
+def enforce_output(currents: list[float], current_limit_a: float) -> int:
+    """Make wire-layout currents ``[j1c1, j1c2, …]`` (A) safe in place: each clamped to
+    [0, limit] (NaN → 0), and both coils of a joint that has both on set to zero.
 
-    Returns the safe currents and the number of joints that had both coils on.
+    Returns the number of joints that had both coils on.
     """
-    safe = np.clip(np.nan_to_num(np.asarray(currents, float), nan=0.0), 0.0, current_limit_a)
-    both = (safe[:, 0] > 0.0) & (safe[:, 1] > 0.0)
-    safe[both] = 0.0
-    return safe, int(both.sum())
+    both = 0
+    for index in range(0, len(currents), 2):
+        coil1, coil2 = currents[index], currents[index + 1]
+        coil1 = min(coil1, current_limit_a) if coil1 > 0.0 else 0.0  # NaN > 0 is False
+        coil2 = min(coil2, current_limit_a) if coil2 > 0.0 else 0.0
+        if coil1 > 0.0 and coil2 > 0.0:
+            coil1 = coil2 = 0.0
+            both += 1
+        currents[index], currents[index + 1] = coil1, coil2
+    return both
 
 
 class CurrentAllocatorNode(Node):
@@ -96,6 +107,7 @@ class CurrentAllocatorNode(Node):
                 default_torque_map())
         except ConfigError as error:
             raise ParameterError(f'torque_map_file: {error}') from None
+        self._unit_curves = scalar_unit_current_torques(self._torque_map)
         self.add_post_set_parameters_callback(self._apply_parameters)
 
         timeout = self.get_parameter('input_timeout_s').value
@@ -104,25 +116,32 @@ class CurrentAllocatorNode(Node):
         self._theta_stamp_ns = 0
         self._current_limit = float(self.get_parameter('current_limit_a').value)
         self._torque_limit = float(self.get_parameter('torque_limit_nm').value)
-        self._theta: np.ndarray | None = None
+        self._theta: tuple[float, ...] | None = None
 
         self._commands = 0
-        self._current_limit_hits = np.zeros(N_JOINTS, dtype=int)
-        self._torque_limit_hits = np.zeros(N_JOINTS, dtype=int)
+        self._current_limit_hits = [0] * N_JOINTS
+        self._torque_limit_hits = [0] * N_JOINTS
         self._violations = 0
         self._refused_commands = 0
         self._refused_states = 0
         self._stale_zeros = 0
         self._zero_output = ZeroOutputSince()
         self._last_refusal = ''
-        self._zero_msg = make_array(np.zeros(len(COIL_LABELS)), COIL_LABELS)
+        self._states_reader = JointStateReader()
+        self._torque_reader = ArrayReader(TORQUE_LABELS)
+        self._currents_codec = Float64MultiArrayCodec.labelled(COIL_LABELS)
+        self._currents = [0.0] * len(COIL_LABELS)
+        self._zero_msg = self._currents_codec.encode(self._currents)
 
+        # Raw subscriptions and bytes publishing: see nodes.common, "raw messages".
         self._publisher = self.create_publisher(
             Float64MultiArray, 'coil_current_command', CONTROL_QOS
         )
-        self.create_subscription(JointState, 'joint_states', self._on_joint_states, CONTROL_QOS)
+        self.create_subscription(JointState, 'joint_states', self._on_joint_states, CONTROL_QOS,
+                                 raw=True)
         self.create_subscription(
-            Float64MultiArray, 'joint_torque_command', self._on_torque_command, CONTROL_QOS
+            Float64MultiArray, 'joint_torque_command', self._on_torque_command, CONTROL_QOS,
+            raw=True,
         )
         self._watchdog = self.create_timer(WATCHDOG_PERIOD_S, self._on_watchdog,
                                            clock=steady_clock())
@@ -146,15 +165,16 @@ class CurrentAllocatorNode(Node):
         self.get_logger().warning(f'{topic} refused: {error}',
                                   throttle_duration_sec=_LOG_THROTTLE_S)
 
-    def _on_joint_states(self, msg: JointState) -> None:
+    def _on_joint_states(self, data: bytes) -> None:
         try:
-            self._theta = joint_state_to_arrays(msg).position
+            state = self._states_reader.read(data)
         except MessageError as error:
             self._refused_states += 1
             self._refuse('joint_states', error)
             return
         self._states_age.mark()
-        self._theta_stamp_ns = Time.from_msg(msg.header.stamp).nanoseconds
+        self._theta = state.position
+        self._theta_stamp_ns = state.stamp_ns
 
     def _theta_outdated(self) -> bool:
         """Whether the angles are too old to allocate a just-arrived torque command with.
@@ -173,9 +193,9 @@ class CurrentAllocatorNode(Node):
         sim_age_s = (self.get_clock().now().nanoseconds - self._theta_stamp_ns) * 1e-9
         return sim_age_s > self._states_age.timeout_s
 
-    def _on_torque_command(self, msg: Float64MultiArray) -> None:
+    def _on_torque_command(self, data: bytes) -> None:
         try:
-            torque = finite_vector(msg.data, N_JOINTS, 'data')
+            torque = self._torque_reader.read(data)
         except MessageError as error:
             self._refused_commands += 1
             self._refuse('joint_torque_command', error)
@@ -184,17 +204,19 @@ class CurrentAllocatorNode(Node):
         if self._theta_outdated():
             self._publish_zero()
             return
-        allocation = allocate(torque, self._theta, self._torque_map,
-                              current_limit_a=self._current_limit,
-                              torque_limit_nm=self._torque_limit)
-        currents, violations = enforce_output(allocation.currents, self._current_limit)
-        wire = flatten_currents(currents)
-        self._publisher.publish(make_array(wire, COIL_LABELS))
-        self._zero_output.note(any(wire))
+        currents = self._currents
+        torque_limited, current_limited = allocate_currents(
+            torque, self._theta, self._unit_curves, currents,
+            current_limit_a=self._current_limit, torque_limit_nm=self._torque_limit)
+        violations = enforce_output(currents, self._current_limit)
+        self._publisher.publish(self._currents_codec.encode(currents))
+        self._zero_output.note(any(currents))
         self._commands += 1
-        self._violations += violations
-        self._current_limit_hits += allocation.current_limited
-        self._torque_limit_hits += allocation.torque_limited
+        if violations or torque_limited or current_limited:
+            self._violations += violations
+            for k in range(N_JOINTS):
+                self._torque_limit_hits[k] += torque_limited >> k & 1
+                self._current_limit_hits[k] += current_limited >> k & 1
 
     def _on_watchdog(self) -> None:
         if self._torque_age.is_stale or self._states_age.is_stale:
@@ -225,8 +247,8 @@ class CurrentAllocatorNode(Node):
             level,
             message,
             commands=self._commands,
-            current_limit_hits=self._current_limit_hits.tolist(),
-            torque_limit_hits=self._torque_limit_hits.tolist(),
+            current_limit_hits=self._current_limit_hits,
+            torque_limit_hits=self._torque_limit_hits,
             output_violations=self._violations,
             refused_torque_commands=self._refused_commands,
             refused_joint_states=self._refused_states,
