@@ -84,7 +84,6 @@ is reset to false with a warning (and refused at run time); its timers use the s
 
 from __future__ import annotations
 
-import array
 import math
 import sys
 import time
@@ -105,6 +104,7 @@ from std_msgs.msg import Float64MultiArray
 from std_srvs.srv import Trigger
 
 from spine_control.core.actuator import TorqueMap, default_torque_map, load_torque_map_csv
+from spine_control.core.cdr import CdrError, Float64MultiArrayCodec, JointStateCodec, encode_clock
 from spine_control.core.params import N_JOINTS, ConfigError, SpineParams, load_spine_params
 from spine_control.nodes.common import (
     CLOCK_QOS,
@@ -116,8 +116,6 @@ from spine_control.nodes.common import (
     ParameterError,
     check_ranges,
     declare,
-    make_array,
-    make_joint_state,
     run_node,
     steady_clock,
 )
@@ -152,7 +150,7 @@ PLANT_FIELDS = tuple(item for item in PLANT_CONFIG_FIELDS if item.name != 'initi
 """Plant options declared as parameters under their dotted names (``current_loop.kp_v_per_a``,
 nested YAML ``current_loop: {kp_v_per_a: …}``); start positions are ``initial_positions_deg``."""
 
-def parse_current_command(data: Sequence[float], limit_a: float) -> np.ndarray:
+def parse_current_command(data: Sequence[float], limit_a: float) -> list[float]:
     """Validate a ``coil_current_command`` payload; return the 10 set-points, A.
 
     Raises:
@@ -163,8 +161,11 @@ def parse_current_command(data: Sequence[float], limit_a: float) -> np.ndarray:
         raise MessageError(
             f'data: expected {N_COILS} coil currents ({",".join(COIL_LABELS)}), got {len(data)}'
         )
-    currents = np.asarray(data, dtype=float)
-    for index, value in enumerate(currents.tolist()):
+    currents = [float(value) for value in data]
+    ceiling = limit_a + CURRENT_TOLERANCE_A
+    if min(currents) >= 0.0 and max(currents) <= ceiling and math.isfinite(sum(currents)):
+        return currents
+    for index, value in enumerate(currents):
         where = f'data[{index}] ({COIL_LABELS[index]})'
         if not math.isfinite(value):
             raise MessageError(f'{where}: not a finite number ({value})')
@@ -173,7 +174,7 @@ def parse_current_command(data: Sequence[float], limit_a: float) -> np.ndarray:
                 f'{where}: negative current {value:g} A (set-points are magnitudes; '
                 'coil 1 pushes positive, coil 2 negative)'
             )
-        if value > limit_a + CURRENT_TOLERANCE_A:
+        if value > ceiling:
             raise MessageError(f'{where}: {value:g} A above the {limit_a:g} A limit')
     return currents
 
@@ -240,7 +241,7 @@ class SimPlantNode(Node):
         self._period_ns = round(NS_PER_S / rate_hz)
         self._period_s = self._period_ns / NS_PER_S
         self._steps = 0
-        self._zero = np.zeros(N_COILS)
+        self._zero = [0.0] * N_COILS
         self._command = self._zero
         self._last_command_s = -math.inf  # steady time of the last accepted command
         self._last_step_s = time.monotonic()  # steady time of the last advance or publish
@@ -272,17 +273,17 @@ class SimPlantNode(Node):
         self._report_wall = time.monotonic()
         self._report_steps = 0
 
-        # Messages are built once and refilled each step (rclpy copies on publish).
-        self._clock_msg = ClockMsg()
-        self._state_msg = make_joint_state(TimeMsg(), [0.0] * N_JOINTS, [0.0] * N_JOINTS,
-                                           [0.0] * N_JOINTS, JOINT_NAMES)
-        self._currents_msg = make_array([0.0] * N_COILS, COIL_LABELS)
+        # Control-rate messages are published as serialized bytes (nodes.common, "raw
+        # messages"); the command subscription is raw too.
+        self._state_codec = JointStateCodec(JOINT_NAMES, velocity=True, effort=True)
+        self._currents_codec = Float64MultiArrayCodec.labelled(COIL_LABELS)
+        self._command_codec = Float64MultiArrayCodec.labelled(COIL_LABELS)
 
         self._clock_pub = self.create_publisher(ClockMsg, '/clock', CLOCK_QOS)
         self._state_pub = self.create_publisher(JointState, 'joint_states', CONTROL_QOS)
         self._currents_pub = self.create_publisher(Float64MultiArray, 'coil_currents', CONTROL_QOS)
         self._command_sub = self.create_subscription(
-            Float64MultiArray, 'coil_current_command', self._on_command, CONTROL_QOS
+            Float64MultiArray, 'coil_current_command', self._on_command, CONTROL_QOS, raw=True
         )
         self._reset_srv = self.create_service(Trigger, '~/reset', self._on_reset)
         self._diagnostics = Diagnostics(
@@ -482,11 +483,12 @@ class SimPlantNode(Node):
         else:
             self._publish_state(self._plant.measure())
 
-    def _on_command(self, msg: Float64MultiArray, info: Any = None) -> None:
+    def _on_command(self, data: bytes, info: Any = None) -> None:
         arrival_s = time.monotonic()
         try:
-            currents = parse_current_command(msg.data, self._current_limit_a)
-        except MessageError as error:
+            currents = parse_current_command(self._command_codec.decode(data).data,
+                                             self._current_limit_a)
+        except (CdrError, MessageError) as error:
             self._refused += 1
             self._last_refusal = str(error)
             self.get_logger().warning(
@@ -496,9 +498,10 @@ class SimPlantNode(Node):
         self._received += 1
         self._command = currents
         self._last_command_s = arrival_s
-        if np.any((currents[0::2] > 0.0) & (currents[1::2] > 0.0)):
+        if any(coil1 > 0.0 and coil2 > 0.0 for coil1, coil2 in zip(currents[0::2],
+                                                                 currents[1::2], strict=True)):
             self._both_coils += 1
-        if self._mode == 'lockstep' and not currents.any():
+        if self._mode == 'lockstep' and not any(currents):
             # An all-zero command is a stop, not an answer: the controller and allocator
             # watchdogs send them when their input looks stale, which under load also
             # happens while the plant is merely slow. Counting one as the answer to the
@@ -554,7 +557,7 @@ class SimPlantNode(Node):
         self._late_due -= 1
         return True
 
-    def _advance(self, currents: np.ndarray) -> None:
+    def _advance(self, currents: Sequence[float]) -> None:
         """Apply ``currents`` (A) for one period of sim time, then publish the new state."""
         self._plant.step(currents, self._period_s)
         self._steps += 1
@@ -570,8 +573,6 @@ class SimPlantNode(Node):
     def _publish_state(self, measurement: PlantMeasurement) -> None:
         """Publish /clock, joint_states and coil_currents stamped with the current sim time."""
         seconds, nanoseconds = divmod(self._steps * self._period_ns, NS_PER_S)
-        stamp = self._clock_msg.clock
-        stamp.sec, stamp.nanosec = seconds, nanoseconds
         if self._waiting and self._received:
             self._unanswered += 1
         self._command_for_state = False
@@ -579,15 +580,12 @@ class SimPlantNode(Node):
         self._waiting = True
         self._published_wall_ns = time.time_ns()
         self._published_steady_s = time.monotonic()
-        self._clock_pub.publish(self._clock_msg)
-        state = self._state_msg
-        state.header.stamp = stamp
-        state.position = array.array('d', measurement.positions_rad.tobytes())
-        state.velocity = array.array('d', measurement.velocities_rad_s.tobytes())
-        state.effort = array.array('d', measurement.effort_nm.tobytes())
-        self._state_pub.publish(state)
-        self._currents_msg.data = array.array('d', measurement.coil_currents_a.tobytes())
-        self._currents_pub.publish(self._currents_msg)
+        self._clock_pub.publish(encode_clock(seconds, nanoseconds))
+        self._state_pub.publish(self._state_codec.encode(
+            seconds, nanoseconds, measurement.positions_rad.tolist(),
+            measurement.velocities_rad_s.tolist(), measurement.effort_nm.tolist()))
+        self._currents_pub.publish(
+            self._currents_codec.encode(measurement.coil_currents_a.tolist()))
         self._last_step_s = time.monotonic()
 
     def _on_reset(self, request: Trigger.Request, response: Trigger.Response) -> Trigger.Response:

@@ -26,6 +26,7 @@ from spine_control.core.cdr import (
     MultiArrayDimensionData,
     decode_float64_multi_array,
     decode_joint_state,
+    encode_clock,
     encode_float64_multi_array,
     encode_joint_state,
 )
@@ -471,3 +472,20 @@ def test_raw_publish_and_subscribe_through_the_middleware(ros):
     array_publisher.publish(array_codec.encode(values))
     ros.spin_until(lambda: raw_arrays)
     assert array_codec.decode(raw_arrays[0]).data == values
+
+
+@given(st.integers(-2**31, 2**31 - 1), st.integers(0, 2**32 - 1))
+def test_clock_equals_rclpy(sec, nanosec):
+    from rosgraph_msgs.msg import Clock
+
+    expected = Clock()
+    expected.clock.sec, expected.clock.nanosec = sec, nanosec
+    raw = encode_clock(sec, nanosec)
+    assert raw == serialize_message(expected)[:len(raw)]
+    decoded = deserialize_message(raw, Clock)
+    assert (decoded.clock.sec, decoded.clock.nanosec) == (sec, nanosec)
+
+
+def test_clock_out_of_range_names_the_field():
+    with pytest.raises(CdrError, match=r'Clock\.clock'):
+        encode_clock(0, -1)

@@ -552,3 +552,20 @@ class Float64MultiArrayCodec:
         if not self._layout.matches(data):
             return decode_float64_multi_array(data)
         return Float64MultiArrayData(self.dim, self.data_offset, self._unpack_from(data))
+
+
+# --------------------------------------------------------------------------- /clock
+
+_CLOCK = struct.Struct('<4siI')
+
+
+def encode_clock(sec: int, nanosec: int) -> bytes:
+    """Serialize a ``rosgraph_msgs/msg/Clock`` (one ``builtin_interfaces/Time``).
+
+    Raises:
+        CdrError: a stamp out of the int32 / uint32 range.
+    """
+    try:
+        return _CLOCK.pack(ENCAPSULATION_HEADER, sec, nanosec)
+    except struct.error as error:
+        raise CdrError(f'Clock.clock: {error}') from None
