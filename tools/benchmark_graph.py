@@ -1,212 +1,548 @@
 #!/usr/bin/env python3
-"""Benchmark the simulated graph's closed loop (not a test; prints what it measured).
+"""Benchmark the simulated graph's real-time loop against this machine's rclpy floor.
 
-For each loop rate (default 250, 500 and 1000 Hz) and each process layout (separate processes,
-single process), the paced plant runs the 3 deg / 1 Hz swing for a fixed number of plant
-cycles while an observer node records, on one steady clock (``time.monotonic``), the arrival
-of every ``joint_states`` (with its stamp) and every ``coil_current_command``.
+Not a test: it prints what it measured (and writes it as JSON with ``--json``). On a shared
+machine the absolute numbers move from run to run; the ratios to the floor, measured in the
+same run, are what to compare.
 
-Matching a command to the state it answers. ``coil_current_command`` carries no stamp, and
-at 1 kHz the state → controller → allocator path can take longer than one period, so "the
-latest state before the command" would be wrong exactly in the tail we want to measure.
-Instead the loop is one-to-one and in order (the controller publishes one torque per state,
-the allocator one command per torque, nothing is dropped on these reliable topics, and the
-watchdogs stay quiet while the plant runs), so the n-th command after a *marker* answers the
-n-th state after it. The marker is a gap: the plant's process is paused (SIGSTOP) for
-``--gap-ms`` (below the 50 ms watchdog timeout) and resumed; the first state and the first
-command after the gap belong together. Latency = command arrival − arrival of its state at
-the observer: the state → command path through the graph, excluding the plant → observer
-hop that both messages share. Samples where the matching is implausible (negative) are
-counted and reported.
+1. **Floor** (per executor): two processes ping-pong as fast as they can, ``JointState``
+   (five joints: position, velocity, effort) out and ``Float64MultiArray`` (ten values) back,
+   i.e. one rclpy hop each way with the graph's message types. Reported: round trips per
+   second, round-trip time p50 / p99 / max (ms) and the CPU per round of each process (µs,
+   from ``/proc/<pid>/stat`` over the window).
+2. **Graph**: ``spine_bringup`` itself (the real supervisor and node processes, or
+   ``--single-process``) for each layout × executor × rate, paced plant, at rest and during
+   the 3 deg / 1 Hz swing; then lockstep (``--lockstep-rate``). Measured over a window of
+   ``--seconds`` after a warm-up, from the plant's own ``/diagnostics`` (the only ROS traffic
+   this process takes, about 8 messages per second: no 1 kHz observer loads the machine):
 
-Reported per run:
-
-* achieved rate: plant cycles (states) per wall second over the measured window;
-* missed cycles: plant steps dropped by the paced plant (its ``dropped_steps`` diagnostic),
-  states without a command, and commands that arrived after the next state (the plant then
-  applied the previous command for that cycle);
-* state → current-command latency p50 / p99 / max, ms.
+   * achieved rate: plant steps per wall second; lockstep: simulated seconds per wall second;
+   * missed cycles: steps the paced plant dropped (``dropped_steps``: never simulated nor
+     published) and states answered by no command before the next one
+     (``unanswered_states``: the plant ran that cycle on the previous command), both counted
+     over the window, and in % of the rate × window;
+   * state → current-command latency p50 / p99 / max, ms: the plant's own measurement
+     (publication of a state to the arrival of the first command after it, see
+     ``spine_sim.sim_plant_node``). It counts only the states answered before the next one
+     was published (the others are the unanswered ones), so a loop that falls behind shows
+     as missed cycles more than as latency: read the two together. The plant keeps these over
+     its last 200,000 states, so they cover the run since the loop closed (warm-up
+     included), not only the window;
+   * CPU cores of every process the layout starts (supervisor included) over the window;
+     CPU per cycle = all of them / the achieved rate, and its ratio to the floor's CPU per
+     round trip (ping + pong) of the same executor; the latency p50's ratio to the floor's
+     round-trip p50;
+   * the exit code of ``spine_bringup`` after SIGINT (0 = every node stopped cleanly).
 
 Usage::
 
-    python tools/benchmark_graph.py                     # all rates, both layouts
-    python tools/benchmark_graph.py --rates 1000 --cycles 5000 --layouts separate
+    python tools/benchmark_graph.py --json output/benchmark_graph.json      # everything
+    python tools/benchmark_graph.py --layouts separate --executors events --rates 1000 \\
+        --conditions rest --seconds 5 --lockstep-rate 0 --pingpong-seconds 3   # a quick pass
 """
 
 from __future__ import annotations
 
 import argparse
+import contextlib
 import json
 import math
 import os
+import re
 import signal
+import subprocess
 import sys
 import time
-from dataclasses import asdict, dataclass
+from collections.abc import Sequence
+from dataclasses import asdict, dataclass, field
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 
 ROOT = Path(__file__).resolve().parent.parent
 sys.path.insert(0, str(ROOT))
 
-from spine_control.bringup import GraphConfig, GraphProbe, SpineGraph  # noqa: E402
-from spine_control.demo import GraphRecorder  # noqa: E402
+from spine_control.nodes.common import EXECUTORS  # noqa: E402
+from spine_control.process_group import cpu_seconds  # noqa: E402
 
 SWING = [math.radians(3.0), 1.0, 0.0, 0.0]
 """motion_command of the load: the 3 deg / 1 Hz in-phase swing until stopped."""
+SWING_RAMP_S = 1.5
+"""Sim time from the swing command to full amplitude (one-period ramp), with margin, s."""
+NAMESPACE = '/spine'
+PLANT = f'{NAMESPACE}/sim_plant'
+GRAPH_NODES = ('trajectory_generator', 'joint_controller', 'current_allocator', 'sim_plant')
+SINGLE_PROCESS = 'spine_bringup --single-process'
+"""Name of the one process of the single-process layout in the per-process CPU."""
+READY_TIMEOUT_S = 90.0
+STOP_TIMEOUT_S = 30.0
+PINGPONG_WARMUP_ROUNDS = 200
+
+
+# ---------------------------------------------------------------------- results
 
 
 @dataclass
-class BenchResult:
-    """Figures of one run (times in ms unless named otherwise)."""
+class FloorResult:
+    """The ping-pong of one executor."""
+
+    executor: str
+    rounds: int
+    seconds: float
+    round_trips_per_s: float
+    rtt_p50_ms: float
+    rtt_p99_ms: float
+    rtt_max_ms: float
+    ping_cpu_us_per_round: float
+    pong_cpu_us_per_round: float
+    resends: int
+
+    @property
+    def cpu_us_per_round(self) -> float:
+        """CPU of both processes per round trip, µs."""
+        return self.ping_cpu_us_per_round + self.pong_cpu_us_per_round
+
+
+@dataclass
+class GraphResult:
+    """One graph run (times in ms unless named otherwise)."""
 
     layout: str
+    executor: str
+    mode: str
     rate_hz: int
-    cycles: int
+    condition: str
+    window_s: float
     achieved_rate_hz: float
+    sim_s_per_wall_s: float
     dropped_steps: int
-    states_without_command: int
-    late_commands: int
+    unanswered_states: int
+    latency_samples: int
     latency_p50_ms: float
     latency_p99_ms: float
     latency_max_ms: float
-    unmatched: int
+    cores: dict[str, float]
+    observer_cores: float
+    exit_code: int | None
+    floor_cpu_ratio: float = math.nan
+    floor_latency_ratio: float = math.nan
+    executor_used: str = ''
+    notes: list[str] = field(default_factory=list)
 
     @property
     def missed_cycles(self) -> int:
-        return self.dropped_steps + self.states_without_command + max(self.late_commands, 0)
+        return self.dropped_steps + self.unanswered_states
 
     @property
     def missed_percent(self) -> float:
-        return 100.0 * self.missed_cycles / max(self.cycles, 1)
+        expected = self.rate_hz * self.window_s if self.mode == 'paced' else (
+            self.achieved_rate_hz * self.window_s)
+        return 100.0 * self.missed_cycles / expected if expected > 0 else math.nan
+
+    @property
+    def total_cores(self) -> float:
+        return sum(self.cores.values())
+
+    @property
+    def cpu_us_per_cycle(self) -> float:
+        """CPU of every process of the layout per plant cycle, µs."""
+        if not self.achieved_rate_hz > 0:
+            return math.nan
+        return self.total_cores / self.achieved_rate_hz * 1e6
 
 
-def _gap_index(arrivals: np.ndarray, after: float, min_gap_s: float) -> int | None:
-    """Index of the first sample after the first inter-arrival gap >= min_gap_s past ``after``."""
-    gaps = np.flatnonzero((np.diff(arrivals) >= min_gap_s) & (arrivals[1:] > after))
-    return int(gaps[0]) + 1 if gaps.size else None
+# ---------------------------------------------------------------------- floor
 
 
-def _dropped_steps(recorder: GraphRecorder, namespace: str) -> int:
-    for _, _, name, _, _, values in reversed(recorder.diagnostics):
-        if name == f'{namespace}/sim_plant' and 'dropped_steps' in values:
-            return int(float(values['dropped_steps']))
-    return -1
+def _pingpong_child(role: str, executor_kind: str, seconds: float) -> int:
+    """One side of the ping-pong (run as ``--pingpong-role``): ``pong`` answers every
+    ``ping`` until SIGINT; ``ping`` pings again on every answer, prints ``start`` after
+    :data:`PINGPONG_WARMUP_ROUNDS` rounds, and after ``seconds`` more ``done`` + JSON."""
+    import rclpy
+    from rclpy.node import Node
+    from rclpy.signals import SignalHandlerOptions
+    from sensor_msgs.msg import JointState
+    from std_msgs.msg import Float64MultiArray
 
-
-def run_one(layout: str, rate_hz: int, cycles: int, gap_ms: float, domain_id: int) -> BenchResult:
-    """Bring up one paced graph, mark, measure ``cycles`` plant cycles, tear down."""
-    config = GraphConfig(
-        mode='paced',
-        use_sim_time=True,
-        rate_hz=rate_hz,
-        single_process=layout == 'single',
-        domain_id=domain_id,
-        log_dir=ROOT / 'output' / 'benchmark_logs' / f'{layout}_{rate_hz}',
+    from spine_control.nodes.common import (
+        COIL_LABELS,
+        CONTROL_QOS,
+        ShutdownRequest,
+        create_executor,
+        make_array,
+        make_joint_state,
+        spin_until_shutdown,
+        steady_clock,
     )
-    env = dict(os.environ, ROS_AUTOMATIC_DISCOVERY_RANGE='LOCALHOST')
-    graph = SpineGraph(config, env=env)
-    recorder: GraphRecorder | None = None
+
+    class Ping:
+        """Times each round trip; stops the spin (``request``) when the window is over."""
+
+        def __init__(self, node: Node, request: ShutdownRequest) -> None:
+            self.request = request
+            self.state = make_joint_state(node.get_clock().now().to_msg(), [0.01] * 5,
+                                          [0.1] * 5, [0.2] * 5)
+            self.publisher = node.create_publisher(JointState, 'ping', CONTROL_QOS)
+            node.create_subscription(Float64MultiArray, 'pong', self.on_pong, CONTROL_QOS)
+            node.create_timer(0.5, self.resend_if_lost, clock=steady_clock())
+            self.sent = 0.0
+            self.rounds = 0
+            self.end = math.inf
+            self.rtts: list[float] = []
+            self.resends = 0
+
+        def send(self) -> None:
+            self.sent = time.monotonic()
+            self.publisher.publish(self.state)
+
+        def on_pong(self, _msg: Any) -> None:
+            now = time.monotonic()
+            self.rounds += 1
+            if self.rounds > PINGPONG_WARMUP_ROUNDS:
+                self.rtts.append(now - self.sent)
+                if now >= self.end:
+                    self.request.future.set_result(0)
+                    return
+            elif self.rounds == PINGPONG_WARMUP_ROUNDS:
+                self.end = now + seconds
+                print('start', flush=True)
+            self.send()
+
+        def resend_if_lost(self) -> None:
+            if time.monotonic() - self.sent > 0.5:
+                self.resends += 1
+                self.send()
+
+    with ShutdownRequest() as request:
+        rclpy.init(signal_handler_options=SignalHandlerOptions.NO)
+        node = Node(f'benchmark_{role}', start_parameter_services=False)
+        ping = None
+        if role == 'pong':
+            command = make_array([1.0] * len(COIL_LABELS), COIL_LABELS)
+            reply = node.create_publisher(Float64MultiArray, 'pong', CONTROL_QOS)
+            node.create_subscription(JointState, 'ping', lambda _msg: reply.publish(command),
+                                     CONTROL_QOS)
+        else:
+            ping = Ping(node, request)
+        executor, _ = create_executor(executor_kind, [node])
+        if ping is not None:
+            while not (ping.publisher.get_subscription_count()
+                       and node.count_publishers('pong')):
+                executor.spin_once(timeout_sec=0.05)
+            ping.send()
+        spin_until_shutdown(executor, request)
+        executor.shutdown()
+        node.destroy_node()
+        rclpy.try_shutdown()
+    if ping is not None and ping.rtts:
+        values = np.asarray(ping.rtts) * 1e3
+        print('done ' + json.dumps({
+            'rounds': len(ping.rtts), 'seconds': seconds, 'resends': ping.resends,
+            'rtt_p50_ms': float(np.percentile(values, 50)),
+            'rtt_p99_ms': float(np.percentile(values, 99)), 'rtt_max_ms': float(values.max())}),
+            flush=True)
+    return 0
+
+
+def measure_floor(executor: str, seconds: float, env: dict[str, str]) -> FloorResult:
+    """Run the ping-pong of ``executor`` for ``seconds`` and measure both processes."""
+    me = [sys.executable, str(Path(__file__).resolve()), '--executors', executor,
+          '--pingpong-seconds', repr(seconds), '--pingpong-role']
+    pong = subprocess.Popen([*me, 'pong'], env=env, stdout=subprocess.DEVNULL)
+    ping = subprocess.Popen([*me, 'ping'], env=env, stdout=subprocess.PIPE, text=True)
     try:
-        graph.start()
-        probe = GraphProbe(config.namespace, config.nodes, domain_id)
-        try:
-            graph.wait_ready(probe.ready, timeout_s=60.0)
-        finally:
-            probe.close()
-        recorder = GraphRecorder(
-            config.namespace,
-            domain_id,
-            node_name='benchmark_observer',
-            topics=('joint_states', 'coil_current_command', '/diagnostics'),
-        )
+        assert ping.stdout is not None
+        if ping.stdout.readline().strip() != 'start':
+            raise RuntimeError(f'ping-pong ({executor}) did not start')
+        cpu0 = (cpu_seconds(ping.pid), cpu_seconds(pong.pid))
+        line = ping.stdout.readline().strip()
+        cpu1 = (cpu_seconds(ping.pid), cpu_seconds(pong.pid))
+        if not line.startswith('done '):
+            raise RuntimeError(f'ping-pong ({executor}) ended without a result: {line!r}')
+        result = json.loads(line[len('done '):])
+        ping.wait(timeout=STOP_TIMEOUT_S)
+    finally:
+        for process in (ping, pong):
+            if process.poll() is None:
+                process.send_signal(signal.SIGINT)
+        for process in (ping, pong):
+            try:
+                process.wait(timeout=STOP_TIMEOUT_S)
+            except subprocess.TimeoutExpired:
+                process.kill()
+                process.wait()
+    rounds = int(result['rounds'])
+    return FloorResult(
+        executor=executor, rounds=rounds, seconds=seconds,
+        round_trips_per_s=rounds / seconds,
+        rtt_p50_ms=result['rtt_p50_ms'], rtt_p99_ms=result['rtt_p99_ms'],
+        rtt_max_ms=result['rtt_max_ms'],
+        ping_cpu_us_per_round=(cpu1[0] - cpu0[0]) / rounds * 1e6,
+        pong_cpu_us_per_round=(cpu1[1] - cpu0[1]) / rounds * 1e6,
+        resends=int(result['resends']))
+
+
+# ---------------------------------------------------------------------- graph
+
+
+class Bringup:
+    """``spine_bringup`` as a subprocess, its output in ``log_dir/spine_bringup.log``."""
+
+    def __init__(self, layout: str, executor: str, mode: str, rate_hz: int, domain_id: int,
+                 log_dir: Path, env: dict[str, str]) -> None:
+        log_dir.mkdir(parents=True, exist_ok=True)
+        self.log = log_dir / 'spine_bringup.log'
+        argv = [sys.executable, '-m', 'spine_control.bringup', '--domain-id', str(domain_id),
+                '--executor', executor, '--mode', mode, '--rate-hz', str(rate_hz)]
+        argv += ['--single-process'] if layout == 'single' else ['--log-dir', str(log_dir)]
+        with self.log.open('w') as handle:
+            self.process = subprocess.Popen(argv, env=env, stdout=handle,
+                                            stderr=subprocess.STDOUT, start_new_session=True)
+        self.layout = layout
+        self.pids: dict[str, int] = {}
+        self.executor_used = executor
+
+    def output(self) -> str:
+        return self.log.read_text(errors='replace')
+
+    def wait_started(self, timeout_s: float = READY_TIMEOUT_S) -> None:
+        """Wait for the banner (separate processes) or the single process's start line and
+        take the process ids from it."""
+        pattern = 'Ctrl-C stops every node' if self.layout == 'separate' else 'executor: '
+        deadline = time.monotonic() + timeout_s
+        while pattern not in self.output():
+            if self.process.poll() is not None or time.monotonic() > deadline:
+                raise RuntimeError(f'spine_bringup did not start:\n{self.output()[-3000:]}')
+            time.sleep(0.1)
+        text = self.output()
+        if self.layout == 'separate':
+            self.pids = {name: int(pid) for name, pid in
+                         re.findall(r'^\s+(\w+)\s+pid (\d+)', text, re.M)}
+            self.pids['spine_bringup'] = self.process.pid
+        else:
+            found = re.search(r'single process \(pid \d+\), (\w+) executor', text)
+            self.executor_used = found.group(1) if found else '?'
+            self.pids = {SINGLE_PROCESS: self.process.pid}
+
+    def stop(self) -> int | None:
+        """SIGINT (as Ctrl-C), then SIGKILL of everything it started if it hangs."""
+        if self.process.poll() is None:
+            self.process.send_signal(signal.SIGINT)
+            try:
+                return self.process.wait(timeout=STOP_TIMEOUT_S)
+            except subprocess.TimeoutExpired:
+                for pid in self.pids.values():
+                    with contextlib.suppress(ProcessLookupError, PermissionError):
+                        os.killpg(pid, signal.SIGKILL)
+                self.process.wait()
+                return None
+        return self.process.returncode
+
+
+def _plant_statuses(recorder: Any) -> list[tuple[float, dict[str, str]]]:
+    """(arrival, values) of every sim_plant status received so far."""
+    return [(arrival, values) for _, arrival, name, _, _, values in list(recorder.diagnostics)
+            if name == PLANT]
+
+
+def _value(values: dict[str, str], key: str) -> float:
+    try:
+        return float(values.get(key, 'nan'))
+    except ValueError:
+        return math.nan
+
+
+def _wait_for(predicate: Any, timeout_s: float, what: str, bringup: Bringup) -> None:
+    deadline = time.monotonic() + timeout_s
+    while not predicate():
+        if bringup.process.poll() is not None:
+            raise RuntimeError(f'spine_bringup exited while waiting for {what}:\n'
+                               f'{bringup.output()[-3000:]}')
+        if time.monotonic() > deadline:
+            raise RuntimeError(f'timed out waiting for {what}')
+        time.sleep(0.05)
+
+
+def run_graph(layout: str, executor: str, mode: str, rate_hz: int, condition: str,
+              seconds: float, warmup_s: float, domain_id: int, log_root: Path,
+              env: dict[str, str]) -> GraphResult:
+    """Bring one graph up with ``spine_bringup``, warm up, measure a window, stop it."""
+    from spine_control.demo import GraphRecorder
+
+    name = f'{layout}_{executor}_{mode}_{rate_hz}_{condition}'
+    bringup = Bringup(layout, executor, mode, rate_hz, domain_id, log_root / name, env)
+    recorder = None
+    notes: list[str] = []
+    try:
+        bringup.wait_started()
+        recorder = GraphRecorder(NAMESPACE, domain_id, node_name='benchmark_observer',
+                                 topics=('/diagnostics',))
         recorder.start()
+        expected = {f'{NAMESPACE}/{node}' for node in GRAPH_NODES}
+
+        def all_reporting() -> bool:
+            names = {entry[2] for entry in list(recorder.diagnostics)}
+            return expected <= names and any(
+                _value(values, 'steps') > 0 for _, values in _plant_statuses(recorder))
+
+        _wait_for(all_reporting, READY_TIMEOUT_S, 'diagnostics of every node', bringup)
         if not recorder.wait_for_subscribers():
             raise RuntimeError('motion_command has no subscriber')
-        recorder.publish_motion(SWING)
-        time.sleep(1.5)  # discovery settled, swing ramping up
-        plant_pid = graph.group.pids()['spine_graph' if layout == 'single' else 'sim_plant']
-        marker = time.monotonic()
-        os.kill(plant_pid, signal.SIGSTOP)
-        time.sleep(gap_ms / 1e3)
-        os.kill(plant_pid, signal.SIGCONT)
-        period = 1.0 / rate_hz
-        wall = cycles * period
-        time.sleep(0.5 + wall * 1.05 + 1.0)  # skip the catch-up burst, measure, diagnostics
-        graph.check()
-        recorder.recording = False
-        dropped_total = _dropped_steps(recorder, config.namespace)
-        data = recorder.arrays()
+        start_sim = _value(_plant_statuses(recorder)[-1][1], 'sim_time_s')
+        warm_sim_s = warmup_s
+        if condition == 'swing':
+            recorder.publish_motion(SWING)
+            warm_sim_s = max(warmup_s, SWING_RAMP_S)
+        # Warm up by the plant's sim time (lockstep may run slower than wall time).
+        _wait_for(lambda: _value(_plant_statuses(recorder)[-1][1], 'sim_time_s')
+                  >= start_sim + warm_sim_s, 20 * warm_sim_s + 30.0, 'the warm-up', bringup)
+        pids = dict(bringup.pids)
+        cpu0 = {proc: cpu_seconds(pid) for proc, pid in pids.items()}
+        own0 = cpu_seconds(os.getpid())
+        t0 = time.monotonic()
+        time.sleep(seconds)
+        cpu1 = {proc: cpu_seconds(pid) for proc, pid in pids.items()}
+        own1 = cpu_seconds(os.getpid())
+        t1 = time.monotonic()
+        _wait_for(lambda: _plant_statuses(recorder)[-1][0] > t1, 5.0, 'diagnostics', bringup)
+        if bringup.process.poll() is not None:
+            notes.append('spine_bringup exited during the window')
     finally:
         if recorder is not None:
             recorder.close()
-        graph.stop()
+        code = bringup.stop()
+    statuses = _plant_statuses(recorder)
+    inside = [(arrival, values) for arrival, values in statuses if t0 <= arrival <= t1]
+    if len(inside) < 2:
+        inside = [item for item in statuses if item[0] >= t0][:2]
+        notes.append('window shorter than two diagnostics periods')
+    (a_time, a), (b_time, b) = inside[0], inside[-1]
+    span = b_time - a_time
 
-    states, commands = data['state_arrival'], data['command_arrival']
-    min_gap = 0.6 * gap_ms / 1e3
-    first_state = _gap_index(states, marker, min_gap)
-    # Measure after the catch-up burst that follows the pause, for `cycles` plant periods.
-    begin = (states[first_state] if first_state is not None else marker) + 0.5
-    end = begin + cycles / rate_hz
-    window_states = states[(states >= begin) & (states < end)]
-    window_commands = commands[(commands >= begin) & (commands < end)]
-    n = int(window_states.size)
-    span = float(window_states[-1] - window_states[0]) if n > 1 else math.nan
-    # FIFO match (n-th command after the marker answers the n-th state after it), valid only
-    # when no message was lost on the way; else fall back to the latest state before each
-    # command (a lower bound of the latency once it exceeds one period).
-    first_command = _gap_index(commands, marker, min_gap)
-    fifo_ok = (
-        first_state is not None
-        and first_command is not None
-        and abs((states.size - first_state) - (commands.size - first_command)) <= 2
-    )
-    if fifo_ok:
-        assert first_state is not None and first_command is not None
-        k = min(states.size - first_state, commands.size - first_command)
-        pairs_s = states[first_state : first_state + k]
-        pairs_c = commands[first_command : first_command + k]
-        keep = (pairs_s >= begin) & (pairs_s < end)
-        latency = pairs_c[keep] - pairs_s[keep]
-        next_state = np.append(states[first_state + 1 : first_state + k + 1], np.inf)[: k]
-        late = int(np.sum(pairs_c[keep] > next_state[keep]))
-    else:
-        index = np.searchsorted(window_states, window_commands, side='right') - 1
-        valid = index >= 0
-        latency = window_commands[valid] - window_states[index[valid]]
-        late = -1
-    matched = latency >= 0.0
-    good = latency[matched]
-    return BenchResult(
-        layout=layout,
-        rate_hz=rate_hz,
-        cycles=n,
-        achieved_rate_hz=(n - 1) / span if n > 1 and span > 0 else math.nan,
-        dropped_steps=max(dropped_total, 0),
-        states_without_command=max(0, n - int(window_commands.size)),
-        late_commands=late,
-        latency_p50_ms=float(np.percentile(good, 50) * 1e3) if good.size else math.nan,
-        latency_p99_ms=float(np.percentile(good, 99) * 1e3) if good.size else math.nan,
-        latency_max_ms=float(good.max() * 1e3) if good.size else math.nan,
-        unmatched=int(np.sum(~matched)) if fifo_ok else -1,
-    )
+    def delta(key: str) -> float:
+        return _value(b, key) - _value(a, key)
+
+    wall = t1 - t0
+    return GraphResult(
+        layout=layout, executor=executor, mode=mode, rate_hz=rate_hz, condition=condition,
+        window_s=span,
+        achieved_rate_hz=delta('steps') / span if span > 0 else math.nan,
+        sim_s_per_wall_s=delta('sim_time_s') / span if span > 0 else math.nan,
+        dropped_steps=int(delta('dropped_steps')),
+        unanswered_states=int(delta('unanswered_states')),
+        latency_samples=int(_value(b, 'latency_samples')),
+        latency_p50_ms=_value(b, 'latency_p50_ms'),
+        latency_p99_ms=_value(b, 'latency_p99_ms'),
+        latency_max_ms=_value(b, 'latency_max_ms'),
+        cores={proc: (cpu1[proc] - cpu0[proc]) / wall for proc in pids},
+        observer_cores=(own1 - own0) / wall,
+        exit_code=code, executor_used=bringup.executor_used, notes=notes)
 
 
-def format_table(results: list[BenchResult]) -> str:
-    header = (
-        '| layout | rate Hz | cycles | achieved Hz | missed (dropped/no cmd/late) | '
-        'latency p50 ms | p99 ms | max ms | unmatched |'
-    )
-    lines = [header, '|' + '---|' * 9]
+# ---------------------------------------------------------------------- report
+
+
+def _f(value: float, digits: int = 2) -> str:
+    return '—' if not math.isfinite(value) else f'{value:.{digits}f}'
+
+
+def format_floor(results: Sequence[FloorResult]) -> str:
+    lines = ['| executor | round trips/s | RTT p50 / p99 / max ms | CPU µs per round '
+             '(ping + pong) |', '|---|---|---|---|']
     for r in results:
         lines.append(
-            f'| {r.layout} | {r.rate_hz} | {r.cycles} | {r.achieved_rate_hz:.1f} | '
-            f'{r.missed_cycles} = {r.missed_percent:.2f} % ({r.dropped_steps}/'
-            f'{r.states_without_command}/{r.late_commands}) | {r.latency_p50_ms:.3f} | '
-            f'{r.latency_p99_ms:.3f} | {r.latency_max_ms:.3f} | {r.unmatched} |'
-        )
+            f'| {r.executor} | {r.round_trips_per_s:,.0f} | {_f(r.rtt_p50_ms, 3)} / '
+            f'{_f(r.rtt_p99_ms, 3)} / {_f(r.rtt_max_ms, 2)} | {r.cpu_us_per_round:.0f} '
+            f'({r.ping_cpu_us_per_round:.0f} + {r.pong_cpu_us_per_round:.0f}) |')
     return '\n'.join(lines)
+
+
+def _cores_text(cores: dict[str, float]) -> str:
+    short = {'trajectory_generator': 'gen', 'joint_controller': 'ctl',
+             'current_allocator': 'alloc', 'sim_plant': 'plant', 'spine_bringup': 'sup',
+             SINGLE_PROCESS: 'all'}
+    return ' '.join(f'{short.get(name, name)} {value:.2f}' for name, value in cores.items())
+
+
+def format_paced(results: Sequence[GraphResult]) -> str:
+    lines = ['| layout | executor | Hz | motion | achieved Hz | missed % (dropped/unanswered) | '
+             'latency p50 / p99 / max ms | cores (per process) | CPU µs/cycle | × floor CPU | '
+             '× floor RTT | exit |', '|' + '---|' * 12]
+    for r in results:
+        lines.append(
+            f'| {r.layout} | {r.executor_used or r.executor} | {r.rate_hz} | {r.condition} | '
+            f'{_f(r.achieved_rate_hz, 1)} | {_f(r.missed_percent)} ({r.dropped_steps}/'
+            f'{r.unanswered_states}) | {_f(r.latency_p50_ms)} / {_f(r.latency_p99_ms)} / '
+            f'{_f(r.latency_max_ms, 1)} | {r.total_cores:.2f} ({_cores_text(r.cores)}) | '
+            f'{_f(r.cpu_us_per_cycle, 0)} | {_f(r.floor_cpu_ratio, 1)} | '
+            f'{_f(r.floor_latency_ratio, 1)} | {r.exit_code} |')
+    return '\n'.join(lines)
+
+
+def format_lockstep(results: Sequence[GraphResult]) -> str:
+    lines = ['| layout | executor | Hz | motion | sim s / wall s | steps/s | latency p50 / p99 ms '
+             '| cores (per process) | CPU µs/cycle | × floor CPU | exit |', '|' + '---|' * 11]
+    for r in results:
+        lines.append(
+            f'| {r.layout} | {r.executor_used or r.executor} | {r.rate_hz} | {r.condition} | '
+            f'{_f(r.sim_s_per_wall_s, 3)} | {_f(r.achieved_rate_hz, 0)} | '
+            f'{_f(r.latency_p50_ms)} / {_f(r.latency_p99_ms)} | {r.total_cores:.2f} '
+            f'({_cores_text(r.cores)}) | {_f(r.cpu_us_per_cycle, 0)} | '
+            f'{_f(r.floor_cpu_ratio, 1)} | {r.exit_code} |')
+    return '\n'.join(lines)
+
+
+def with_floor_ratios(result: GraphResult, floors: dict[str, FloorResult]) -> GraphResult:
+    """Fill in the ratios to the floor of the executor the graph actually spun."""
+    floor = floors.get(result.executor_used or result.executor)
+    if floor is not None:
+        result.floor_cpu_ratio = result.cpu_us_per_cycle / floor.cpu_us_per_round
+        result.floor_latency_ratio = result.latency_p50_ms / floor.rtt_p50_ms
+    return result
+
+
+def machine_text() -> str:
+    from importlib.metadata import PackageNotFoundError, version
+
+    try:
+        rclpy_version = version('ros-jazzy-rclpy')
+    except PackageNotFoundError:
+        rclpy_version = '?'
+    return (f'{os.cpu_count()} cores, load average {os.getloadavg()[0]:.2f}; rclpy '
+            f'{rclpy_version}; RMW {os.environ.get("RMW_IMPLEMENTATION", "default")}')
+
+
+# ---------------------------------------------------------------------- command line
+
+
+def build_parser() -> argparse.ArgumentParser:
+    parser = argparse.ArgumentParser(
+        description='Benchmark the paced and lockstep graph (achieved rate, missed cycles, '
+        'state-to-command latency, CPU per process) against a two-process ping-pong floor.')
+    parser.add_argument('--layouts', nargs='+', choices=('separate', 'single'),
+                        default=['separate', 'single'], help='process layouts')
+    parser.add_argument('--executors', nargs='+', choices=EXECUTORS,
+                        default=['events', 'single'], help='executors (default events single)')
+    parser.add_argument('--rates', type=int, nargs='+', default=[250, 500, 1000],
+                        help='paced plant rates, Hz (default 250 500 1000)')
+    parser.add_argument('--conditions', nargs='+', choices=('rest', 'swing'),
+                        default=['rest', 'swing'], help='load: at rest and/or the 3 deg swing')
+    parser.add_argument('--seconds', type=float, default=10.0,
+                        help='measurement window per run, s (default 10)')
+    parser.add_argument('--warmup', type=float, default=2.0,
+                        help='sim time between the loop closing and the window, s (default 2; '
+                        'at least the swing ramp)')
+    parser.add_argument('--lockstep-rate', type=int, default=1000,
+                        help='lockstep plant rate, Hz (default 1000; 0 = no lockstep runs)')
+    parser.add_argument('--pingpong-seconds', type=float, default=5.0,
+                        help='ping-pong window per executor, s (default 5; 0 = no floor)')
+    parser.add_argument('--domain-id', type=int, default=77, help='ROS_DOMAIN_ID (77)')
+    parser.add_argument('--log-dir', type=Path, default=ROOT / 'output' / 'benchmark_logs',
+                        help='where each run leaves its logs (output/benchmark_logs)')
+    parser.add_argument('--json', type=Path, default=None, help='also write results as JSON')
+    parser.add_argument('--pingpong-role', choices=('ping', 'pong'), help=argparse.SUPPRESS)
+    return parser
 
 
 def _raise_interrupt(_signum: int, _frame: object) -> None:
@@ -214,37 +550,70 @@ def _raise_interrupt(_signum: int, _frame: object) -> None:
 
 
 def main(argv: list[str] | None = None) -> int:
-    parser = argparse.ArgumentParser(
-        description='Benchmark the paced closed loop: achieved rate, missed cycles and '
-        'state-to-current-command latency, in separate-process and single-process layouts.'
-    )
-    parser.add_argument('--rates', type=int, nargs='+', default=[250, 500, 1000],
-                        help='plant rates, Hz (default 250 500 1000)')
-    parser.add_argument('--layouts', nargs='+', choices=('separate', 'single'),
-                        default=['separate', 'single'], help='process layouts')
-    parser.add_argument('--cycles', type=int, default=3000,
-                        help='plant cycles measured per run (default 3000)')
-    parser.add_argument('--gap-ms', type=float, default=25.0,
-                        help='marker pause of the plant, ms (< the 50 ms watchdog)')
-    parser.add_argument('--domain-id', type=int, default=77, help='ROS_DOMAIN_ID (77)')
-    parser.add_argument('--json', type=Path, default=None, help='also write results as JSON')
-    args = parser.parse_args(argv)
-    signal.signal(signal.SIGTERM, _raise_interrupt)  # unwind so every graph is stopped
-    results = []
-    for layout in args.layouts:
-        for rate in args.rates:
-            print(f'[benchmark] {layout} processes, {rate} Hz, {args.cycles} cycles ...',
-                  flush=True)
-            result = run_one(layout, rate, args.cycles, args.gap_ms, args.domain_id)
-            results.append(result)
-            print(format_table([result]).splitlines()[-1], flush=True)
-    print()
-    print(f'machine: {os.cpu_count()} cores, load average {os.getloadavg()[0]:.2f}; '
-          f'RMW {os.environ.get("RMW_IMPLEMENTATION", "default")}')
-    print(format_table(results))
+    args = build_parser().parse_args(argv)
+    if args.pingpong_role is not None:
+        return _pingpong_child(args.pingpong_role, args.executors[0], args.pingpong_seconds)
+    signal.signal(signal.SIGTERM, _raise_interrupt)  # unwind, so every graph is stopped
+    os.environ['ROS_AUTOMATIC_DISCOVERY_RANGE'] = 'LOCALHOST'
+    os.environ['ROS_DOMAIN_ID'] = str(args.domain_id)
+    env = dict(os.environ)
+    print(f'[benchmark] machine: {machine_text()}', flush=True)
+    floors: dict[str, FloorResult] = {}
+    if args.pingpong_seconds > 0:
+        for executor in args.executors:
+            print(f'[benchmark] floor: ping-pong, {executor} executor, '
+                  f'{args.pingpong_seconds:g} s ...', flush=True)
+            floors[executor] = measure_floor(executor, args.pingpong_seconds, env)
+            print(format_floor([floors[executor]]).splitlines()[-1], flush=True)
+    plan = [(layout, executor, 'paced', rate, condition) for layout in args.layouts
+            for executor in args.executors for rate in args.rates
+            for condition in args.conditions]
+    if args.lockstep_rate > 0:
+        plan += [(layout, executor, 'lockstep', args.lockstep_rate, condition)
+                 for layout in args.layouts for executor in args.executors
+                 for condition in args.conditions]
+    results: list[GraphResult] = []
+    failures: list[str] = []
+    for layout, executor, mode, rate, condition in plan:
+        what = f'{layout} processes, {executor} executor, {mode} {rate} Hz, {condition}'
+        print(f'[benchmark] {what}, {args.seconds:g} s ...', flush=True)
+        try:
+            result = with_floor_ratios(
+                run_graph(layout, executor, mode, rate, condition, args.seconds, args.warmup,
+                          args.domain_id, args.log_dir, env), floors)
+        except RuntimeError as error:
+            failures.append(f'{what}: {error}')
+            print(f'[benchmark] FAILED: {error}', flush=True)
+            continue
+        results.append(result)
+        table = format_paced if mode == 'paced' else format_lockstep
+        print(table([result]).splitlines()[-1], flush=True)
+    print(f'\nmachine: {machine_text()}')
+    if floors:
+        print('\nFloor (two processes, JointState out / Float64MultiArray back):')
+        print(format_floor(list(floors.values())))
+    paced = [r for r in results if r.mode == 'paced']
+    lockstep = [r for r in results if r.mode == 'lockstep']
+    if paced:
+        print('\nPaced graph (latency: the plant\'s own, since the loop closed):')
+        print(format_paced(paced))
+    if lockstep:
+        print('\nLockstep graph:')
+        print(format_lockstep(lockstep))
     if args.json is not None:
-        args.json.write_text(json.dumps([asdict(r) for r in results], indent=2))
-    return 0
+        args.json.parent.mkdir(parents=True, exist_ok=True)
+        args.json.write_text(json.dumps({
+            'machine': machine_text(),
+            'floor': [dict(asdict(f), cpu_us_per_round=f.cpu_us_per_round)
+                      for f in floors.values()],
+            'runs': [dict(asdict(r), total_cores=r.total_cores, missed_cycles=r.missed_cycles,
+                          missed_percent=r.missed_percent, cpu_us_per_cycle=r.cpu_us_per_cycle)
+                     for r in results],
+            'failures': failures,
+        }, indent=2))
+    for failure in failures:
+        print(f'FAILED: {failure}')
+    return 0 if not failures and all(r.exit_code == 0 for r in results) else 1
 
 
 if __name__ == '__main__':
