@@ -55,6 +55,7 @@ from std_msgs.msg import Float64MultiArray
 from std_srvs.srv import Trigger
 from trajectory_msgs.msg import JointTrajectory
 
+from spine_control.core.cdr import JointStateCodec
 from spine_control.core.params import N_JOINTS
 from spine_control.core.trajectory import (
     Hold,
@@ -71,12 +72,13 @@ from spine_control.nodes.common import (
     CONTROL_QOS,
     JOINT_NAMES,
     Diagnostics,
+    JointSample,
+    JointStateReader,
     MessageError,
     ParameterError,
     declare,
     finite_vector,
     joint_state_to_arrays,
-    make_joint_state,
     run_node,
     stamp_to_seconds,
 )
@@ -150,8 +152,12 @@ class TrajectoryGeneratorNode(Node):
             JointTrajectory, 'joint_trajectory', self._on_joint_trajectory, CONTROL_QOS
         )
         self.create_subscription(JointState, 'setpoint', self._on_setpoint, CONTROL_QOS)
+        # joint_reference is published as serialized bytes and joint_states (the plant's
+        # rate in follow_joint_states mode) subscribed raw: nodes.common, "raw messages".
+        self._reference_codec = JointStateCodec(JOINT_NAMES, velocity=True)
+        self._states_reader = JointStateReader()
         self._states_subscription = self.create_subscription(
-            JointState, 'joint_states', self._on_joint_states, CONTROL_QOS
+            JointState, 'joint_states', self._on_joint_states, CONTROL_QOS, raw=True
         )
         self.create_service(Trigger, '~/stop', self._on_stop)
         rate = self.get_parameter('publish_rate_hz').value
@@ -276,9 +282,9 @@ class TrajectoryGeneratorNode(Node):
                 self._trajectory = None
                 self._motion = f'hold (after {self._motion})'
         self._last_t = t
-        self._publisher.publish(
-            make_joint_state(now_time.to_msg(), self._state.positions, self._state.velocities)
-        )
+        sec, nanosec = now_time.seconds_nanoseconds()
+        self._publisher.publish(self._reference_codec.encode(
+            sec, nanosec, self._state.positions.tolist(), self._state.velocities.tolist()))
         self._published += 1
         if (self._published == 1 and self._states_subscription is not None
                 and not self._follow_states):
@@ -287,17 +293,17 @@ class TrajectoryGeneratorNode(Node):
 
     # ------------------------------------------------------------------ inputs
 
-    def _on_joint_states(self, msg: JointState) -> None:
-        if self._state is not None:
-            if self._follow_states:
-                self._publish_on_state(msg)
-            return
+    def _on_joint_states(self, data: bytes) -> None:
         try:
-            arrays = joint_state_to_arrays(msg)
+            state = self._states_reader.read(data)
         except MessageError as error:
             self._refuse('joint_states', error)
             return
-        positions = np.clip(arrays.position, -self._limit_rad, self._limit_rad)
+        if self._state is not None:
+            if self._follow_states:
+                self._publish_on_state(state)
+            return
+        positions = np.clip(state.position, -self._limit_rad, self._limit_rad)
         self._state = TrajectoryPoint.at_rest(positions)
         self._last_t = None
         self.get_logger().info(
@@ -306,13 +312,14 @@ class TrajectoryGeneratorNode(Node):
         if self._start_motion:
             self._start_wave(np.array(self._start_motion), 'start_motion')
 
-    def _publish_on_state(self, msg: JointState) -> None:
-        stamp = Time.from_msg(msg.header.stamp)
+    def _publish_on_state(self, state: JointSample) -> None:
+        stamp_ns = state.stamp_ns
         last_ns = None if self._last_t is None else round(self._last_t * 1e9)
-        elapsed_ns = None if last_ns is None else stamp.nanoseconds - last_ns
+        elapsed_ns = None if last_ns is None else stamp_ns - last_ns
         # A restarted plant starts its time again: publish (and hold) rather than wait.
         if elapsed_ns is None or elapsed_ns < 0 or elapsed_ns >= self._period_ns - 1000:
-            self._publish_at(Time(nanoseconds=stamp.nanoseconds, clock_type=stamp.clock_type))
+            self._publish_at(Time(nanoseconds=stamp_ns,
+                                  clock_type=self.get_clock().clock_type))
 
     def _on_motion_command(self, msg: Float64MultiArray) -> None:
         try:
