@@ -643,7 +643,12 @@ def run_single_process(config: GraphConfig, *, quiet: bool = False) -> int:
     from rclpy.parameter import Parameter
     from rclpy.signals import SignalHandlerOptions
 
-    from spine_control.nodes.common import ShutdownRequest, create_executor, spin_until_shutdown
+    from spine_control.nodes.common import (
+        ShutdownRequest,
+        create_executor,
+        shutdown_executor,
+        spin_until_shutdown,
+    )
 
     args = ['spine_bringup', '--ros-args', '-r', f'__ns:={config.namespace}']
     for path in config.params_files:
@@ -679,7 +684,7 @@ def run_single_process(config: GraphConfig, *, quiet: bool = False) -> int:
             return 0
         finally:
             if executor is not None:
-                executor.shutdown()
+                shutdown_executor(executor)
             for node in nodes:
                 node.destroy_node()
             rclpy.try_shutdown()

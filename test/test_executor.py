@@ -206,6 +206,7 @@ def assert_clean(process: NodeProcess, code: int) -> None:
     output = process.output
     assert code == 0, output
     assert 'Traceback' not in output and 'Exception in' not in output, output
+    assert 'exception was never retrieved' not in output, output  # a callback failed late
 
 
 # ---------------------------------------------------------------------- the choice
@@ -242,11 +243,12 @@ def test_node_help_offers_the_executors_and_an_unknown_one_is_refused() -> None:
 
 
 @pytest.mark.parametrize('signum', [signal.SIGINT, signal.SIGTERM], ids=['SIGINT', 'SIGTERM'])
-@pytest.mark.parametrize('executor', COMPARED)
+@pytest.mark.parametrize('executor', EXECUTORS)
 def test_a_busy_node_exits_cleanly_on_a_signal(ros: RosHarness, processes: list[NodeProcess],
                                                tmp_path: Path, executor: str,
                                                signum: int) -> None:
-    """The paced plant (a 1 kHz timer publishing three topics) is signalled mid-stream."""
+    """The paced plant (a 1 kHz timer publishing three topics) is signalled mid-stream (the
+    MultiThreadedExecutor too: its callbacks in flight must finish before the node goes)."""
     plant = start_node(processes, tmp_path, 'spine_sim.sim_plant_node', executor,
                        'mode:=paced', 'rate_hz:=1000')
     states = ros.record(JointState, '/spine/joint_states')

@@ -610,6 +610,23 @@ def spin_until_shutdown(executor: Any, request: ShutdownRequest) -> None:
             executor.spin_until_future_complete(request.future, timeout_sec=SPIN_SLICE_S)
 
 
+def shutdown_executor(executor: Any) -> None:
+    """Shut ``executor`` down after the callbacks it is still running have returned.
+
+    rclpy 7.1's ``Executor.shutdown`` skips its wait for running callbacks, and the
+    MultiThreadedExecutor runs them in a thread pool it never joins: a callback still running
+    then fails on the executor's destroyed guard condition or the node destroyed after it
+    ("cannot use Destroyable because destruction was requested", printed at exit as an
+    exception never retrieved). Its pool is joined first.
+    """
+    from concurrent.futures import ThreadPoolExecutor
+
+    workers = getattr(executor, '_executor', None)  # the MultiThreadedExecutor's pool
+    if isinstance(workers, ThreadPoolExecutor):
+        workers.shutdown(wait=True)
+    executor.shutdown()
+
+
 def run_node(
     factory: Callable[[], Node],
     args: Sequence[str] | None,
@@ -680,7 +697,7 @@ def run_node(
             code = 2
         finally:
             if executor is not None:
-                executor.shutdown()
+                shutdown_executor(executor)
             if node is not None:
                 node.destroy_node()
             rclpy.try_shutdown()
