@@ -125,6 +125,7 @@ class GraphResult:
     cores: dict[str, float]
     observer_cores: float
     exit_code: int | None
+    load_average: float
     floor_cpu_ratio: float = math.nan
     floor_latency_ratio: float = math.nan
     executor_used: str = ''
@@ -172,6 +173,7 @@ def _pingpong_child(role: str, executor_kind: str, seconds: float) -> int:
         create_executor,
         make_array,
         make_joint_state,
+        shutdown_executor,
         spin_until_shutdown,
         steady_clock,
     )
@@ -232,7 +234,7 @@ def _pingpong_child(role: str, executor_kind: str, seconds: float) -> int:
                 executor.spin_once(timeout_sec=0.05)
             ping.send()
         spin_until_shutdown(executor, request)
-        executor.shutdown()
+        shutdown_executor(executor)
         node.destroy_node()
         rclpy.try_shutdown()
     if ping is not None and ping.rtts:
@@ -405,6 +407,7 @@ def run_graph(layout: str, executor: str, mode: str, rate_hz: int, condition: st
         cpu1 = {proc: cpu_seconds(pid) for proc, pid in pids.items()}
         own1 = cpu_seconds(os.getpid())
         t1 = time.monotonic()
+        load = os.getloadavg()[0]
         _wait_for(lambda: _plant_statuses(recorder)[-1][0] > t1, 5.0, 'diagnostics', bringup)
         if bringup.process.poll() is not None:
             notes.append('spine_bringup exited during the window')
@@ -437,7 +440,7 @@ def run_graph(layout: str, executor: str, mode: str, rate_hz: int, condition: st
         latency_max_ms=_value(b, 'latency_max_ms'),
         cores={proc: (cpu1[proc] - cpu0[proc]) / wall for proc in pids},
         observer_cores=(own1 - own0) / wall,
-        exit_code=code, executor_used=bringup.executor_used, notes=notes)
+        exit_code=code, load_average=load, executor_used=bringup.executor_used, notes=notes)
 
 
 # ---------------------------------------------------------------------- report
