@@ -212,8 +212,13 @@ def test_single_process_graph_closes_the_loop(tmp_path: Path) -> None:
         data = recorder.arrays()
         span = _span_deg(data['state_position'][data['state_t'] > t_cmd])
         assert np.all(span > 3.0), span
-        steps = np.diff(data['state_t'][-100:])
-        assert float(np.median(steps)) == pytest.approx(0.002, abs=1e-6)  # 500 Hz lockstep
+        # 500 Hz lockstep: states 2 ms of sim time apart. The observer may miss some of a
+        # graph that runs faster than it reads (the plant's writer keeps the last 10; the
+        # EventsExecutor's single process ran at 2 sim s per wall s), so the stamps it saw are
+        # whole periods apart and the closest ones exactly one.
+        periods = np.diff(data['state_t'][data['state_t'] > t_cmd]) / 0.002
+        np.testing.assert_allclose(periods, np.round(periods), rtol=0, atol=1e-3)
+        assert periods.min() == pytest.approx(1.0, abs=1e-3)
     finally:
         stop_graph(graph, recorder)
 
