@@ -89,6 +89,7 @@ import sys
 import termios
 import time
 import tty
+import zlib
 from collections import Counter, deque
 from collections.abc import Sequence
 from dataclasses import dataclass, field
@@ -97,6 +98,7 @@ from typing import Any
 
 import numpy as np
 from cobs import cobs
+from numpy.typing import NDArray
 
 from spine_hw_bridge.protocol import (
     ADC_MAX,
@@ -112,6 +114,7 @@ from spine_hw_bridge.protocol import (
     NUM_JOINTS,
     OVER_CURRENT_FILTER_S,
     OVER_CURRENT_MARGIN_A,
+    PROTOCOL_VERSION,
     UNDER_VOLTAGE_CLEAR_V,
     UNDER_VOLTAGE_V,
     Ack,
@@ -165,6 +168,18 @@ TX_BUFFER_LIMIT = 65536
 LISTEN_PREFIX = 'mcu_emulator: listening on '
 """First line on stdout, followed by the pty path or ``tcp://127.0.0.1:PORT``."""
 
+_STATE_PAYLOAD = struct.Struct('<BBH' + State.STRUCT.format.lstrip('<'))
+"""Header + body of a STATE payload (CRC excluded), packed in one call by the firmware's fast
+STATE path (:meth:`McuFirmware._state_frame`); the test compares its frames with
+``protocol.encode_frame``."""
+
+_CRC = struct.Struct('<I')
+
+_OVER_CURRENT_BIT = int(FaultFlags.OVER_CURRENT)
+_WATCHDOG_BIT = int(FaultFlags.WATCHDOG)
+_UNDER_VOLTAGE_BIT = int(FaultFlags.UNDER_VOLTAGE)
+_ENABLED_BIT = int(FaultFlags.ENABLED)
+
 
 # --------------------------------------------------------------------------------------------
 # Plant access
@@ -202,13 +217,12 @@ class PlantDriver:
         """Zero the PI integrators (with a zero set-point the PWM is then off)."""
         self.plant.reset_current_loops()
 
-    def step(self, outputs_a: Sequence[float], duration_s: float) -> None:
-        """Run the plant for ``duration_s`` with the first 10 channel set-points, A."""
-        self.plant.step(list(outputs_a[:PLANT_COILS]), duration_s)
-
-    def currents_a(self) -> list[float]:
-        """Coil currents of the 12 channels at the end of the last step, A (10, 11 = 0)."""
-        return [*self.plant.coil_currents_a, 0.0, 0.0]
+    def step(self, coil_setpoints_a: NDArray[np.float64], duration_s: float) -> list[float]:
+        """Run the plant for ``duration_s`` with the set-points of the 10 plant coils, A;
+        return the 10 coil currents at the end of the step, A (channels 10, 11 have no
+        coil: 0)."""
+        self.plant.step(coil_setpoints_a, duration_s)
+        return self.plant.coil_currents_a
 
     def true_angles_rad(self) -> list[float]:
         """True joint angles 1..6, rad (joint 6 = 0)."""
@@ -323,6 +337,9 @@ class McuFirmware:
         self.counters = FirmwareCounters()
         self._bus_voltage_v = float(self.options.bus_voltage_v)
         self._over_current_done = False
+        self._outputs = np.zeros(PLANT_COILS)
+        self._outputs_key: tuple[list[float], bool, bool] | None = None
+        self._calibrations = [(c.offset, c.amplitude, c.gain) for c in self.options.calibrations]
         self._power_up()
 
     # --- state --------------------------------------------------------------------------------
@@ -345,12 +362,12 @@ class McuFirmware:
         self._tx_seq = 0
         self._rx_seq = SequenceTracker()
         self._replies: list[Message] = []
-        self._pending_state: State | None = None
+        self._pending_state: tuple[int, ...] | None = None
         self._next_state_us = 1e6 / self.config.state_rate_hz
         self._last_state_sample_us = 0
-        self._sum_currents = [0.0] * NUM_COILS
+        self._sum_currents = [0.0] * PLANT_COILS
         self._sum_n = 0
-        self._currents = [0.0] * NUM_COILS
+        self._currents = [0.0] * PLANT_COILS
         self._counts = self._sample_counts(None)
         self._encoder_us = 0
         self._frozen_counts: int | None = None
@@ -398,13 +415,13 @@ class McuFirmware:
     def _fault_word(self) -> int:
         word = self._encoder_fault_bits
         if self.over_current:
-            word |= FaultFlags.OVER_CURRENT.value
+            word |= _OVER_CURRENT_BIT
         if self.watchdog_tripped:
-            word |= FaultFlags.WATCHDOG.value
+            word |= _WATCHDOG_BIT
         if self.under_voltage:
-            word |= FaultFlags.UNDER_VOLTAGE.value
+            word |= _UNDER_VOLTAGE_BIT
         if self.enabled:
-            word |= FaultFlags.ENABLED.value
+            word |= _ENABLED_BIT
         return word
 
     @property
@@ -416,7 +433,7 @@ class McuFirmware:
 
     def measured_currents_a(self) -> list[float]:
         """Coil currents at the end of the last sample, A, 12 channels."""
-        return list(self._currents)
+        return [*self._currents, 0.0, 0.0]
 
     def seconds_until_next_state(self, now: float) -> float:
         """Time from ``now`` until the next STATE is due, s (≥ 0)."""
@@ -439,23 +456,28 @@ class McuFirmware:
 
     def tick(self, now: float) -> bytes:
         """Advance to ``now`` (s); return the encoded frames to send (replies, then the newest
-        due STATE), each ``COBS(payload) + 0x00``."""
+        due STATE), each ``COBS(payload) + 0x00``; sequence numbers are assigned here."""
         self._advance(now)
-        return b''.join(encode_frame(m, seq) for seq, m in self.pop_messages())
-
-    def pop_messages(self) -> list[tuple[int, Message]]:
-        """Take the pending outgoing messages with their sequence numbers (assigned here)."""
-        messages: list[Message] = list(self._replies)
-        self._replies.clear()
+        out = b''
+        if self._replies:
+            for message in self._replies:
+                out += encode_frame(message, self._tx_seq)
+                self._tx_seq = (self._tx_seq + 1) & 0xFFFF
+            self._replies.clear()
         if self._pending_state is not None:
-            messages.append(self._pending_state)
+            out += self._state_frame(self._pending_state, self._tx_seq)
+            self._tx_seq = (self._tx_seq + 1) & 0xFFFF
             self._pending_state = None
             self.counters.states_sent += 1
-        out = []
-        for message in messages:
-            out.append((self._tx_seq, message))
-            self._tx_seq = (self._tx_seq + 1) & 0xFFFF
         return out
+
+    @staticmethod
+    def _state_frame(fields: tuple[int, ...], seq: int) -> bytes:
+        """The wire frame of a STATE whose raw fields (in range by construction) are
+        ``fields``: what ``encode_frame(State(...), seq)`` gives, without its per-field
+        validation (one pack, one CRC, one COBS encode)."""
+        head = _STATE_PAYLOAD.pack(PROTOCOL_VERSION, MessageType.STATE, seq, *fields)
+        return cobs.encode(head + _CRC.pack(zlib.crc32(head))) + b'\x00'
 
     def force_over_current(self) -> None:
         """Trip the over-current latch now (as the firmware's comparator would)."""
@@ -524,11 +546,11 @@ class McuFirmware:
         if not self.enabled:
             self._reply(Ack(seq, MessageType.SETPOINT, AckStatus.DISABLED))
             return
-        limit_ma = round(self.config.current_limit_a * 1000)
-        if any(round(v * 1000) > limit_ma for v in message.currents_a):
+        # round() is monotonic: the largest value decides (values are whole mA on the wire).
+        if round(max(message.currents_a) * 1000) > round(self.config.current_limit_a * 1000):
             self._reply(Ack(seq, MessageType.SETPOINT, AckStatus.LIMIT))
             return
-        self.setpoints_a = [float(v) for v in message.currents_a]
+        self.setpoints_a = list(message.currents_a)
         self._last_valid_us = self._steps * self._h_us
         self.watchdog_tripped = False
         self.last_setpoint_seq = seq
@@ -587,17 +609,26 @@ class McuFirmware:
         self._check_under_voltage()
         if not (self.enabled and not self.under_voltage):
             self.driver.reset_integrators()
-        self.driver.step(self.outputs_a, self._h_us * 1e-6)
+        currents = self.driver.step(self._plant_outputs(), self._h_us * 1e-6)
         self._steps += 1
-        self._currents = self.driver.currents_a()
-        for k, value in enumerate(self._currents):
-            self._sum_currents[k] += value
+        self._currents = currents
+        self._sum_currents = [total + value
+                              for total, value in zip(self._sum_currents, currents, strict=True)]
         self._sum_n += 1
         self._check_over_current()
         now_us = self._steps * self._h_us
         if now_us >= self._next_state_us - 1e-6:
             self._update_encoders(now_us)
             self._emit_state()
+
+    def _plant_outputs(self) -> NDArray[np.float64]:
+        """:attr:`outputs_a` of the 10 plant coils as the array the plant steps with, rebuilt
+        only when the set-points, ENABLED or UNDER_VOLTAGE changed."""
+        key = (self.setpoints_a, self.enabled, self.under_voltage)
+        if key != self._outputs_key:
+            self._outputs = np.array(self.outputs_a[:PLANT_COILS])
+            self._outputs_key = (list(self.setpoints_a), self.enabled, self.under_voltage)
+        return self._outputs
 
     def _check_watchdog(self, now_us: int) -> None:
         if not self.enabled or self.watchdog_tripped:
@@ -625,7 +656,7 @@ class McuFirmware:
             self._over_us = 0
             return
         threshold = self.config.current_limit_a + OVER_CURRENT_MARGIN_A
-        if max(self._currents) > threshold:
+        if max(self._currents) > threshold:  # channels 10, 11 (no coil) are 0
             self._over_us += self._h_us
             if self._over_us >= round(OVER_CURRENT_FILTER_S * 1e6):
                 self._trip_over_current()
@@ -643,14 +674,18 @@ class McuFirmware:
         return row
 
     def _sample_counts(self, noise: list[float] | None) -> list[int]:
+        """ADC counts of the true joint angles (calibrations read at construction), with
+        ``noise`` (standard normal, one per joint) scaled to ``encoder_noise_counts``."""
         angles = self.driver.true_angles_rad()
-        sigma = self.options.encoder_noise_counts
+        sigma = self.options.encoder_noise_counts if noise is not None else 0.0
+        sin, floor = math.sin, math.floor
         counts = []
-        for j, (cal, theta) in enumerate(zip(self.options.calibrations, angles, strict=True)):
-            value = cal.offset + cal.amplitude * math.sin(cal.gain * theta)
-            if noise is not None and sigma > 0:
+        for j, (offset, amplitude, gain) in enumerate(self._calibrations):
+            value = offset + amplitude * sin(gain * angles[j])
+            if sigma > 0.0:
                 value += sigma * noise[j]
-            counts.append(min(ADC_MAX, max(0, math.floor(value + 0.5))))
+            count = floor(value + 0.5)
+            counts.append(0 if count < 0 else ADC_MAX if count > ADC_MAX else count)
         return counts
 
     def _update_encoders(self, now_us: int) -> None:
@@ -670,23 +705,29 @@ class McuFirmware:
 
     def _emit_state(self) -> None:
         n = max(1, self._sum_n)
-        currents = [s / n for s in self._sum_currents]
+        currents = [s / n for s in self._sum_currents] + [0.0, 0.0]
         sigma = self.options.current_noise_a
         if sigma > 0:
             noise = self._next_noise()[NUM_JOINTS:]
             currents = [c + sigma * z for c, z in zip(currents, noise, strict=True)]
-        self._sum_currents = [0.0] * NUM_COILS
+        self._sum_currents = [0.0] * PLANT_COILS
         self._sum_n = 0
         if self._pending_state is not None:
             self.counters.states_replaced += 1
         now_us = self._steps * self._h_us
-        self._pending_state = State(
-            mcu_time_us=now_us & 0xFFFFFFFF,
-            encoder_counts=tuple(self._counts),
-            coil_currents_a=tuple(round(min(32.767, max(-32.768, c)), 3) for c in currents),
-            bus_voltage_v=round(min(655.35, max(0.0, self._bus_voltage_v)), 2),
-            faults=self._fault_word(),
-            last_setpoint_seq=self.last_setpoint_seq,
+        # The STATE's raw wire fields (State.STRUCT), saturated to their ranges: i16 mA,
+        # u16 10 mV; packed with the sequence number when the frame is sent.
+        raws = [round(c * 1000) for c in currents]
+        if max(raws) > 0x7FFF or min(raws) < -0x8000:
+            raws = [min(0x7FFF, max(-0x8000, raw)) for raw in raws]
+        self._pending_state = (
+            now_us & 0xFFFFFFFF,
+            *self._counts,
+            *raws,
+            min(0xFFFF, max(0, round(self._bus_voltage_v * 100))),
+            self._fault_word(),
+            self.last_setpoint_seq,
+            0,
         )
         self._last_state_sample_us = now_us
         period_us = 1e6 / self.config.state_rate_hz
@@ -717,6 +758,10 @@ def corrupt_frame(frame: bytes, rng: random.Random) -> bytes:
 
 def frame_type(frame: bytes) -> int | None:
     """Message type octet of a wire frame (None if it does not COBS-decode)."""
+    # Version and type are never 0, so in a well-formed frame the first COBS block holds
+    # both (code byte >= 3): the type is then the frame's third byte, no decoding needed.
+    if len(frame) > 3 and 3 <= frame[0] < len(frame):
+        return frame[2]
     try:
         payload = cobs.decode(frame[:-1])
     except cobs.DecodeError:
@@ -737,7 +782,7 @@ class FaultInjector:
             HEARTBEAT_ACK are spared by default so configuration handshakes still work).
         seed: seed of the fault generator.
 
-    Counters: ``dropped``, ``corrupted``, ``frames`` (seen).
+    Counters: ``dropped``, ``corrupted``, ``frames`` (seen: the 0x00 delimiters pushed).
     """
 
     def __init__(self, drop_fraction: float = 0.0, corrupt_fraction: float = 0.0,
@@ -760,6 +805,10 @@ class FaultInjector:
 
     def push(self, data: bytes, now: float) -> None:
         """Queue the frames of ``data`` (sent at ``now``, s) through the faults."""
+        if not (self.drop_fraction or self.corrupt_fraction):  # delay only: no per-frame work
+            self.frames += data.count(0)
+            self._queue.append((now + self.latency_s, data))
+            return
         for frame in split_frames(data):
             self.frames += 1
             eligible = self.all_types or frame_type(frame) == MessageType.STATE
@@ -1156,12 +1205,18 @@ class EmulatorRunner:
         self.stats_file = stats_file
         self.stop_requested = False
         self.port_open = False
-        self.frames_out: Counter[str] = Counter()
+        self._frames_out: Counter[int | None] = Counter()
+        self._readable = True
         self.bytes_out = 0
         self.frames_discarded = 0
         self.corruptions_written = 0
         self.disconnects = 0
         self._start = 0.0
+
+    @property
+    def frames_out(self) -> Counter[str]:
+        """Frames written to the port, by message type name."""
+        return Counter({_type_name(kind): count for kind, count in self._frames_out.items()})
 
     def request_stop(self, *_: Any) -> None:
         """Signal handler: finish the current iteration and exit."""
@@ -1229,7 +1284,9 @@ class EmulatorRunner:
         print('mcu_emulator: disconnected', flush=True)
 
     def _iterate(self, now: float) -> None:
-        data = self.transport.read() if self.port_open else b''
+        # Read when select() saw input; without a client, poll (the read notices one).
+        poll = self.port_open and (self._readable or not self.transport.connected)
+        data = self.transport.read() if poll else b''
         if self.rx_wire is not None:
             if data:
                 self.rx_wire.push(data, now)
@@ -1255,8 +1312,7 @@ class EmulatorRunner:
             due = self.tx_wire.pop_due(now)
         if due and self.port_open:
             for frame in split_frames(due):
-                kind = frame_type(frame)
-                self.frames_out[_type_name(kind)] += 1
+                self._frames_out[frame_type(frame)] += 1
             self.bytes_out += len(due)
             self.transport.write(due)
 
@@ -1294,8 +1350,9 @@ class EmulatorRunner:
             timeout = min(timeout, 0.005)  # poll for a client (a pty has no accept event)
         timeout = max(0.0002, min(timeout, 0.05))
         if fds:
-            select.select(fds, [], [], timeout)
+            self._readable = bool(select.select(fds, [], [], timeout)[0])
         else:
+            self._readable = False
             time.sleep(timeout)
 
     def stats(self) -> dict[str, Any]:

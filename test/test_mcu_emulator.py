@@ -32,6 +32,7 @@ from spine_hw_bridge.mcu_emulator import (
     FirmwareOptions,
     McuFirmware,
     corrupt_frame,
+    frame_type,
     split_frames,
 )
 from spine_hw_bridge.protocol import (
@@ -418,6 +419,52 @@ def test_power_cycle_restarts_clock_and_seq() -> None:
     assert host.acks[-1] == Ack(seq, MessageType.SETPOINT, AckStatus.DISABLED)
 
 
+def test_state_frames_are_the_protocol_encoding_of_their_values() -> None:
+    # The firmware packs STATE fields directly (no State object, no per-field checks): every
+    # frame must be byte for byte what protocol.encode_frame makes of the decoded values,
+    # also with noise on every field, currents beyond the i16 range and an odd bus voltage.
+    host = Host(FirmwareOptions(encoder_noise_counts=3.0, current_noise_a=0.01, seed=2))
+    host.enable()
+    raw: list[bytes] = []
+    for step in range(300):
+        host.t += MS
+        if step == 150:
+            host.fw.set_bus_voltage(47.123)
+        host.fw.receive(encode_frame(Setpoint(currents(c0=2.5, c7=1.234, c9=0.5)), step + 1),
+                        host.t)
+        raw += split_frames(host.fw.tick(host.t))
+    states = 0
+    for frame in raw:
+        decoded = FrameDecoder(accept=MCU_TO_HOST).feed(frame)
+        assert len(decoded) == 1
+        if isinstance(decoded[0].message, State):
+            states += 1
+            assert frame == encode_frame(decoded[0].message, decoded[0].seq)
+    assert states == 300
+    saturated = McuFirmware._state_frame(
+        (7, 0, 4095, 1, 2, 3, 4, 0x7FFF, -0x8000, *[0] * 10, 0xFFFF, 0xFFFF, 0xFFFF, 0), 9)
+    message = FrameDecoder().feed(saturated)[0].message
+    assert message.coil_currents_a[:2] == (32.767, -32.768) and message.bus_voltage_v == 655.35
+    assert saturated == encode_frame(message, 9)
+
+
+def test_frame_type_reads_the_type_without_decoding_and_agrees_with_decoding() -> None:
+    import random
+
+    rng = random.Random(5)
+    messages = [State(1, (2048,) * 6, (0.0,) * 12, 48.0, 0, 0), Ack(3, 1, 0),
+                HeartbeatAck(5, 6), Setpoint(currents(c3=1.0)), Enable(True), Heartbeat(7)]
+    for message in messages:
+        for seq in (0, 1, 255, 256, 0xFFFF):
+            frame = encode_frame(message, seq)
+            assert frame_type(frame) == int(message.TYPE)
+            corrupted = corrupt_frame(frame, rng)
+            payload = cobs.decode(corrupted[:-1])
+            assert frame_type(corrupted) == payload[1]
+    assert frame_type(cobs.encode(b'\x01\x00\x81') + b'\x00') == 0  # type byte 0 (decoded)
+    assert frame_type(b'\x05\x01\x00') is None  # truncated block: does not decode
+
+
 # --- link faults ------------------------------------------------------------------------------
 
 
@@ -455,6 +502,18 @@ def test_fault_injector_drops_and_corrupts_in_proportion() -> None:
     assert sent == 2001 - injector.dropped - injector.corrupted
     assert tracker.dropped == injector.dropped + injector.corrupted
     assert split_frames(ack + ack) == [ack, ack]
+
+
+def test_fault_injector_without_faults_delays_the_bytes_unchanged() -> None:
+    injector = FaultInjector(latency_s=0.003)
+    frames = [encode_frame(State(k, (2048,) * 6, (0.0,) * 12, 48.0, 0, 0), k) for k in range(3)]
+    injector.push(frames[0] + frames[1], 0.0)
+    injector.push(frames[2], 0.001)
+    assert injector.pop_due(0.0029) == b''
+    assert injector.next_due() == pytest.approx(0.003)
+    assert injector.pop_due(0.0035) == frames[0] + frames[1]
+    assert injector.pop_due(0.004) == frames[2]
+    assert injector.frames == 3 and injector.dropped == injector.corrupted == 0
 
 
 # --- executable -------------------------------------------------------------------------------

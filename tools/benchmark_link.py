@@ -17,6 +17,8 @@ STATE with a SETPOINT, like ``hw_bridge`` does in the graph. It reports:
   ``last_setpoint_seq`` is *k* arrives (wire time both ways + the MCU's sample wait);
 * MCU counters: STATEs replaced (for lack of wire time or a late sample), watchdog trips,
   emulator stalls (the emulator process starved of CPU);
+* the emulator's CPU over the measured seconds, % of one core (utime + stime from
+  ``/proc/<pid>/stat``);
 * the theoretical limit from the frame sizes (``protocol.max_frame_rate_hz``): the STATE
   frame is the longer one, so it bounds the loop.
 
@@ -83,6 +85,7 @@ class LinkResult:
     watchdog_trips: int
     stalls: int
     seq_dropped: int
+    emulator_cpu_percent: float
 
     @property
     def sustained(self) -> bool:
@@ -90,6 +93,12 @@ class LinkResult:
             self.host_state_hz >= SUSTAINED_FRACTION * self.requested_hz
             and self.watchdog_trips == 0
         )
+
+
+def process_cpu_s(pid: int) -> float:
+    """CPU time (user + system) of process ``pid`` so far, s, from ``/proc/<pid>/stat``."""
+    fields = Path(f'/proc/{pid}/stat').read_text().rpartition(')')[2].split()
+    return (int(fields[11]) + int(fields[12])) / os.sysconf('SC_CLK_TCK')
 
 
 def _start_emulator(baud: int, stats: Path, seconds: float) -> tuple[subprocess.Popen, str]:
@@ -140,9 +149,12 @@ def _host_loop(process: subprocess.Popen, path: str, stats_path: Path, baud: int
     answered = -1
     warmup_end = time.monotonic() + 0.5
     end = warmup_end + seconds
+    cpu_start: tuple[float, float] | None = None
     while True:
         data = port.read(max(1, port.in_waiting))
         now = time.monotonic()
+        if cpu_start is None and now >= warmup_end:
+            cpu_start = (now, process_cpu_s(process.pid))
         if now >= end:
             break
         for frame in decoder.feed(data):
@@ -162,6 +174,8 @@ def _host_loop(process: subprocess.Popen, path: str, stats_path: Path, baud: int
             sent_at[seq] = written
             if len(sent_at) > 4096:
                 sent_at.clear()
+    assert cpu_start is not None
+    cpu_percent = 100.0 * (process_cpu_s(process.pid) - cpu_start[1]) / (now - cpu_start[0])
     send(Enable(False))
     port.close()
     time.sleep(0.7)  # one more stats-file period
@@ -183,6 +197,7 @@ def _host_loop(process: subprocess.Popen, path: str, stats_path: Path, baud: int
         watchdog_trips=int(after['watchdog_trips']),
         stalls=int(after['stalls']),
         seq_dropped=int(tracker.dropped),
+        emulator_cpu_percent=cpu_percent,
     )
 
 
@@ -195,7 +210,7 @@ def main(argv: list[str] | None = None) -> int:
     args = parser.parse_args(argv)
     print(f'{"baud":>9} {"asked Hz":>8} {"host Hz":>8} {"MCU Hz":>8} {"applied":>7} '
           f'{"lat p50/p99/max ms":>20} {"repl":>5} {"wire":>5} {"wdog":>4} {"stall":>5} '
-          f'{"gaps":>5}  sustained')
+          f'{"gaps":>5} {"emu CPU":>7}  sustained')
     for baud in args.bauds:
         limit = max_frame_rate_hz(MessageType.STATE, baud)
         best = 0
@@ -205,7 +220,8 @@ def main(argv: list[str] | None = None) -> int:
             print(f'{baud:>9} {rate:>8} {r.host_state_hz:>8.0f} {r.mcu_state_hz:>8.0f} '
                   f'{r.applied_per_state:>7.3f} {p50:>6.2f}/{p99:>6.2f}/{pmax:>6.2f} '
                   f'{r.replaced:>5} {r.wire_replaced:>5} {r.watchdog_trips:>4} {r.stalls:>5} '
-                  f'{r.seq_dropped:>5}  {"yes" if r.sustained else "no"}', flush=True)
+                  f'{r.seq_dropped:>5} {r.emulator_cpu_percent:>6.1f}%  '
+                  f'{"yes" if r.sustained else "no"}', flush=True)
             if r.sustained:
                 best = max(best, rate)
         setpoint_limit = max_frame_rate_hz(MessageType.SETPOINT, baud)
