@@ -134,6 +134,7 @@ from spine_hw_bridge.protocol import (
     Setpoint,
     State,
     encode_frame,
+    wire_size,
 )
 
 PLANT_COILS = 10
@@ -174,6 +175,11 @@ STATE path (:meth:`McuFirmware._state_frame`); the test compares its frames with
 ``protocol.encode_frame``."""
 
 _CRC = struct.Struct('<I')
+
+_SETPOINT_PAYLOAD = struct.Struct('<BBH' + Setpoint.STRUCT.format.lstrip('<') + 'I')
+"""A whole SETPOINT payload (header, body, CRC): the firmware's fast receive path."""
+
+_SETPOINT_WIRE_SIZE = wire_size(MessageType.SETPOINT)
 
 _OVER_CURRENT_BIT = int(FaultFlags.OVER_CURRENT)
 _WATCHDOG_BIT = int(FaultFlags.WATCHDOG)
@@ -447,6 +453,8 @@ class McuFirmware:
     def receive(self, data: bytes, now: float) -> None:
         """Advance to ``now`` (s), then process the bytes received from the host."""
         self._advance(now)
+        if self._receive_setpoint(data):
+            return
         for frame in self.decoder.feed(data):
             self._handle(frame)
         rejected = self.decoder.rejected_types
@@ -525,6 +533,33 @@ class McuFirmware:
         else:
             self.counters.heartbeat_acks += 1
 
+    def _receive_setpoint(self, data: bytes) -> bool:
+        """Fast path of :meth:`receive` for the common input, exactly one whole valid SETPOINT
+        frame with nothing buffered: decoded and checked here (COBS, length, CRC, version,
+        type; what :func:`~spine_hw_bridge.protocol.decode_payload` checks) and counted in
+        the decoder's ``frames_ok`` as the decoder would. Anything else returns False with
+        the decoder untouched, for :meth:`FrameDecoder.feed` to process."""
+        size = _SETPOINT_WIRE_SIZE
+        if (type(data) is not bytes or len(data) != size or data.find(0) != size - 1
+                or self.decoder.buffered):
+            return False
+        try:
+            payload = cobs.decode(data[:-1])
+        except cobs.DecodeError:
+            return False
+        if len(payload) != _SETPOINT_PAYLOAD.size:
+            return False
+        version, kind, seq, *raw, crc = _SETPOINT_PAYLOAD.unpack(payload)
+        if (version != PROTOCOL_VERSION or kind != MessageType.SETPOINT
+                or zlib.crc32(payload[:-_CRC.size]) != crc):
+            return False
+        self.decoder.frames_ok += 1
+        if self._rx_seq.update(seq).is_new:
+            self._on_setpoint(seq, tuple([value / 1000 for value in raw]))
+        else:
+            self.counters.setpoints_stale += 1
+        return True
+
     def _handle(self, frame: Frame) -> None:
         result = self._rx_seq.update(frame.seq)
         message = frame.message
@@ -532,7 +567,7 @@ class McuFirmware:
             if not result.is_new:
                 self.counters.setpoints_stale += 1
                 return
-            self._on_setpoint(frame.seq, message)
+            self._on_setpoint(frame.seq, message.currents_a)
         elif isinstance(message, Enable):
             self._rx_seq.reset()
             self._set_enabled(bool(message.enabled))
@@ -542,15 +577,15 @@ class McuFirmware:
         elif isinstance(message, Config):
             self._on_config(frame.seq, message)
 
-    def _on_setpoint(self, seq: int, message: Setpoint) -> None:
+    def _on_setpoint(self, seq: int, currents_a: tuple[float, ...]) -> None:
         if not self.enabled:
             self._reply(Ack(seq, MessageType.SETPOINT, AckStatus.DISABLED))
             return
         # round() is monotonic: the largest value decides (values are whole mA on the wire).
-        if round(max(message.currents_a) * 1000) > round(self.config.current_limit_a * 1000):
+        if round(max(currents_a) * 1000) > round(self.config.current_limit_a * 1000):
             self._reply(Ack(seq, MessageType.SETPOINT, AckStatus.LIMIT))
             return
-        self.setpoints_a = list(message.currents_a)
+        self.setpoints_a = list(currents_a)
         self._last_valid_us = self._steps * self._h_us
         self.watchdog_tripped = False
         self.last_setpoint_seq = seq

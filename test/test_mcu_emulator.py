@@ -448,6 +448,49 @@ def test_state_frames_are_the_protocol_encoding_of_their_values() -> None:
     assert saturated == encode_frame(message, 9)
 
 
+def test_fast_setpoint_receive_path_behaves_as_the_frame_decoder() -> None:
+    # receive() decodes a lone whole SETPOINT itself; everything must come out as through
+    # FrameDecoder: a second firmware with the fast path disabled gets the same bytes.
+    import random
+
+    rng = random.Random(11)
+    fast, plain = McuFirmware(), McuFirmware()
+    plain._receive_setpoint = lambda data: False  # the generic decoder for every input
+    chunks = [encode_frame(Enable(True), 0)]
+    for k in range(1, 400):
+        frame = encode_frame(Setpoint(currents(c0=rng.uniform(0, 3.2), c5=rng.uniform(0, 1))),
+                             rng.choice([k, k, k, k - 1, 0]))
+        roll = rng.random()
+        if roll < 0.1:
+            frame = corrupt_frame(frame, rng)  # CRC error
+        elif roll < 0.15:
+            frame = raw_frame(2, 0x01, k, bytes(24))  # other version
+        elif roll < 0.2:
+            frame = raw_frame(1, 0x01, k, bytes(22))  # short body
+        elif roll < 0.25:
+            frame = frame[:10]  # a frame split over two reads
+            chunks.append(frame)
+            frame = encode_frame(Setpoint(currents(c1=0.5)), k)[10:]
+        elif roll < 0.3:
+            frame = frame + encode_frame(Heartbeat(k), k)  # two frames in one read
+        elif roll < 0.33:
+            frame = bytes(frame[:-1]) + b'\x01\x00'  # bad COBS
+        chunks.append(frame)
+    t = 0.0
+    for chunk in chunks:
+        t += 0.5 * MS
+        fast.receive(chunk, t)
+        plain.receive(chunk, t)
+        assert fast.tick(t) == plain.tick(t)
+        assert fast.setpoints_a == plain.setpoints_a
+        assert fast.last_setpoint_seq == plain.last_setpoint_seq
+    for name in ('frames_ok', 'crc_errors', 'framing_errors', 'bytes_discarded', 'error_kinds'):
+        assert getattr(fast.decoder, name) == getattr(plain.decoder, name), name
+    assert fast.counters == plain.counters
+    assert fast.counters.setpoints_applied > 200 and fast.counters.setpoints_stale > 10
+    assert fast.decoder.crc_errors > 20 and fast.counters.acks['LIMIT'] > 5
+
+
 def test_frame_type_reads_the_type_without_decoding_and_agrees_with_decoding() -> None:
     import random
 
