@@ -192,13 +192,18 @@ def test_float64_multi_array_bytes_and_values_equal_rclpy(array):
     frame_id=texts,
     velocity=st.booleans(),
     effort=st.booleans(),
+    with_position=st.booleans(),
     stamp=st.tuples(int32, uint32),
     data=st.data(),
 )
-def test_joint_state_codec_fast_path_equals_rclpy(name, frame_id, velocity, effort, stamp, data):
-    codec = JointStateCodec(name, frame_id=frame_id, velocity=velocity, effort=effort)
+def test_joint_state_codec_fast_path_equals_rclpy(
+    name, frame_id, velocity, effort, with_position, stamp, data
+):
+    codec = JointStateCodec(name, frame_id=frame_id, velocity=velocity, effort=effort,
+                            position=with_position)
     count = len(name)
-    position = data.draw(st.lists(floats, min_size=count, max_size=count).map(tuple))
+    position = data.draw(st.lists(floats, min_size=count, max_size=count).map(tuple)) \
+        if with_position else ()
     speeds = data.draw(st.lists(floats, min_size=count, max_size=count).map(tuple)) if velocity \
         else ()
     efforts = data.draw(st.lists(floats, min_size=count, max_size=count).map(tuple)) if effort \

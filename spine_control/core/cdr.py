@@ -415,6 +415,7 @@ class JointStateCodec:
         frame_id: header.frame_id.
         velocity: the messages carry one velocity per joint (else an empty velocity).
         effort: the messages carry one effort per joint (else an empty effort).
+        position: the messages carry one position per joint (else an empty position).
 
     Raises:
         CdrError: a name or frame_id that CDR cannot carry (NUL, not encodable).
@@ -427,22 +428,25 @@ class JointStateCodec:
         frame_id: str = '',
         velocity: bool = True,
         effort: bool = False,
+        position: bool = True,
     ) -> None:
         self.name = tuple(name)
         self.frame_id = frame_id
         count = len(self.name)
-        self._counts = (count, count if velocity else 0, count if effort else 0)
+        self._counts = (count if position else 0, count if velocity else 0,
+                        count if effort else 0)
         zeros = (0.0,) * count
-        prototype = JointStateData(0, 0, frame_id, self.name, zeros,
+        prototype = JointStateData(0, 0, frame_id, self.name, zeros if position else (),
                                    zeros if velocity else (), zeros if effort else ())
         writer = _Writer('JointState')
         self._layout = _FixedLayout(writer, _write_joint_state(writer, prototype))
         self._pack = self._layout.packer.pack
         self._unpack_from = self._layout.unpacker.unpack_from
         self._constants = tuple(self._layout.constants)
-        velocity_end = count + self._counts[1]
-        self._slices = (slice(2, 2 + count), slice(2 + count, 2 + velocity_end),
-                        slice(2 + velocity_end, None))
+        position_end = 2 + self._counts[0]
+        velocity_end = position_end + self._counts[1]
+        self._slices = (slice(2, position_end), slice(position_end, velocity_end),
+                        slice(velocity_end, None))
 
     @property
     def size(self) -> int:
@@ -458,8 +462,8 @@ class JointStateCodec:
         effort: Sequence[float] = (),
     ) -> bytes:
         """Serialize one JointState of this layout: stamp ``sec`` (int32) + ``nanosec``
-        (uint32), and exactly one position (and velocity, effort where the layout has them)
-        per joint; an array the layout leaves empty must be empty.
+        (uint32), and exactly one value per joint in each of position, velocity and effort
+        that the layout has; an array the layout leaves empty must be empty.
 
         Raises:
             CdrError: a wrong array length naming the field, a stamp out of range or a

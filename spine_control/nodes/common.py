@@ -191,73 +191,80 @@ def _check_finite(values: tuple[float, ...], field: str) -> None:
 
 
 class JointStateReader:
-    """Reads serialized sensor_msgs/JointState (a ``raw=True`` subscription) in joint order.
+    """Reads serialized sensor_msgs/JointState (a ``raw=True`` subscription) in name order.
 
-    The layout the plants publish (``joint_names`` in order with position, velocity and
-    effort) is read by the fixed-layout codec in about 2 µs; any other (``ros2 topic pub``,
-    another joint order, absent velocity or effort) by the general decoder, then reordered
-    and checked like :func:`joint_state_to_arrays` (all joints required).
+    The layout this graph publishes on the topic (``names`` in order, the arrays of
+    ``layout``) is read by the fixed-layout codec in about 2 µs; any other (``ros2 topic
+    pub``, another order, other arrays) by the general decoder, then reordered and checked
+    like :func:`joint_state_to_arrays` (every name required, no unknown or duplicate one).
 
     Args:
-        joint_names: the joints, in the order of the returned tuples.
-        require_velocity: refuse a message without one velocity per joint.
+        names: the joints (or coils), in the order of the returned tuples.
+        layout: the arrays the graph's own publisher fills (the fast path).
+        require_position, require_velocity, require_effort: refuse a message that does not
+            carry one such value per name.
     """
 
     def __init__(
-        self, joint_names: Sequence[str] = JOINT_NAMES, *, require_velocity: bool = False
+        self,
+        names: Sequence[str] = JOINT_NAMES,
+        *,
+        layout: Sequence[str] = ('position', 'velocity', 'effort'),
+        require_position: bool = True,
+        require_velocity: bool = False,
+        require_effort: bool = False,
     ) -> None:
-        self._names = tuple(joint_names)
-        self._codec = JointStateCodec(self._names, velocity=True, effort=True)
-        self._require_velocity = require_velocity
+        self._names = tuple(names)
+        self._codec = JointStateCodec(self._names, position='position' in layout,
+                                      velocity='velocity' in layout, effort='effort' in layout)
+        self._required = (require_position, require_velocity, require_effort)
 
     def read(self, data: bytes) -> JointSample:
-        """The message in joint order.
+        """The message in name order.
 
         Raises:
             MessageError: naming the field: malformed bytes, an unknown, duplicate or missing
-                joint, a length mismatch, a non-finite value, no velocity when required.
+                name, a length mismatch, a non-finite value, a required array absent.
         """
         try:
             msg = self._codec.decode(data)
         except CdrError as error:
             raise MessageError(str(error)) from None
-        if msg.name is self._names:
-            position, velocity, effort = msg.position, msg.velocity, msg.effort
-        else:
-            position, velocity, effort = self._reorder(msg.name, msg.position, msg.velocity,
-                                                       msg.effort)
-        _check_finite(position, 'position')
-        if velocity:
-            _check_finite(velocity, 'velocity')
-        elif self._require_velocity:
-            raise MessageError(f'velocity: required ({len(self._names)} values), got none')
-        if effort:
-            _check_finite(effort, 'effort')
-        return JointSample(msg.sec, msg.nanosec, position, velocity, effort)
+        fields = (msg.position, msg.velocity, msg.effort)
+        if msg.name is not self._names:
+            fields = self._reorder(msg.name, fields)
+        count = len(self._names)
+        for field, values, required in zip(_FIELDS, fields, self._required, strict=True):
+            if values:
+                _check_finite(values, field)
+            elif required:
+                raise MessageError(f'{field}: required ({count} values), got none')
+        return JointSample(msg.sec, msg.nanosec, *fields)
 
     def _reorder(
-        self, names: tuple[str, ...], *fields: tuple[float, ...]
+        self, names: tuple[str, ...], fields: tuple[tuple[float, ...], ...]
     ) -> tuple[tuple[float, ...], ...]:
         if len(set(names)) != len(names):
-            raise MessageError(f'name: duplicate joint names in {list(names)}')
+            raise MessageError(f'name: duplicate names in {list(names)}')
         for name in names:
             if name not in self._names:
-                raise MessageError(
-                    f'name: unknown joint {name!r} (known: {", ".join(self._names)})')
+                raise MessageError(f'name: unknown name {name!r} (known: {", ".join(self._names)})')
         for name in self._names:
             if name not in names:
-                raise MessageError(f'name: missing joint {name!r}')
+                raise MessageError(f'name: missing {name!r}')
         order = [names.index(name) for name in self._names]
         out = []
-        for field, values in zip(('position', 'velocity', 'effort'), fields, strict=True):
-            if field != 'position' and not values:
+        for field, values in zip(_FIELDS, fields, strict=True):
+            if not values:
                 out.append(())
                 continue
             if len(values) != len(names):
-                raise MessageError(
-                    f'{field}: expected {len(names)} values, got {len(values)}')
+                raise MessageError(f'{field}: expected {len(names)} values, got {len(values)}')
             out.append(tuple(values[index] for index in order))
         return tuple(out)
+
+
+_FIELDS = ('position', 'velocity', 'effort')
 
 
 class ArrayReader:
