@@ -1,32 +1,45 @@
 """``sim_plant``: the simulated spine (MuJoCo plant) as a ROS 2 node.
 
 A thin ROS layer over :class:`spine_sim.plant.SpinePlant` (the ROS-free plant: six-link
-chain, springs, hard stops, pin damping, PI current loops with L(θ), R and the 48 V limit,
-2-D torque map with saturation, encoder model). This node only converts messages, keeps
-the simulation time and decides *when* the plant advances.
+chain, springs, rigid hard stops, pin damping, PI current loops with L(θ), R and the 48 V
+limit, 2-D torque map with saturation, encoder model). This node only converts messages,
+keeps the simulation time and decides *when* the plant advances.
 
 Topics (relative names; the nodes run in ``/spine`` by default):
 
-* subscribes ``coil_current_command`` (std_msgs/Float64MultiArray): 10 current set-points,
-  A, in COIL_LAYOUT order ``[j1c1, j1c2, …, j5c2]``. Refused (logged, counted, last good
-  command kept) when the length is not 10 or an element is NaN/inf, negative (set-points
-  are magnitudes; the coil decides the direction) or above ``current_limit_a`` of the
-  model file (3 A).
+* subscribes ``coil_current_command`` (sensor_msgs/JointState): ``name`` the coils
+  ``j1c1, j1c2, …, j5c2`` (any order), ``effort`` their current set-points, A;
+  ``header.stamp`` the stamp of the ``joint_states`` the command answers (the allocator
+  copies it from the controller's torque command), or zero for a command that answers no
+  state (the stale-input zeros of the controller and allocator, a hand-made
+  ``ros2 topic pub``). Refused (logged, counted, last good command kept) when a coil is
+  missing or unknown, or a set-point is NaN/inf, negative (set-points are magnitudes; the
+  coil decides the direction) or above ``current_limit_a`` of the model file (3 A).
 * publishes ``joint_states`` (sensor_msgs/JointState): ``joint_1``..``joint_5`` encoder
   position (rad), velocity estimate (rad/s) and net actuator (coil) torque (N·m);
-  ``header.stamp`` = simulation time of the sample.
+  ``header.stamp`` = time of the sample (see "Time").
 * publishes ``coil_currents`` (std_msgs/Float64MultiArray): 10 measured coil currents, A,
   labelled with the COIL_LAYOUT.
+* publishes ``loop_latency`` (std_msgs/Float64, 10 Hz, keep-last 1, transient local): the
+  90th percentile of the last second's state → application latencies, s, for the joint
+  controller's delay compensation (``latency_s: -1``).
 * publishes ``/clock`` (rosgraph_msgs/Clock) on every step, so the other nodes can run with
   ``use_sim_time:=true``. QoS reliable, keep-last 1: rclpy's and rclcpp's TimeSource
   subscribe best-effort depth 1, which a reliable writer serves, as it serves reliable
   readers (``ros2 topic echo``, bags).
 * publishes ``/diagnostics``: mode, sim time, achieved real-time factor, steps, commands
-  received/refused (and the last reason), idle/stale/dropped steps, hard-stop hits, coils
-  at the bus-voltage limit.
+  received/refused (and the last reason), unstamped/late/overwritten commands, unanswered
+  states, idle/stale/dropped steps, the latency percentiles, hard-stop contacts, coils at
+  the bus-voltage limit.
 * service ``~/reset`` (std_srvs/Trigger): plant back to ``initial_positions_deg`` at rest,
   command cleared. Simulation time keeps running forward (``/clock`` never jumps back); the
   reset state is published at the current time.
+
+Time. Stamps are ``origin + steps × period``. In ``paced`` mode the origin is the system
+clock at start-up (rounded to a period), so with ``real_time_factor`` 1 the stamps are wall
+time: nodes on wall time and nodes on ``/clock`` agree with them (and with a hardware
+bridge's host stamps). ``lockstep`` time starts at 0; the nodes must then follow ``/clock``
+(``spine_bringup --mode lockstep`` sets ``use_sim_time``).
 
 Modes (parameter ``mode``):
 
@@ -35,48 +48,26 @@ Modes (parameter ``mode``):
   current when there is none or it is older than ``input_timeout_s`` (the MCU watchdog).
   A late tick catches up by several steps (at most :data:`MAX_CATCH_UP_STEPS`); a longer
   backlog is dropped and counted, so sim time never runs away from wall time.
-* ``lockstep``: the state at t_k is published; the first accepted command *sent after*
-  that state was published is applied for exactly one period, then ``/clock`` and the
-  state at t_k+1 are published: the plant advances at most once per published state. A refused
-  command does not advance time. When nothing advanced for ``lockstep_idle_s`` (steady
-  clock), the plant advances one period with zero current (``lockstep_advance_when_idle``,
-  default) or only re-publishes the current state, and repeats that every
-  ``lockstep_idle_s``: a graph that starts later gets going, and a dead controller cannot
-  freeze a test. Once a controller has answered, the plant idles no sooner than
-  ``lockstep_stall_tolerance_s`` (1 s) after its last answer: a controller stalled by a busy
-  machine then finds its state still waiting. After a longer stall the controller still
-  answers the states the plant idled past (up to its queue depth): those late answers are
-  counted (``late_answers_not_advancing``) and not paired with the newer state, where each
-  would otherwise have left every later command a step late for good (measured: two 0.35 s
-  controller stalls with a 0.1 s idle and no such care took the swing from 1 % to 38-78 %
-  RMS error). The protocol is one command per state: two publishers of
-  ``coil_current_command`` break the pairing (``idle_steps`` on ``/diagnostics`` counts idle
-  advances).
+* ``lockstep``: the state at t_k is published; the command whose stamp is t_k is applied
+  for exactly one period, then ``/clock`` and the state at t_k+1 are published: the plant
+  advances once per answered state. Commands that answer no state (stamp 0: the
+  stale-input zeros) or an older one (a controller catching up after a stall) do not
+  advance it (``unstamped_commands``, ``late_commands``). When nothing advanced for
+  ``lockstep_idle_s`` (steady clock), the plant advances one period with zero current
+  (``lockstep_advance_when_idle``, default) or only re-publishes the current state, and
+  repeats that every ``lockstep_idle_s``: a graph that starts later gets going, and a dead
+  controller cannot freeze a test. Once a controller has answered, the plant idles no
+  sooner than ``lockstep_stall_tolerance_s`` (1 s) after its last answer, so a controller
+  stalled by a busy machine finds its state still waiting.
 
-  Pairing. Float64MultiArray has no header, so a command cannot name the state it answers;
-  the plant uses causality instead. Every command's DDS ``source_timestamp`` (the
-  publisher's system clock at publish time, from the subscription's message info) is
-  compared with the system time at which the current state was published: a command
-  published *before* the state existed (a watchdog zero of the controller or allocator
-  from a stale period, a late answer to an earlier state) cannot be its answer and is not
-  applied (``early_commands`` on ``/diagnostics``); a command arriving after the plant
-  already advanced for this state is not applied either (``extra_commands``); both only
-  update the latest command. The controller and allocator are event driven and their
-  watchdogs publish zeros only while their input is stale (> 50 ms without input), so after
-  a start-up or a stall the first state answered in time is paired exactly again; a residual
-  one-step mismatch is possible only right after a stall of more than ``input_timeout_s``.
-  ``lockstep_causal_pairing: false`` (e.g. publishers on other hosts with skewed clocks)
-  applies the first command that arrives after the state instead.
-
-  Latency (both modes): for every state answered before the next state was published, the
-  steady-clock time from its publication to the arrival of the first command after it is
-  recorded (only when the state before it was answered too, so a late answer to an older
-  state is never taken for a fast answer to this one; states left unanswered count in
-  ``unanswered_states``: in paced mode those cycles ran on the previous command).
-  ``/diagnostics`` reports its
-  ``latency_p50_ms``, ``latency_p99_ms`` and ``latency_max_ms`` over the last
-  :data:`LATENCY_WINDOW` states (``latency_samples`` of them) — the state → current-command
-  turnaround of the graph as the plant sees it (``tools/benchmark_graph.py`` reads it).
+Latency (both modes): when a stamped command starts acting (the step it is first applied
+to), the plant records ``step time − command stamp``, the loop's state → application
+latency as the plant sees it: 0 in lockstep, whole periods in paced mode.
+``/diagnostics`` reports ``latency_p50_ms``, ``latency_p99_ms`` and ``latency_max_ms`` over
+the last :data:`LATENCY_WINDOW` applied commands (``latency_samples``), and
+``loop_latency`` the recent 90th percentile. A command replaced by a newer one before any
+step applied it counts in ``overwritten_commands``; a state with no answer before the next
+one in ``unanswered_states`` (in paced mode its cycle ran on the previous command).
 
 The node is the clock source and never runs on simulated time itself: ``use_sim_time:=true``
 is reset to false with a warning (and refused at run time); its timers use the steady clock.
@@ -100,18 +91,20 @@ from rclpy.parameter import Parameter
 from rclpy.timer import Timer
 from rosgraph_msgs.msg import Clock as ClockMsg
 from sensor_msgs.msg import JointState
-from std_msgs.msg import Float64MultiArray
+from std_msgs.msg import Float64, Float64MultiArray
 from std_srvs.srv import Trigger
 
 from spine_control.core.actuator import TorqueMap, default_torque_map, load_torque_map_csv
-from spine_control.core.cdr import CdrError, Float64MultiArrayCodec, JointStateCodec, encode_clock
+from spine_control.core.cdr import Float64MultiArrayCodec, JointStateCodec, encode_clock
 from spine_control.core.params import N_JOINTS, ConfigError, SpineParams, load_spine_params
 from spine_control.nodes.common import (
     CLOCK_QOS,
     COIL_LABELS,
     CONTROL_QOS,
     JOINT_NAMES,
+    LATENCY_QOS,
     Diagnostics,
+    JointStateReader,
     MessageError,
     ParameterError,
     check_ranges,
@@ -137,21 +130,20 @@ CURRENT_TOLERANCE_A = 1e-9
 """Slack on the current limit so that a set-point clamped to exactly the limit passes."""
 DIAGNOSTICS_PERIOD_S = 0.5
 """Period of /diagnostics, s; the achieved real-time factor is averaged over it."""
-LATENCY_WINDOW = 200_000
-"""States over which the state → command latency percentiles are reported."""
+LATENCY_WINDOW = 20_000
+"""Applied commands over which /diagnostics reports the latency percentiles (20 s at 1 kHz)."""
 INITIAL_POSITIONS = 'initial_positions_deg'
 
-LATE_ANSWERS_MAX = CONTROL_QOS.depth - 1
-"""Lockstep: most late answers expected after idle advances. A stalled controller answers at
-most the states its ``joint_states`` queue holds (CONTROL_QOS depth), the newest of which is
-the current state."""
+LATENCY_PERIOD_S = 0.1
+"""Period of ``loop_latency``, s (10 Hz)."""
 
 PLANT_FIELDS = tuple(item for item in PLANT_CONFIG_FIELDS if item.name != 'initial_positions_rad')
 """Plant options declared as parameters under their dotted names (``current_loop.kp_v_per_a``,
 nested YAML ``current_loop: {kp_v_per_a: …}``); start positions are ``initial_positions_deg``."""
 
 def parse_current_command(data: Sequence[float], limit_a: float) -> list[float]:
-    """Validate a ``coil_current_command`` payload; return the 10 set-points, A.
+    """Validate the set-points of a ``coil_current_command`` (its ``effort``, in
+    :data:`COIL_LABELS` order); return the 10 set-points, A.
 
     Raises:
         MessageError: naming the element (index and coil label) that is missing, not
@@ -159,14 +151,14 @@ def parse_current_command(data: Sequence[float], limit_a: float) -> list[float]:
     """
     if len(data) != N_COILS:
         raise MessageError(
-            f'data: expected {N_COILS} coil currents ({",".join(COIL_LABELS)}), got {len(data)}'
-        )
+            f'effort: expected {N_COILS} coil currents ({",".join(COIL_LABELS)}), '
+            f'got {len(data)}')
     currents = [float(value) for value in data]
     ceiling = limit_a + CURRENT_TOLERANCE_A
     if min(currents) >= 0.0 and max(currents) <= ceiling and math.isfinite(sum(currents)):
         return currents
     for index, value in enumerate(currents):
-        where = f'data[{index}] ({COIL_LABELS[index]})'
+        where = f'effort[{index}] ({COIL_LABELS[index]})'
         if not math.isfinite(value):
             raise MessageError(f'{where}: not a finite number ({value})')
         if value < 0.0:
@@ -226,7 +218,6 @@ class SimPlantNode(Node):
         self._lockstep_idle_s = float(get('lockstep_idle_s').value)
         self._stall_tolerance_s = float(get('lockstep_stall_tolerance_s').value)
         self._advance_when_idle = bool(get('lockstep_advance_when_idle').value)
-        self._causal_pairing = bool(get('lockstep_causal_pairing').value)
 
         self._params: SpineParams = self._load_model()
         self._current_limit_a = float(self._params.current_limit_a)
@@ -241,25 +232,30 @@ class SimPlantNode(Node):
         self._period_ns = round(NS_PER_S / rate_hz)
         self._period_s = self._period_ns / NS_PER_S
         self._steps = 0
+        # Stamps: steps × period after the origin. Paced, the origin is the system clock at
+        # start (a whole number of periods), so that nodes on wall time and nodes on /clock
+        # see the same stamps as this plant; lockstep runs its own time from 0.
+        self._origin_ns = (
+            time.time_ns() // self._period_ns * self._period_ns if self._mode == 'paced' else 0)
         self._zero = [0.0] * N_COILS
-        self._command = self._zero
+        # The newest accepted command and its stamp (0: it answers no state); paced, the one
+        # latched at the last step is what the next step applies (see _on_pace_tick).
+        self._command: tuple[list[float], int] = (self._zero, 0)
+        self._latched: tuple[list[float], int] = (self._zero, 0)
+        self._applied_stamp_ns = 0  # stamp of the command the last step applied
         self._last_command_s = -math.inf  # steady time of the last accepted command
         self._last_step_s = time.monotonic()  # steady time of the last advance or publish
 
         # Counters for /diagnostics (formatted only when it is published).
         self._received = 0
-        self._extra_commands = 0
-        self._zero_commands = 0
-        self._early_commands = 0
-        self._late_due = 0  # answers still to come for states left behind (idle, reset)
-        self._command_for_state = False  # a non-zero command arrived since the last publish
-        self._late_answers = 0
-        self._last_answer_s = -math.inf  # steady time of the last non-zero command
-        self._waiting = False  # a state is published and no command was paired with it yet
-        self._published_wall_ns = 0  # system time just before the last state publish
-        self._published_steady_s = -math.inf  # steady time just before the last state publish
+        self._unstamped = 0  # commands answering no state (stamp 0: watchdog zeros, CLI)
+        self._late = 0  # commands answering a state already left behind
+        self._unknown = 0  # stamps of no state this plant published (another plant's?)
+        self._overwritten = 0  # stamped commands replaced by a newer one before acting
+        self._answered = False  # the current state got its answer
+        self._last_answer_s = -math.inf  # steady time of the last answer
         self._latencies_s: deque[float] = deque(maxlen=LATENCY_WINDOW)
-        self._previous_answered = False  # the state before the current one was answered
+        self._recent_latencies_s: deque[float] = deque(maxlen=max(1, rate_hz))
         self._unanswered = 0  # states with no command before the next state was published
         self._refused = 0
         self._last_refusal = ''
@@ -277,13 +273,16 @@ class SimPlantNode(Node):
         # messages"); the command subscription is raw too.
         self._state_codec = JointStateCodec(JOINT_NAMES, velocity=True, effort=True)
         self._currents_codec = Float64MultiArrayCodec.labelled(COIL_LABELS)
-        self._command_codec = Float64MultiArrayCodec.labelled(COIL_LABELS)
+        self._command_reader = JointStateReader(COIL_LABELS, layout=('effort',),
+                                                require_position=False, require_effort=True)
+        self._latency_msg = Float64()
 
         self._clock_pub = self.create_publisher(ClockMsg, '/clock', CLOCK_QOS)
         self._state_pub = self.create_publisher(JointState, 'joint_states', CONTROL_QOS)
         self._currents_pub = self.create_publisher(Float64MultiArray, 'coil_currents', CONTROL_QOS)
+        self._latency_pub = self.create_publisher(Float64, 'loop_latency', LATENCY_QOS)
         self._command_sub = self.create_subscription(
-            Float64MultiArray, 'coil_current_command', self._on_command, CONTROL_QOS, raw=True
+            JointState, 'coil_current_command', self._on_command, CONTROL_QOS, raw=True
         )
         self._reset_srv = self.create_service(Trigger, '~/reset', self._on_reset)
         self._diagnostics = Diagnostics(
@@ -291,6 +290,7 @@ class SimPlantNode(Node):
         )
 
         self._steady = steady_clock()
+        self.create_timer(LATENCY_PERIOD_S, self._publish_latency, clock=self._steady)
         self._pace_timer: Timer | None = None
         self._idle_timer: Timer | None = None
         self._start_timers()
@@ -339,9 +339,6 @@ class SimPlantNode(Node):
                 'still waiting, s', value_range=(0.0, 10.0))
         declare(self, 'lockstep_advance_when_idle', True, 'lockstep mode, when idle: advance '
                 'one step with zero current (true) or only re-publish the state (false)')
-        declare(self, 'lockstep_causal_pairing', True, 'lockstep mode: apply only a command '
-                'published (DDS source timestamp, system clock) after the current state; '
-                'false = the first command that arrives after it')
         declare(self, 'model_file', '', "spine model YAML ('' = shipped "
                 'config/spine_model.yaml)', read_only=True)
         declare(self, 'torque_map_file', '', "coil-1 torque map CSV ('' = shipped "
@@ -390,8 +387,6 @@ class SimPlantNode(Node):
                 self._stall_tolerance_s = float(parameter.value)
             elif parameter.name == 'lockstep_advance_when_idle':
                 self._advance_when_idle = bool(parameter.value)
-            elif parameter.name == 'lockstep_causal_pairing':
-                self._causal_pairing = bool(parameter.value)
         if restart:
             self._start_timers()
 
@@ -451,7 +446,14 @@ class SimPlantNode(Node):
             )
 
     def _on_pace_tick(self) -> None:
-        """Paced mode: advance to where wall time × real_time_factor puts sim time."""
+        """Paced mode: advance to where wall time × real_time_factor puts sim time.
+
+        Each step applies the command latched when the step before it ended, as an MCU
+        latches set-points at its control tick: a command arriving during [t_k, t_k+1]
+        acts from t_k+1 (one period after the state it answers at best), never back in time
+        over an interval already begun. Steps of a catch-up (a late tick) after the first
+        apply the newest command.
+        """
         now = time.monotonic()
         sim_elapsed_s = (now - self._pace_origin_s) * self._real_time_factor
         due = self._pace_origin_steps + int(sim_elapsed_s / self._period_s) - self._steps
@@ -463,11 +465,12 @@ class SimPlantNode(Node):
             self._pace_origin_s += skipped * self._period_s / self._real_time_factor
             due = MAX_CATCH_UP_STEPS
         stale = now - self._last_command_s > self._input_timeout_s
-        currents = self._zero if stale else self._command
         if stale:
             self._stale_steps += due
-        for _ in range(due):
-            self._advance(currents)
+        for step in range(due):
+            command = self._latched if step == 0 else self._command
+            self._advance(*((self._zero, 0) if stale else command))
+        self._latched = self._command
 
     def _on_idle_tick(self) -> None:
         """Lockstep mode: keep the graph (and /clock) going when no command comes."""
@@ -476,19 +479,17 @@ class SimPlantNode(Node):
             return
         if now - self._last_answer_s < self._stall_tolerance_s:
             return  # a controller that answered this recently is stalled, not gone
-        self._expect_late_answer(now)
         if self._advance_when_idle:
             self._idle_steps += 1
             self._advance(self._zero)
         else:
             self._publish_state(self._plant.measure())
 
-    def _on_command(self, data: bytes, info: Any = None) -> None:
-        arrival_s = time.monotonic()
+    def _on_command(self, data: bytes) -> None:
         try:
-            currents = parse_current_command(self._command_codec.decode(data).data,
-                                             self._current_limit_a)
-        except (CdrError, MessageError) as error:
+            command = self._command_reader.read(data)
+            currents = parse_current_command(command.effort, self._current_limit_a)
+        except MessageError as error:
             self._refused += 1
             self._last_refusal = str(error)
             self.get_logger().warning(
@@ -496,69 +497,50 @@ class SimPlantNode(Node):
             )
             return
         self._received += 1
-        self._command = currents
-        self._last_command_s = arrival_s
+        self._last_command_s = time.monotonic()
         if any(coil1 > 0.0 and coil2 > 0.0 for coil1, coil2 in zip(currents[0::2],
                                                                  currents[1::2], strict=True)):
             self._both_coils += 1
-        if self._mode == 'lockstep' and not any(currents):
-            # An all-zero command is a stop, not an answer: the controller and allocator
-            # watchdogs send them when their input looks stale, which under load also
-            # happens while the plant is merely slow. Counting one as the answer to the
-            # current state would leave every later command a step late for good; a graph
-            # that only sends zeros is kept going by the idle advance (with zero current).
-            self._zero_commands += 1
+        stamp_ns = command.stamp_ns
+        if not stamp_ns:
+            self._unstamped += 1  # a stop or a hand-made command: applied, answers nothing
+            self._command = (currents, 0)
             return
-        if self._mode == 'lockstep':
-            late = self._is_late_answer(arrival_s)
-            self._last_answer_s = arrival_s
-            self._command_for_state = True
-            if late:
-                self._late_answers += 1
+        current_ns = self._stamp_ns()
+        if stamp_ns != current_ns:
+            # Not the answer to the current state: a late one (applied, it is the newest
+            # command) or a stamp this plant never published.
+            if stamp_ns < current_ns and (current_ns - stamp_ns) % self._period_ns == 0:
+                self._late += 1
+            else:
+                self._unknown += 1
+            if self._mode == 'lockstep':
                 return
-        if not self._waiting:
-            self._extra_commands += 1
-            return
-        if self._mode == 'lockstep' and self._causal_pairing:
-            source_ns = _source_timestamp_ns(info)
-            if source_ns and source_ns < self._published_wall_ns:
-                self._early_commands += 1
-                return
-        self._waiting = False
-        if self._previous_answered:
-            self._latencies_s.append(arrival_s - self._published_steady_s)
+        elif self._answered:
+            return  # a second answer to one state (two controllers?): the first one counts
+        else:
+            self._answered = True
+            self._last_answer_s = self._last_command_s
+        newest_stamp = self._command[1]
+        if newest_stamp and newest_stamp not in (self._applied_stamp_ns, self._latched[1]):
+            self._overwritten += 1
+        self._command = (currents, stamp_ns)
         if self._mode == 'lockstep':
-            self._advance(currents)
+            self._advance(currents, stamp_ns)
 
-    def _late_answer_horizon_s(self) -> float:
-        """Longest controller silence after which late answers are still expected, s: the
-        stall tolerance plus the time its queue of states takes to fill at one idle advance
-        per idle period. After a longer silence the controller counts as gone (a new one
-        answers only new states)."""
-        return self._stall_tolerance_s + (LATE_ANSWERS_MAX + 1) * self._lockstep_idle_s
+    def _stamp_ns(self) -> int:
+        """Stamp of the current state (the time the next step starts from), ns."""
+        return self._origin_ns + self._steps * self._period_ns
 
-    def _expect_late_answer(self, now: float) -> None:
-        """A new state is about to replace the unanswered current one (idle advance, reset):
-        if no command at all came for it but a controller answered recently, that controller
-        is stalled, not gone, and will still answer the old state; that answer must not be
-        paired with the new state. (A state that got a command taken for a late answer
-        expects none: so a wrong guess costs one idle period, never a loop.)"""
-        silent = self._waiting and not self._command_for_state
-        if silent and now - self._last_answer_s < self._late_answer_horizon_s():
-            self._late_due = min(self._late_due + 1, LATE_ANSWERS_MAX)
-
-    def _is_late_answer(self, now: float) -> bool:
-        """Whether a non-zero command arriving at ``now`` answers a state already left behind
-        (none are expected after a silence longer than the horizon)."""
-        if now - self._last_answer_s > self._late_answer_horizon_s():
-            self._late_due = 0
-        if not self._late_due:
-            return False
-        self._late_due -= 1
-        return True
-
-    def _advance(self, currents: Sequence[float]) -> None:
-        """Apply ``currents`` (A) for one period of sim time, then publish the new state."""
+    def _advance(self, currents: Sequence[float], stamp_ns: int = 0) -> None:
+        """Apply ``currents`` (A), the command stamped ``stamp_ns`` (0: none), for one period
+        of sim time, then publish the new state."""
+        if stamp_ns and stamp_ns != self._applied_stamp_ns:
+            # The command starts acting now: its state → application latency.
+            latency_s = (self._stamp_ns() - stamp_ns) / NS_PER_S
+            self._latencies_s.append(latency_s)
+            self._recent_latencies_s.append(latency_s)
+        self._applied_stamp_ns = stamp_ns
         self._plant.step(currents, self._period_s)
         self._steps += 1
         measurement = self._plant.measure()
@@ -572,14 +554,10 @@ class SimPlantNode(Node):
 
     def _publish_state(self, measurement: PlantMeasurement) -> None:
         """Publish /clock, joint_states and coil_currents stamped with the current sim time."""
-        seconds, nanoseconds = divmod(self._steps * self._period_ns, NS_PER_S)
-        if self._waiting and self._received:
+        seconds, nanoseconds = divmod(self._stamp_ns(), NS_PER_S)
+        if not self._answered and self._received:
             self._unanswered += 1
-        self._command_for_state = False
-        self._previous_answered = not self._waiting
-        self._waiting = True
-        self._published_wall_ns = time.time_ns()
-        self._published_steady_s = time.monotonic()
+        self._answered = False
         self._clock_pub.publish(encode_clock(seconds, nanoseconds))
         self._state_pub.publish(self._state_codec.encode(
             seconds, nanoseconds, measurement.positions_rad.tolist(),
@@ -587,6 +565,15 @@ class SimPlantNode(Node):
         self._currents_pub.publish(
             self._currents_codec.encode(measurement.coil_currents_a.tolist()))
         self._last_step_s = time.monotonic()
+
+    def _publish_latency(self) -> None:
+        """``loop_latency``: the 90th percentile of the last second's state → application
+        latencies (nothing before the first stamped command was applied)."""
+        recent = self._recent_latencies_s
+        if recent:
+            ordered = sorted(recent)
+            self._latency_msg.data = ordered[min(len(ordered) - 1, int(0.9 * len(ordered)))]
+            self._latency_pub.publish(self._latency_msg)
 
     def _on_reset(self, request: Trigger.Request, response: Trigger.Response) -> Trigger.Response:
         positions = self._initial_positions_rad()
@@ -596,11 +583,9 @@ class SimPlantNode(Node):
             response.success = False
             response.message = f'reset refused: {error}'
             return response
-        self._command = self._zero
+        self._command = self._latched = (self._zero, 0)
         self._last_command_s = -math.inf
         self._at_hard_stop = np.zeros(N_JOINTS, dtype=bool)
-        if self._mode == 'lockstep':
-            self._expect_late_answer(time.monotonic())
         self._publish_state(self._plant.measure())
         degrees = ', '.join(f'{math.degrees(angle):g}' for angle in positions)
         response.success = True
@@ -647,20 +632,20 @@ class SimPlantNode(Node):
             stale_command_steps=self._stale_steps,
             dropped_steps=self._dropped_steps,
             both_coils_commands=self._both_coils,
-            extra_commands=self._extra_commands,
-            zero_commands_not_advancing=self._zero_commands,
-            early_commands=self._early_commands,
-            late_answers_not_advancing=self._late_answers,
+            unstamped_commands=self._unstamped,
+            late_commands=self._late,
+            unknown_stamp_commands=self._unknown,
+            overwritten_commands=self._overwritten,
             unanswered_states=self._unanswered,
             **self._latency_summary(),
             hard_stop_hits=[int(count) for count in self._hard_stop_hits],
             at_hard_stop=[bool(flag) for flag in self._at_hard_stop],
             voltage_limited_steps=self._voltage_limited_steps,
+            stamp_origin_s=self._origin_ns / NS_PER_S,
         )
 
-
     def _latency_summary(self) -> dict[str, float]:
-        """p50/p99/max of the state → first-command latency, ms (NaN before any)."""
+        """p50/p99/max of the state → application latency, ms (NaN before any)."""
         if not self._latencies_s:
             nan = float('nan')
             return {'latency_samples': 0, 'latency_p50_ms': nan, 'latency_p99_ms': nan,
@@ -669,14 +654,6 @@ class SimPlantNode(Node):
         p50, p99 = np.percentile(values, (50.0, 99.0))
         return {'latency_samples': int(values.size), 'latency_p50_ms': float(p50),
                 'latency_p99_ms': float(p99), 'latency_max_ms': float(values.max())}
-
-
-def _source_timestamp_ns(info: Any) -> int:
-    """The DDS source timestamp (ns, publisher's system clock) of a message info, 0 if none."""
-    if isinstance(info, dict):
-        value = info.get('source_timestamp', 0)
-        return int(value) if isinstance(value, int) else 0
-    return 0
 
 
 HELP_DESCRIPTION = (
@@ -696,11 +673,16 @@ def _plant_help() -> str:
 
 HELP_EPILOG = f"""\
 topics (relative names, run with --ros-args -r __ns:=/spine):
-  sub  coil_current_command  std_msgs/Float64MultiArray  10 currents A [j1c1, j1c2, ..., j5c2]
+  sub  coil_current_command  sensor_msgs/JointState      name j1c1..j5c2, effort = current A;
+                                                         stamp = the joint_states it answers
+                                                         (0 = none)
   pub  joint_states          sensor_msgs/JointState      position rad, velocity rad/s,
                                                          effort N*m; stamp = sim time
   pub  coil_currents         std_msgs/Float64MultiArray  10 measured currents A
-  pub  /clock                rosgraph_msgs/Clock         sim time, every step
+  pub  loop_latency          std_msgs/Float64            state -> application latency s
+                                                         (p90 of the last second, 10 Hz)
+  pub  /clock                rosgraph_msgs/Clock         sim time, every step (paced: starts
+                                                         at the wall clock's time)
   pub  /diagnostics          diagnostic_msgs/DiagnosticArray
   srv  ~/reset               std_srvs/Trigger            back to initial_positions_deg at rest
 
@@ -712,7 +694,6 @@ parameters (-p name:=value or --params-file config/spine.yaml):
   lockstep_idle_s             0.1       lockstep: idle step after this long without a step
   lockstep_stall_tolerance_s  1.0       lockstep: but not sooner after a controller's last answer
   lockstep_advance_when_idle  true      lockstep idle: step with zero current | re-publish
-  lockstep_causal_pairing     true      lockstep: apply only commands published after the state
   model_file                  ''        spine model YAML ('' = shipped)
   torque_map_file             ''        coil-1 torque map CSV ('' = shipped)
   torque_map_coil2_file       ''        coil-2 torque map CSV ('' = mirror of coil 1)

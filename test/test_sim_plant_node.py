@@ -24,10 +24,10 @@ from rclpy.parameter import Parameter
 from ros_harness import RosHarness, diagnostic_values, domain_id_for, isolated_environment
 from rosgraph_msgs.msg import Clock
 from sensor_msgs.msg import JointState
-from std_msgs.msg import Float64MultiArray
+from std_msgs.msg import Float64, Float64MultiArray
 from std_srvs.srv import Trigger
 
-from spine_control.nodes.common import COIL_LABELS, CONTROL_QOS, MessageError
+from spine_control.nodes.common import COIL_LABELS, CONTROL_QOS, LATENCY_QOS, MessageError
 from spine_sim.sim_plant_node import (
     N_COILS,
     ParameterError,
@@ -116,8 +116,11 @@ class Probe:
                                  CONTROL_QOS)
         node.create_subscription(DiagnosticArray, '/diagnostics', self._on_diagnostics, 10)
         self.command = node.create_publisher(
-            Float64MultiArray, f'{namespace}/coil_current_command', CONTROL_QOS
+            JointState, f'{namespace}/coil_current_command', CONTROL_QOS
         )
+        self.latency: list[float] = []
+        node.create_subscription(Float64, f'{namespace}/loop_latency',
+                                 lambda msg: self.latency.append(msg.data), LATENCY_QOS)
         # A node on simulated time, subscribed to /clock by its TimeSource (best effort).
         self.sim_time_node = self.ros.add_node(Node(
             f'{name}_sim_time_probe', context=self.ros.context,
@@ -127,15 +130,21 @@ class Probe:
     def _on_state(self, msg: JointState) -> None:
         self.states.append(msg)
         if self.echo is not None:
-            self.send(self.echo)
+            self.send(self.echo)  # the answer to this state: its stamp
 
     def _on_diagnostics(self, msg: DiagnosticArray) -> None:
         for status in msg.status:
             if status.name == f'{self.namespace}/sim_plant':
                 self.diagnostics.append(diagnostic_values(status))
 
-    def send(self, values: list[float]) -> None:
-        self.command.publish(Float64MultiArray(data=[float(v) for v in values]))
+    def send(self, values: list[float], stamp_ns: int | None = None) -> None:
+        """Publish a coil_current_command with ``values`` (A); stamped with ``stamp_ns``,
+        by default the newest state's stamp (the answer to it); 0 = answers no state."""
+        if stamp_ns is None:
+            stamp_ns = to_ns(self.states[-1].header.stamp) if self.states else 0
+        msg = JointState(name=list(COIL_LABELS), effort=[float(v) for v in values])
+        msg.header.stamp = stamp_from_ns(stamp_ns)
+        self.command.publish(msg)
 
     def spin_until(self, predicate: Callable[[], object], timeout_s: float = 10.0) -> bool:
         """Spin until ``predicate()``; False (not an exception) on timeout."""
@@ -232,11 +241,11 @@ def test_parse_current_command_names_the_bad_element():
     good = parse_current_command(currents(j1c1=3.0, j5c2=0.5), 3.0)
     assert good[0] == 3.0 and good[9] == 0.5
     cases = {
-        'data: expected 10': [0.0] * 9,
-        'data[3] (j2c2): not a finite number': currents(j2c2=math.nan),
-        'data[4] (j3c1): negative current': currents(j3c1=-0.1),
-        'data[9] (j5c2): 3.5 A above the 3 A limit': currents(j5c2=3.5),
-        'data[0] (j1c1): not a finite': currents(j1c1=math.inf),
+        'effort: expected 10': [0.0] * 9,
+        'effort[3] (j2c2): not a finite number': currents(j2c2=math.nan),
+        'effort[4] (j3c1): negative current': currents(j3c1=-0.1),
+        'effort[9] (j5c2): 3.5 A above the 3 A limit': currents(j5c2=3.5),
+        'effort[0] (j1c1): not a finite': currents(j1c1=math.inf),
     }
     for expected, data in cases.items():
         with pytest.raises(MessageError) as error:
@@ -307,18 +316,26 @@ def test_lockstep_advances_exactly_one_period_per_command(lockstep):
     assert all(len(s.position) == len(s.velocity) == len(s.effort) == 5 for s in states)
 
 
-def test_lockstep_all_zero_commands_do_not_advance(lockstep):
-    """Watchdog stops (all zeros) must not count as answers, or the pairing slips a step."""
+def test_lockstep_unstamped_commands_do_not_advance(lockstep):
+    """Commands that answer no state (stamp 0: the watchdogs' zeros, a hand-made command)
+    must not count as answers, or the pairing slips a step; a stamped zero answer does."""
     _, probe = lockstep
     probe.settle()
     before = len(probe.states)
     for _ in range(20):
-        probe.send(currents())
+        probe.send(currents(), stamp_ns=0)
+        probe.send(currents(j1c1=0.5), stamp_ns=0)
         probe.spin_for(0.002)
     probe.spin_for(IDLE_S * 0.5)
-    # Twenty zero commands in well under one idle period: no state beyond idle advances.
+    # Forty unstamped commands in well under one idle period: no state beyond idle advances.
     assert len(probe.states) - before <= 1
+    count = len(probe.states)
+    probe.send(currents())  # stamped with the current state: the answer, zero or not
+    assert probe.spin_until(lambda: len(probe.states) > count, 0.5 * IDLE_S), \
+        probe.diagnostics[-1]
     probe.settle()
+    assert probe.spin_until(
+        lambda: int(probe.diagnostics[-1]['unstamped_commands']) >= 40, 2.0)
 
 
 def test_lockstep_late_answer_to_an_idled_state_does_not_advance_the_new_one(lockstep):
@@ -332,7 +349,8 @@ def test_lockstep_late_answer_to_an_idled_state_does_not_advance_the_new_one(loc
     # A stall past the tolerance: the plant idles on.
     assert probe.spin_until(lambda: len(probe.states) > count, STALL_S + 2 * IDLE_S)
     idled = len(probe.states)
-    probe.send(currents(j1c1=0.1))  # the late answer to the state left behind
+    left_behind = to_ns(probe.states[count - 1].header.stamp)
+    probe.send(currents(j1c1=0.1), stamp_ns=left_behind)  # the late answer
     probe.spin_for(0.25 * IDLE_S)
     assert len(probe.states) == idled, 'a late answer advanced the new state'
     probe.send(currents(j1c1=0.1))  # the answer to the new state
@@ -354,9 +372,7 @@ def test_lockstep_waits_out_a_controller_stall_shorter_than_the_tolerance(lockst
 
 
 def test_lockstep_first_answer_of_a_new_controller_advances_after_a_dead_one(lockstep):
-    """No late answers are expected once no controller answered for the horizon (the stall
-    tolerance plus ten idle periods): a controller started later is paired from its first
-    command."""
+    """A controller started after the first one died is paired from its first answer."""
     _, probe = lockstep
     probe.reset()
     probe.run_echo(currents(j1c1=0.1), 5)
@@ -366,6 +382,32 @@ def test_lockstep_first_answer_of_a_new_controller_advances_after_a_dead_one(loc
     probe.send(currents(j1c1=0.1))
     assert probe.spin_until(lambda: len(probe.states) > idled, 0.5 * IDLE_S)
     probe.settle()
+
+
+def test_lockstep_answers_act_at_their_own_state_time(lockstep):
+    """Lockstep latency, from the commands' stamps, is zero: each answer acts from its
+    state's time; loop_latency says so."""
+    _, probe = lockstep
+    probe.reset()
+    probe.latency.clear()
+    probe.run_echo(currents(j1c1=0.1), 300)
+    probe.settle()
+    assert probe.spin_until(lambda: probe.latency and probe.diagnostics
+                            and int(probe.diagnostics[-1]['latency_samples']) > 0, 2.0)
+    assert probe.latency[-1] == 0.0
+    assert float(probe.diagnostics[-1]['latency_max_ms']) == 0.0
+
+
+def test_lockstep_stamps_of_no_published_state_are_counted_not_applied(lockstep):
+    _, probe = lockstep
+    probe.settle()
+    count = len(probe.states)
+    unknown = int(probe.diagnostics[-1]['unknown_stamp_commands'])
+    probe.send(currents(j1c1=1.0), stamp_ns=to_ns(probe.states[-1].header.stamp) + 123)
+    probe.spin_for(0.25 * IDLE_S)
+    assert len(probe.states) == count
+    assert probe.spin_until(
+        lambda: int(probe.diagnostics[-1]['unknown_stamp_commands']) == unknown + 1, 2.0)
 
 
 def test_lockstep_rate_figure(lockstep, capsys):
@@ -442,8 +484,8 @@ def test_bad_commands_are_refused_without_advancing_and_the_node_keeps_running(l
     probe.spin_for(IDLE_S / 3)  # well inside the idle time: nothing may advance
     assert len(probe.states) == count, 'a refused command advanced the plant'
     assert probe.spin_until(lambda: refused() >= start_refused + 4, 5.0)
-    assert probe.diagnostics[-1]['last_refusal'] == 'data[0] (j1c1): 3.5 A above the 3 A limit'
-    assert 'coil_current_command refused: data: expected 10' in plant.output()
+    assert probe.diagnostics[-1]['last_refusal'] == 'effort[0] (j1c1): 3.5 A above the 3 A limit'
+    assert 'coil_current_command refused: effort: expected 10' in plant.output()
     # Still running: a good command advances exactly one period.
     count = len(probe.states)
     probe.send(currents())
@@ -502,6 +544,23 @@ def test_paced_publishes_at_about_the_rate_even_with_use_sim_time_requested(pace
     # A use_sim_time subscriber (TimeSource QoS) follows the plant's /clock.
     now = probe.sim_time_node.get_clock().now().nanoseconds
     assert stamps[0] <= now <= stamps[-1] + 100_000_000
+
+
+def test_paced_stamps_are_wall_time_and_latency_is_measured_from_them(paced):
+    """Paced stamps follow the system clock (nodes on wall time and on /clock agree); the
+    state → application latency of answered states is whole periods, at least one, and
+    loop_latency publishes it."""
+    _, probe = paced
+    probe.spin_for(0.1)
+    assert abs(to_ns(probe.states[-1].header.stamp) / 1e9 - time.time()) < 1.0
+    probe.latency.clear()
+    probe.run_echo(currents(j1c1=0.2), 500)
+    assert probe.spin_until(lambda: len(probe.latency) >= 2, 2.0)
+    assert all(value >= 0.002 - 1e-9 and round(value / 0.002, 6) % 1 == 0
+               for value in probe.latency), probe.latency
+    diagnostics = probe.diagnostics[-1]
+    assert int(diagnostics['latency_samples']) > 100
+    assert float(diagnostics['latency_p50_ms']) >= 2.0
 
 
 def test_paced_stale_command_falls_back_to_zero_current(paced):

@@ -28,13 +28,14 @@ from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPo
 from sensor_msgs.msg import JointState
 from std_msgs.msg import Float64MultiArray, MultiArrayDimension
 
+from spine_control.core.actuator import TorqueMap, default_torque_map, load_torque_map_csv
 from spine_control.core.allocation import COIL_LAYOUT
 from spine_control.core.cdr import (
     CdrError,
     Float64MultiArrayCodec,
     JointStateCodec,
 )
-from spine_control.core.params import N_JOINTS
+from spine_control.core.params import N_JOINTS, ConfigError
 
 JOINT_NAMES: tuple[str, ...] = tuple(f'joint_{index}' for index in range(1, N_JOINTS + 1))
 """Actuated joints, bottom to top, in the order of every array on the wire."""
@@ -42,6 +43,17 @@ JOINT_NAMES: tuple[str, ...] = tuple(f'joint_{index}' for index in range(1, N_JO
 CONTROL_QOS = QoSProfile(depth=10, reliability=ReliabilityPolicy.RELIABLE)
 """QoS of every spine topic: reliable, volatile, depth 10, i.e. what ``ros2 topic pub`` and
 ``ros2 bag record`` use by default, so the command-line tools interoperate."""
+
+
+LATENCY_QOS = QoSProfile(
+    history=HistoryPolicy.KEEP_LAST,
+    depth=1,
+    reliability=ReliabilityPolicy.RELIABLE,
+    durability=DurabilityPolicy.TRANSIENT_LOCAL,
+)
+"""``loop_latency`` (the plant's measured state → application latency, 10 Hz): only the
+newest value matters, and a controller started later gets it at once (transient local;
+``ros2 topic echo`` and bags, volatile readers, are served as well)."""
 
 
 CLOCK_QOS = QoSProfile(
@@ -502,6 +514,27 @@ def stamp_to_seconds(stamp: Any) -> float:
 
 class ParameterError(ValueError):
     """A parameter value is refused at start; the text names the parameter and the range."""
+
+
+def load_torque_map(path: str, coil2_path: str = '') -> TorqueMap:
+    """The torque map of the parameters ``torque_map_file`` / ``torque_map_coil2_file``:
+    the shipped map for ``''``, else the CSV file(s) (coil 2 mirrored without its own).
+
+    Raises:
+        ParameterError: naming the parameter: a missing or malformed file, a coil-2 map
+            without a coil-1 map.
+    """
+    if not path:
+        if coil2_path:
+            raise ParameterError('torque_map_coil2_file: needs torque_map_file as well')
+        return default_torque_map()
+    for name, value in (('torque_map_file', path), ('torque_map_coil2_file', coil2_path)):
+        if value and not Path(value).is_file():
+            raise ParameterError(f'{name}: no such file {value!r}')
+    try:
+        return load_torque_map_csv(path, coil2_path or None)
+    except ConfigError as error:
+        raise ParameterError(f'torque_map_file: {error}') from None
 
 
 EXECUTORS: tuple[str, ...] = ('events', 'single', 'multi')

@@ -28,29 +28,21 @@ from typing import Any
 from rclpy.node import Node
 from rclpy.parameter import Parameter
 from sensor_msgs.msg import JointState
-from std_msgs.msg import Float64MultiArray
 
-from spine_control.core.actuator import (
-    TorqueMap,
-    default_torque_map,
-    load_torque_map_csv,
-    scalar_unit_current_torques,
-)
+from spine_control.core.actuator import TorqueMap, scalar_unit_current_torques
 from spine_control.core.allocation import allocate_currents
-from spine_control.core.cdr import Float64MultiArrayCodec
-from spine_control.core.params import N_JOINTS, ConfigError
+from spine_control.core.cdr import JointStateCodec
+from spine_control.core.params import N_JOINTS
 from spine_control.nodes.common import (
     COIL_LABELS,
     CONTROL_QOS,
-    TORQUE_LABELS,
-    ArrayReader,
     Diagnostics,
     JointStateReader,
     MessageError,
-    ParameterError,
     StaleInput,
     ZeroOutputSince,
     declare,
+    load_torque_map,
     run_node,
     steady_clock,
 )
@@ -101,12 +93,8 @@ class CurrentAllocatorNode(Node):
         declare(self, 'torque_map_file', '',
                 "Coil-1 torque map CSV ('' = shipped config/torque_map_coil1.csv), read at start",
                 read_only=True)
-        path = self.get_parameter('torque_map_file').value
-        try:
-            self._torque_map: TorqueMap = load_torque_map_csv(path) if path else (
-                default_torque_map())
-        except ConfigError as error:
-            raise ParameterError(f'torque_map_file: {error}') from None
+        self._torque_map: TorqueMap = load_torque_map(
+            self.get_parameter('torque_map_file').value)
         self._unit_curves = scalar_unit_current_torques(self._torque_map)
         self.add_post_set_parameters_callback(self._apply_parameters)
 
@@ -128,20 +116,22 @@ class CurrentAllocatorNode(Node):
         self._zero_output = ZeroOutputSince()
         self._last_refusal = ''
         self._states_reader = JointStateReader()
-        self._torque_reader = ArrayReader(TORQUE_LABELS)
-        self._currents_codec = Float64MultiArrayCodec.labelled(COIL_LABELS)
+        self._torque_reader = JointStateReader(layout=('position', 'effort'),
+                                               require_position=False, require_effort=True)
+        self._currents_codec = JointStateCodec(COIL_LABELS, position=False, velocity=False,
+                                               effort=True)
         self._currents = [0.0] * len(COIL_LABELS)
-        self._zero_msg = self._currents_codec.encode(self._currents)
+        self._zero_msg = self._currents_codec.encode(0, 0, (), (), self._currents)
+        self._commands_with_angle = 0
 
         # Raw subscriptions and bytes publishing: see nodes.common, "raw messages".
         self._publisher = self.create_publisher(
-            Float64MultiArray, 'coil_current_command', CONTROL_QOS
+            JointState, 'coil_current_command', CONTROL_QOS
         )
         self.create_subscription(JointState, 'joint_states', self._on_joint_states, CONTROL_QOS,
                                  raw=True)
         self.create_subscription(
-            Float64MultiArray, 'joint_torque_command', self._on_torque_command, CONTROL_QOS,
-            raw=True,
+            JointState, 'joint_torque_command', self._on_torque_command, CONTROL_QOS, raw=True
         )
         self._watchdog = self.create_timer(WATCHDOG_PERIOD_S, self._on_watchdog,
                                            clock=steady_clock())
@@ -195,7 +185,7 @@ class CurrentAllocatorNode(Node):
 
     def _on_torque_command(self, data: bytes) -> None:
         try:
-            torque = self._torque_reader.read(data)
+            command = self._torque_reader.read(data)
         except MessageError as error:
             self._refused_commands += 1
             self._refuse('joint_torque_command', error)
@@ -204,12 +194,20 @@ class CurrentAllocatorNode(Node):
         if self._theta_outdated():
             self._publish_zero()
             return
+        # The controller sends the angle it expects when the command acts; a command without
+        # one (ros2 topic pub) is allocated at the latest measured angle.
+        if command.position:
+            theta = command.position
+            self._commands_with_angle += 1
+        else:
+            theta = self._theta
         currents = self._currents
         torque_limited, current_limited = allocate_currents(
-            torque, self._theta, self._unit_curves, currents,
+            command.effort, theta, self._unit_curves, currents,
             current_limit_a=self._current_limit, torque_limit_nm=self._torque_limit)
         violations = enforce_output(currents, self._current_limit)
-        self._publisher.publish(self._currents_codec.encode(currents))
+        self._publisher.publish(
+            self._currents_codec.encode(command.sec, command.nanosec, (), (), currents))
         self._zero_output.note(any(currents))
         self._commands += 1
         if violations or torque_limited or current_limited:
@@ -263,6 +261,7 @@ class CurrentAllocatorNode(Node):
             joint_states_age_ms=states_age * 1e3,
             current_limit_a=self._current_limit,
             torque_limit_nm=self._torque_limit,
+            commands_with_angle=self._commands_with_angle,
         )
 
 

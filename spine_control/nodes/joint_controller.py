@@ -44,15 +44,16 @@ from __future__ import annotations
 import collections
 import math
 import time
+from collections.abc import Sequence
 from typing import Any
 
 from rcl_interfaces.msg import SetParametersResult
 from rclpy.node import Node
 from rclpy.parameter import Parameter
 from sensor_msgs.msg import JointState
-from std_msgs.msg import Float64MultiArray
+from std_msgs.msg import Float64
 
-from spine_control.core.cdr import Float64MultiArrayCodec
+from spine_control.core.cdr import JointStateCodec, JointStateData, encode_joint_state
 from spine_control.core.control import (
     DEFAULT_GAINS,
     DEFAULT_TORQUE_LIMIT_NM,
@@ -63,9 +64,11 @@ from spine_control.core.control import (
     make_dynamics_model,
 )
 from spine_control.core.params import N_JOINTS, ConfigError, load_spine_params
+from spine_control.core.prediction import MAX_HORIZON_S, DelayCompensator
 from spine_control.nodes.common import (
     CONTROL_QOS,
-    TORQUE_LABELS,
+    JOINT_NAMES,
+    LATENCY_QOS,
     Diagnostics,
     JointSample,
     JointStateReader,
@@ -75,6 +78,7 @@ from spine_control.nodes.common import (
     ZeroOutputSince,
     check_ranges,
     declare,
+    load_torque_map,
     run_node,
     steady_clock,
 )
@@ -95,6 +99,10 @@ REFERENCE_GAPS = 8
 """Recent reference-stamp gaps whose minimum is taken as the generator's period."""
 STAMP_TOLERANCE_S = 1e-6
 """Stamps closer than this count as equal, s."""
+DEFAULT_PERIOD_S = 0.001
+"""Loop period assumed until two joint_states have given it, s."""
+CLOCK_MISMATCH_S = 1.0
+"""joint_states stamped further than this from the node's own clock are on another clock, s."""
 
 KP_RANGE = (0.0, 200.0)
 KD_RANGE = (0.0, 10.0)
@@ -125,6 +133,14 @@ class JointControllerNode(Node):
         # Both models are built once; the parameter dynamics_model picks one (run-time).
         self._models = {name: make_dynamics_model(params, name) for name in DYNAMICS_MODELS}
         self._springs = params.spring_rates_nm_per_rad
+        torque_map = load_torque_map(self.get_parameter('torque_map_file').value)
+        self._compensator = DelayCompensator(
+            params, torque_map,
+            position_gain=float(self.get_parameter('observer_position_gain').value),
+            velocity_gain=float(self.get_parameter('observer_velocity_gain').value))
+        self._compensate = bool(self.get_parameter('delay_compensation').value)
+        self._latency_s = float(self.get_parameter('latency_s').value)
+        self._measured_latency_s = 0.0
         names = ('kp', 'kd')
         check = check_ranges([self.get_parameter(name) for name in names], LIST_RANGES,
                              LIST_LENGTHS)
@@ -158,15 +174,23 @@ class JointControllerNode(Node):
         self._zero_output = ZeroOutputSince()
         self._last_refusal = ''
         self._states_reader = JointStateReader(require_velocity=True)
-        self._reference_reader = JointStateReader()
-        self._torque_codec = Float64MultiArrayCodec.labelled(TORQUE_LABELS)
+        self._reference_reader = JointStateReader(layout=('position', 'velocity'))
+        self._torque_codec = JointStateCodec(JOINT_NAMES, velocity=False, effort=True)
         self._torque = [0.0] * N_JOINTS
-        self._zero_msg = self._torque_codec.encode(_ZEROS)
+        # Stale-input zeros answer no state: stamp 0, no look-up angle.
+        self._zero_msg = encode_joint_state(
+            JointStateData(0, 0, '', JOINT_NAMES, (), (), _ZEROS))
+        self._period_s = DEFAULT_PERIOD_S
+        self._state_gaps: collections.deque[float] = collections.deque(maxlen=REFERENCE_GAPS)
+        self._last_state_stamp = -math.inf
+        self._last_state_steady = 0.0
+        self._clock_offset_s = 0.0  # this node's clock minus the states' stamps, s
 
         # Raw subscriptions and bytes publishing: see nodes.common, "raw messages".
         self._publisher = self.create_publisher(
-            Float64MultiArray, 'joint_torque_command', CONTROL_QOS
+            JointState, 'joint_torque_command', CONTROL_QOS
         )
+        self.create_subscription(Float64, 'loop_latency', self._on_loop_latency, LATENCY_QOS)
         self.create_subscription(JointState, 'joint_states', self._on_joint_states, CONTROL_QOS,
                                  raw=True)
         self.create_subscription(
@@ -206,6 +230,24 @@ class JointControllerNode(Node):
         declare(self, 'model_file', '',
                 "Spine model YAML ('' = shipped config/spine_model.yaml), read at start",
                 read_only=True)
+        declare(self, 'delay_compensation', False,
+                'Control the state predicted for when the command acts (model-based observer '
+                'and prediction over the loop latency, docs/control.md) and send the predicted '
+                'angle for the coil look-up; false = the law on the measured state (the paper)',
+                read_only=True)
+        declare(self, 'latency_s', -1.0,
+                'State → application latency to compensate, s; -1 = as measured by the plant '
+                '(loop_latency topic), 0 until the first measurement', value_range=(-1.0,
+                                                                                   MAX_HORIZON_S))
+        declare(self, 'observer_position_gain', 0.5,
+                'Delay compensation observer: share of the position innovation per sample',
+                value_range=(0.01, 1.0), read_only=True)
+        declare(self, 'observer_velocity_gain', 0.1,
+                'Delay compensation observer: velocity correction per sample, '
+                '× innovation / period', value_range=(0.0, 1.0), read_only=True)
+        declare(self, 'torque_map_file', '',
+                "Coil-1 torque map CSV of the allocator ('' = shipped), for the prediction; "
+                'read at start', read_only=True)
 
     def _build_controller(self, changes: dict[str, Any]) -> JointController:
         """A controller from the current parameters overlaid with ``changes`` (validated)."""
@@ -239,6 +281,7 @@ class JointControllerNode(Node):
     def _apply_parameters(self, parameters: list[Parameter]) -> None:
         self._controller = self._build_controller({})
         self._states_age.timeout_s = float(self.get_parameter('input_timeout_s').value)
+        self._latency_s = float(self.get_parameter('latency_s').value)
         changed = ', '.join(f'{parameter.name}={parameter.value}' for parameter in parameters)
         self.get_logger().info(f'parameters changed: {changed}')
 
@@ -317,23 +360,57 @@ class JointControllerNode(Node):
         self._reference_timeouts += 1
         self._control(state)
 
+    def _on_loop_latency(self, msg: Float64) -> None:
+        if math.isfinite(msg.data) and 0.0 <= msg.data <= MAX_HORIZON_S:
+            self._measured_latency_s = msg.data
+
+    def _latency(self) -> float:
+        """The latency to compensate, s: the parameter, or the plant's measurement."""
+        return self._latency_s if self._latency_s >= 0.0 else self._measured_latency_s
+
+    def _note_stamp(self, stamp: float) -> None:
+        """Track the loop period (the shortest recent gap between state stamps) and when
+        the state arrived, for the clock check of the diagnostics."""
+        gap = stamp - self._last_state_stamp
+        if 0.0 < gap <= MAX_EXTRAPOLATION_S:
+            self._state_gaps.append(gap)
+            self._period_s = min(self._state_gaps)
+        self._last_state_stamp = stamp
+        self._last_state_steady = time.monotonic()
+
+    def _reference_at(self, t: float) -> tuple[Sequence[float], ...]:
+        """Reference position, velocity and acceleration at ``t`` (s), extrapolated from
+        the newest joint_reference (at most MAX_EXTRAPOLATION_S ahead, never back)."""
+        if self._ref_from_generator and self._reference_age.is_stale:
+            return self._ref_position, _ZEROS, _ZEROS
+        dt = min(max(t - self._ref_stamp, 0.0), MAX_EXTRAPOLATION_S)
+        velocity, acceleration = self._ref_velocity, self._ref_acceleration
+        position = [p + (v + 0.5 * a * dt) * dt
+                    for p, v, a in zip(self._ref_position, velocity, acceleration, strict=True)]
+        velocity = [v + a * dt for v, a in zip(velocity, acceleration, strict=True)]
+        return position, velocity, acceleration
+
     def _control(self, state: JointSample) -> None:
         """One control step for the measured ``state``."""
         stamp = state.stamp_s
+        self._note_stamp(stamp)
         if self._ref_position is None:
             # No reference yet: hold the first measured position.
             self._ref_position = state.position
             self._ref_stamp = stamp
-        if self._ref_from_generator and self._reference_age.is_stale:
-            theta_ref, dtheta_ref, ddtheta_ref = self._ref_position, _ZEROS, _ZEROS
+        if self._compensate:
+            theta, dtheta, horizon = self._compensator.predict(
+                stamp, state.position, state.velocity, self._period_s, self._latency())
         else:
-            dt = min(max(stamp - self._ref_stamp, 0.0), MAX_EXTRAPOLATION_S)
-            dtheta_ref, ddtheta_ref = self._ref_velocity, self._ref_acceleration
-            theta_ref = [p + v * dt for p, v in zip(self._ref_position, dtheta_ref, strict=True)]
+            theta, dtheta, horizon = state.position, state.velocity, 0.0
+        theta_ref, dtheta_ref, ddtheta_ref = self._reference_at(stamp + horizon)
         torque = self._torque
         limited = self._controller.torque_into(
-            state.position, state.velocity, theta_ref, dtheta_ref, ddtheta_ref, torque)
-        self._publisher.publish(self._torque_codec.encode(torque))
+            theta, dtheta, theta_ref, dtheta_ref, ddtheta_ref, torque)
+        if self._compensate:
+            self._compensator.commit(torque, theta)
+        self._publisher.publish(
+            self._torque_codec.encode(state.sec, state.nanosec, theta, (), torque))
         self._zero_output.note(any(torque))
         self._loops += 1
         if limited:
@@ -348,12 +425,33 @@ class JointControllerNode(Node):
             self._publisher.publish(self._zero_msg)
             self._stale_zeros += 1
             self._zero_output.note(False)
+            self._compensator.reset()  # none of its commands is acting any more
 
     # ------------------------------------------------------------------ diagnostics
+
+    def _clock_mismatch(self) -> str:
+        """A warning when the joint_states are stamped on another clock than this node's
+        ('' when they agree or none arrived): references and latency need one clock."""
+        if not math.isfinite(self._last_state_stamp):
+            return ''
+        now = self.get_clock().now().nanoseconds * 1e-9
+        arrival = now - (time.monotonic() - self._last_state_steady)
+        offset = arrival - self._last_state_stamp
+        if abs(offset) <= CLOCK_MISMATCH_S:
+            return ''
+        on_sim_time = self.get_parameter('use_sim_time').value
+        fix = ('run the plant on the same clock (sim_plant paced, or its /clock)' if on_sim_time
+               else 'start this node with use_sim_time:=true')
+        return (f'joint_states stamped {self._last_state_stamp:.3f} s but this node\'s clock '
+                f'reads {arrival:.3f} s at their arrival ({offset:+.1f} s): another clock; '
+                f'{fix}')
 
     def _refresh_diagnostics(self) -> None:
         age = self._states_age.age_s()
         reference_age = self._reference_age.age_s()
+        mismatch = self._clock_mismatch()
+        if mismatch:
+            self.get_logger().warning(mismatch, throttle_duration_sec=10.0)
         if math.isinf(age):
             level, message = Diagnostics.WARN, 'no joint_states received yet: zero torque'
         elif self._states_age.is_stale:
@@ -365,6 +463,8 @@ class JointControllerNode(Node):
             level, message = Diagnostics.WARN, (
                 f'joint_reference stale for {reference_age * 1e3:.0f} ms: holding its last '
                 'position')
+        elif mismatch:
+            level, message = Diagnostics.WARN, mismatch
         else:
             level, message = Diagnostics.OK, 'running'
         options = self._controller.options
@@ -386,6 +486,11 @@ class JointControllerNode(Node):
             dynamics_model=self.get_parameter('dynamics_model').value,
             wait_for_reference=self._wait_for_reference,
             reference_wait_timeouts=self._reference_timeouts,
+            delay_compensation=self._compensate,
+            latency_compensated_ms=self._latency() * 1e3 if self._compensate else 0.0,
+            latency_measured_ms=self._measured_latency_s * 1e3,
+            loop_period_ms=self._period_s * 1e3,
+            observer_restarts=self._compensator.restarts,
         )
 
 
