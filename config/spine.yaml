@@ -28,6 +28,15 @@
     input_timeout_s: 0.05         # s, [0.001, 1]; stale joint_states → zero torque (steady clock)
     model_file: ''                # '' = shipped config/spine_model.yaml; read at start
     wait_for_reference: false     # hold a state until its reference arrives (<= input_timeout_s / 2); lockstep sets it (read only)
+    # Delay compensation (not in the paper; docs/control.md): control the state predicted
+    # for when the command acts (model-based observer + exact-model prediction over the
+    # loop latency) and send the predicted angle for the coil look-up. Without it the loop
+    # holds only ~3 ms of latency; with it, 10 ms +- 1 ms (latency study, README).
+    delay_compensation: true      # read only
+    latency_s: -1.0               # s; -1 = as measured by the plant (loop_latency topic)
+    observer_position_gain: 0.5   # share of the position innovation per sample, (0, 1], read only
+    observer_velocity_gain: 0.1   # velocity correction x innovation / period, [0, 1], read only
+    torque_map_file: ''           # the allocator's coil-1 map ('' = shipped), for the prediction; read only
 /**/trajectory_generator:  # any namespace (nodes run under /spine); a bare 'trajectory_generator:' key would not match /spine/trajectory_generator
   ros__parameters:
     publish_rate_hz: 500.0            # Hz, [10, 2000], read only (restart to change)

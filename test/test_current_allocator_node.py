@@ -14,7 +14,6 @@ from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus
 from rclpy.qos import DurabilityPolicy, QoSProfile, ReliabilityPolicy
 from ros_harness import RosHarness, diagnostic_status, domain_id_for, isolated_environment
 from sensor_msgs.msg import JointState
-from std_msgs.msg import Float64MultiArray
 
 from spine_control.core.actuator import default_torque_map
 from spine_control.core.allocation import COIL_LAYOUT, allocate, flatten_currents
@@ -32,15 +31,27 @@ def ros():
         yield harness
 
 
+JOINTS = tuple(f'joint_{index}' for index in range(1, 6))
+
+
+def torque_command(torque, *, position=(), names=JOINTS, sec=0, nanosec=0) -> JointState:
+    """A joint_torque_command as the controller sends it (``position``: the look-up angles;
+    empty = the allocator's measured ones) or as ``ros2 topic pub`` would."""
+    msg = JointState(name=list(names), effort=[float(value) for value in torque],
+                     position=[float(value) for value in position])
+    msg.header.stamp.sec, msg.header.stamp.nanosec = sec, nanosec
+    return msg
+
+
 class Rig:
     def __init__(self, ros: RosHarness, **parameters) -> None:
         self.ros = ros
         # A long timeout while syncing (below); tests that need the 50 ms one set it after.
         parameters.setdefault('input_timeout_s', 1.0)
         self.node = ros.add_node(CurrentAllocatorNode(**ros.node_kwargs(**parameters)))
-        self.currents = ros.record(Float64MultiArray, '/spine/coil_current_command')
+        self.currents = ros.record(JointState, '/spine/coil_current_command')
         self.states = ros.publisher(JointState, '/spine/joint_states')
-        self.torques = ros.publisher(Float64MultiArray, '/spine/joint_torque_command')
+        self.torques = ros.publisher(JointState, '/spine/joint_torque_command')
         ros.wait_for_subscribers(self.states)
         ros.wait_for_subscribers(self.torques)
         ros.wait_for_publishers('/spine/coil_current_command')
@@ -48,7 +59,7 @@ class Rig:
         # the node, wait until the output is quiet (everything sent has arrived), and from
         # then on match answers by count (one publisher: in-order, reliable delivery).
         self.state(np.zeros(5))
-        self.torques.publish(Float64MultiArray(data=[0.0] * 5))
+        self.torques.publish(torque_command([0.0] * 5))
         ros.spin_until(lambda: self.node._commands == 1, message='priming command')
         self._wait_quiet()
         self.base = self.published() - len(self.currents)
@@ -68,15 +79,15 @@ class Rig:
         self.states.publish(make_joint_state(Time(), theta, np.zeros(5)))
         self.ros.spin_until(lambda: self.node._states_age._last != before, message='state')
 
-    def command(self, torque) -> np.ndarray:
+    def command(self, torque, **fields) -> np.ndarray:
         """Publish a torque command and return the currents published in answer to it."""
         count = self.published()
-        self.torques.publish(Float64MultiArray(data=[float(value) for value in torque]))
+        self.torques.publish(torque_command(torque, **fields))
         self.ros.spin_until(
             lambda: self.published() > count
             and len(self.currents) + self.base >= self.published(),
             message='current command')
-        return np.array(self.currents.last.data)
+        return np.array(self.currents.last.effort)
 
 
 def test_output_equals_core_allocate_and_respects_the_limits(ros):
@@ -92,7 +103,7 @@ def test_output_equals_core_allocate_and_respects_the_limits(ros):
         pairs = currents.reshape(5, 2)
         assert np.all(pairs >= 0.0) and np.all(pairs <= 3.0)
         assert not np.any((pairs[:, 0] > 0) & (pairs[:, 1] > 0))
-    assert rig.currents.last.layout.dim[0].label == ','.join(COIL_LAYOUT)
+    assert list(rig.currents.last.name) == list(COIL_LAYOUT)
     assert sum(rig.node._current_limit_hits) > 0
     assert sum(rig.node._torque_limit_hits) > 0
 
@@ -122,13 +133,13 @@ def test_current_limit_parameter(ros):
 def test_bad_torque_commands_are_refused_naming_the_field(ros):
     rig = Rig(ros)
     rig.state(np.zeros(5))
-    rig.torques.publish(Float64MultiArray(data=[0.1, 0.1, 0.1, 0.1]))
+    rig.torques.publish(torque_command([0.1, 0.1, 0.1, 0.1], names=JOINTS[:4]))
     ros.spin_until(lambda: rig.node._refused_commands == 1, message='refusal')
     commands = rig.node._commands
-    assert 'expected 5 values, got 4' in rig.node._last_refusal
-    rig.torques.publish(Float64MultiArray(data=[0.1, math.nan, 0.1, 0.1, 0.1]))
+    assert "missing 'joint_5'" in rig.node._last_refusal
+    rig.torques.publish(torque_command([0.1, math.nan, 0.1, 0.1, 0.1]))
     ros.spin_until(lambda: rig.node._refused_commands == 2, message='refusal')
-    assert 'data[1]' in rig.node._last_refusal
+    assert 'effort[1]' in rig.node._last_refusal
     assert rig.node._commands == commands
 
 
@@ -152,9 +163,9 @@ def test_stale_inputs_give_zeros_within_100_ms_and_error(ros):
     rig.command(torque)
     last_input = time.monotonic()
     rig.currents.clear()
-    ros.spin_until(lambda: any(not any(item.msg.data) for item in rig.currents.items),
+    ros.spin_until(lambda: any(not any(item.msg.effort) for item in rig.currents.items),
                    timeout=2.0, message='zero currents')
-    first_zero = next(item for item in rig.currents.items if not any(item.msg.data))
+    first_zero = next(item for item in rig.currents.items if not any(item.msg.effort))
     assert first_zero.time - last_input < 0.1
 
     def error() -> bool:
@@ -168,13 +179,13 @@ def test_messages_as_ros2_topic_pub_sends_them_are_accepted(ros):
     rig = Rig(ros)
     qos = QoSProfile(depth=1, reliability=ReliabilityPolicy.RELIABLE,
                      durability=DurabilityPolicy.TRANSIENT_LOCAL)
-    publisher = ros.publisher(Float64MultiArray, '/spine/joint_torque_command', qos)
+    publisher = ros.publisher(JointState, '/spine/joint_torque_command', qos)
     ros.wait_for_subscribers(publisher)
     rig.state(np.zeros(5))
-    publisher.publish(Float64MultiArray(data=[0.2, 0.0, -0.2, 0.0, 0.0]))
+    publisher.publish(torque_command([0.2, 0.0, -0.2, 0.0, 0.0]))
     ros.spin_until(lambda: rig.node._commands == 2
                    and len(rig.currents) + rig.base >= rig.published(), message='accepted')
-    currents = np.array(rig.currents.last.data).reshape(5, 2)
+    currents = np.array(rig.currents.last.effort).reshape(5, 2)
     assert currents[0, 0] > 0 and currents[2, 1] > 0 and currents[0, 1] == 0
 
 
@@ -189,3 +200,18 @@ def test_bad_torque_map_file_exits_non_zero(tmp_path):
     )
     assert result.returncode == 2
     assert 'torque_map_file' in result.stderr
+
+
+def test_allocates_at_the_commands_angle_and_copies_its_stamp(ros):
+    """The controller names the angle its torque is for: the allocator looks the map up
+    there, not at the measured angle, and stamps the currents like the command."""
+    rig = Rig(ros)
+    rig.state(np.zeros(5))
+    angle = np.array([4.0, -4.0, 2.0, -2.0, 0.5]) * DEG
+    torque = [0.3, 0.3, -0.2, 0.1, 0.05]
+    currents = rig.command(torque, position=angle, sec=12, nanosec=3_000_000)
+    expected = allocate(torque, angle, default_torque_map()).currents
+    np.testing.assert_allclose(currents, flatten_currents(expected), rtol=0, atol=1e-12)
+    stamp = rig.currents.last.header.stamp
+    assert (stamp.sec, stamp.nanosec) == (12, 3_000_000)
+    assert rig.node._commands_with_angle >= 1

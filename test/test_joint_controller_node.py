@@ -14,7 +14,6 @@ from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus
 from rclpy.qos import DurabilityPolicy, QoSProfile, ReliabilityPolicy
 from ros_harness import RosHarness, diagnostic_status, domain_id_for, isolated_environment
 from sensor_msgs.msg import JointState
-from std_msgs.msg import Float64MultiArray
 
 from spine_control.core.control import DEFAULT_GAINS, ControlOptions, JointController
 from spine_control.core.dynamics import PaperModel
@@ -55,7 +54,7 @@ class Rig:
         self.ros = ros
         parameters.setdefault('input_timeout_s', 1.0)  # no watchdog zeros between steps
         self.node = ros.add_node(JointControllerNode(**ros.node_kwargs(**parameters)))
-        self.torques = ros.record(Float64MultiArray, '/spine/joint_torque_command')
+        self.torques = ros.record(JointState, '/spine/joint_torque_command')
         ros.wait_for_publishers('/spine/joint_torque_command')
         ros.spin_until(lambda: len(self.torques) > 0, message='watchdog zeros')
         self.states = ros.publisher(JointState, '/spine/joint_states')
@@ -84,9 +83,9 @@ class Rig:
         these tests never give an all-zero torque, so the answer is the non-zero one.
         """
         found = self.ros.spin_until(
-            lambda: [item.msg for item in self.torques.items if any(item.msg.data)],
+            lambda: [item.msg for item in self.torques.items if any(item.msg.effort)],
             message='torque command')
-        return np.array(found[0].data)
+        return np.array(found[0].effort)
 
     def set(self, **values):
         return self.ros.set_parameters(NAME, **values)
@@ -97,7 +96,11 @@ def test_no_reference_holds_the_first_measured_position(ros):
     torque = rig.step(10.0)
     expected = core().compute(THETA, DTHETA, THETA, np.zeros(5)).torque
     np.testing.assert_allclose(torque, expected, rtol=0, atol=1e-12)
-    assert rig.torques.last.layout.dim[0].label == 'joint_1,joint_2,joint_3,joint_4,joint_5'
+    command = rig.torques.last
+    assert list(command.name) == ['joint_1', 'joint_2', 'joint_3', 'joint_4', 'joint_5']
+    # It answers the state at 10 s, and names the angle its torque is for (measured here).
+    assert (command.header.stamp.sec, command.header.stamp.nanosec) == (10, 0)
+    np.testing.assert_allclose(command.position, THETA, rtol=0, atol=1e-15)
 
 
 def test_output_equals_core_with_the_reference_extrapolated_to_the_state_stamp(ros):
@@ -222,9 +225,9 @@ def test_stale_joint_states_give_zeros_within_100_ms_and_error_then_recover(ros)
     assert np.max(np.abs(torque)) > 1e-3
     last_state = time.monotonic()
     rig.torques.clear()
-    ros.spin_until(lambda: any(not any(item.msg.data) for item in rig.torques.items),
+    ros.spin_until(lambda: any(not any(item.msg.effort) for item in rig.torques.items),
                    timeout=2.0, message='zero torque')
-    first_zero = next(item for item in rig.torques.items if not any(item.msg.data))
+    first_zero = next(item for item in rig.torques.items if not any(item.msg.effort))
     assert first_zero.time - last_state < 0.1
 
     def error() -> bool:
@@ -243,11 +246,35 @@ def test_stale_joint_states_give_zeros_within_100_ms_and_error_then_recover(ros)
     def ok_while_states_flow() -> bool:
         rig.references.publish(make_joint_state(stamp(10.1), REF, REF_V))
         rig.states.publish(make_joint_state(stamp(10.1), THETA, DTHETA))
-        return any(status.level == DiagnosticStatus.OK and
+        # Not ERROR: the test's stamps (10 s) are not on the node's wall clock, which the
+        # node reports as a WARN (test_states_on_another_clock_are_reported).
+        return any(status.level != DiagnosticStatus.ERROR and
                    {v.key: v.value for v in status.values}['zero_output_since_s'] == '-1'
                    for status in diagnostic_status(diagnostics, NAME))
 
-    ros.spin_until(ok_while_states_flow, timeout=10.0, message='OK again, output non-zero')
+    ros.spin_until(ok_while_states_flow, timeout=10.0, message='running again, output non-zero')
+
+
+def test_states_on_another_clock_are_reported(ros):
+    """joint_states stamped at 10 s while the node's clock reads the wall time (~1.8e9 s):
+    WARN on /diagnostics naming the fix; stamps on the node's clock: no warning."""
+    rig = Rig(ros)
+    diagnostics = ros.record(DiagnosticArray, '/diagnostics')
+    rig.step(10.0)
+
+    def message(level: bytes) -> str:
+        found = [status.message for status in diagnostic_status(diagnostics, NAME)
+                 if status.level == level]
+        return found[-1] if found else ''
+
+    text = ros.spin_until(lambda: message(DiagnosticStatus.WARN), timeout=3.0,
+                          message='WARN on /diagnostics')
+    assert 'another clock' in text and 'use_sim_time:=true' in text
+    diagnostics.clear()
+    now = rig.node.get_clock().now().nanoseconds * 1e-9
+    rig.reference(now)
+    rig.step(now)
+    ros.spin_until(lambda: message(DiagnosticStatus.OK), timeout=3.0, message='OK')
 
 
 def test_messages_as_ros2_topic_pub_sends_them_are_accepted(ros):
@@ -329,8 +356,8 @@ def test_a_held_state_is_answered_inside_the_stale_input_stop(ros):
     rig.states.publish(make_joint_state(stamp(10.004), THETA, DTHETA))
     ros.spin_until(lambda: rig.node._loops > loops, timeout=2.0, message='the held answer')
     answered = time.monotonic()
-    ros.spin_until(lambda: any(not any(item.msg.data) for item in rig.torques.items),
+    ros.spin_until(lambda: any(not any(item.msg.effort) for item in rig.torques.items),
                    timeout=2.0, message='the stale-input zeros')
-    data = [any(item.msg.data) for item in rig.torques.items]
+    data = [any(item.msg.effort) for item in rig.torques.items]
     assert data[0] and not any(data[data.index(False):])  # the answer, then only zeros
     assert answered - sent < 0.05 + 0.02  # well before the 50 ms stop (+ spin slack)

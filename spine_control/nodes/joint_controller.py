@@ -457,14 +457,14 @@ class JointControllerNode(Node):
         elif self._states_age.is_stale:
             level, message = Diagnostics.ERROR, (
                 f'joint_states stale for {age * 1e3:.0f} ms: zero torque')
+        elif mismatch:
+            level, message = Diagnostics.WARN, mismatch
         elif not self._ref_from_generator:
             level, message = Diagnostics.OK, 'no joint_reference yet: holding the first position'
         elif self._reference_age.is_stale:
             level, message = Diagnostics.WARN, (
                 f'joint_reference stale for {reference_age * 1e3:.0f} ms: holding its last '
                 'position')
-        elif mismatch:
-            level, message = Diagnostics.WARN, mismatch
         else:
             level, message = Diagnostics.OK, 'running'
         options = self._controller.options

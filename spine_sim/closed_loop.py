@@ -1,0 +1,199 @@
+"""The control loop without ROS: the core controller and allocator on the MuJoCo plant with a
+modelled loop latency (``tools/latency_study.py``, the tests, ``docs/control.md``).
+
+Each loop period the plant is sampled (encoder model); the joint controller computes a
+torque command from that sample exactly as the ``joint_controller`` node does (the shipped
+``config/spine.yaml`` parameters unless overridden: Eq. 7 with the exact-model feed-forward
+and, when ``delay_compensation`` is on, the observer and prediction of
+:mod:`spine_control.core.prediction`); the allocator turns it into coil currents (Eq. 6 at
+the command's angle). The command then *arrives* ``latency`` (± uniform jitter, never before
+one period, in order) after its state, and the plant applies the newest arrived command from
+its next step on, as ``sim_plant`` in paced mode does. Latency 0 is lockstep: the command
+acts from its own state's time. The controller compensates the latency the plant measures
+(``loop_latency``: the 90th percentile of the last second's state → application latencies,
+refreshed every 0.1 s), unless ``latency_s`` is set.
+"""
+
+from __future__ import annotations
+
+import math
+from collections import deque
+from dataclasses import dataclass, field
+from typing import Any
+
+import numpy as np
+import yaml
+from numpy.typing import NDArray
+
+from spine_control.core.actuator import TorqueMap, default_torque_map, scalar_unit_current_torques
+from spine_control.core.allocation import allocate_currents
+from spine_control.core.control import ControlOptions, Gains, JointController, make_dynamics_model
+from spine_control.core.params import N_JOINTS, SpineParams, load_spine_params
+from spine_control.core.prediction import DelayCompensator
+from spine_control.core.trajectory import Trajectory, WaveMotion
+from spine_control.resources import config_path
+from spine_sim.plant import SpinePlant
+
+LATENCY_REFRESH_S = 0.1
+"""How often the modelled ``loop_latency`` is refreshed, s (sim_plant: 10 Hz)."""
+
+
+def shipped_controller_parameters() -> dict[str, Any]:
+    """The ``joint_controller`` section of the shipped ``config/spine.yaml``."""
+    data = yaml.safe_load(config_path('spine.yaml').read_text())
+    return dict(data['/**/joint_controller']['ros__parameters'])
+
+
+@dataclass(frozen=True)
+class LoopConfig:
+    """One closed-loop run.
+
+    Attributes:
+        rate_hz: loop (and plant step) rate, Hz.
+        latency_s: state → command arrival, s; 0 = lockstep (acts from the state's time).
+        jitter_s: uniform ± jitter added to each command's latency, s.
+        amplitude_rad, frequency_hz, phase_rad: the wave (the paper's 3 deg / 1 Hz; phase 0
+            swing, π/3 the phase-shifted motion), started at 0.5 s with a one-period ramp.
+        duration_s: simulated time, s.
+        window_s: the interval whose RMS error is reported, s (the full-amplitude second).
+        stop_at_s: when set, the wave is stopped (one-period ramp down) at this time.
+        controller: ``joint_controller`` parameter overrides on top of the shipped YAML.
+        seed: jitter seed.
+    """
+
+    rate_hz: int = 1000
+    latency_s: float = 0.001
+    jitter_s: float = 0.0
+    amplitude_rad: float = math.radians(3.0)
+    frequency_hz: float = 1.0
+    phase_rad: float = 0.0
+    duration_s: float = 4.0
+    window_s: tuple[float, float] = (1.5, 2.5)
+    stop_at_s: float | None = None
+    controller: dict[str, Any] = field(default_factory=dict)
+    seed: int = 1
+
+
+@dataclass(frozen=True)
+class LoopResult:
+    """What a run measured.
+
+    Attributes:
+        rms_percent: RMS of (true angle − reference) over the window, % of the amplitude,
+            per joint.
+        max_angle_deg: largest |true angle| of any joint, deg.
+        latency_p50_ms, latency_p99_ms: the applied commands' state → application latency.
+        times_s, angles_rad: true joint angles at every step (for plots and settling).
+    """
+
+    rms_percent: NDArray[np.float64]
+    max_angle_deg: float
+    latency_p50_ms: float
+    latency_p99_ms: float
+    times_s: NDArray[np.float64]
+    angles_rad: NDArray[np.float64]
+
+
+def build_controller(
+    params: SpineParams, torque_map: TorqueMap, values: dict[str, Any]
+) -> tuple[JointController, DelayCompensator | None]:
+    """The core controller (and compensator) of ``joint_controller`` parameters ``values``."""
+    controller = JointController(
+        make_dynamics_model(params, str(values['dynamics_model'])),
+        params.spring_rates_nm_per_rad,
+        Gains(kp=tuple(values['kp']), kd=tuple(values['kd'])),
+        ControlOptions(gravity_compensation=bool(values['gravity_compensation']),
+                       spring_compensation=bool(values['spring_compensation']),
+                       inertial_feedforward=bool(values['inertial_feedforward']),
+                       torque_limit_nm=float(values['torque_limit_nm'])),
+    )
+    compensator = None
+    if values.get('delay_compensation', False):
+        compensator = DelayCompensator(
+            params, torque_map,
+            position_gain=float(values.get('observer_position_gain', 0.5)),
+            velocity_gain=float(values.get('observer_velocity_gain', 0.1)))
+    return controller, compensator
+
+
+def wave(config: LoopConfig) -> Trajectory:
+    """The reference of ``config``: its wave from 0.5 s, stopped at ``stop_at_s`` if set."""
+    motion = WaveMotion(config.amplitude_rad, config.frequency_hz, config.phase_rad,
+                        start_time=0.5)
+    if config.stop_at_s is not None:
+        motion.stop(config.stop_at_s)
+    return motion
+
+
+def simulate(
+    config: LoopConfig,
+    params: SpineParams | None = None,
+    torque_map: TorqueMap | None = None,
+    reference: Trajectory | None = None,
+) -> LoopResult:
+    """Run the closed loop of ``config`` (module docstring)."""
+    params = params if params is not None else load_spine_params()
+    torque_map = torque_map if torque_map is not None else default_torque_map()
+    values = {**shipped_controller_parameters(), **config.controller}
+    controller, compensator = build_controller(params, torque_map, values)
+    reference = reference if reference is not None else wave(config)
+    plant = SpinePlant(params, torque_map)
+    curves = scalar_unit_current_torques(torque_map)
+    period = 1.0 / config.rate_hz
+    fixed_latency = float(values.get('latency_s', -1.0))
+    rng = np.random.default_rng(config.seed)
+
+    in_flight: deque[tuple[float, float, list[float]]] = deque()  # arrival, stamp, currents
+    applied_currents, applied_stamp = [0.0] * 2 * N_JOINTS, -1.0
+    latencies: list[float] = []
+    recent: deque[float] = deque(maxlen=config.rate_hz)
+    measured_latency = 0.0
+    next_refresh = LATENCY_REFRESH_S
+    last_arrival = -math.inf
+    torque = [0.0] * N_JOINTS
+    times, angles, errors = [], [], []
+    for k in range(round(config.duration_s * config.rate_hz)):
+        t = k * period
+        while in_flight and in_flight[0][0] <= t + 1e-12:
+            _, applied_stamp, applied_currents = in_flight.popleft()
+            latencies.append(t - applied_stamp)
+            recent.append(t - applied_stamp)
+        if t >= next_refresh and recent:
+            measured_latency = sorted(recent)[int(0.9 * (len(recent) - 1))]
+            next_refresh += LATENCY_REFRESH_S
+        sample = plant.measure()
+        theta, dtheta = sample.positions_rad.tolist(), sample.velocities_rad_s.tolist()
+        latency = fixed_latency if fixed_latency >= 0.0 else measured_latency
+        if compensator is not None:
+            theta, dtheta, horizon = compensator.predict(t, theta, dtheta, period, latency)
+        else:
+            horizon = 0.0
+        point = reference.sample(t + horizon)
+        controller.torque_into(theta, dtheta, point.positions.tolist(),
+                               point.velocities.tolist(), point.accelerations.tolist(), torque)
+        if compensator is not None:
+            currents = list(compensator.commit(torque, theta))
+        else:
+            currents = [0.0] * 2 * N_JOINTS
+            allocate_currents(torque, theta, curves, currents)
+        if config.latency_s == 0.0:
+            applied_currents, applied_stamp = currents, t
+            latencies.append(0.0)
+            recent.append(0.0)
+        else:
+            jitter = rng.uniform(-config.jitter_s, config.jitter_s) if config.jitter_s else 0.0
+            arrival = max(t + max(config.latency_s + jitter, period), last_arrival)
+            last_arrival = arrival
+            in_flight.append((arrival, t, currents))
+        true_theta = plant.true_state()[0]
+        times.append(t)
+        angles.append(true_theta)
+        if config.window_s[0] <= t <= config.window_s[1]:
+            errors.append(true_theta - reference.sample(t).positions)
+        plant.step(applied_currents, period)
+    angles_array = np.array(angles)
+    rms = (np.sqrt(np.mean(np.square(errors), axis=0)) / config.amplitude_rad * 100.0
+           if errors else np.full(N_JOINTS, math.nan))
+    p50, p99 = np.percentile(latencies, (50.0, 99.0)) if latencies else (math.nan, math.nan)
+    return LoopResult(rms, float(np.degrees(np.max(np.abs(angles_array)))), float(p50) * 1e3,
+                      float(p99) * 1e3, np.array(times), angles_array)
