@@ -172,7 +172,7 @@ def simulate(
         controller.torque_into(theta, dtheta, point.positions.tolist(),
                                point.velocities.tolist(), point.accelerations.tolist(), torque)
         if compensator is not None:
-            currents = list(compensator.commit(torque, theta))
+            currents = list(compensator.commit(t, torque, theta))
         else:
             currents = [0.0] * 2 * N_JOINTS
             allocate_currents(torque, theta, curves, currents)

@@ -8,25 +8,46 @@ import math
 import numpy as np
 import pytest
 
+from spine_control.core import kernels
 from spine_control.core.actuator import default_torque_map, scalar_unit_current_torques
 from spine_control.core.allocation import allocate_currents
-from spine_control.core.dynamics import ExactModel
+from spine_control.core.dynamics import ExactModel, ScalarExactModel
 from spine_control.core.params import N_JOINTS, load_spine_params
-from spine_control.core.prediction import DelayCompensator, StatePredictor
+from spine_control.core.prediction import DelayCompensator
 from spine_sim.closed_loop import LoopConfig, simulate
 
 PARAMS = load_spine_params()
 TORQUE_MAP = default_torque_map()
 
 
+def test_kernels_equal_the_reference_models() -> None:
+    """The compiled forward dynamics and torque map equal ScalarExactModel (to rounding)
+    and TorqueMap.torque (exactly), on random states, torques and currents."""
+    chain, grids = kernels.pack_chain(PARAMS), kernels.pack_torque_map(TORQUE_MAP)
+    model = ScalarExactModel(PARAMS, include_top_core=True)
+    rng = np.random.default_rng(4)
+    acceleration, torque = np.empty(N_JOINTS), np.empty(N_JOINTS)
+    for _ in range(300):
+        theta, dtheta = rng.uniform(-0.09, 0.09, N_JOINTS), rng.uniform(-3.0, 3.0, N_JOINTS)
+        tau = rng.uniform(-1.5, 1.5, N_JOINTS)
+        kernels.forward_dynamics(chain, theta, dtheta, tau, acceleration)
+        expected = model.forward_dynamics(theta.tolist(), dtheta.tolist(), tau.tolist())
+        np.testing.assert_allclose(acceleration, expected, rtol=1e-10, atol=1e-9)
+        currents = rng.uniform(0.0, 3.5, 2 * N_JOINTS) * (rng.uniform(size=2 * N_JOINTS) > 0.4)
+        kernels.coil_torques(grids, theta, currents, torque)
+        pairs = currents.reshape(N_JOINTS, 2)
+        expected = TORQUE_MAP.torque(1, theta, pairs[:, 0]) + TORQUE_MAP.torque(2, theta,
+                                                                                pairs[:, 1])
+        np.testing.assert_array_equal(torque, expected)
+
+
 def test_prediction_without_commands_is_the_free_chain() -> None:
-    """No current: the predicted motion is the chain under springs, gravity and damping,
-    as the vectorised exact model integrates it."""
-    predictor = StatePredictor(PARAMS, TORQUE_MAP, substep_s=1e-4)
-    for _ in range(10):
-        predictor.record([0.0] * 10)
+    """No command recorded: the prediction is the chain under springs, gravity and pin
+    damping, as the vectorised exact model integrates it."""
+    compensator = DelayCompensator(PARAMS, TORQUE_MAP, substep_s=1e-4)
     theta = [0.03, -0.02, 0.01, 0.0, 0.02]
-    position, velocity = predictor.predict(theta, [0.0] * N_JOINTS, 1e-3, 0.01)
+    position, velocity, horizon = compensator.predict(0.0, theta, [0.0] * N_JOINTS, 1e-3, 0.01)
+    assert horizon == pytest.approx(0.01)
     model = ExactModel(PARAMS, include_top_core=True)
     x, v = np.array(theta), np.zeros(N_JOINTS)
     springs = PARAMS.spring_rates_nm_per_rad
@@ -40,18 +61,23 @@ def test_prediction_without_commands_is_the_free_chain() -> None:
     assert all(p * t < t * t for p, t in zip(position, theta, strict=True) if t)
 
 
-def test_the_horizon_is_whole_periods_of_the_newest_commands() -> None:
-    predictor = StatePredictor(PARAMS, TORQUE_MAP)
-    theta = [0.0] * N_JOINTS
-    assert predictor.predict(theta, theta, 1e-3, 0.005) == (theta, theta)  # nothing recorded
-    predictor.record([2.0] + [0.0] * 9)  # coil 1 of joint 1: a positive torque
-    predictor.record([0.0] * 10)
-    near, _ = predictor.predict(theta, theta, 1e-3, 0.0004)  # under half a period: none
-    assert near == theta
-    one, _ = predictor.predict(theta, theta, 1e-3, 0.001)  # the newest only: zero current
-    assert one[0] == pytest.approx(0.0, abs=1e-12)
-    two, _ = predictor.predict(theta, theta, 1e-3, 0.002)  # the 2 A period, then zero
-    assert two[0] > 0.0
+def test_a_command_acts_from_its_stamp_plus_the_latency() -> None:
+    """With 3 ms of latency, predicting from the state at 1 ms covers [1, 4) ms: a command
+    answering the state at 0 acts in it (over [3, 4) ms) and pushes joint 1; one answering
+    the state at 1 ms acts only from 4 ms, beyond the prediction."""
+    rest = [0.0] * N_JOINTS
+    push = [0.3, 0.0, 0.0, 0.0, 0.0]  # joint 1, positive: coil 1
+    positions = {}
+    for name, commands in (('stamp 0', [(0.0, push)]), ('stamp 1 ms', [(1e-3, push)])):
+        compensator = DelayCompensator(PARAMS, TORQUE_MAP)
+        compensator.predict(0.0, rest, rest, 1e-3, 0.003)
+        for stamp, torque in commands:
+            compensator.commit(stamp, torque, rest)
+        assert compensator.currents[0] > 0.0
+        positions[name], _, horizon = compensator.predict(1e-3, rest, rest, 1e-3, 0.003)
+        assert horizon == pytest.approx(0.003)
+    assert positions['stamp 0'][0] > 1e-8
+    assert positions['stamp 1 ms'][0] == pytest.approx(0.0, abs=1e-12)
 
 
 def test_compensator_commits_exactly_what_the_allocator_sends() -> None:
@@ -60,27 +86,27 @@ def test_compensator_commits_exactly_what_the_allocator_sends() -> None:
     expected = [0.0] * 10
     allocate_currents(torque, angle, scalar_unit_current_torques(TORQUE_MAP), expected,
                       current_limit_a=2.5)
-    assert compensator.commit(torque, angle) == expected
+    assert compensator.commit(0.0, torque, angle) == expected
 
 
-def test_observer_tracks_a_measured_motion_and_restarts_on_a_gap() -> None:
-    """Fed a sine it cannot predict (no commands recorded: it expects a free chain), the
-    α-β observer still follows the measurement within a fraction of its amplitude; a
-    skipped sample restarts it from the measurement."""
+def test_observer_tracks_a_measured_motion_bridges_gaps_and_restarts_after_a_stall() -> None:
+    """Fed a sine it cannot predict (no current: it expects a free chain), the α-β observer
+    follows the measurement within a fraction of its amplitude; missed states (a 5 ms gap)
+    are bridged, a gap over 50 ms restarts it from the measurement."""
     compensator = DelayCompensator(PARAMS, TORQUE_MAP)
     period = 1e-3
     errors = []
-    for k in range(2000):
+    for k in [*range(1000), *range(1005, 2000)]:
         t = k * period
         theta = [0.05 * math.sin(2 * math.pi * t)] * N_JOINTS
         dtheta = [0.05 * 2 * math.pi * math.cos(2 * math.pi * t)] * N_JOINTS
         position, _, horizon = compensator.predict(t, theta, dtheta, period, 0.0)
         assert horizon == 0.0
         errors.append(abs(position[0] - theta[0]))
-        compensator.commit([0.0] * N_JOINTS, position)
+        compensator.commit(t, [0.0] * N_JOINTS, position)
     assert max(errors[500:]) < 0.05 * 0.05
     assert compensator.restarts == 1
-    compensator.predict(2.5, [0.0] * N_JOINTS, [0.0] * N_JOINTS, period, 0.0)
+    compensator.predict(2.1, [0.0] * N_JOINTS, [0.0] * N_JOINTS, period, 0.0)
     assert compensator.restarts == 2
 
 
@@ -90,7 +116,7 @@ def test_refuses_bad_gains() -> None:
     with pytest.raises(ValueError, match='velocity_gain'):
         DelayCompensator(PARAMS, TORQUE_MAP, velocity_gain=1.5)
     with pytest.raises(ValueError, match='substep_s'):
-        StatePredictor(PARAMS, TORQUE_MAP, substep_s=0.0)
+        DelayCompensator(PARAMS, TORQUE_MAP, substep_s=0.0)
 
 
 @pytest.mark.parametrize(('rate_hz', 'phase_rad', 'latency_s'), [

@@ -408,7 +408,7 @@ class JointControllerNode(Node):
         limited = self._controller.torque_into(
             theta, dtheta, theta_ref, dtheta_ref, ddtheta_ref, torque)
         if self._compensate:
-            self._compensator.commit(torque, theta)
+            self._compensator.commit(stamp, torque, theta)
         self._publisher.publish(
             self._torque_codec.encode(state.sec, state.nanosec, theta, (), torque))
         self._zero_output.note(any(torque))
