@@ -24,6 +24,7 @@
     spring_compensation: true     # add K·θ (Table I springs) at the measured θ
     inertial_feedforward: true    # add M·θ̈_ref (+ c(θ, θ̇) with 'exact'); not in the paper
     dynamics_model: exact         # 'paper' (Eq. 3/5, the paper's) | 'exact' (with the top I-core)
+    swing_damping_ratio: 0.5      # modal damping of the slowest (swing) mode, [0, 2]; not in the paper
     torque_limit_nm: 1.5          # N·m, [0.001, 1.5]
     input_timeout_s: 0.05         # s, [0.001, 1]; stale joint_states → zero torque (steady clock)
     model_file: ''                # '' = shipped config/spine_model.yaml; read at start

@@ -57,6 +57,11 @@ class LoopConfig:
         duration_s: simulated time, s.
         window_s: the interval whose RMS error is reported, s (the full-amplitude second).
         stop_at_s: when set, the wave is stopped (one-period ramp down) at this time.
+        stall_s: ``(start, end)``: the controller computes nothing then (a stalled process);
+            the plant zeroes a command older than ``input_timeout_s`` (its watchdog).
+        foreign_s: ``(start, end)``: a foreign command (3 A on every coil 1) reaches the
+            plant on every step then, after the controller's (the newest wins).
+        input_timeout_s: the plant's stale-command timeout, s.
         controller: ``joint_controller`` parameter overrides on top of the shipped YAML.
         seed: jitter seed.
     """
@@ -70,6 +75,9 @@ class LoopConfig:
     duration_s: float = 4.0
     window_s: tuple[float, float] = (1.5, 2.5)
     stop_at_s: float | None = None
+    stall_s: tuple[float, float] | None = None
+    foreign_s: tuple[float, float] | None = None
+    input_timeout_s: float = 0.05
     controller: dict[str, Any] = field(default_factory=dict)
     seed: int = 1
 
@@ -94,6 +102,10 @@ class LoopResult:
     angles_rad: NDArray[np.float64]
 
 
+def _within(interval: tuple[float, float] | None, t: float) -> bool:
+    return interval is not None and interval[0] <= t < interval[1]
+
+
 def build_controller(
     params: SpineParams, torque_map: TorqueMap, values: dict[str, Any]
 ) -> tuple[JointController, DelayCompensator | None]:
@@ -105,7 +117,8 @@ def build_controller(
         ControlOptions(gravity_compensation=bool(values['gravity_compensation']),
                        spring_compensation=bool(values['spring_compensation']),
                        inertial_feedforward=bool(values['inertial_feedforward']),
-                       torque_limit_nm=float(values['torque_limit_nm'])),
+                       torque_limit_nm=float(values['torque_limit_nm']),
+                       swing_damping_ratio=float(values.get('swing_damping_ratio', 0.0))),
     )
     compensator = None
     if values.get('delay_compensation', False):
@@ -144,7 +157,9 @@ def simulate(
     rng = np.random.default_rng(config.seed)
 
     in_flight: deque[tuple[float, float, list[float]]] = deque()  # arrival, stamp, currents
-    applied_currents, applied_stamp = [0.0] * 2 * N_JOINTS, -1.0
+    applied_currents, applied_stamp, arrived_at = [0.0] * 2 * N_JOINTS, -1.0, 0.0
+    zero = [0.0] * 2 * N_JOINTS
+    foreign = [3.0, 0.0] * N_JOINTS
     latencies: list[float] = []
     recent: deque[float] = deque(maxlen=config.rate_hz)
     measured_latency = 0.0
@@ -152,45 +167,53 @@ def simulate(
     last_arrival = -math.inf
     torque = [0.0] * N_JOINTS
     times, angles, errors = [], [], []
+    def command(t: float, theta: list[float], dtheta: list[float]) -> list[float]:
+        """The controller's and allocator's answer to the state measured at ``t``."""
+        latency = fixed_latency if fixed_latency >= 0.0 else measured_latency
+        horizon = 0.0
+        if compensator is not None:
+            theta, dtheta, horizon = compensator.predict(t, theta, dtheta, period, latency)
+        point = reference.sample(t + horizon)
+        controller.torque_into(theta, dtheta, point.positions.tolist(),
+                               point.velocities.tolist(), point.accelerations.tolist(), torque)
+        if compensator is not None:
+            return list(compensator.commit(t, torque, theta))
+        currents = [0.0] * 2 * N_JOINTS
+        allocate_currents(torque, theta, curves, currents)
+        return currents
+
     for k in range(round(config.duration_s * config.rate_hz)):
         t = k * period
         while in_flight and in_flight[0][0] <= t + 1e-12:
-            _, applied_stamp, applied_currents = in_flight.popleft()
+            arrived_at, applied_stamp, applied_currents = in_flight.popleft()
             latencies.append(t - applied_stamp)
             recent.append(t - applied_stamp)
         if t >= next_refresh and recent:
             measured_latency = sorted(recent)[int(0.9 * (len(recent) - 1))]
             next_refresh += LATENCY_REFRESH_S
         sample = plant.measure()
-        theta, dtheta = sample.positions_rad.tolist(), sample.velocities_rad_s.tolist()
-        latency = fixed_latency if fixed_latency >= 0.0 else measured_latency
-        if compensator is not None:
-            theta, dtheta, horizon = compensator.predict(t, theta, dtheta, period, latency)
-        else:
-            horizon = 0.0
-        point = reference.sample(t + horizon)
-        controller.torque_into(theta, dtheta, point.positions.tolist(),
-                               point.velocities.tolist(), point.accelerations.tolist(), torque)
-        if compensator is not None:
-            currents = list(compensator.commit(t, torque, theta))
-        else:
-            currents = [0.0] * 2 * N_JOINTS
-            allocate_currents(torque, theta, curves, currents)
-        if config.latency_s == 0.0:
-            applied_currents, applied_stamp = currents, t
-            latencies.append(0.0)
-            recent.append(0.0)
-        else:
-            jitter = rng.uniform(-config.jitter_s, config.jitter_s) if config.jitter_s else 0.0
-            arrival = max(t + max(config.latency_s + jitter, period), last_arrival)
-            last_arrival = arrival
-            in_flight.append((arrival, t, currents))
+        if not _within(config.stall_s, t):
+            currents = command(t, sample.positions_rad.tolist(), sample.velocities_rad_s.tolist())
+            if config.latency_s == 0.0:
+                applied_currents, applied_stamp, arrived_at = currents, t, t
+                latencies.append(0.0)
+                recent.append(0.0)
+            else:
+                jitter = rng.uniform(-config.jitter_s, config.jitter_s) if config.jitter_s else 0.0
+                arrival = max(t + max(config.latency_s + jitter, period), last_arrival)
+                last_arrival = arrival
+                in_flight.append((arrival, t, currents))
+        acting = applied_currents
+        if _within(config.foreign_s, t):
+            acting, arrived_at = foreign, t
+        elif t - arrived_at > config.input_timeout_s:
+            acting = zero  # the plant's (the MCU's) watchdog
         true_theta = plant.true_state()[0]
         times.append(t)
         angles.append(true_theta)
         if config.window_s[0] <= t <= config.window_s[1]:
             errors.append(true_theta - reference.sample(t).positions)
-        plant.step(applied_currents, period)
+        plant.step(acting, period)
     angles_array = np.array(angles)
     rms = (np.sqrt(np.mean(np.square(errors), axis=0)) / config.amplitude_rad * 100.0
            if errors else np.full(N_JOINTS, math.nan))

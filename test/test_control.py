@@ -422,6 +422,7 @@ def test_paper_model_controller_is_unchanged_and_not_state_dependent() -> None:
     ControlOptions(gravity_compensation=False, inertial_feedforward=True),
     ControlOptions(spring_compensation=False, torque_limit_nm=0.2),
     ControlOptions(gravity_compensation=False, spring_compensation=False),
+    ControlOptions(inertial_feedforward=True, swing_damping_ratio=0.5),
 ])
 def test_torque_into_equals_compute(model_name: str, options: ControlOptions) -> None:
     """The plain-float hot path gives compute()'s torques and limit mask, also when limiting,
@@ -440,3 +441,30 @@ def test_torque_into_equals_compute(model_name: str, options: ControlOptions) ->
         reference = control.compute(*args)
         np.testing.assert_allclose(out, reference.torque, rtol=0.0, atol=1e-12)
         assert mask == sum(1 << k for k in range(N_JOINTS) if reference.limited[k])
+
+
+def test_swing_damping_acts_on_the_slowest_mode_only() -> None:
+    """D = 2ζω₁·M·φ₁φ₁ᵀ·M: symmetric, D·φ₁ = 2ζω₁·M·φ₁ (the modal force of that mode) and
+    D·φ_i = 0 for the other modes of (diag(Kp), M)."""
+    params = SpineParams()
+    gains = Gains((7.0, 5.7, 4.4, 3.25, 2.4), (0.0175, 0.01425, 0.011, 0.008125, 0.006))
+    control = JointController(make_dynamics_model(params, 'exact'),
+                              params.spring_rates_nm_per_rad, gains,
+                              ControlOptions(swing_damping_ratio=0.5))
+    damping, mass = control.swing_damping, control.mass_matrix
+    np.testing.assert_allclose(damping, damping.T, atol=1e-15)
+    lower_inverse = np.linalg.inv(np.linalg.cholesky(mass))
+    omega_sq, vectors = np.linalg.eigh(lower_inverse @ np.diag(gains.kp) @ lower_inverse.T)
+    modes = lower_inverse.T @ vectors
+    np.testing.assert_allclose(damping @ modes[:, 0],
+                               2 * 0.5 * math.sqrt(omega_sq[0]) * mass @ modes[:, 0], rtol=1e-9)
+    for index in range(1, N_JOINTS):
+        np.testing.assert_allclose(damping @ modes[:, index], 0.0, atol=1e-12)
+    undamped = control.with_options(ControlOptions())
+    assert not np.any(undamped.swing_damping)
+
+
+@pytest.mark.parametrize('ratio', [-0.1, 2.5, math.nan, True])
+def test_swing_damping_ratio_is_range_checked(ratio) -> None:
+    with pytest.raises(ValueError, match='swing_damping_ratio'):
+        ControlOptions(swing_damping_ratio=ratio)

@@ -134,3 +134,28 @@ def test_closed_loop_tracks_through_10_ms_of_latency_with_jitter(rate_hz, phase_
                                  jitter_s=0.001))
     assert np.max(result.rms_percent) < 5.0, result.rms_percent
     assert result.max_angle_deg < 4.45
+
+
+@pytest.mark.parametrize('disturbance', [
+    {'stall_s': (2.0, 4.0)},  # the controller frozen for 2 s (SIGSTOP)
+    {'foreign_s': (2.0, 6.0)},  # 4 s of 3 A on every coil 1 from another publisher
+])
+def test_the_loop_returns_to_tracking_within_2_s_of_a_disturbance(disturbance):
+    """After the disturbance (plant watchdog zeros during the stall; the joints driven into
+    their stops by the foreign commands) the wave is tracked again: RMS over the second
+    from 2 s after its end under 5 %; with 5 ms ± 1 ms of latency."""
+    end = next(iter(disturbance.values()))[1]
+    result = simulate(LoopConfig(rate_hz=1000, latency_s=0.005, jitter_s=0.001,
+                                 duration_s=end + 3.0, window_s=(end + 2.0, end + 3.0),
+                                 **disturbance))
+    assert np.max(result.rms_percent) < 5.0, result.rms_percent
+
+
+def test_a_stop_leaves_less_than_a_tenth_of_a_degree_within_1_s() -> None:
+    """The wave stopped (one-period ramp to rest): 1 s after it is at rest, every joint's
+    peak-to-peak motion over the next 0.5 s is below 0.1 deg; at 10 ms ± 1 ms latency."""
+    result = simulate(LoopConfig(rate_hz=1000, latency_s=0.01, jitter_s=0.001, stop_at_s=2.5,
+                                 duration_s=5.0))
+    late = result.times_s >= 4.5  # at rest from 3.5 s
+    span = np.degrees(np.ptp(result.angles_rad[late], axis=0))
+    assert np.all(span < 0.1), span

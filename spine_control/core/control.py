@@ -210,14 +210,26 @@ class ControlOptions:
             configuration-dependent model (:class:`~spine_control.core.dynamics.ExactModel`)
             the term is M(θ)·θ̈_ref + c(θ, θ̇) at the measured state.
         torque_limit_nm: symmetric actuator torque limit, N·m, finite and > 0.
+        swing_damping_ratio: damping ratio added to the slowest mode of the closed loop (the
+            in-phase swing), in [0, 2]; 0 = none (the paper). Not in the paper: the PD gains
+            leave that mode almost undamped (ζ ≈ 0.01 with the shipped Kd; higher Kd
+            destabilises the faster modes), so a disturbance or a start keeps it ringing for
+            seconds. Modal damping ``D = 2ζω₁·M·φ₁φ₁ᵀ·M`` (``φ₁`` the mass-normalised slowest
+            mode of ``(diag(Kp), M)``) acts on that mode only.
     """
 
     gravity_compensation: bool = True
     spring_compensation: bool = True
     inertial_feedforward: bool = False
     torque_limit_nm: float = DEFAULT_TORQUE_LIMIT_NM
+    swing_damping_ratio: float = 0.0
 
     def __post_init__(self) -> None:
+        ratio = self.swing_damping_ratio
+        if isinstance(ratio, bool) or not isinstance(ratio, int | float) or not (
+                math.isfinite(ratio) and 0.0 <= ratio <= 2.0):
+            raise ValueError(f'swing_damping_ratio: must be a number in [0, 2], got {ratio!r}')
+        object.__setattr__(self, 'swing_damping_ratio', float(ratio))
         limit = self.torque_limit_nm
         if isinstance(limit, bool) or not isinstance(limit, int | float):
             raise ValueError(f'torque_limit_nm: expected a number, got {limit!r}')
@@ -250,6 +262,24 @@ class ControlOutput:
 
 
 _ZEROS = (0.0,) * N_JOINTS
+
+
+def _swing_damping(
+    mass: FloatArray, gains: Gains, ratio: float
+) -> tuple[tuple[float, ...], ...] | None:
+    """``2ζω₁·M·φ₁φ₁ᵀ·M`` for the slowest mode ``φ₁`` (``φ₁ᵀMφ₁ = 1``) of the stiffness
+    ``diag(kp)`` on ``mass``, N·m·s/rad, as nested tuples; ``None`` for ``ratio`` 0 or no
+    proportional gain (no mode to damp)."""
+    kp = np.asarray(gains.kp)
+    if ratio == 0.0 or not np.any(kp > 0.0):
+        return None
+    lower = np.linalg.cholesky(mass)
+    inverse = np.linalg.inv(lower)
+    omega_sq, vectors = np.linalg.eigh(inverse @ np.diag(kp) @ inverse.T)
+    mode = inverse.T @ vectors[:, 0]  # mass-normalised, the smallest ω²
+    weighted = mass @ mode
+    damping = 2.0 * ratio * math.sqrt(max(omega_sq[0], 0.0)) * np.outer(weighted, weighted)
+    return tuple(tuple(row) for row in damping.tolist())
 
 
 @dataclass(frozen=True)
@@ -353,6 +383,7 @@ class JointController:
         self._options = options if options is not None else ControlOptions()
         self._gains = self._check_gains(gains)
         self._scalar = _ScalarTerms.of(model, springs, mass)
+        self._swing_damping = _swing_damping(mass, self._gains, self._options.swing_damping_ratio)
 
     @staticmethod
     def _check_gains(gains: object) -> Gains:
@@ -394,6 +425,12 @@ class JointController:
     def set_gains(self, gains: Gains) -> None:
         """Replace the gains in place (validated first; the old gains stay on error)."""
         self._gains = self._check_gains(gains)
+        self._swing_damping = _swing_damping(self._mass, gains, self._options.swing_damping_ratio)
+
+    @property
+    def swing_damping(self) -> FloatArray:
+        """The modal damping matrix of ``swing_damping_ratio``, N·m·s/rad, (5, 5)."""
+        return _readonly(np.array(self._swing_damping or np.zeros((N_JOINTS, N_JOINTS))))
 
     def torque_into(
         self,
@@ -416,6 +453,10 @@ class JointController:
         kp, kd = gains.kp, gains.kd
         total = [kp[k] * (theta_ref[k] - theta[k]) + kd[k] * (dtheta_ref[k] - dtheta[k])
                  for k in range(N_JOINTS)]
+        if self._swing_damping is not None:
+            rate_error = [dtheta_ref[k] - dtheta[k] for k in range(N_JOINTS)]
+            total = [value + sum(d * e for d, e in zip(row, rate_error, strict=True))
+                     for value, row in zip(total, self._swing_damping, strict=True)]
         feedforward = options.inertial_feedforward
         if feedforward and terms.exact is not None:
             inertial, gravity = terms.exact.feedforward_and_gravity(
@@ -484,6 +525,8 @@ class JointController:
         feedback = gains.kp_array * (theta_ref_v - theta_v) + gains.kd_array * (
             dtheta_ref_v - dtheta_v
         )
+        if self._swing_damping is not None:
+            feedback = feedback + np.array(self._swing_damping) @ (dtheta_ref_v - dtheta_v)
         zeros = np.zeros(N_JOINTS)
         gravity = (
             as_joint_vector('model.gravity', self._model.gravity(theta_v))

@@ -101,8 +101,10 @@ STAMP_TOLERANCE_S = 1e-6
 """Stamps closer than this count as equal, s."""
 DEFAULT_PERIOD_S = 0.001
 """Loop period assumed until two joint_states have given it, s."""
-CLOCK_MISMATCH_S = 1.0
-"""joint_states stamped further than this from the node's own clock are on another clock, s."""
+CLOCK_AHEAD_S = 1.0
+"""joint_states stamped this far ahead of the node's own clock are on another clock, s."""
+CLOCK_BEHIND_S = 10.0
+"""... or this far behind it: far beyond any lateness of a starved machine, s."""
 
 KP_RANGE = (0.0, 200.0)
 KD_RANGE = (0.0, 10.0)
@@ -215,6 +217,10 @@ class JointControllerNode(Node):
                 "Controller model: 'paper' (Eq. 5 gravity, constant Eq. 3 M, the paper's) or "
                 "'exact' (exact chain with the top I-core: exact g(θ), feed-forward "
                 'M(θ)·θ̈_ref + c(θ, θ̇))')
+        declare(self, 'swing_damping_ratio', 0.0,
+                'Damping ratio added to the slowest closed-loop mode (the in-phase swing) by '
+                'modal damping; 0 = none (the paper). The PD gains leave it almost undamped',
+                value_range=(0.0, 2.0))
         declare(self, 'torque_limit_nm', DEFAULT_TORQUE_LIMIT_NM,
                 'Symmetric torque limit, N·m (never above 1.5)', value_range=(0.001, 1.5))
         declare(self, 'input_timeout_s', 0.05,
@@ -261,6 +267,7 @@ class JointControllerNode(Node):
             spring_compensation=bool(value('spring_compensation')),
             inertial_feedforward=bool(value('inertial_feedforward')),
             torque_limit_nm=float(value('torque_limit_nm')),
+            swing_damping_ratio=float(value('swing_damping_ratio')),
         )
         model_name = str(value('dynamics_model'))
         if model_name not in self._models:
@@ -437,7 +444,7 @@ class JointControllerNode(Node):
         now = self.get_clock().now().nanoseconds * 1e-9
         arrival = now - (time.monotonic() - self._last_state_steady)
         offset = arrival - self._last_state_stamp
-        if abs(offset) <= CLOCK_MISMATCH_S:
+        if -CLOCK_AHEAD_S <= offset <= CLOCK_BEHIND_S:
             return ''
         on_sim_time = self.get_parameter('use_sim_time').value
         fix = ('run the plant on the same clock (sim_plant paced, or its /clock)' if on_sim_time
