@@ -1,10 +1,14 @@
 """current_allocator: joint torques → coil currents (paper Eq. 6, Fig. 6; DESIGN.md section 3).
 
-On each ``joint_torque_command`` (std_msgs/Float64MultiArray, 5 torques N·m) the core
-:func:`~spine_control.core.allocation.allocate` computes the coil currents from the torque
-map's 1 A curve at the latest measured ``joint_states`` positions; the node publishes
-``coil_current_command`` (std_msgs/Float64MultiArray, 10 currents A in the order
-``[j1c1, j1c2, …, j5c1, j5c2]``, layout labelled).
+On each ``joint_torque_command`` (sensor_msgs/JointState: ``effort`` the 5 torques N·m,
+``position`` the angles the torques are for) the core
+:func:`~spine_control.core.allocation.allocate_currents` computes the coil currents from the
+torque map's 1 A curve at the command's angles (the controller's prediction of where the
+joints will be when the currents act), or at the latest measured ``joint_states`` positions
+for a command without angles (``ros2 topic pub``); the node publishes
+``coil_current_command`` (sensor_msgs/JointState: ``name`` the coils
+``j1c1, j1c2, …, j5c2``, ``effort`` the currents A) with the command's ``header.stamp``, the
+stamp of the state it answers (0 for the stale-input zeros).
 
 Safety at the output, independent of the upstream nodes:
 
@@ -267,10 +271,11 @@ class CurrentAllocatorNode(Node):
 
 HELP = """\
 topics (relative; start with --ros-args -r __ns:=/spine):
-  subscribes  joint_torque_command  std_msgs/Float64MultiArray  5 torques N·m
-              joint_states          sensor_msgs/JointState      positions for the map look-up
-  publishes   coil_current_command  std_msgs/Float64MultiArray  10 currents A
-                                    [j1c1, j1c2, ..., j5c1, j5c2]
+  subscribes  joint_torque_command  sensor_msgs/JointState  effort = 5 torques N·m, position
+                                    = look-up angles rad (empty: the measured ones)
+              joint_states          sensor_msgs/JointState  measured positions
+  publishes   coil_current_command  sensor_msgs/JointState  name j1c1..j5c2, effort = 10
+                                    currents A, stamp copied from the torque command
   diagnostics /diagnostics
 parameters:
   current_limit_a 3.0 [0.01, 3], torque_limit_nm 1.5 [0.001, 1.5],

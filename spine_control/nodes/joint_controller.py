@@ -4,17 +4,36 @@ Event driven, no control timer: each ``joint_states`` (sensor_msgs/JointState, a
 joint_1..joint_5 in any order, position rad and velocity rad/s) gives one evaluation of the
 core :class:`~spine_control.core.control.JointController`::
 
-    τ = Kp·(θ_ref − θ) + Kd·(θ̇_ref − θ̇) + g(θ) + K·θ  [+ M·θ̈_ref]   clipped to ±torque_limit_nm
+    τ = Kp·(θ_ref − θ) + Kd·(θ̇_ref − θ̇) [+ D·(θ̇_ref − θ̇)] + g(θ) + K·θ  [+ M·θ̈_ref]
 
-with the model chosen by ``dynamics_model``: ``'paper'`` (default; Eq. 5 g(θ), constant
-Eq. 3 M, as in the paper) or ``'exact'`` (the exact chain including the top I-core: exact
-g(θ), and the feed-forward becomes M(θ)·θ̈_ref + c(θ, θ̇) at the measured state)
+clipped to ±torque_limit_nm, with the model chosen by ``dynamics_model``: ``'paper'``
+(default; Eq. 5 g(θ), constant Eq. 3 M, as in the paper) or ``'exact'`` (the exact chain
+including the top I-core: exact g(θ), and the feed-forward becomes M(θ)·θ̈_ref + c(θ, θ̇)),
+and ``D`` the modal damping of the slowest mode (``swing_damping_ratio``, 0 = none).
 
-and one ``joint_torque_command`` (std_msgs/Float64MultiArray, 5 torques N·m, layout labelled
-joint_1..joint_5). The reference is the latest ``joint_reference`` extrapolated to the state's
-stamp, ``θ_ref = ref_pos + ref_vel·dt`` with ``dt = state stamp − reference stamp`` clamped to
-[0, 0.05] s; ``θ̇_ref = ref_vel``. The reference acceleration of the optional inertial
-feed-forward is the difference of consecutive reference velocities over their stamps.
+Delay compensation (``delay_compensation``, read only; off in the code, on in the shipped
+``config/spine.yaml``; core :mod:`spine_control.core.prediction`): the law is evaluated at the
+state *predicted* for when the command will act, ``stamp + L``, with the reference at that
+time; ``L`` is ``latency_s``, or with ``latency_s: -1`` the plant's measurement
+(``loop_latency``, std_msgs/Float64, s), rounded to whole loop periods (the period is the
+shortest recent gap between state stamps). The prediction integrates the exact chain from a
+model-based observer's estimate over the commands still in flight. Off, the law acts on the
+measured state (the paper).
+
+Output: one ``joint_torque_command`` (sensor_msgs/JointState) per state: ``header.stamp`` the
+state's stamp (the plant measures the latency from it and pairs it in lockstep), ``name``
+joint_1..joint_5, ``effort`` the torques N·m after the limit, ``position`` the angle the
+torque is for (the predicted angle, or the measured one without compensation), where the
+allocator looks the torque map up. The stale-input zeros are stamped 0 (they answer no
+state) and carry no angle.
+
+The reference is the latest ``joint_reference`` extrapolated to the time wanted,
+``θ_ref = p + v·dt + ½a·dt²``, ``θ̇_ref = v + a·dt`` with ``dt`` clamped to [0, 0.05] s; ``a``,
+also the inertial feed-forward's θ̈_ref, is the difference of consecutive reference
+velocities over their stamps. Stamps and this node's clock must be one clock (paced
+``sim_plant`` and ``hw_bridge`` stamp with wall time; lockstep needs ``use_sim_time``); joint
+states stamped more than 1 s ahead of or 10 s behind the node's clock are reported as
+another clock (WARN on /diagnostics and in the log, naming the fix).
 
 - No reference yet: the first measured position is held (zero reference velocity), so the
   spine does not jump. A reference not refreshed for 0.5 s (steady clock) is held at its last
@@ -34,9 +53,10 @@ feed-forward is the difference of consecutive reference velocities over their st
   plant waits for this node, so the reference generator joins the step instead of falling
   behind on a busy machine, where extrapolating its stale references disturbed the
   feed-forward (the demo with the bag recorder running measured twice the error without).
-- Parameters ``kp``, ``kd``, the compensation switches, ``dynamics_model``, ``torque_limit_nm`` and
-  ``input_timeout_s`` can be changed at run time (``ros2 param set``); bad values are refused
-  with a reason and the old controller stays in use.
+- Parameters ``kp``, ``kd``, the compensation switches, ``dynamics_model``,
+  ``swing_damping_ratio``, ``torque_limit_nm``, ``input_timeout_s`` and ``latency_s`` can be
+  changed at run time (``ros2 param set``); bad values are refused with a reason and the old
+  controller stays in use.
 """
 
 from __future__ import annotations
@@ -505,14 +525,21 @@ HELP = f"""\
 topics (relative; start with --ros-args -r __ns:=/spine):
   subscribes  joint_states          sensor_msgs/JointState   (one control step per message)
               joint_reference       sensor_msgs/JointState   position rad, velocity rad/s
-  publishes   joint_torque_command  std_msgs/Float64MultiArray  5 torques N·m after limits
+              loop_latency          std_msgs/Float64         plant's measured latency, s
+  publishes   joint_torque_command  sensor_msgs/JointState   effort = torques N·m after
+                                    limits, position = look-up angle rad, stamp = the state's
   diagnostics /diagnostics
-parameters (run-time changeable unless noted):
+parameters (run-time changeable unless noted; config/spine.yaml sets the shipped law):
   kp {list(DEFAULT_GAINS.kp)} N·m/rad, each in [0, 200]
   kd {list(DEFAULT_GAINS.kd)} N·m·s/rad, each in [0, 10]
   gravity_compensation true, spring_compensation true, inertial_feedforward false
   dynamics_model 'paper' ('paper' = Eq. 5 g and constant Eq. 3 M; 'exact' = exact chain
     with the top I-core: exact g(θ), feed-forward M(θ)·θ̈_ref + c(θ, θ̇))
+  swing_damping_ratio 0.0 [0, 2]: modal damping of the slowest (swing) mode
+  delay_compensation false (read only): control the state predicted over the latency
+  latency_s -1.0 [-1, 0.1]: latency to compensate, s; -1 = the plant's loop_latency
+  observer_position_gain 0.5 (0, 1], observer_velocity_gain 0.1 [0, 1] (read only)
+  torque_map_file '' (the allocator's map, for the prediction; read only)
   torque_limit_nm 1.5 [0.001, 1.5], input_timeout_s 0.05 [0.001, 1] (steady clock)
   model_file '' (shipped config/spine_model.yaml; read at start), use_sim_time
   wait_for_reference false (read only): hold each joint_states until the reference for its
