@@ -18,7 +18,7 @@ from sensor_msgs.msg import JointState
 from spine_control.core.actuator import default_torque_map
 from spine_control.core.allocation import COIL_LAYOUT, allocate, flatten_currents
 from spine_control.nodes.common import make_joint_state
-from spine_control.nodes.current_allocator import CurrentAllocatorNode, enforce_output
+from spine_control.nodes.current_allocator import ANGLE_RUN, CurrentAllocatorNode, enforce_output
 
 DOMAIN_ID = domain_id_for(__file__)
 NAME = '/spine/current_allocator'
@@ -215,3 +215,21 @@ def test_allocates_at_the_commands_angle_and_copies_its_stamp(ros):
     stamp = rig.currents.last.header.stamp
     assert (stamp.sec, stamp.nanosec) == (12, 3_000_000)
     assert rig.node._commands_with_angle >= 1
+
+
+def test_joint_states_are_dropped_while_commands_carry_angles_and_taken_back_after(ros):
+    """A run of commands with their own angles: the node unsubscribes joint_states (no 1 kHz
+    delivery it does not need); a command without angles subscribes it again, answered with
+    zeros until a state arrives, then at the measured angle."""
+    rig = Rig(ros)
+    angle = np.full(5, 1.0 * DEG)
+    for _ in range(ANGLE_RUN):
+        rig.command([0.1] * 5, position=angle)
+    assert not rig.node._needs_states()
+    assert all(sub.topic_name != '/spine/joint_states' for sub in rig.node.subscriptions)
+    assert np.max(rig.command([0.1] * 5)) == 0.0  # no measured angle yet
+    assert rig.node._needs_states()
+    rig.state(np.zeros(5))
+    currents = rig.command([0.1] * 5)
+    expected = allocate([0.1] * 5, np.zeros(5), default_torque_map()).currents
+    np.testing.assert_allclose(currents, flatten_currents(expected), atol=1e-12)

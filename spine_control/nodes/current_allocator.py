@@ -16,9 +16,13 @@ Safety at the output, independent of the upstream nodes:
   (≤ 3 A) by allocate(), then the published currents are clamped again to
   [0, current_limit_a] and a joint whose two coils would both be driven gets zero in both
   (counted as ``output_violations``; allocate() never does that);
-- a torque command or joint_states older than ``input_timeout_s`` (steady clock, also under
+- a torque command older than ``input_timeout_s`` (steady clock, also under
   ``use_sim_time``) → a 100 Hz watchdog publishes zeros and reports ERROR on /diagnostics;
-  a torque command arriving while joint_states is stale is answered with zeros.
+  while commands come without angles, the same for ``joint_states``, and a command arriving
+  while joint_states is stale is answered with zeros. After :data:`ANGLE_RUN` commands with
+  their own angles (the controller's) the node unsubscribes ``joint_states`` (it is not
+  needed, and its 1 kHz delivery costs ~0.1 core); the next command without angles
+  subscribes it again and is answered with zeros until a state has arrived.
 
 Bad messages (wrong length, NaN) are refused naming the field, counted, and answered with
 nothing (the watchdog zeros the output if no good command follows).
@@ -56,6 +60,8 @@ WATCHDOG_PERIOD_S = 0.01
 """Watchdog timer period on the steady clock, s (100 Hz)."""
 MAX_CURRENT_A = 3.0
 MAX_TORQUE_NM = 1.5
+ANGLE_RUN = 100
+"""Consecutive commands with their own angles after which joint_states is unsubscribed."""
 _LOG_THROTTLE_S = 1.0
 
 
@@ -132,8 +138,10 @@ class CurrentAllocatorNode(Node):
         self._publisher = self.create_publisher(
             JointState, 'coil_current_command', CONTROL_QOS
         )
-        self.create_subscription(JointState, 'joint_states', self._on_joint_states, CONTROL_QOS,
-                                 raw=True)
+        # joint_states only while commands come without angles (see _on_torque_command).
+        self._states_subscription: Any = None
+        self._subscribe_states()
+        self._with_angle_run = 0  # consecutive commands that carried their angles
         self.create_subscription(
             JointState, 'joint_torque_command', self._on_torque_command, CONTROL_QOS, raw=True
         )
@@ -158,6 +166,12 @@ class CurrentAllocatorNode(Node):
         self._last_refusal = f'{topic}: {error}'
         self.get_logger().warning(f'{topic} refused: {error}',
                                   throttle_duration_sec=_LOG_THROTTLE_S)
+
+    def _subscribe_states(self) -> None:
+        self._states_age = StaleInput(self._torque_age.timeout_s)
+        self._theta = None
+        self._states_subscription = self.create_subscription(
+            JointState, 'joint_states', self._on_joint_states, CONTROL_QOS, raw=True)
 
     def _on_joint_states(self, data: bytes) -> None:
         try:
@@ -195,15 +209,25 @@ class CurrentAllocatorNode(Node):
             self._refuse('joint_torque_command', error)
             return
         self._torque_age.mark()
-        if self._theta_outdated():
-            self._publish_zero()
-            return
         # The controller sends the angle it expects when the command acts; a command without
-        # one (ros2 topic pub) is allocated at the latest measured angle.
+        # one (ros2 topic pub, the controller's stale-input zeros) is allocated at the latest
+        # measured angle. Measured angles are needed only then: after a run of commands with
+        # angles the joint_states subscription (a 1 kHz delivery, ~0.1 core) is dropped, and
+        # taken again at the next command without them.
         if command.position:
             theta = command.position
             self._commands_with_angle += 1
+            self._with_angle_run += 1
+            if self._states_subscription is not None and self._with_angle_run >= ANGLE_RUN:
+                self.destroy_subscription(self._states_subscription)
+                self._states_subscription = None
         else:
+            self._with_angle_run = 0
+            if self._states_subscription is None:
+                self._subscribe_states()
+            if self._theta_outdated():
+                self._publish_zero()
+                return
             theta = self._theta
         currents = self._currents
         torque_limited, current_limited = allocate_currents(
@@ -221,8 +245,12 @@ class CurrentAllocatorNode(Node):
                 self._current_limit_hits[k] += current_limited >> k & 1
 
     def _on_watchdog(self) -> None:
-        if self._torque_age.is_stale or self._states_age.is_stale:
+        if self._torque_age.is_stale or (self._needs_states() and self._states_age.is_stale):
             self._publish_zero()
+
+    def _needs_states(self) -> bool:
+        """Whether the commands depend on measured angles (they come without their own)."""
+        return self._states_subscription is not None
 
     def _publish_zero(self) -> None:
         self._publisher.publish(self._zero_msg)
@@ -231,13 +259,12 @@ class CurrentAllocatorNode(Node):
 
     def _refresh_diagnostics(self) -> None:
         torque_age, states_age = self._torque_age.age_s(), self._states_age.age_s()
+        inputs = [('joint_torque_command', torque_age, self._torque_age)]
+        if self._needs_states():
+            inputs.append(('joint_states', states_age, self._states_age))
         stale = [
             f'{name} stale for {age * 1e3:.0f} ms' if math.isfinite(age) else f'no {name} yet'
-            for name, age, input_age in (
-                ('joint_torque_command', torque_age, self._torque_age),
-                ('joint_states', states_age, self._states_age),
-            )
-            if input_age.is_stale
+            for name, age, input_age in inputs if input_age.is_stale
         ]
         if math.isinf(torque_age) and math.isinf(states_age):
             level, message = Diagnostics.WARN, 'no input received yet: zero current'
@@ -256,7 +283,8 @@ class CurrentAllocatorNode(Node):
             refused_joint_states=self._refused_states,
             last_refusal=self._last_refusal or '-',
             torque_command_stale=self._torque_age.is_stale,
-            joint_states_stale=self._states_age.is_stale,
+            joint_states_stale=self._needs_states() and self._states_age.is_stale,
+            joint_states_subscribed=self._needs_states(),
             stale_zero_commands=self._stale_zeros,
             # CLOCK_MONOTONIC s of the first all-zero output of the current zero run (-1 =
             # the output is not zero): when the node zeroed, independent of delivery.
