@@ -7,13 +7,18 @@ topics, same units.
 
 Topics (relative names; the nodes run in ``/spine`` by default):
 
-* subscribes ``coil_current_command`` (std_msgs/Float64MultiArray): 10 set-points, A, in
-  COIL_LAYOUT order ``[j1c1, j1c2, …, j5c2]``. Refused (logged, counted, naming the element)
-  when the length is not 10 or an element is NaN/inf or negative. Values above
-  ``current_limit_a`` (≤ 3 A) are clamped to it (counted). Sent as one SETPOINT per message
-  while the node is **active** (module 6 = 0 A); ignored (counted) otherwise.
-* publishes ``joint_states`` (sensor_msgs/JointState), one per STATE from the MCU while the
-  port is open (inactive and active): ``joint_1``..``joint_5``
+* subscribes ``coil_current_command`` (sensor_msgs/JointState, read raw): ``name`` the coils
+  ``j1c1, j1c2, …, j5c2`` (:data:`~spine_control.nodes.common.COIL_LABELS`, any order),
+  ``effort`` their set-points, A; ``header.stamp`` the stamp of the ``joint_states`` the
+  command answers, or zero for one that answers no state (the stale-input zeros of the
+  controller and allocator, a hand-made ``ros2 topic pub``). Refused (logged, counted,
+  naming the element, e.g. ``effort[4] (j3c1)``) when a coil is missing, unknown or
+  repeated, or a set-point is NaN/inf or negative; nothing is sent then, so the MCU keeps
+  the last good set-points (until its watchdog). Values above ``current_limit_a`` (≤ 3 A)
+  are clamped to it (counted). Sent as one SETPOINT per message while the node is
+  **active** (module 6 = 0 A); ignored (counted) otherwise.
+* publishes ``joint_states`` (sensor_msgs/JointState, as serialized bytes), one per STATE
+  from the MCU while the port is open (inactive and active): ``joint_1``..``joint_5``
 
   - position, rad: ``θ = asin(clip((counts − offset)/amplitude, −1, 1)) / gain`` per joint
     (:class:`~spine_hw_bridge.protocol.EncoderCalibration`, parameters ``encoder_offset``,
@@ -26,21 +31,40 @@ Topics (relative names; the nodes run in ``/spine`` by default):
     ``publish_effort`` is false);
   - ``header.stamp``: host (ROS) time at which the frame was read from the port, or with
     ``clock_source: mcu`` the MCU's own time (:class:`McuClock`).
-* publishes ``/clock`` (rosgraph_msgs/Clock) only with ``clock_source: mcu``: the MCU time
-  of every STATE, continuous over reconnects and MCU resets (starts at 0), so the control
-  nodes can run on the MCU's time with ``use_sim_time`` — what ``spine_bringup
+* publishes ``/clock`` (rosgraph_msgs/Clock, serialized) only with ``clock_source: mcu``: the
+  MCU time of every STATE, continuous over reconnects and MCU resets (starts at 0), so the
+  control nodes can run on the MCU's time with ``use_sim_time`` — what ``spine_bringup
   --use-sim-time`` sets up, and ``spine_bringup --emulator --time-scale F`` for an emulated
   MCU in slow motion.
-* publishes ``coil_currents`` (std_msgs/Float64MultiArray): the 10 measured currents of
-  modules 1..5, A (module 6 dropped), labelled with the COIL_LAYOUT.
+* publishes ``coil_currents`` (std_msgs/Float64MultiArray, serialized): the 10 measured
+  currents of modules 1..5, A (module 6 dropped), labelled with the COIL_LAYOUT.
+* publishes ``loop_latency`` (std_msgs/Float64, 10 Hz, QoS ``LATENCY_QOS``: keep-last 1,
+  transient local): the 90th percentile of the state → application latencies (see
+  "Latency") of the last second of stamps, s, for the joint controller's delay
+  compensation; nothing while no stamped command was applied in that second.
 * publishes ``/diagnostics``: lifecycle state, link up/down (+ reason), STATE frames per
   second, CRC and framing errors, dropped/out-of-order/duplicate frames (sequence tracking),
-  MCU fault flags by name, bus voltage, round-trip latency p50/max over the last
-  :data:`LATENCY_WINDOW` HEARTBEATs, ACK errors (last one named), reconnects, command counts.
-  Published every 0.5 s **and at once** on every link change and every change of the MCU's
-  fault word (e.g. WATCHDOG set or cleared).
+  MCU fault flags by name, bus voltage, the loop latency (``latency_p50_ms``,
+  ``latency_p99_ms``, ``latency_max_ms`` over the last :data:`LATENCY_WINDOW` samples,
+  ``latency_samples``), the HEARTBEAT round trip (``heartbeat_rtt_p50_ms``/``_max_ms`` over
+  the last :data:`HEARTBEAT_WINDOW` round trips), ACK errors (last one named), reconnects,
+  command counts (received, refused with the last reason, clamped, unstamped, ignored while
+  inactive, set-points sent / not sent). Published every 0.5 s **and at once** on every link
+  change and every change of the MCU's fault word (e.g. WATCHDOG set or cleared).
 * service ``~/enable`` (std_srvs/SetBool): ``true`` = configure (if needed) + activate,
   ``false`` = deactivate — the same transitions as ``ros2 lifecycle set``.
+
+Latency. Each SETPOINT sent for a stamped command remembers the command's stamp under its
+host sequence number (:class:`LoopLatency`). The first STATE whose ``last_setpoint_seq``
+reports that SETPOINT applied gives one sample: the stamp of the ``joint_states`` published
+for that STATE − the command's stamp, i.e. from the state the command answers to the first
+state the MCU sampled with it applied, both on one clock (host read times with
+``clock_source: host``, MCU sample times with ``mcu``). It is an **upper bound** on the true
+state → application latency, by at most one STATE period (the MCU applies a SETPOINT on
+arrival, the next STATE reports it; with host stamps also the jitter of the host's reads).
+Unstamped commands give no sample (with ``clock_source: mcu`` the first STATE is stamped
+0, so the answer to it is one); a SETPOINT superseded before any STATE reported it gives
+none either (a STATE reports only the newest applied one).
 
 Lifecycle (``ros2 lifecycle set /spine/hw_bridge <transition>``):
 
@@ -73,15 +97,20 @@ set-points are dropped (counted); the MCU watchdog zeroes the currents on its ow
 
 Threading: one reader thread per open port does all reads, decoding, sequence tracking, timeout
 detection and reopening; it is the only thread that opens or closes the port after configure.
-It also converts each STATE and publishes ``joint_states`` and ``coil_currents`` itself (rclpy
-publishers are thread-safe): waking the executor once per frame would cost a full executor
-iteration per STATE, which on a small machine delayed the ``coil_current_command`` subscription
-behind the frames. Link events, ACKs, HEARTBEAT_ACKs and fault changes go to the executor
-through a bounded thread-safe deque and a guard condition (no polling timer); diagnostics,
-services and lifecycle stay there. Writes (set-points, heartbeats, CONFIG/ENABLE) may come from
-the executor or the reader thread (re-enable on reopen) and are serialised by the link's
-transmit lock together with the host sequence counter. Nothing in the executor ever blocks on
-the port for longer than ``write_timeout_s``.
+It also converts each STATE and publishes ``joint_states``, ``coil_currents`` (and ``/clock``)
+itself as serialized bytes (rclpy publishers are thread-safe), and takes the latency samples:
+waking the executor once per frame would cost a full executor iteration per STATE. Link
+events, ACKs, HEARTBEAT_ACKs and fault changes go to the executor through a bounded
+thread-safe deque; the reader thread wakes it by resetting a cancelled one-shot steady-clock
+timer (it fires :data:`WAKE_DELAY_S` later and cancels itself). No guard condition: rclpy
+7.1's EventsExecutor refuses them, and this node spins on it. Measured on this 2-core host
+(``mcu_emulator --pty`` at 1 kHz, every state answered): 0.16–0.19 ms of executor-thread CPU
+per ``coil_current_command`` instead of 0.57–0.70 ms with the SingleThreadedExecutor and
+typed messages, which could not keep up (420–550 of ~970 commands/s applied). Diagnostics,
+services and lifecycle stay on the executor. Writes (set-points, heartbeats, CONFIG/ENABLE)
+may come from the executor or the reader thread (re-enable on reopen) and are serialised by
+the link's transmit lock together with the host sequence counter. Nothing in the executor
+ever blocks on the port for longer than ``write_timeout_s``.
 """
 
 from __future__ import annotations
@@ -98,14 +127,13 @@ from typing import Any
 
 import numpy as np
 import serial
-from builtin_interfaces.msg import Time as TimeMsg
 from rcl_interfaces.msg import SetParametersResult
 from rclpy.impl.implementation_singleton import rclpy_implementation as _rclpy
 from rclpy.lifecycle import LifecycleNode, LifecycleState, TransitionCallbackReturn
 from rclpy.parameter import Parameter
 from rosgraph_msgs.msg import Clock as ClockMsg
 from sensor_msgs.msg import JointState
-from std_msgs.msg import Float64MultiArray
+from std_msgs.msg import Float64, Float64MultiArray
 from std_srvs.srv import SetBool
 
 from spine_control.core.actuator import (
@@ -114,19 +142,20 @@ from spine_control.core.actuator import (
     load_torque_map_csv,
     scalar_coil_torques,
 )
+from spine_control.core.cdr import Float64MultiArrayCodec, JointStateCodec, encode_clock
 from spine_control.core.params import N_JOINTS
 from spine_control.nodes.common import (
     CLOCK_QOS,
     COIL_LABELS,
     CONTROL_QOS,
     JOINT_NAMES,
+    LATENCY_QOS,
     Diagnostics,
+    JointStateReader,
     MessageError,
     ParameterError,
     check_ranges,
     declare,
-    make_array,
-    make_joint_state,
     run_node,
     steady_clock,
 )
@@ -158,10 +187,28 @@ CLOCK_SOURCES = ('host', 'mcu')
 """Values of ``clock_source``: stamps from the host's ROS clock, or the MCU's STATE time."""
 N_COILS = 2 * N_JOINTS
 """Coils driven by the graph (modules 1..5); module 6's two channels are always 0 A."""
-LATENCY_WINDOW = 100
-"""HEARTBEAT round trips kept for the p50/max latency on /diagnostics (10 s at 10 Hz)."""
+HEARTBEAT_WINDOW = 100
+"""HEARTBEAT round trips kept for the p50/max round trip on /diagnostics (10 s at 10 Hz)."""
+LATENCY_WINDOW = 20_000
+"""Loop-latency samples kept for the percentiles on /diagnostics (20 s at 1 kHz)."""
+RECENT_LATENCY_S = 1.0
+"""``loop_latency`` is the p90 of the samples of this much stamp time before the newest
+STATE, s."""
+RECENT_LATENCY_CAPACITY = 4096
+"""Samples kept for ``loop_latency``: at most one per STATE, so this holds more than
+:data:`RECENT_LATENCY_S` at the protocol's 2000 Hz maximum STATE rate."""
+PENDING_SETPOINTS = 256
+"""Stamped SETPOINTs remembered until a STATE reports them applied (256 ms at 1 kHz, far
+beyond the MCU watchdog); a longer-unconfirmed one is forgotten without a sample."""
+LATENCY_PERIOD_S = 0.1
+"""Period of ``loop_latency``, s (10 Hz)."""
+WAKE_DELAY_S = 0.0005
+"""The executor's wake-up timer fires this long after the reader thread resets it, s."""
 RX_QUEUE_LEN = 512
 """Frames/events buffered between the reader thread and the executor; older ones drop."""
+NS_PER_S = 1_000_000_000
+SEQ_MODULUS = 1 << 16
+"""Host and MCU sequence numbers are u16 and wrap (protocol §5)."""
 MAX_VELOCITY_GAP_S = 0.1
 """Samples further apart than this (MCU time) restart the velocity filter at zero, s."""
 DIAGNOSTICS_PERIOD_S = 0.5
@@ -189,8 +236,9 @@ RUNTIME_PARAMETERS = frozenset(
 # ------------------------------------------------------------------------------ helpers
 
 
-def parse_current_command(data: Sequence[float], limit_a: float) -> tuple[np.ndarray, int]:
-    """Validate a ``coil_current_command`` payload and clamp it to ``limit_a``.
+def parse_current_command(data: Sequence[float], limit_a: float) -> tuple[list[float], int]:
+    """Validate the set-points of a ``coil_current_command`` (its ``effort``, in
+    :data:`COIL_LABELS` order) and clamp them to ``limit_a``.
 
     Returns:
         The 10 set-points, A, each in [0, ``limit_a``], and how many were clamped.
@@ -201,17 +249,21 @@ def parse_current_command(data: Sequence[float], limit_a: float) -> tuple[np.nda
     """
     if len(data) != N_COILS:
         raise MessageError(
-            f'data: expected {N_COILS} coil currents ({",".join(COIL_LABELS)}), got {len(data)}')
-    currents = np.asarray(data, dtype=float)
-    for index, value in enumerate(currents.tolist()):
-        where = f'data[{index}] ({COIL_LABELS[index]})'
-        if not math.isfinite(value):
-            raise MessageError(f'{where}: not a finite number ({value})')
-        if value < 0.0:
-            raise MessageError(f'{where}: negative current {value:g} A (set-points are '
-                               'magnitudes; coil 1 pushes positive, coil 2 negative)')
-    clamped = int(np.count_nonzero(currents > limit_a))
-    return np.minimum(currents, limit_a), clamped
+            f'effort: expected {N_COILS} coil currents ({",".join(COIL_LABELS)}), '
+            f'got {len(data)}')
+    currents = [float(value) for value in data]
+    if min(currents) < 0.0 or not math.isfinite(sum(currents)):
+        for index, value in enumerate(currents):
+            where = f'effort[{index}] ({COIL_LABELS[index]})'
+            if not math.isfinite(value):
+                raise MessageError(f'{where}: not a finite number ({value})')
+            if value < 0.0:
+                raise MessageError(f'{where}: negative current {value:g} A (set-points are '
+                                   'magnitudes; coil 1 pushes positive, coil 2 negative)')
+    if max(currents) <= limit_a:
+        return currents, 0
+    clamped = sum(1 for value in currents if value > limit_a)
+    return [min(value, limit_a) for value in currents], clamped
 
 
 def setpoint_from_command(currents_a: Sequence[float]) -> Setpoint:
@@ -245,7 +297,7 @@ class VelocityFilter:
     ``α_k = 1 − exp(−2π·f_c·Δt_k)`` and ``Δt_k = (t_k − t_{k−1}) mod 2³² µs`` (the MCU clock
     wraps). A repeated timestamp leaves the estimate unchanged; the first sample, and a
     sample more than :data:`MAX_VELOCITY_GAP_S` after the previous one (a link loss),
-    restart the filter at zero velocity.
+    restart the filter at zero velocity. Plain floats: it runs once per STATE.
 
     Args:
         cutoff_hz: cutoff frequency ``f_c``, Hz, > 0.
@@ -260,25 +312,27 @@ class VelocityFilter:
     def reset(self) -> None:
         """Forget the history: the next sample restarts at zero velocity."""
         self._time_us: int | None = None
-        self._position = np.zeros(self._n)
-        self._velocity = np.zeros(self._n)
+        self._position = [0.0] * self._n
+        self._velocity = [0.0] * self._n
 
-    def update(self, time_us: int, position: np.ndarray) -> np.ndarray:
-        """Account for ``position`` (rad) sampled at MCU time ``time_us`` (µs); return the
-        velocity estimate, rad/s (a new array)."""
+    def update(self, time_us: int, position: Sequence[float]) -> list[float]:
+        """Account for ``position`` (rad, ``n`` values) sampled at MCU time ``time_us`` (µs);
+        return the velocity estimate, rad/s (a new list)."""
+        position = [float(value) for value in position]
         if self._time_us is not None:
             dt = ((time_us - self._time_us) % _U32) * 1e-6
             if dt == 0.0:
-                return self._velocity.copy()
+                return list(self._velocity)
             if dt <= MAX_VELOCITY_GAP_S:
                 alpha = -math.expm1(-2.0 * math.pi * self.cutoff_hz * dt)
-                raw = (position - self._position) / dt
-                self._velocity = self._velocity + alpha * (raw - self._velocity)
+                self._velocity = [
+                    v + alpha * ((p - p0) / dt - v)
+                    for v, p, p0 in zip(self._velocity, position, self._position, strict=True)]
             else:
-                self._velocity = np.zeros(self._n)
+                self._velocity = [0.0] * self._n
         self._time_us = time_us
-        self._position = np.array(position, dtype=float)
-        return self._velocity.copy()
+        self._position = position
+        return list(self._velocity)
 
 
 class McuClock:
@@ -310,6 +364,88 @@ class McuClock:
         self._last_raw = raw_us
         self._time_us += delta
         return self._time_us
+
+
+class LoopLatency:
+    """State → application latency of the stamped set-points, as the host can measure it.
+
+    :meth:`sent` remembers the stamp of the state a SETPOINT answers under the SETPOINT's
+    host sequence number; :meth:`applied` takes each STATE's ``last_setpoint_seq``: the
+    first STATE that reports a remembered SETPOINT gives the sample ``state stamp − command
+    stamp``, s, an upper bound on the true latency by at most one STATE period (module
+    docstring, "Latency"). Remembered SETPOINTs older than the reported one were superseded
+    before any STATE reported them and are forgotten; at most :data:`PENDING_SETPOINTS` are
+    remembered (the oldest forgotten first), so memory is bounded and sequence numbers that
+    wrapped (u16) never match a stale entry for long.
+
+    Thread-safe: the executor calls :meth:`sent` (under the link's transmit lock, before the
+    write, so a STATE can never report a SETPOINT not remembered yet), the reader thread
+    :meth:`applied`, the executor the read-outs.
+    """
+
+    def __init__(self) -> None:
+        self._lock = threading.Lock()
+        self._pending: collections.deque[tuple[int, int]] = collections.deque(
+            maxlen=PENDING_SETPOINTS)
+        self._samples: collections.deque[float] = collections.deque(maxlen=LATENCY_WINDOW)
+        self._recent: collections.deque[tuple[int, float]] = collections.deque(
+            maxlen=RECENT_LATENCY_CAPACITY)
+        self._newest_stamp_ns = 0
+
+    def clear(self) -> None:
+        """Forget the remembered SETPOINTs (a new link, a new activation); samples stay."""
+        with self._lock:
+            self._pending.clear()
+
+    def sent(self, seq: int, stamp_ns: int) -> None:
+        """A SETPOINT with host sequence number ``seq`` answering the state stamped
+        ``stamp_ns`` (ns, > 0) is about to be written."""
+        with self._lock:
+            self._pending.append((seq, stamp_ns))
+
+    def applied(self, seq: int, stamp_ns: int) -> float | None:
+        """A STATE published with stamp ``stamp_ns`` (ns) reports SETPOINT ``seq`` as the
+        last one applied; returns the new sample, s, or None."""
+        with self._lock:
+            self._newest_stamp_ns = stamp_ns
+            pending = self._pending
+            while pending:
+                oldest, command_ns = pending[0]
+                behind = (seq - oldest) % SEQ_MODULUS
+                if behind >= SEQ_MODULUS // 2:
+                    return None  # the oldest remembered one is newer: not applied yet
+                pending.popleft()
+                if behind == 0:
+                    latency_s = (stamp_ns - command_ns) / NS_PER_S
+                    self._samples.append(latency_s)
+                    self._recent.append((stamp_ns, latency_s))
+                    return latency_s
+            return None
+
+    def recent_p90(self) -> float | None:
+        """90th percentile of the samples taken within :data:`RECENT_LATENCY_S` of stamp
+        time before the newest STATE, s (None without one)."""
+        with self._lock:  # copy only: the reader thread waits for this lock
+            since = self._newest_stamp_ns - round(RECENT_LATENCY_S * NS_PER_S)
+            samples = list(self._recent)
+        recent = sorted(value for stamp, value in samples if stamp > since)
+        if not recent:
+            return None
+        return recent[min(len(recent) - 1, int(0.9 * len(recent)))]
+
+    def summary(self) -> dict[str, float | int]:
+        """``latency_p50_ms``, ``latency_p99_ms``, ``latency_max_ms`` over the last
+        :data:`LATENCY_WINDOW` samples (NaN before any) and ``latency_samples``."""
+        with self._lock:
+            samples = list(self._samples)
+        values = np.array(samples, dtype=float) * 1e3
+        if not values.size:
+            nan = math.nan
+            return {'latency_p50_ms': nan, 'latency_p99_ms': nan, 'latency_max_ms': nan,
+                    'latency_samples': 0}
+        p50, p99 = np.percentile(values, (50.0, 99.0))
+        return {'latency_p50_ms': float(p50), 'latency_p99_ms': float(p99),
+                'latency_max_ms': float(values.max()), 'latency_samples': int(values.size)}
 
 
 # ------------------------------------------------------------------------------ serial link
@@ -468,8 +604,15 @@ class SerialLink:
         self._close()
         self._up = False
 
-    def send(self, message: Message) -> int | None:
+    def send(self, message: Message,
+             on_seq: Callable[[int], None] | None = None) -> int | None:
         """Encode ``message`` with the next host sequence number and write it.
+
+        Args:
+            message: the frame to send.
+            on_seq: called with the sequence number just before the write (under the
+                transmit lock, so before any reply to it can be read); not called when the
+                port is closed.
 
         Returns:
             The sequence number used, or ``None`` when it was not written (port closed,
@@ -484,6 +627,8 @@ class SerialLink:
             seq = self._seq
             self._seq = next_seq(seq)
             data = encode_frame(message, seq)
+            if on_seq is not None:
+                on_seq(seq)
             if self._resync:
                 data = b'\x00' + data
             try:
@@ -676,10 +821,13 @@ class HwBridgeNode(LifecycleNode):
         self._state_lock = threading.Lock()  # active flag + the frames that go with it
         self._active = False
         self._link: SerialLink | None = None
-        self._rx: collections.deque[tuple[str, Any, float, TimeMsg | None]] = (
-            collections.deque(maxlen=RX_QUEUE_LEN))
+        self._rx: collections.deque[tuple[str, Any, float]] = collections.deque(
+            maxlen=RX_QUEUE_LEN)
         self._rx_overflows = 0
-        self._wake = self.create_guard_condition(self._on_wake)
+        # The reader thread's wake-up of the executor: a one-shot timer, cancelled until the
+        # reader resets it (module docstring, "Threading").
+        self._wake = self.create_timer(WAKE_DELAY_S, self._on_wake, clock=steady_clock())
+        self._wake.cancel()
 
         self._calibrations = self._read_calibrations()
         self._velocity = VelocityFilter(self._param('velocity_cutoff_hz'))
@@ -691,7 +839,8 @@ class HwBridgeNode(LifecycleNode):
         self._link_state = 'closed'
         self._link_reason = 'unconfigured'
         self._port_error = ''
-        self._latencies_ms: collections.deque[float] = collections.deque(maxlen=LATENCY_WINDOW)
+        self._rtts_ms: collections.deque[float] = collections.deque(maxlen=HEARTBEAT_WINDOW)
+        self._latency = LoopLatency()
         self._config_seq: int | None = None
         self._config_status = 'not sent'
         self._counts = collections.Counter[str]()
@@ -700,6 +849,13 @@ class HwBridgeNode(LifecycleNode):
         self._fps = 0.0
         self._fps_mark = (time.monotonic(), 0)
 
+        # Control-rate messages as serialized bytes, the command subscription raw
+        # (nodes.common, "raw messages"). The joint_states layout (with or without effort) is
+        # fixed at configure, with the torque map.
+        self._state_codec = JointStateCodec(JOINT_NAMES, velocity=True, effort=True)
+        self._currents_codec = Float64MultiArrayCodec.labelled(COIL_LABELS)
+        self._command_reader = JointStateReader(COIL_LABELS, layout=('effort',),
+                                                require_position=False, require_effort=True)
         self._state_pub = self.create_publisher(JointState, 'joint_states', CONTROL_QOS)
         self._mcu_clock: McuClock | None = None
         self._clock_pub = None
@@ -708,9 +864,12 @@ class HwBridgeNode(LifecycleNode):
             self._clock_pub = self.create_publisher(ClockMsg, '/clock', CLOCK_QOS)
         self._currents_pub = self.create_publisher(Float64MultiArray, 'coil_currents',
                                                    CONTROL_QOS)
-        self.create_subscription(Float64MultiArray, 'coil_current_command', self._on_command,
-                                 CONTROL_QOS)
+        self._latency_pub = self.create_publisher(Float64, 'loop_latency', LATENCY_QOS)
+        self._latency_msg = Float64()
+        self.create_subscription(JointState, 'coil_current_command', self._on_command,
+                                 CONTROL_QOS, raw=True)
         self.create_service(SetBool, '~/enable', self._on_enable)
+        self.create_timer(LATENCY_PERIOD_S, self._publish_latency, clock=steady_clock())
         self._heartbeat_timer = None
         self._diagnostics = Diagnostics(self, hardware_id='spine_mcu',
                                         period_s=DIAGNOSTICS_PERIOD_S,
@@ -890,6 +1049,8 @@ class HwBridgeNode(LifecycleNode):
             self._torque_map = self._load_torque_map() if self._param('publish_effort') else None
             self._coil_torques = (None if self._torque_map is None
                                   else scalar_coil_torques(self._torque_map))
+            self._state_codec = JointStateCodec(JOINT_NAMES, velocity=True,
+                                                effort=self._coil_torques is not None)
         except Exception as error:  # any file problem fails the transition
             self._port_error = f'torque map: {error}'
             self.get_logger().error(f'configure failed: {self._port_error}')
@@ -923,6 +1084,7 @@ class HwBridgeNode(LifecycleNode):
     def on_activate(self, state: LifecycleState) -> TransitionCallbackReturn:
         with self._state_lock:
             self._active = True
+            self._latency.clear()  # set-points of an earlier activation: no samples
             self._enable_mcu()
         self.get_logger().info('activated: CONFIG + ENABLE sent, set-points forwarded')
         return super().on_activate(state)
@@ -988,9 +1150,11 @@ class HwBridgeNode(LifecycleNode):
         self._config_seq = self._send(self._config())
         self._config_status = 'pending' if self._config_seq is not None else 'not sent'
 
-    def _send(self, message: Message) -> int | None:
+    def _send(self, message: Message,
+              on_seq: Callable[[int], None] | None = None) -> int | None:
+        """:meth:`SerialLink.send` on the current link; None without one."""
         link = self._link
-        return None if link is None else link.send(message)
+        return None if link is None else link.send(message, on_seq)
 
     # ------------------------------------------------------------------ autostart, enable
 
@@ -1050,44 +1214,78 @@ class HwBridgeNode(LifecycleNode):
 
     # ------------------------------------------------------------------ reader-thread hooks
 
-    def _post(self, item: tuple[str, Any, float, TimeMsg | None]) -> None:
-        """Hand ``item`` to the executor (any thread)."""
+    def _post(self, item: tuple[str, Any, float]) -> None:
+        """Hand ``item`` (kind, payload, steady time of the read) to the executor and wake
+        it (any thread)."""
         if len(self._rx) == RX_QUEUE_LEN:
             self._rx_overflows += 1
         self._rx.append(item)
         with contextlib.suppress(Exception):  # the node may be shutting down
-            self._wake.trigger()
+            self._wake.reset()
 
     def _on_link_frame(self, frame: Frame, t_mono: float) -> None:
         """Reader thread: publish a STATE at once; hand anything else to the executor."""
         if frame.type is not MessageType.STATE:
-            self._post(('frame', frame.message, t_mono, None))
+            self._post(('frame', frame.message, t_mono))
             return
         # No lock: the velocity filter is used only here and in _on_link_event, both on the
         # reader thread once the link runs, and _mcu is replaced whole (the executor's
         # diagnostics read one consistent status).
         try:
-            self._handle_state(frame.message, self._stamp(frame.message))
+            self._handle_state(frame.message)
         except Exception:
             if self.context.ok():
                 raise
             # rclpy is shutting down under the reader thread (SIGINT): nothing to publish to.
 
-    def _stamp(self, state: State) -> TimeMsg:
-        """Reader thread: the stamp of ``state`` (host time, or MCU time also sent on /clock)."""
+    def _stamp_ns(self, state: State) -> int:
+        """Reader thread: the stamp of ``state``, ns: host (ROS) time now, or the MCU time
+        (also published on /clock)."""
         if self._mcu_clock is None:
-            return self.get_clock().now().to_msg()
-        sec, micro = divmod(self._mcu_clock.update(state.mcu_time_us), 1_000_000)
-        stamp = TimeMsg(sec=sec, nanosec=micro * 1000)
-        self._clock_pub.publish(ClockMsg(clock=stamp))
-        return stamp
+            return self.get_clock().now().nanoseconds
+        stamp_ns = self._mcu_clock.update(state.mcu_time_us) * 1000
+        self._clock_pub.publish(encode_clock(*divmod(stamp_ns, NS_PER_S)))
+        return stamp_ns
+
+    def _handle_state(self, state: State) -> None:
+        """Reader thread: publish joint_states and coil_currents of ``state``, take its
+        latency sample, note the MCU status (a fault change is reported at once)."""
+        stamp_ns = self._stamp_ns(state)
+        counts = state.encoder_counts
+        calibrations = self._calibrations
+        position = [calibrations[j].to_angle(counts[j]) for j in range(N_JOINTS)]
+        velocity = self._velocity.update(state.mcu_time_us, position)
+        currents = state.coil_currents_a[:N_COILS]
+        effort: list[float] = []
+        if self._coil_torques is not None:
+            tau1, tau2 = self._coil_torques
+            effort = [tau1(theta, max(currents[2 * j], 0.0))
+                      + tau2(theta, max(currents[2 * j + 1], 0.0))
+                      for j, theta in enumerate(position)]
+        sec, nanosec = divmod(stamp_ns, NS_PER_S)
+        self._state_pub.publish(self._state_codec.encode(sec, nanosec, position, velocity,
+                                                         effort))
+        self._currents_pub.publish(self._currents_codec.encode(currents))
+        self._latency.applied(state.last_setpoint_seq, stamp_ns)
+        previous = self._mcu.faults
+        self._mcu = McuStatus(int(state.faults), state.bus_voltage_v, state.mcu_time_us,
+                              state.last_setpoint_seq, counts[N_JOINTS])
+        if state.faults != previous:
+            new_faults = set(fault_names(state.faults)) - set(fault_names(previous))
+            if new_faults:
+                self.get_logger().warning(f'MCU faults: {", ".join(sorted(new_faults))}',
+                                          throttle_duration_sec=_LOG_THROTTLE_S)
+            self._post(('faults', None, 0.0))  # reported at once, by the executor
 
     def _on_link_event(self, event: LinkEvent) -> None:
         if event.kind == 'up':
-            self._velocity.reset()  # reader thread, before the first STATE of the new link
+            # Reader thread, before the first STATE of the new link: the MCU may report a
+            # set-point of the old link, whose sequence numbers the new one reuses.
+            self._velocity.reset()
+            self._latency.clear()
             if self._mcu_clock is not None:
                 self._mcu_clock.restart()
-        self._post(('event', event, time.monotonic(), None))
+        self._post(('event', event, time.monotonic()))
 
     def _on_link_reopen(self) -> None:
         with self._state_lock:
@@ -1097,6 +1295,8 @@ class HwBridgeNode(LifecycleNode):
     # ------------------------------------------------------------------ executor side
 
     def _on_wake(self) -> None:
+        # Cancel before draining: an item posted meanwhile resets the timer again.
+        self._wake.cancel()
         try:
             self._drain()
         except Exception:
@@ -1107,7 +1307,7 @@ class HwBridgeNode(LifecycleNode):
     def _drain(self) -> None:
         while self.context.ok():
             try:
-                kind, payload, t_mono, _ = self._rx.popleft()
+                kind, payload, t_mono = self._rx.popleft()
             except IndexError:
                 return
             if kind == 'event':
@@ -1118,32 +1318,7 @@ class HwBridgeNode(LifecycleNode):
                 self._handle_ack(payload)
             elif isinstance(payload, HeartbeatAck):
                 rtt_us = (round(t_mono * 1e6) - payload.host_time_us) % _U32
-                self._latencies_ms.append(rtt_us * 1e-3)
-
-    def _handle_state(self, state: State, stamp: TimeMsg | None) -> None:
-        counts = state.encoder_counts
-        position = np.array([self._calibrations[j].to_angle(counts[j])
-                             for j in range(N_JOINTS)])
-        velocity = self._velocity.update(state.mcu_time_us, position)
-        currents = state.coil_currents_a[:N_COILS]
-        effort = None
-        if self._coil_torques is not None:
-            tau1, tau2 = self._coil_torques
-            effort = [tau1(theta, max(currents[2 * j], 0.0))
-                      + tau2(theta, max(currents[2 * j + 1], 0.0))
-                      for j, theta in enumerate(position.tolist())]
-        self._state_pub.publish(make_joint_state(stamp or self.get_clock().now().to_msg(),
-                                                 position, velocity, effort, JOINT_NAMES))
-        self._currents_pub.publish(make_array(currents, COIL_LABELS))
-        previous = self._mcu.faults
-        self._mcu = McuStatus(int(state.faults), state.bus_voltage_v, state.mcu_time_us,
-                              state.last_setpoint_seq, counts[N_JOINTS])
-        if state.faults != previous:
-            new_faults = set(fault_names(state.faults)) - set(fault_names(previous))
-            if new_faults:
-                self.get_logger().warning(f'MCU faults: {", ".join(sorted(new_faults))}',
-                                          throttle_duration_sec=_LOG_THROTTLE_S)
-            self._post(('faults', None, 0.0, None))  # reported at once, by the executor
+                self._rtts_ms.append(rtt_us * 1e-3)
 
     def _handle_ack(self, ack: Ack) -> None:
         is_config = ack.acked_type == MessageType.CONFIG and ack.seq == self._config_seq
@@ -1187,10 +1362,13 @@ class HwBridgeNode(LifecycleNode):
         self._link_state = state
         self._link_reason = reason
 
-    def _on_command(self, msg: Float64MultiArray) -> None:
+    def _on_command(self, data: bytes) -> None:
+        """A serialized ``coil_current_command``: validated, clamped and, while active, sent
+        as one SETPOINT; a stamped one is remembered for its latency sample."""
         self._counts['commands_received'] += 1
         try:
-            currents, clamped = parse_current_command(msg.data, self._limit_a)
+            command = self._command_reader.read(data)
+            currents, clamped = parse_current_command(command.effort, self._limit_a)
         except MessageError as error:
             self._counts['commands_refused'] += 1
             self._last_refusal = str(error)
@@ -1201,10 +1379,20 @@ class HwBridgeNode(LifecycleNode):
         if not self._active:
             self._counts['commands_ignored_inactive'] += 1
             return
-        if self._send(setpoint_from_command(currents)) is None:
-            self._counts['setpoints_not_sent'] += 1
-        else:
-            self._counts['setpoints_sent'] += 1
+        stamp_ns = command.stamp_ns
+        if not stamp_ns:
+            self._counts['unstamped_commands'] += 1
+        sent = self._send(setpoint_from_command(currents),
+                          (lambda seq: self._latency.sent(seq, stamp_ns)) if stamp_ns else None)
+        self._counts['setpoints_not_sent' if sent is None else 'setpoints_sent'] += 1
+
+    def _publish_latency(self) -> None:
+        """``loop_latency``: the 90th percentile of the last second's samples, s (nothing
+        without one)."""
+        latency_s = self._latency.recent_p90()
+        if latency_s is not None:
+            self._latency_msg.data = latency_s
+            self._latency_pub.publish(self._latency_msg)
 
     def _on_heartbeat(self) -> None:
         link = self._link
@@ -1224,7 +1412,7 @@ class HwBridgeNode(LifecycleNode):
             self._fps = (states - mark_n) / (now - mark_t)
         self._fps_mark = (now, states)
         level, message = self._status()
-        latencies = sorted(self._latencies_ms)
+        rtts = sorted(self._rtts_ms)
         self._diagnostics.update(
             level, message,
             port=str(self._param('port')),
@@ -1251,14 +1439,16 @@ class HwBridgeNode(LifecycleNode):
             bus_voltage_v=self._mcu.bus_voltage_v,
             mcu_time_us=self._mcu.mcu_time_us,
             last_setpoint_seq_applied=self._mcu.last_setpoint_seq,
-            latency_p50_ms=float(np.median(latencies)) if latencies else math.nan,
-            latency_max_ms=latencies[-1] if latencies else math.nan,
-            latency_samples=len(latencies),
+            **self._latency.summary(),
+            heartbeat_rtt_p50_ms=float(np.median(rtts)) if rtts else math.nan,
+            heartbeat_rtt_max_ms=rtts[-1] if rtts else math.nan,
+            heartbeat_rtt_samples=len(rtts),
             config=self._config_status,
             ack_errors=self._counts['ack_errors'],
             last_ack_error=self._last_ack_error,
             commands_received=self._counts['commands_received'],
             commands_refused=self._counts['commands_refused'],
+            unstamped_commands=self._counts['unstamped_commands'],
             last_refusal=self._last_refusal or 'none',
             currents_clamped=self._counts['currents_clamped'],
             commands_ignored_inactive=self._counts['commands_ignored_inactive'],
@@ -1295,11 +1485,15 @@ HELP_DESCRIPTION = (
 
 HELP_EPILOG = """\
 topics (relative names, run with --ros-args -r __ns:=/spine):
-  sub  coil_current_command  std_msgs/Float64MultiArray  10 currents A [j1c1, ..., j5c2],
-                                                         clamped to current_limit_a
+  sub  coil_current_command  sensor_msgs/JointState      name j1c1..j5c2, effort = current A,
+                                                         clamped to current_limit_a; stamp =
+                                                         the joint_states it answers (0 = none)
   pub  joint_states          sensor_msgs/JointState      position rad, velocity rad/s,
                                                          effort N*m (torque-map estimate)
   pub  coil_currents         std_msgs/Float64MultiArray  10 measured currents A
+  pub  loop_latency          std_msgs/Float64            state -> application latency s (an
+                                                         upper bound; p90 of the last second,
+                                                         10 Hz)
   pub  /diagnostics          diagnostic_msgs/DiagnosticArray  link, errors, faults, latency
   pub  /clock                rosgraph_msgs/Clock         MCU time, only with clock_source:=mcu
   srv  ~/enable              std_srvs/SetBool            true: configure+activate, false:

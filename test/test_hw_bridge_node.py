@@ -12,6 +12,7 @@ from __future__ import annotations
 import contextlib
 import math
 import os
+import re
 import select
 import signal
 import subprocess
@@ -30,6 +31,7 @@ from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus
 from lifecycle_msgs.msg import State as LifecycleStateMsg
 from lifecycle_msgs.msg import Transition
 from lifecycle_msgs.srv import ChangeState, GetState
+from rclpy.qos import QoSProfile, ReliabilityPolicy
 from ros_harness import (
     RosHarness,
     diagnostic_status,
@@ -39,13 +41,15 @@ from ros_harness import (
 )
 from rosgraph_msgs.msg import Clock
 from sensor_msgs.msg import JointState
-from std_msgs.msg import Float64MultiArray
+from std_msgs.msg import Float64, Float64MultiArray
 from std_srvs.srv import SetBool
 
 from spine_control.core.actuator import default_torque_map
-from spine_control.nodes.common import ParameterError, make_array
+from spine_control.nodes.common import COIL_LABELS, LATENCY_QOS, ParameterError
 from spine_hw_bridge.hw_bridge_node import (
+    PENDING_SETPOINTS,
     HwBridgeNode,
+    LoopLatency,
     McuClock,
     VelocityFilter,
     parse_current_command,
@@ -71,6 +75,7 @@ DOMAIN_ID = domain_id_for(__file__)
 NODE = '/spine/hw_bridge'
 STATE_RATE_HZ = 200
 LENIENT_TIMEOUT_S = 1.0
+DEEP_QOS = QoSProfile(depth=1000, reliability=ReliabilityPolicy.RELIABLE)
 """link_timeout_s of the tests that are not about link loss (a loaded CI machine must not
 trigger a reconnect that re-sends CONFIG + ENABLE in the middle of a byte comparison)."""
 REPO = Path(__file__).resolve().parents[1]
@@ -273,17 +278,92 @@ def activate(ros: RosHarness) -> None:
     assert transition(ros, Transition.TRANSITION_ACTIVATE)
 
 
+def coil_command(currents: Sequence[float], stamp: Any = None,
+                 names: Sequence[str] = COIL_LABELS) -> JointState:
+    """A ``coil_current_command``: ``effort`` = ``currents`` (A) of the coils ``names``,
+    stamped with ``stamp`` (default zero: a command that answers no state)."""
+    msg = JointState(name=list(names), effort=[float(value) for value in currents])
+    if stamp is not None:
+        msg.header.stamp = stamp
+    return msg
+
+
+def answer_states(ros: RosHarness, currents: Sequence[float],
+                  timeout: float = 5.0) -> list[int]:
+    """Make the probe answer every joint_states with a command stamped like it (what the
+    allocator does), once the bridge subscribes; returns the list of answered stamps, ns."""
+    publisher = ros.publisher(JointState, '/spine/coil_current_command')
+    answered: list[int] = []
+
+    def answer(state: JointState) -> None:
+        answered.append(state.header.stamp.sec * 1_000_000_000 + state.header.stamp.nanosec)
+        publisher.publish(coil_command(currents, state.header.stamp))
+
+    ros.probe.create_subscription(JointState, '/spine/joint_states', answer, 10)
+    ros.wait_for_subscribers(publisher, timeout=timeout)
+    return answered
+
+
 # ------------------------------------------------------------------------------ unit level
 
 
 def test_parse_current_command_names_the_bad_element_and_clamps() -> None:
-    currents, clamped = parse_current_command([0.5, 0.0, 4.0] + [0.0] * 7, 3.0)
-    assert currents[2] == 3.0 and currents[0] == 0.5 and clamped == 1
-    for data, where in (([0.0] * 9, 'expected 10'), ([0.0, math.nan] + [0.0] * 8, 'data[1]'),
-                        ([0.0] * 4 + [-0.1] + [0.0] * 5, 'data[4] (j3c1)')):
-        with pytest.raises(ValueError, match=where.replace('[', r'\[').replace('(', r'\(')
-                           .replace(')', r'\)')):
+    currents, clamped = parse_current_command([0.5, 0.0, 4.0] + [0.0] * 6 + [3.5], 3.0)
+    assert currents == [0.5, 0.0, 3.0] + [0.0] * 6 + [3.0] and clamped == 2
+    assert parse_current_command([3.0] * 10, 3.0) == ([3.0] * 10, 0)  # the limit itself passes
+    for data, where in (([0.0] * 9, 'effort: expected 10'),
+                        ([0.0, math.nan] + [0.0] * 8, 'effort[1] (j1c2): not a finite'),
+                        ([0.0] * 9 + [math.inf], 'effort[9] (j5c2): not a finite'),
+                        ([0.0] * 4 + [-0.1] + [0.0] * 5, 'effort[4] (j3c1): negative')):
+        with pytest.raises(ValueError, match=re.escape(where)):
             parse_current_command(data, 3.0)
+
+
+def test_loop_latency_pairs_each_setpoint_with_the_first_state_reporting_it() -> None:
+    ms = 1_000_000  # ns
+    latency = LoopLatency()
+    latency.sent(10, 100 * ms)
+    assert latency.applied(9, 101 * ms) is None  # an older set-point is still the applied one
+    assert latency.applied(10, 103 * ms) == pytest.approx(0.003)
+    assert latency.applied(10, 104 * ms) is None  # reported again: no second sample
+    # 11 and 12 sent, the first STATE reports 12: 12's sample; 11 is forgotten unsampled.
+    latency.sent(11, 104 * ms)
+    latency.sent(12, 105 * ms)
+    assert latency.applied(12, 106 * ms) == pytest.approx(0.001)
+    assert latency.applied(13, 107 * ms) is None  # an unstamped set-point: never sent()
+    latency.sent(65535, 200 * ms)  # across the u16 wrap
+    latency.sent(0, 201 * ms)
+    assert latency.applied(65535, 202 * ms) == pytest.approx(0.002)
+    assert latency.applied(0, 204 * ms) == pytest.approx(0.003)
+    latency.sent(1, 210 * ms)
+    latency.clear()  # a new link reuses the sequence numbers: forget the old ones
+    assert latency.applied(1, 211 * ms) is None
+    summary = latency.summary()
+    assert summary['latency_samples'] == 4
+    assert summary['latency_max_ms'] == pytest.approx(3.0)
+    assert 1.0 <= summary['latency_p50_ms'] <= summary['latency_p99_ms'] <= 3.0
+
+
+def test_loop_latency_memory_is_bounded_and_recent_p90_covers_the_last_second() -> None:
+    latency = LoopLatency()
+    assert latency.recent_p90() is None and latency.summary()['latency_samples'] == 0
+    for seq in range(PENDING_SETPOINTS + 1):  # never confirmed: the oldest is forgotten
+        latency.sent(seq, 1)
+    assert latency.applied(0, 2) is None
+    assert latency.applied(PENDING_SETPOINTS, 3) == pytest.approx(2e-9)
+    # 20 samples of 50 ms, then, a second later, 20 of 1..20 ms: p90 of the last second only.
+    seq, ns = PENDING_SETPOINTS + 1, 1_000_000_000
+    for k in range(20):
+        latency.sent(seq, ns + k * 10_000_000)
+        latency.applied(seq, ns + k * 10_000_000 + 50_000_000)
+        seq += 1
+    ns += 2_000_000_000
+    for k in range(20):
+        latency.sent(seq, ns + k * 10_000_000)
+        latency.applied(seq, ns + k * 10_000_000 + (k + 1) * 1_000_000)
+        seq += 1
+    assert latency.recent_p90() == pytest.approx(0.019)  # nearest rank above 90 %, as sim_plant
+    assert latency.summary()['latency_max_ms'] == pytest.approx(50.0)
 
 
 def test_velocity_filter_tracks_a_ramp_across_the_mcu_clock_wrap() -> None:
@@ -450,8 +530,10 @@ def test_clock_source_mcu_stamps_states_with_mcu_time_and_publishes_clock(
     mcu = new_mcu(mcus)
     mcu.time_us = (1 << 32) - 100 * mcu.period_us  # wraps 100 STATEs in
     bridge(ros, mcu.path, clock_source='mcu')
-    states = ros.record(JointState, '/spine/joint_states')
-    clocks = ros.record(Clock, '/clock')
+    # Deep reader histories: the stamps are compared one by one, and the probe shares its
+    # executor (and the GIL) with the bridge, so a busy machine could overflow depth 10.
+    states = ros.record(JointState, '/spine/joint_states', DEEP_QOS)
+    clocks = ros.record(Clock, '/clock', DEEP_QOS)
     assert transition(ros, Transition.TRANSITION_CONFIGURE)
     ros.spin_until(lambda: len(states) >= 150 and len(clocks) >= 150, 10.0, 'states + clock')
     stamps = np.array([m.header.stamp.sec + m.header.stamp.nanosec * 1e-9
@@ -475,9 +557,10 @@ def test_heartbeat_latency_is_reported(ros: RosHarness, mcus: list[FakeMcu]) -> 
     bridge(ros, mcu.path, heartbeat_rate_hz=50.0)
     diagnostics = ros.record(DiagnosticArray, '/diagnostics')
     assert transition(ros, Transition.TRANSITION_CONFIGURE)
-    status = wait_diag(ros, diagnostics, lambda s, v: int(v['latency_samples']) >= 5)
+    status = wait_diag(ros, diagnostics, lambda s, v: int(v['heartbeat_rtt_samples']) >= 5)
     values = diagnostic_values(status)
-    assert 0.0 < float(values['latency_p50_ms']) <= float(values['latency_max_ms'])
+    assert 0.0 < float(values['heartbeat_rtt_p50_ms']) <= float(values['heartbeat_rtt_max_ms'])
+    assert values['latency_samples'] == '0'  # the loop latency: no command answered a state
     assert len(mcu.messages(Heartbeat)) >= 5
     # HEARTBEAT_ACKs share the MCU's sequence counter with STATE: no frame counts as lost.
     assert values['dropped_frames'] == '0'
@@ -487,16 +570,20 @@ def test_commands_become_clamped_setpoints(ros: RosHarness, mcus: list[FakeMcu])
     mcu = new_mcu(mcus)
     node = bridge(ros, mcu.path, current_limit_a=2.0, heartbeat_rate_hz=0.0)
     diagnostics = ros.record(DiagnosticArray, '/diagnostics')
-    publisher = ros.publisher(Float64MultiArray, '/spine/coil_current_command')
+    publisher = ros.publisher(JointState, '/spine/coil_current_command')
     ros.wait_for_subscribers(publisher)
     activate(ros)
     ros.spin_until(lambda: mcu.messages(Enable), 5.0, 'ENABLE')
 
     command = [0.5, 0.0, 4.0, 0.0, 0.0, 1.999, 0.0, 0.0, 0.25, 0.0]
-    publisher.publish(make_array(command, ['c'] * 10))
+    publisher.publish(coil_command(command))
     ros.spin_until(lambda: mcu.messages(Setpoint), 5.0, 'SETPOINT')
     assert mcu.messages(Setpoint)[-1] == Setpoint(
         (0.5, 0.0, 2.0, 0.0, 0.0, 1.999, 0.0, 0.0, 0.25, 0.0, 0.0, 0.0))
+    # Any coil order: the set-points go to the named coils.
+    publisher.publish(coil_command(command[::-1], names=COIL_LABELS[::-1]))
+    ros.spin_until(lambda: len(mcu.messages(Setpoint)) >= 2, 5.0, 'second SETPOINT')
+    assert mcu.messages(Setpoint)[-1] == mcu.messages(Setpoint)[0]
 
     # The 3 A ceiling holds whatever the configured limit: it cannot be raised above 3 A.
     results = ros.set_parameters(NODE, current_limit_a=3.5)
@@ -504,20 +591,106 @@ def test_commands_become_clamped_setpoints(ros: RosHarness, mcus: list[FakeMcu])
     assert ros.set_parameters(NODE, current_limit_a=3.0)[0].successful
     ros.spin_until(lambda: mcu.messages(Config)[-1].current_limit_a == 3.0, 5.0,
                    'CONFIG re-sent with the new limit')
-    publisher.publish(make_array([7.0] + [0.0] * 9, ['c'] * 10))
+    publisher.publish(coil_command([7.0] + [0.0] * 9))
     ros.spin_until(lambda: mcu.messages(Setpoint)[-1].currents_a[0] == 3.0, 5.0, '3 A clamp')
 
     sent = len(mcu.messages(Setpoint))
-    for bad in ([0.1] * 9, [math.nan] + [0.0] * 9, [0.0, -1.0] + [0.0] * 8):
-        publisher.publish(make_array(bad, ['c'] * len(bad)))
-    ros.spin_until(lambda: node._counts['commands_refused'] >= 3, 5.0, 'refusals')
-    status = wait_diag(ros, diagnostics, lambda s, v: v['commands_refused'] == '3')
-    assert 'data[1] (j1c2)' in diagnostic_values(status)['last_refusal']
-    assert int(diagnostic_values(status)['currents_clamped']) == 2
+    refused = [
+        (coil_command([0.1] * 9, names=COIL_LABELS[:9]), "name: missing 'j5c2'"),
+        (coil_command([0.1] * 9), 'effort: expected 10 values, got 9'),
+        (coil_command([0.1] * 9 + [0.2], names=[*COIL_LABELS[:9], 'j6c1']), "unknown name 'j6c1'"),
+        (coil_command([math.nan] + [0.0] * 9), 'effort[0]: not a finite number'),
+        (JointState(name=list(COIL_LABELS)), 'effort: required'),
+        (coil_command([0.0, -1.0] + [0.0] * 8), 'effort[1] (j1c2): negative current'),
+    ]
+    for index, (msg, reason) in enumerate(refused, start=1):
+        publisher.publish(msg)
+        status = wait_diag(ros, diagnostics, lambda s, v, n=index: v['commands_refused'] == str(n),
+                           message=f'refusal {index}')
+        assert reason in diagnostic_values(status)['last_refusal']
+    assert int(diagnostic_values(status)['currents_clamped']) == 3
+    assert node._counts['commands_refused'] == len(refused)
     ros.spin_for(0.1)
     assert len(mcu.messages(Setpoint)) == sent
     # The MCU applied them: STATE confirms through last_setpoint_seq.
     assert diagnostic_values(status)['mcu_enabled'] == 'True'
+
+
+def test_a_refused_command_keeps_the_last_good_one(ros: RosHarness, mcus: list[FakeMcu]) -> None:
+    mcu = new_mcu(mcus)
+    bridge(ros, mcu.path, heartbeat_rate_hz=0.0)
+    diagnostics = ros.record(DiagnosticArray, '/diagnostics')
+    publisher = ros.publisher(JointState, '/spine/coil_current_command')
+    ros.wait_for_subscribers(publisher)
+    activate(ros)
+    ros.spin_until(lambda: mcu.messages(Enable), 5.0, 'ENABLE')
+    good = [1.0, 0.0] * 5
+    publisher.publish(coil_command(good))
+    ros.spin_until(lambda: mcu.messages(Setpoint), 5.0, 'the good SETPOINT')
+    good_seq = mcu.last_setpoint_seq
+    wait_diag(ros, diagnostics, lambda s, v: v['last_setpoint_seq_applied'] == str(good_seq),
+              message='the good SETPOINT applied')
+    for bad in ([1.0, -0.5] * 5, [math.inf] * 10):
+        publisher.publish(coil_command(bad))
+    wait_diag(ros, diagnostics, lambda s, v: v['commands_refused'] == '2', message='both refused')
+    ros.spin_for(0.2)  # 40 STATE periods: any SETPOINT of a refused command would be applied
+    values = diagnostic_values(last_status(diagnostics))
+    # Nothing was sent for them: the MCU still runs the good set-points.
+    assert mcu.messages(Setpoint) == [setpoint_of(good)]
+    assert values['last_setpoint_seq_applied'] == str(good_seq)
+    assert values['setpoints_sent'] == '1' and values['commands_refused'] == '2'
+
+
+def setpoint_of(currents: Sequence[float]) -> Setpoint:
+    """The SETPOINT the bridge sends for the 10 graph ``currents`` (module 6 at 0 A)."""
+    return Setpoint((*currents, 0.0, 0.0))
+
+
+def test_stamped_commands_give_the_loop_latency(ros: RosHarness, mcus: list[FakeMcu]) -> None:
+    """With MCU stamps the samples are exact: from the STATE a command answers to the first
+    STATE the MCU sent after applying it, a whole number (≥ 1) of STATE periods."""
+    mcu = new_mcu(mcus)
+    bridge(ros, mcu.path, clock_source='mcu', heartbeat_rate_hz=0.0)
+    latencies = ros.record(Float64, '/spine/loop_latency', LATENCY_QOS)
+    diagnostics = ros.record(DiagnosticArray, '/diagnostics')
+    answered = answer_states(ros, [0.5, 0.0] * 5)
+    activate(ros)
+    ros.spin_until(lambda: len(latencies) >= 3, 10.0, 'loop_latency')
+    period_s = mcu.period_us * 1e-6
+    for msg in latencies.messages:
+        periods = msg.data / period_s
+        assert periods == pytest.approx(round(periods), abs=1e-6) and 1 <= round(periods) < 100
+    status = wait_diag(ros, diagnostics, lambda s, v: int(v['latency_samples']) >= 50,
+                       message='50 latency samples')
+    values = diagnostic_values(status)
+    p50, p99, worst = (float(values[f'latency_{key}_ms']) for key in ('p50', 'p99', 'max'))
+    assert period_s * 1e3 <= p50 <= p99 <= worst < 1000.0
+    # At most one sample per STATE answered. The MCU clock starts at 0: the answer to that
+    # first state carries stamp 0, i.e. counts as unstamped.
+    assert int(values['latency_samples']) <= len(answered)
+    assert int(values['unstamped_commands']) <= answered.count(0) <= 1
+
+
+def test_unstamped_commands_give_no_latency_samples(ros: RosHarness, mcus: list[FakeMcu]) -> None:
+    mcu = new_mcu(mcus)
+    bridge(ros, mcu.path, heartbeat_rate_hz=0.0)
+    latencies = ros.record(Float64, '/spine/loop_latency', LATENCY_QOS)
+    diagnostics = ros.record(DiagnosticArray, '/diagnostics')
+    publisher = ros.publisher(JointState, '/spine/coil_current_command')
+    ros.wait_for_subscribers(publisher)
+    activate(ros)
+    ros.spin_until(lambda: mcu.messages(Enable), 5.0, 'ENABLE')
+    for k in range(20):
+        publisher.publish(coil_command([0.1 * (k % 3)] * 10))  # stamp 0: answers no state
+        ros.spin_for(0.01)
+    status = wait_diag(ros, diagnostics, lambda s, v: v['unstamped_commands'] == '20'
+                       and v['last_setpoint_seq_applied'] == str(mcu.last_setpoint_seq),
+                       message='20 unstamped commands sent and applied')
+    values = diagnostic_values(status)
+    assert values['setpoints_sent'] == '20' and values['latency_samples'] == '0'
+    assert math.isnan(float(values['latency_p50_ms']))
+    ros.spin_for(2 * 0.1)  # two loop_latency periods
+    assert len(latencies) == 0
 
 
 def test_garbage_and_a_corrupted_frame_are_counted(ros: RosHarness, mcus: list[FakeMcu]) -> None:
@@ -624,3 +797,42 @@ def test_sigterm_zeroes_and_disables_before_exit(mcus: list[FakeMcu]) -> None:
     assert code == 0, output
     sent = [m for m in mcu.messages() if not isinstance(m, Heartbeat)]
     assert sent == [Setpoint((0.0,) * 12), Enable(False)], output
+
+
+def other_domain(offset: int) -> int:
+    """A ROS_DOMAIN_ID next to this module's, for a test with a process of its own."""
+    return 1 + (DOMAIN_ID - 1 + offset) % 101
+
+
+def test_the_bridge_process_spins_the_events_executor(mcus: list[FakeMcu], tmp_path: Path) -> None:
+    """Without a guard condition the bridge runs on rclpy's EventsExecutor (no fallback to
+    the SingleThreadedExecutor logged) and closes the loop there: it answers its lifecycle
+    and ~/enable services and measures the latency of stamped commands (host stamps)."""
+    mcu = new_mcu(mcus)
+    domain = other_domain(2)
+    log = tmp_path / 'hw_bridge.log'
+    with log.open('w') as out:
+        process = subprocess.Popen(
+            [sys.executable, '-m', 'spine_hw_bridge.hw_bridge_node', '--executor', 'events',
+             '--ros-args', '-r', '__ns:=/spine', '-p', f'port:={mcu.path}',
+             '-p', f'state_rate_hz:={STATE_RATE_HZ}', '-p', f'link_timeout_s:={LENIENT_TIMEOUT_S}'],
+            cwd=REPO, env=isolated_environment(domain), stdout=out, stderr=subprocess.STDOUT)
+    try:
+        with RosHarness(domain) as ros:
+            latencies = ros.record(Float64, '/spine/loop_latency', LATENCY_QOS)
+            answer_states(ros, [0.5, 0.0] * 5, timeout=30.0)
+            ros.spin_until(lambda: len(latencies) >= 3, 20.0, 'loop_latency')
+            assert all(0.0 < msg.data < 1.0 for msg in latencies.messages), latencies.messages
+            assert lifecycle_state(ros) == LifecycleStateMsg.PRIMARY_STATE_ACTIVE
+            assert ros.call(SetBool, f'{NODE}/enable', SetBool.Request(data=False)).success
+            assert lifecycle_state(ros) == LifecycleStateMsg.PRIMARY_STATE_INACTIVE
+            assert ros.call(SetBool, f'{NODE}/enable', SetBool.Request(data=True)).success
+        process.send_signal(signal.SIGTERM)
+        code = process.wait(timeout=10.0)
+    finally:
+        if process.poll() is None:
+            process.kill()
+            process.wait()
+    output = log.read_text()
+    assert code == 0, output
+    assert 'link up' in output and 'SingleThreadedExecutor' not in output, output
