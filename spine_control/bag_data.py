@@ -9,20 +9,31 @@ topic (namespace ``/spine``)  type                                   arrays
 ``joint_states``              sensor_msgs/JointState                 times, positions,
                                                                      velocities, efforts
 ``joint_reference``           sensor_msgs/JointState                 reference times, ...
-``joint_torque_command``      std_msgs/Float64MultiArray (5, N·m)    torque commands
-``coil_current_command``      std_msgs/Float64MultiArray (10, A)     current commands
+``joint_torque_command``      sensor_msgs/JointState (effort 5 N·m,  torque commands and
+                              position = look-up angle rad)          their look-up angles
+``coil_current_command``      sensor_msgs/JointState (effort 10 A)   current commands
 ``coil_currents``             std_msgs/Float64MultiArray (10, A)     measured currents
+``loop_latency``              std_msgs/Float64 (s)                   the plant's measured
+                                                                     state → application
+                                                                     latency
 ``motion_command``            std_msgs/Float64MultiArray (4)         motion commands
 ``/diagnostics``              diagnostic_msgs/DiagnosticArray        levels, names, messages
 ============================  =====================================  ========================
 
+Bags recorded before the commands became JointStates (``joint_torque_command`` and
+``coil_current_command`` as std_msgs/Float64MultiArray ``data``) are read too; which format a
+topic has is decided by the type the bag's metadata records for it.
+
 Clock. All times are in s on the clock of the ``joint_states`` header stamps (the plant's sim
-time in a simulated run), relative to the first joint state. The reference uses its own
-header stamps. Messages without a header (the Float64MultiArray topics) and the diagnostics
-(whose stamps may be on the steady clock) are tagged, like the demo's observer does, with the
-stamp of the latest ``joint_states`` recorded at or before them (by the bag's receive time):
-the state a command answers or a measurement accompanies. Such messages recorded before the
-first joint state get its stamp. A bag without ``joint_states`` uses the bag's receive times.
+time in a lockstep run, wall time in a paced one), relative to the first joint state. The
+reference uses its own header stamps, and so does a JointState command with a non-zero stamp:
+it is the stamp of the joint state the command answers. Messages without a header (the
+Float64MultiArray topics, ``loop_latency``, commands of the old format), commands stamped zero
+(the stale-input zeros, which answer no state) and the diagnostics (whose stamps may be on the
+steady clock) are tagged, like the demo's observer does, with the stamp of the latest
+``joint_states`` recorded at or before them (by the bag's receive time): the state a command
+answers or a measurement accompanies. Such messages recorded before the first joint state get
+its stamp. Command series are sorted by these times (stable: arrival order among equal ones).
 
 Coil order is ``[j1c1, j1c2, ..., j5c2]`` (:data:`~spine_control.core.allocation.COIL_LAYOUT`);
 angles are rad, velocities rad/s.
@@ -43,6 +54,7 @@ from typing import Any, TextIO
 import numpy as np
 from numpy.typing import NDArray
 
+from spine_control.core.allocation import COIL_LAYOUT
 from spine_control.core.params import N_JOINTS
 
 FloatArray = NDArray[np.float64]
@@ -62,11 +74,19 @@ TOPICS = {
     'torques': 'joint_torque_command',
     'commands': 'coil_current_command',
     'currents': 'coil_currents',
+    'latencies': 'loop_latency',
     'motions': 'motion_command',
 }
 """Relative topic names (under the namespace) of the series :class:`RunData` holds."""
 
 DIAGNOSTICS_TOPIC = '/diagnostics'
+
+JOINT_STATE_TYPE = 'sensor_msgs/msg/JointState'
+"""Type of the command topics since they carry stamps; anything else is read as the old
+std_msgs/msg/Float64MultiArray (``data``)."""
+
+COIL_NAMES = tuple(COIL_LAYOUT)
+"""Coil names of ``coil_current_command`` (``j1c1, j1c2, ..., j5c2``)."""
 
 MOTION_WIDTH = 4
 """Elements of a ``motion_command``: amplitude rad, frequency Hz, phase shift rad, cycles."""
@@ -97,6 +117,10 @@ class RunData:
         reference_velocities_rad_s: reference velocities as recorded, rad/s, (M, 5).
         torque_times_s: times of the torque commands, s, (P,).
         torque_commands_nm: commanded joint torques, N·m, (P, 5).
+        torque_angles_rad: the angle each torque command was computed for and the allocator
+            evaluates the torque map at (the command's ``position``: the controller's
+            predicted angle), rad, (P, 5); NaN rows where a command carried none (old bags,
+            stale-input zeros).
         current_command_times_s: s, (Q,).
         current_commands_a: commanded coil currents, A, (Q, 10).
         current_times_s: s, (K,).
@@ -110,6 +134,9 @@ class RunData:
         motion_command_times_s: times of the recorded motion commands, s, (C,).
         motion_commands: ``[amplitude_rad, frequency_hz, phase_shift_rad, cycles]`` as sent
             (the generator may have refused some), (C, 4).
+        latency_times_s: times of the ``loop_latency`` samples, s, (L,).
+        latencies_s: the plant's measured state → application latency (p90 of its last
+            second), s, (L,).
     """
 
     source: Path
@@ -136,6 +163,9 @@ class RunData:
     skipped: dict[str, int] = field(default_factory=dict)
     motion_command_times_s: FloatArray = field(default_factory=lambda: np.empty(0))
     motion_commands: FloatArray = field(default_factory=lambda: np.empty((0, MOTION_WIDTH)))
+    torque_angles_rad: FloatArray = field(default_factory=lambda: np.empty((0, N_JOINTS)))
+    latency_times_s: FloatArray = field(default_factory=lambda: np.empty(0))
+    latencies_s: FloatArray = field(default_factory=lambda: np.empty(0))
 
     @property
     def duration_s(self) -> float:
@@ -209,16 +239,21 @@ def _matrix(rows: list[Sequence[float]], width: int) -> FloatArray:
     return np.array(rows, dtype=float).reshape(-1, width)
 
 
-def _joint_vector(names: Sequence[str], values: Any) -> list[float] | None:
-    """The 5 joint values in joint_1..joint_5 order, or None when unusable; [] → NaNs."""
+def _named_vector(names: Sequence[str], values: Any,
+                  order: Sequence[str] = JOINT_NAMES) -> list[float] | None:
+    """The values in ``order`` (joints or coils), or None when unusable; [] → NaNs.
+
+    Values are reordered when ``names`` is a permutation of ``order``; with other names
+    (none, say) they are taken as they are if there is one per element of ``order``.
+    """
     values = [float(v) for v in values]
     if not values:
-        return [math.nan] * N_JOINTS
-    if len(values) != N_JOINTS:
+        return [math.nan] * len(order)
+    if len(values) != len(order):
         return None
     names = list(names)
-    if sorted(names) == sorted(JOINT_NAMES) and names != list(JOINT_NAMES):
-        return [values[names.index(name)] for name in JOINT_NAMES]
+    if sorted(names) == sorted(order) and names != list(order):
+        return [values[names.index(name)] for name in order]
     return values
 
 
@@ -240,17 +275,19 @@ def _resolve_topics(available: Sequence[str], namespace: str) -> dict[str, str]:
 
 
 CDR_TAIL_SLACK = 8
-"""Trailing bytes accepted after a CDR payload (less than this). Fast-CDR (rmw_fastrtps:
+"""Trailing bytes accepted after a CDR payload (at most this many). Fast-CDR (rmw_fastrtps:
 what ``rclpy.serialization.serialize_message`` and raw subscriptions give) pads some
-messages to an 8-byte boundary; e.g. a JointState with an empty ``effort`` ends in 4 zero
-bytes, one more than ``rosbags``' ``Typestore.deserialize_cdr`` tolerates, so rosbags alone
-rejects such recorded messages with "CDR message size mismatch"."""
+messages; e.g. a JointState with an empty ``effort`` ends in 4 zero bytes, one more than
+``rosbags``' ``Typestore.deserialize_cdr`` tolerates, so rosbags alone rejects such recorded
+messages with "CDR message size mismatch". Two or more empty arrays give 8 (measured for
+every combination of empty position / velocity / effort, 0-3 names): the JointState commands
+of a typed publisher, e.g. a ``coil_current_command`` with only ``effort``."""
 
 
 def deserialize(typestore: Any, raw: bytes | memoryview, typename: str) -> Any:
     """A CDR message decoded by ``rosbags``, tolerating Fast-CDR's end padding.
 
-    Same as ``typestore.deserialize_cdr`` except that up to ``CDR_TAIL_SLACK − 1`` trailing
+    Same as ``typestore.deserialize_cdr`` except that up to ``CDR_TAIL_SLACK`` trailing
     bytes are accepted (rosbags accepts 3).
 
     Raises:
@@ -261,9 +298,26 @@ def deserialize(typestore: Any, raw: bytes | memoryview, typename: str) -> Any:
     msgdef = typestore.get_msgdef(typename)
     decode = msgdef.deserialize_cdr_le if raw[1] else msgdef.deserialize_cdr_be
     message, position = decode(raw[4:], 0, msgdef.cls, typestore)
-    if len(raw) - 4 - position >= CDR_TAIL_SLACK:
+    if len(raw) - 4 - position > CDR_TAIL_SLACK:
         raise ValueError(f'{typename}: {len(raw) - 4 - position} bytes beyond the message')
     return message
+
+
+def _command(msg: Any, names: Sequence[str], *,
+             angles: bool) -> tuple[float, list[float], list[float]] | None:
+    """A JointState command as ``(stamp s, effort in names order, angles rad)``, or None
+    without one effort per name. The stamp is NaN when zero (the command answers no state);
+    ``angles`` is the ``position`` in joint order with ``angles`` (NaN where absent), else
+    empty."""
+    effort = _named_vector(msg.name, msg.effort, names) if len(msg.effort) else None
+    if effort is None:
+        return None
+    stamp = msg.header.stamp
+    answered = _stamp(msg.header) if stamp.sec or stamp.nanosec else math.nan
+    if not angles:
+        return answered, effort, []
+    return answered, effort, _named_vector(msg.name, msg.position, names) or [math.nan] * len(
+        names)
 
 
 def _open_reader(path: Path) -> Any:
@@ -357,9 +411,10 @@ def _read(
 
     states: list[tuple[int, float, list[float], list[float], list[float]]] = []
     refs: list[tuple[float, list[float], list[float]]] = []
-    arrays: dict[str, list[tuple[int, list[float]]]] = {'torques': [], 'commands': [],
-                                                         'currents': [], 'motions': []}
-    widths = {'torques': N_JOINTS, 'commands': N_COILS, 'currents': N_COILS,
+    # Per series: (log time ns, header stamp s or NaN = tag by log time, values, angles).
+    arrays: dict[str, list[tuple[int, float, list[float], list[float]]]] = {
+        key: [] for key in ('torques', 'commands', 'currents', 'latencies', 'motions')}
+    widths = {'torques': N_JOINTS, 'commands': N_COILS, 'currents': N_COILS, 'latencies': 1,
               'motions': MOTION_WIDTH}
     diagnostics: list[tuple[int, int, str, str]] = []
     counts = {topic: 0 for topic in topics.values()}
@@ -371,12 +426,12 @@ def _read(
         msg = deserialize(typestore, raw, connection.msgtype)
         ok = True
         if key in ('states', 'references'):
-            position = _joint_vector(msg.name, msg.position)
-            velocity = _joint_vector(msg.name, msg.velocity)
+            position = _named_vector(msg.name, msg.position)
+            velocity = _named_vector(msg.name, msg.velocity)
             if position is None or velocity is None or math.isnan(position[0]):
                 ok = False
             elif key == 'states':
-                effort = _joint_vector(msg.name, msg.effort) or [math.nan] * N_JOINTS
+                effort = _named_vector(msg.name, msg.effort) or [math.nan] * N_JOINTS
                 states.append((log_time, _stamp(msg.header), position, velocity, effort))
             else:
                 velocity = [0.0 if math.isnan(v) else v for v in velocity]
@@ -385,10 +440,19 @@ def _read(
             for status in msg.status:
                 diagnostics.append((log_time, _level(status.level), str(status.name),
                                     str(status.message)))
+        elif key in ('torques', 'commands') and connection.msgtype == JOINT_STATE_TYPE:
+            command = (_command(msg, JOINT_NAMES, angles=True) if key == 'torques'
+                       else _command(msg, COIL_NAMES, angles=False))
+            if command is None:
+                ok = False
+            else:
+                arrays[key].append((log_time, *command))
+        elif key == 'latencies':
+            arrays[key].append((log_time, math.nan, [float(msg.data)], []))
         else:
             data = [float(v) for v in msg.data]
             if len(data) == widths[key]:
-                arrays[key].append((log_time, data))
+                arrays[key].append((log_time, math.nan, data, []))
             else:
                 ok = False
         if not ok:
@@ -419,10 +483,14 @@ def _read(
     ref_times = np.array([item[0] for item in refs], dtype=float) - start
     ref_positions = _matrix([item[1] for item in refs], N_JOINTS)
     ref_velocities = _matrix([item[2] for item in refs], N_JOINTS)
-    series = {}
+    series: dict[str, tuple[FloatArray, FloatArray]] = {}
     for key, items in arrays.items():
-        series[key] = (tag([item[0] for item in items]),
-                       _matrix([item[1] for item in items], widths[key]))
+        stamps = np.array([item[1] for item in items], dtype=float)
+        when = np.where(np.isnan(stamps), tag([item[0] for item in items]), stamps - start)
+        by_time = np.argsort(when, kind='stable')
+        arrays[key] = [items[index] for index in by_time]
+        series[key] = (when[by_time], _matrix([item[2] for item in arrays[key]], widths[key]))
+    angles = _matrix([item[3] for item in arrays['torques']], N_JOINTS)
     return RunData(
         source=path,
         start_stamp_s=start,
@@ -436,6 +504,7 @@ def _read(
         reference_velocities_rad_s=ref_velocities,
         torque_times_s=series['torques'][0],
         torque_commands_nm=series['torques'][1],
+        torque_angles_rad=angles,
         current_command_times_s=series['commands'][0],
         current_commands_a=series['commands'][1],
         current_times_s=series['currents'][0],
@@ -448,6 +517,8 @@ def _read(
         skipped=skipped,
         motion_command_times_s=series['motions'][0],
         motion_commands=series['motions'][1],
+        latency_times_s=series['latencies'][0],
+        latencies_s=series['latencies'][1].reshape(-1),
     )
 
 
@@ -472,9 +543,10 @@ def align_reference(
 def load_npz(path: str | Path) -> RunData:
     """Read the raw series a ``spine_demo`` run saved (``output/demo_run.npz``).
 
-    The demo stamps its unstamped topics with the latest joint-state stamp, as
-    :func:`load_run` does; its diagnostics are not in the file (only the stale reports of
-    its summary, which become ERROR entries here).
+    The demo times its series as :func:`load_run` does (stamped commands by their stamps,
+    the rest by the latest joint-state stamp); its diagnostics are not in the file (only the
+    stale reports of its summary, which become ERROR entries here). Files of older demo runs
+    without ``torque_angle`` or ``latency`` load with NaN angles and no latency samples.
 
     Raises:
         BagError: the file is missing or not a demo run.
@@ -493,6 +565,10 @@ def load_npz(path: str | Path) -> RunData:
             'torque_t', 'torque', 'command_t', 'command', 'current_t', 'current')}
         effort = get('state_effort') if 'state_effort' in data else np.full_like(
             series['state_position'], np.nan)
+        angles = get('torque_angle') if 'torque_angle' in data else np.full_like(
+            series['torque'], np.nan)
+        latency_t, latency = ((get('latency_t'), get('latency')) if 'latency' in data
+                              else (np.empty(0), np.empty(0)))
     except (OSError, KeyError, ValueError) as error:
         raise BagError(f'{path}: not a spine_demo run file ({error}); give a bag directory or '
                        'the .npz that spine_demo --output wrote') from None
@@ -504,6 +580,8 @@ def load_npz(path: str | Path) -> RunData:
     ref_order = np.argsort(series['ref_t'], kind='stable')
     ref_t = series['ref_t'][ref_order] - start
     ref_q = series['ref_position'].reshape(-1, N_JOINTS)[ref_order]
+    torque_order = np.argsort(series['torque_t'], kind='stable')
+    command_order = np.argsort(series['command_t'], kind='stable')
     stale = [item for motion in summary.get('motions', [])
              for item in motion.get('stale_reports', [])]
     return RunData(
@@ -517,10 +595,11 @@ def load_npz(path: str | Path) -> RunData:
         reference_times_s=ref_t,
         reference_positions_rad=ref_q,
         reference_velocities_rad_s=series['ref_velocity'].reshape(-1, N_JOINTS)[ref_order],
-        torque_times_s=series['torque_t'] - start,
-        torque_commands_nm=series['torque'].reshape(-1, N_JOINTS),
-        current_command_times_s=series['command_t'] - start,
-        current_commands_a=series['command'].reshape(-1, N_COILS),
+        torque_times_s=series['torque_t'][torque_order] - start,
+        torque_commands_nm=series['torque'].reshape(-1, N_JOINTS)[torque_order],
+        torque_angles_rad=angles.reshape(-1, N_JOINTS)[torque_order],
+        current_command_times_s=series['command_t'][command_order] - start,
+        current_commands_a=series['command'].reshape(-1, N_COILS)[command_order],
         current_times_s=series['current_t'] - start,
         currents_a=series['current'].reshape(-1, N_COILS),
         diagnostics_times_s=np.array([float(item[0]) - start for item in stale], dtype=float),
@@ -528,4 +607,6 @@ def load_npz(path: str | Path) -> RunData:
         diagnostics_names=tuple(str(item[1]) for item in stale),
         diagnostics_messages=tuple(str(item[2]) for item in stale),
         message_counts={'joint_states': int(state_t.size)},
+        latency_times_s=latency_t - start,
+        latencies_s=latency,
     )

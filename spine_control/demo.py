@@ -5,10 +5,18 @@ default, so the run is deterministic in simulated time and as fast as the graph 
 an in-process observer node performs Ku & Banerjee's Sec. IV experiment by publishing
 ``motion_command``: the 3 deg / 1 Hz in-phase swing, rest, then the π/3 phase-shifted
 motion. It records ``joint_states``, ``joint_reference``, ``joint_torque_command``,
-``coil_current_command``, ``coil_currents`` and ``/diagnostics``, prints progress, and at
-the end a summary per motion: per-joint RMS and peak tracking error after the start ramp
-(deg and % of the amplitude), peak coil currents and which limits were hit (3 A, 1.5 N·m,
-±4.5 deg hard stop, stale input). The raw series go to ``output/demo_run.npz``.
+``coil_current_command`` (both JointStates stamped with the state they answer),
+``coil_currents``, ``loop_latency`` and ``/diagnostics``, prints progress, and at the end a
+summary per motion: per-joint RMS and peak tracking error after the start ramp (deg and % of
+the amplitude; a motion that is all ramp, ``--cycles 2`` at the default one-period ramps, is
+measured as a whole), peak coil currents, the plant's measured loop latency and which limits
+were hit (3 A, 1.5 N·m, ±4.5 deg hard stop, stale input). The raw series go to
+``output/demo_run.npz``.
+
+Time. Every series is on the plant's clock: lockstep sim time starts at 0; in paced mode the
+plant stamps wall time and the generator stamps its references with the wall clock too, so
+the analysis compares them directly (and refuses, with the offset, references stamped seconds
+away from the states received with them: two clocks).
 
 The run is also recorded as a real rosbag2 bag (``--bag DIR``, default ``output/demo_bag``;
 ``--no-bag`` skips it): ``bag_recorder`` runs as one more child of the graph (same ROS
@@ -72,6 +80,9 @@ RECORDED_STREAMS = (
 )
 """Topics (under the namespace) that must reach the recorder before the first motion."""
 
+LATENCY_TOPIC = 'loop_latency'
+"""Recorded too, but not waited for: the plant publishes it once commands are applied."""
+
 MOTION_TOPIC = 'motion_command'
 
 RECORDER_READY_TIMEOUT_S = 30.0
@@ -134,19 +145,39 @@ def _stamp_s(stamp: Any) -> float:
     return stamp.sec + stamp.nanosec * 1e-9
 
 
+_NANS = (math.nan,) * N_JOINTS
+"""A joint vector the message did not carry (velocity, effort, the look-up angle)."""
+
+_ZEROS = (0.0,) * N_JOINTS
+
+
 class GraphRecorder:
     """An observer rclpy node (own context) that records the graph's topics.
 
-    Samples without a header stamp (the Float64MultiArray topics) are tagged with the stamp
-    of the latest ``joint_states`` received before them — the state they answer (commands)
-    or accompany (measured currents) — and every sample with its arrival time on the steady
-    clock (``time.monotonic``).
+    Times are header stamps (s) on the plant's clock. The commands carry the stamp of the
+    ``joint_states`` they answer; those stamped zero (the stale-input zeros, which answer no
+    state) and the samples without a header (``coil_currents``, ``loop_latency``,
+    ``/diagnostics`` entries) are tagged with the stamp of the latest ``joint_states``
+    received before them — the state they follow or accompany. Every state and command is
+    also tagged with its arrival time on the steady clock (``time.monotonic``).
+
+    The control-rate topics are subscribed raw and read with the graph's own codecs
+    (:class:`~spine_control.nodes.common.JointStateReader`, ``ArrayReader``), which saves
+    rclpy's conversion of each message (10-20 µs) beside a 1 kHz graph on a 2-core machine.
+    (Measured with 2,000 messages/s of the graph's five control topics: 311 µs of CPU per
+    message this way, 335 µs with typed subscriptions; the SingleThreadedExecutor's own
+    cost per message is the rest; rclpy's EventsExecutor took 119 µs, but entities that
+    tests create on this node from other threads make it no drop-in replacement.) A message
+    those readers refuse (malformed, a missing name, a non-finite value) is not recorded and
+    counted in :attr:`refused` per topic.
 
     Args:
         namespace: the graph's namespace.
         domain_id: ROS domain (``ROS_DOMAIN_ID`` of this process when ``None``).
         depth: subscription queue depth (a deep queue so a busy observer loses nothing).
         node_name: name of the observer node.
+        topics: the topics to subscribe (default: all of them; names as in the table of
+            subscriptions, e.g. ``'joint_states'``, ``'/diagnostics'``).
     """
 
     def __init__(
@@ -163,9 +194,16 @@ class GraphRecorder:
         from rclpy.qos import QoSProfile, ReliabilityPolicy
         from rclpy.signals import SignalHandlerOptions
         from sensor_msgs.msg import JointState
-        from std_msgs.msg import Float64MultiArray
+        from std_msgs.msg import Float64, Float64MultiArray
 
-        from spine_control.nodes.common import CONTROL_QOS
+        from spine_control.nodes.common import (
+            COIL_LABELS,
+            CONTROL_QOS,
+            JOINT_NAMES,
+            LATENCY_QOS,
+            ArrayReader,
+            JointStateReader,
+        )
 
         self.context = rclpy.Context()
         init_kwargs: dict[str, Any] = {'context': self.context}
@@ -180,34 +218,48 @@ class GraphRecorder:
         self.recording = True
         self.sim_time_s = math.nan
         self.states = 0
+        self.refused: dict[str, int] = {}
         self.state_t: list[float] = []
         self.state_arrival: list[float] = []
         self.state_position: list[Sequence[float]] = []
         self.state_velocity: list[Sequence[float]] = []
         self.state_effort: list[Sequence[float]] = []
         self.ref_t: list[float] = []
+        self.ref_state_t: list[float] = []
         self.ref_position: list[Sequence[float]] = []
         self.ref_velocity: list[Sequence[float]] = []
         self.torque_t: list[float] = []
         self.torque_arrival: list[float] = []
         self.torque: list[Sequence[float]] = []
+        self.torque_angle: list[Sequence[float]] = []
         self.command_t: list[float] = []
         self.command_arrival: list[float] = []
         self.command: list[Sequence[float]] = []
         self.current_t: list[float] = []
         self.current: list[Sequence[float]] = []
+        self.latency_t: list[float] = []
+        self.latency: list[float] = []
         self.diagnostics: list[tuple[float, float, str, int, str, dict[str, str]]] = []
+        self._state_reader = JointStateReader()
+        self._reference_reader = JointStateReader(layout=('position', 'velocity'))
+        self._torque_reader = JointStateReader(JOINT_NAMES, layout=('position', 'effort'),
+                                               require_position=False, require_effort=True)
+        self._command_reader = JointStateReader(COIL_LABELS, layout=('effort',),
+                                                require_position=False, require_effort=True)
+        self._current_reader = ArrayReader(COIL_LABELS)
+        # topic: (type, callback, QoS, raw)
         subscriptions = {
-            'joint_states': (JointState, self._on_state, qos),
-            'joint_reference': (JointState, self._on_reference, qos),
-            'joint_torque_command': (Float64MultiArray, self._on_torque, qos),
-            'coil_current_command': (Float64MultiArray, self._on_command, qos),
-            'coil_currents': (Float64MultiArray, self._on_current, qos),
-            '/diagnostics': (DiagnosticArray, self._on_diagnostics, 100),
+            'joint_states': (JointState, self._on_state, qos, True),
+            'joint_reference': (JointState, self._on_reference, qos, True),
+            'joint_torque_command': (JointState, self._on_torque, qos, True),
+            'coil_current_command': (JointState, self._on_command, qos, True),
+            'coil_currents': (Float64MultiArray, self._on_current, qos, True),
+            'loop_latency': (Float64, self._on_latency, LATENCY_QOS, False),
+            '/diagnostics': (DiagnosticArray, self._on_diagnostics, 100, False),
         }
         for topic in subscriptions if topics is None else topics:
-            msg_type, callback, topic_qos = subscriptions[topic]
-            self.node.create_subscription(msg_type, topic, callback, topic_qos)
+            msg_type, callback, topic_qos, raw = subscriptions[topic]
+            self.node.create_subscription(msg_type, topic, callback, topic_qos, raw=raw)
         self.motion_publisher = self.node.create_publisher(
             Float64MultiArray, 'motion_command', CONTROL_QOS
         )
@@ -217,45 +269,67 @@ class GraphRecorder:
 
     # callbacks ---------------------------------------------------------------
 
-    def _on_state(self, msg: Any) -> None:
-        t = _stamp_s(msg.header.stamp)
+    def _read(self, reader: Any, data: bytes, topic: str) -> Any:
+        """``reader.read(data)``, or None (counted in :attr:`refused`) when it refuses."""
+        from spine_control.nodes.common import MessageError
+
+        try:
+            return reader.read(data)
+        except MessageError:
+            self.refused[topic] = self.refused.get(topic, 0) + 1
+            return None
+
+    def _answer_time(self, sample: Any) -> float:
+        """A command's time: the stamp of the state it answers, else the latest state's."""
+        return sample.stamp_s if sample.sec or sample.nanosec else self.sim_time_s
+
+    def _on_state(self, data: bytes) -> None:
+        state = self._read(self._state_reader, data, 'joint_states')
+        if state is None:
+            return
+        t = state.stamp_s
         self.sim_time_s = t
         self.states += 1
-        if self.recording and len(msg.position) == N_JOINTS:
+        if self.recording:
             self.state_arrival.append(time.monotonic())
             self.state_t.append(t)
-            self.state_position.append(msg.position)
-            self.state_velocity.append(
-                msg.velocity if len(msg.velocity) == N_JOINTS else [math.nan] * N_JOINTS
-            )
-            self.state_effort.append(
-                msg.effort if len(msg.effort) == N_JOINTS else [math.nan] * N_JOINTS
-            )
+            self.state_position.append(state.position)
+            self.state_velocity.append(state.velocity or _NANS)
+            self.state_effort.append(state.effort or _NANS)
 
-    def _on_reference(self, msg: Any) -> None:
-        if self.recording and len(msg.position) == N_JOINTS:
-            self.ref_t.append(_stamp_s(msg.header.stamp))
-            self.ref_position.append(msg.position)
-            self.ref_velocity.append(
-                msg.velocity if len(msg.velocity) == N_JOINTS else [0.0] * N_JOINTS
-            )
+    def _on_reference(self, data: bytes) -> None:
+        reference = self._read(self._reference_reader, data, 'joint_reference')
+        if self.recording and reference is not None:
+            self.ref_t.append(reference.stamp_s)
+            self.ref_state_t.append(self.sim_time_s)
+            self.ref_position.append(reference.position)
+            self.ref_velocity.append(reference.velocity or _ZEROS)
 
-    def _on_torque(self, msg: Any) -> None:
-        if self.recording and len(msg.data) == N_JOINTS:
+    def _on_torque(self, data: bytes) -> None:
+        command = self._read(self._torque_reader, data, 'joint_torque_command')
+        if self.recording and command is not None:
             self.torque_arrival.append(time.monotonic())
-            self.torque_t.append(self.sim_time_s)
-            self.torque.append(msg.data)
+            self.torque_t.append(self._answer_time(command))
+            self.torque.append(command.effort)
+            self.torque_angle.append(command.position or _NANS)
 
-    def _on_command(self, msg: Any) -> None:
-        if self.recording and len(msg.data) == 2 * N_JOINTS:
+    def _on_command(self, data: bytes) -> None:
+        command = self._read(self._command_reader, data, 'coil_current_command')
+        if self.recording and command is not None:
             self.command_arrival.append(time.monotonic())
-            self.command_t.append(self.sim_time_s)
-            self.command.append(msg.data)
+            self.command_t.append(self._answer_time(command))
+            self.command.append(command.effort)
 
-    def _on_current(self, msg: Any) -> None:
-        if self.recording and len(msg.data) == 2 * N_JOINTS:
+    def _on_current(self, data: bytes) -> None:
+        currents = self._read(self._current_reader, data, 'coil_currents')
+        if self.recording and currents is not None:
             self.current_t.append(self.sim_time_s)
-            self.current.append(msg.data)
+            self.current.append(currents)
+
+    def _on_latency(self, msg: Any) -> None:
+        if self.recording:
+            self.latency_t.append(self.sim_time_s)
+            self.latency.append(float(msg.data))
 
     def _on_diagnostics(self, msg: Any) -> None:
         now = time.monotonic()
@@ -321,7 +395,13 @@ class GraphRecorder:
     # data --------------------------------------------------------------------
 
     def arrays(self) -> dict[str, np.ndarray]:
-        """Everything recorded, as numpy arrays (times in s, SI units).
+        """Everything recorded, as numpy arrays (times in s, SI units): ``state_*``,
+        ``ref_*`` (``ref_state_t``: the stamp of the latest state received before each
+        reference, NaN before the first), ``torque_*`` (``torque_angle``: the look-up angle
+        each torque command carried, rad, NaN where none), ``command_*`` (coil current
+        commands), ``current_*`` (measured), ``latency_t`` / ``latency`` (the plant's
+        ``loop_latency``, s); ``*_t`` are the times of the class docstring, ``*_arrival`` the
+        steady-clock arrival times.
 
         Safe while recording: each group of series (one topic) is snapshotted and cut to its
         shortest member, since the callbacks append to them one after the other.
@@ -339,10 +419,13 @@ class GraphRecorder:
             self.state_t, self.state_arrival, self.state_position, self.state_velocity,
             self.state_effort,
         )
-        rt, rp, rv = group(self.ref_t, self.ref_position, self.ref_velocity)
-        tt, ta, tq = group(self.torque_t, self.torque_arrival, self.torque)
+        rt, rs, rp, rv = group(self.ref_t, self.ref_state_t, self.ref_position,
+                               self.ref_velocity)
+        tt, ta, tq, tp = group(self.torque_t, self.torque_arrival, self.torque,
+                               self.torque_angle)
         ct, ca, cc = group(self.command_t, self.command_arrival, self.command)
         mt, mc = group(self.current_t, self.current)
+        lt, lv = group(self.latency_t, self.latency)
         return {
             'state_t': np.array(st, dtype=float),
             'state_arrival': np.array(sa, dtype=float),
@@ -350,16 +433,20 @@ class GraphRecorder:
             'state_velocity': matrix(sv, N_JOINTS),
             'state_effort': matrix(se, N_JOINTS),
             'ref_t': np.array(rt, dtype=float),
+            'ref_state_t': np.array(rs, dtype=float),
             'ref_position': matrix(rp, N_JOINTS),
             'ref_velocity': matrix(rv, N_JOINTS),
             'torque_t': np.array(tt, dtype=float),
             'torque_arrival': np.array(ta, dtype=float),
             'torque': matrix(tq, N_JOINTS),
+            'torque_angle': matrix(tp, N_JOINTS),
             'command_t': np.array(ct, dtype=float),
             'command_arrival': np.array(ca, dtype=float),
             'command': matrix(cc, 2 * N_JOINTS),
             'current_t': np.array(mt, dtype=float),
             'current': matrix(mc, 2 * N_JOINTS),
+            'latency_t': np.array(lt, dtype=float),
+            'latency': np.array(lv, dtype=float),
         }
 
     def latest_values(self, status_name: str) -> dict[str, str]:
@@ -385,7 +472,19 @@ class GraphRecorder:
 
 @dataclass
 class MotionResult:
-    """Analysis of one motion of the run."""
+    """Analysis of one motion of the run.
+
+    Attributes:
+        motion: the motion.
+        command_sim_s: plant time at which it was commanded, s.
+        start_s: when its reference started moving, s.
+        tracking: error over its full-amplitude part (the whole motion when it is all
+            ramp, :func:`analysis_ramp_cycles`).
+        limits: limits reached from the start to the end of the motion.
+        stale: stale-input reports ``(time s, node, message)`` during it.
+        loop_latency_ms: median and maximum of the plant's ``loop_latency`` samples during
+            the motion, ms; ``None`` when none was received.
+    """
 
     motion: Motion
     command_sim_s: float
@@ -393,6 +492,7 @@ class MotionResult:
     tracking: metrics.TrackingMetrics
     limits: metrics.LimitReport
     stale: list[tuple[float, str, str]] = field(default_factory=list)
+    loop_latency_ms: tuple[float, float] | None = None
 
     @property
     def meets_target(self) -> bool:
@@ -403,6 +503,37 @@ class MotionResult:
             and not self.limits.over_current_measured
             and not self.limits.both_coils_commanded
         )
+
+
+CLOCK_MISMATCH_S = 0.5
+"""References stamped further than this from the states received with them are on another
+clock than the plant's, s (on one clock: a period or two; an observer busy with one topic
+delays it by up to its queue, 1 s, but not all the time)."""
+
+
+def analysis_ramp_cycles(cycles: float, ramp_cycles: float) -> float:
+    """The ramp (periods) a wave's tracking window leaves out at each end: the generator's
+    ``ramp_cycles``, or 0 for a motion that is all ramp (``0 < cycles <= 2 · ramp_cycles``:
+    its full-amplitude part is at most an instant), which is then measured as a whole.
+
+    ``spine_analyze report`` applies the same rule to the motions of a bag.
+    """
+    return 0.0 if 0.0 < cycles <= 2.0 * ramp_cycles else ramp_cycles
+
+
+def reference_lead_s(data: dict[str, np.ndarray], after_s: float) -> float:
+    """How far ahead of the plant's stamps the generator stamps its references, s: of the
+    references received after the state stamped ``after_s``, the ``ref_t − ref_state_t``
+    (reference stamp minus the stamp of the state received just before it) closest to zero.
+
+    A period or less when both stamp the same time; the observer falling behind on one
+    topic makes single samples look further apart, never all of them. Seconds when they
+    are on two clocks: e.g. a paced ``sim_plant`` whose stamps fall behind the wall clock by
+    every step it dropped, while the generator stamps wall time. 0 without such references.
+    """
+    after = data['ref_state_t'] >= after_s
+    lead = (data['ref_t'] - data['ref_state_t'])[after]
+    return float(lead[np.argmin(np.abs(lead))]) if lead.size else 0.0
 
 
 def _between(t: np.ndarray, values: np.ndarray, begin: float, end: float) -> np.ndarray:
@@ -416,14 +547,32 @@ def analyse_motion(
     command_sim_s: float,
     stale: list[tuple[float, str, str]] | None = None,
 ) -> MotionResult:
-    """Tracking error over the motion's full-amplitude window and limits over the motion.
+    """Tracking error over the motion's full-amplitude window (the whole motion when it is
+    all ramp), limits and loop latency over the motion.
+
+    ``data`` holds the series of :meth:`GraphRecorder.arrays` (``latency_t`` / ``latency``
+    optional), all on the plant's clock: sim time from 0 in lockstep, wall time in paced mode.
+
+    With ``ref_state_t`` in ``data`` (the observer's), references stamped on another clock
+    than the states (:func:`reference_lead_s`) are refused: compared by their stamps, they
+    would give numbers that mean nothing.
 
     Raises:
-        ValueError: the reference never moved after the command, or no data in the window.
+        ValueError: the reference and the states are on two clocks, the reference never
+            moved after the command, or no data in the window.
     """
+    lead = reference_lead_s(data, command_sim_s) if 'ref_state_t' in data else 0.0
+    if abs(lead) > CLOCK_MISMATCH_S:
+        raise ValueError(
+            f'{motion.name}: joint_reference is stamped {lead:+.3f} s from the joint_states '
+            'received with it: the generator and the plant stamp two clocks, so their samples '
+            'cannot be compared (a paced sim_plant stamps wall time less the steps it '
+            "dropped: see dropped_steps on its /diagnostics; lockstep, or a machine that "
+            'keeps up, has one clock)')
     found = metrics.wave_tracking(data['state_t'], data['state_position'], data['ref_t'],
                                   data['ref_position'], data['ref_velocity'], command_sim_s,
-                                  motion.command, motion.ramp_cycles)
+                                  motion.command,
+                                  analysis_ramp_cycles(motion.cycles, motion.ramp_cycles))
     if found is None:
         raise ValueError(f'{motion.name}: the reference never moved after the command')
     start, tracking = found
@@ -435,7 +584,12 @@ def analyse_motion(
         _between(data['state_t'], data['state_position'], begin, end),
         stale_events=len(stale or []),
     )
-    return MotionResult(motion, command_sim_s, start, tracking, limits, list(stale or []))
+    latency = (_between(data['latency_t'], data['latency'], begin, end) if 'latency' in data
+               else np.empty(0))
+    latency_ms = ((float(np.median(latency)) * 1e3, float(latency.max()) * 1e3)
+                  if latency.size else None)
+    return MotionResult(motion, command_sim_s, start, tracking, limits, list(stale or []),
+                        latency_ms)
 
 
 def format_result(result: MotionResult) -> str:
@@ -466,6 +620,10 @@ def format_result(result: MotionResult) -> str:
     )
     lines.append(f'  peak coil current commanded, A: {commanded}')
     lines.append(f'  peak coil current measured,  A: {measured}')
+    if result.loop_latency_ms is not None:
+        median, peak = result.loop_latency_ms
+        lines.append(f'  loop latency (state -> application, the plant\'s p90 per second): '
+                     f'median {median:.2f} ms, max {peak:.2f} ms')
     hits = limits.describe()
     none = 'none (3 A, 1.5 N·m, ±4.5 deg, one coil per joint, no stale input)'
     lines.append('  limits hit: ' + ('; '.join(hits) if hits else none))
@@ -529,7 +687,8 @@ def recorder_argv(bag: Path, namespace: str, sim_time: bool) -> list[str]:
     """
     argv = [sys.executable, '-m', BAG_RECORDER_MODULE, '-o', str(bag)]
     if namespace.rstrip('/') != '/spine':
-        argv += [f'{namespace}/{topic}' for topic in (*RECORDED_STREAMS, MOTION_TOPIC)]
+        argv += [f'{namespace}/{topic}'
+                 for topic in (*RECORDED_STREAMS, LATENCY_TOPIC, MOTION_TOPIC)]
         argv.append('/diagnostics')
     if sim_time:
         argv.append('--use-sim-time')
@@ -880,6 +1039,9 @@ def motion_summary(result: MotionResult, data: dict[str, np.ndarray],
         'tracking': result.tracking.as_dict(),
         'limits': result.limits.as_dict(),
         'stale_reports': result.stale,
+        'loop_latency_ms': (None if result.loop_latency_ms is None
+                            else dict(zip(('median', 'max'), result.loop_latency_ms,
+                                          strict=True))),
         'meets_target': result.meets_target,
     }
     if bag is not None:

@@ -11,17 +11,20 @@ or, without a bag, from the model and the multibody engine.
   required torque τ = M θ̈ + g by the paper model (and the exact chain with the top core)
   against the recorded position, and the actuator torque τ + Kθ against the 3 A capability
   curves (:func:`spine_control.plots.capability_curves_deg`), with the recorded torque
-  commands as dots. θ̈ is estimated from the recorded velocity by
-  :func:`estimate_acceleration`;
+  commands as dots at the angle each was computed for (the command's ``position``, where the
+  allocator evaluates the torque map; the measured angle at the command's time for commands
+  without one). θ̈ is estimated from the recorded velocity by :func:`estimate_acceleration`;
 * ``tracking_error.png`` — θ_ref − θ per joint over time;
 * ``limits.png`` — samples at a limit: coil current ≥ 3 A, torque command at 1.5 N·m,
-  |θ| at the 4.5 deg stop, stale diagnostics.
+  |θ| at the 4.5 deg stop, stale diagnostics;
+* ``loop_latency.png`` — the plant's measured state → application latency over time, when
+  the bag holds ``loop_latency``.
 
 and ``summary.txt`` / ``summary.json``: duration, per-joint RMS and peak tracking error over the
 whole run (or ``--window``), the same **per recorded motion** (:func:`motion_tracking`: every
 wave ``motion_command`` in the bag, over its full-amplitude part, as ``spine_demo`` reports
-it), peak current per coil, limit hits, the torque requirement of the recorded motion, and
-the figures.
+it; a motion that is all ramp over its whole length), peak current per coil, limit hits, the
+loop latency when recorded, the torque requirement of the recorded motion, and the figures.
 
 **Model only** (no bag; ``--out`` default ``output/report``): the paper's Section III check
 for the 4.5 deg / 2 Hz in-phase swing and π/3 motions. The paper model (Eq. 2) is compared
@@ -58,6 +61,7 @@ from spine_control.core.requirement import (
     sinusoidal_motion,
     torque_requirement,
 )
+from spine_control.demo import analysis_ramp_cycles
 from spine_control.plots import capability_curves_deg, plot_requirement
 
 FloatArray = NDArray[np.float64]
@@ -469,35 +473,75 @@ class RecordedMotion:
                 'tracking': self.tracking.as_dict()}
 
 
+RECEIVE_LAG_S = 0.2
+"""How much later than the trajectory generator a recorder may receive a ``motion_command``,
+s of the run's clock (seen: 90 ms of sim time, on a busy 2-core machine with the recorder
+on ``/clock``): the command's recorded time may follow the motion it started by this much."""
+
+REST_VELOCITY_RAD_S = 1e-6
+"""A reference velocity at most this counts as at rest, rad/s (as
+:func:`~spine_control.core.metrics.detect_motion_start` decides)."""
+
+
+def command_time(data: RunData, commanded_s: float, floor_s: float = -math.inf) -> float:
+    """When a recorded ``motion_command`` reached the generator at the latest, s.
+
+    A message without a header is timed by the latest joint state the recorder had received
+    (:mod:`spine_control.bag_data`): a busy recorder can receive the command after the
+    generator has already started the motion, which the start detection would then miss by
+    a sample or more. So when the reference is moving at ``commanded_s`` and was at rest less
+    than :data:`RECEIVE_LAG_S` before (and not before ``floor_s``: the previous command or
+    the previous motion's end), the last rest sample is the command's time; otherwise
+    ``commanded_s``.
+    """
+    t = data.reference_times_s
+    moving = np.any(np.abs(data.reference_velocities_rad_s) > REST_VELOCITY_RAD_S, axis=1)
+    at = int(np.searchsorted(t, commanded_s, side='right')) - 1
+    if at < 0 or not moving[at]:
+        return commanded_s
+    rest = np.flatnonzero(~moving[:at])
+    if rest.size and t[rest[-1]] >= max(floor_s, commanded_s - RECEIVE_LAG_S):
+        return float(t[rest[-1]])
+    return commanded_s
+
+
 def motion_tracking(data: RunData,
                     ramp_cycles: float = DEFAULT_RAMP_CYCLES) -> list[RecordedMotion]:
     """The tracking error of every wave motion the run recorded, one window per motion.
 
     For each ``motion_command`` with a positive amplitude and frequency: the start is the
-    first reference sample moving after the command (as ``spine_demo`` finds it), the window
-    its full-amplitude part (:func:`~spine_control.core.metrics.wave_tracking` with
-    ``ramp_cycles`` periods of ramp; a motion ``until stopped`` or cut short by the next
-    command ends there), the percentages refer to the commanded amplitude. Commands the
-    reference never followed (refused, or a stop) and windows without samples are left out.
+    first reference sample moving after the command (as ``spine_demo`` finds it; the
+    command's time as :func:`command_time` corrects it), the window its full-amplitude part
+    (:func:`~spine_control.core.metrics.wave_tracking` with ``ramp_cycles`` periods of ramp,
+    or the whole motion when it is all ramp: :func:`spine_control.demo.analysis_ramp_cycles`;
+    a motion ``until stopped`` or cut short by the next command ends there), the percentages
+    refer to the commanded amplitude. Commands the reference never followed (refused, or a
+    stop) and windows without samples are left out.
     """
     motions = []
     times = data.motion_command_times_s.tolist()
+    floor = -math.inf
     for index, (commanded_s, row) in enumerate(zip(times, data.motion_commands.tolist(),
                                                    strict=True)):
         amplitude, frequency, phase, cycles = row
+        after = command_time(data, commanded_s, floor)
+        floor = max(floor, commanded_s)
         if not (amplitude > 0.0 and frequency > 0.0 and cycles >= 0.0):
             continue
         until = times[index + 1] if index + 1 < len(times) else None
         try:
             found = metrics.wave_tracking(data.times_s, data.positions_rad,
                                           data.reference_times_s, data.reference_positions_rad,
-                                          data.reference_velocities_rad_s, commanded_s, row,
-                                          ramp_cycles, until)
+                                          data.reference_velocities_rad_s, after, row,
+                                          analysis_ramp_cycles(cycles, ramp_cycles), until)
         except ValueError:  # all ramp, or no samples / reference in the window
             continue
         if found is not None:
+            start, tracking = found
+            if cycles > 0.0:
+                floor = max(floor, start + cycles / frequency)
             motions.append(RecordedMotion((amplitude, frequency, phase, cycles), commanded_s,
-                                          *found))
+                                          start, tracking))
     return motions
 
 
@@ -533,6 +577,26 @@ class Report:
     paths: dict[str, Path] = field(default_factory=dict)
     requirements: dict[str, RequirementReport] = field(default_factory=dict)
     extra: dict[str, Any] = field(default_factory=dict)
+
+
+def command_angles(data: RunData) -> FloatArray:
+    """The angle of each torque command, rad, (P, 5): the look-up angle it carried
+    (:attr:`RunData.torque_angles_rad`), else the measured angle interpolated to its time
+    (old bags, stale-input zeros, a hand-built RunData without angles)."""
+    measured = np.column_stack([np.interp(data.torque_times_s, data.times_s,
+                                          data.positions_rad[:, j]) for j in range(N_JOINTS)])
+    if data.torque_angles_rad.shape != measured.shape:
+        return measured
+    return np.where(np.isnan(data.torque_angles_rad), measured, data.torque_angles_rad)
+
+
+def latency_summary(data: RunData) -> dict[str, float] | None:
+    """Samples, median and maximum of the recorded ``loop_latency`` (ms), None without any."""
+    values = data.latencies_s[np.isfinite(data.latencies_s)]
+    if not values.size:
+        return None
+    return {'samples': int(values.size), 'median': float(np.median(values)) * 1e3,
+            'max': float(values.max()) * 1e3}
 
 
 def _coil_peaks(values: FloatArray) -> dict[str, float | None]:
@@ -578,9 +642,7 @@ def bag_report(
         current_limit_a=params.current_limit_a))
     commanded = None
     if data.torque_commands_nm.size:
-        at = np.column_stack([np.interp(data.torque_times_s, data.times_s,
-                                        data.positions_rad[:, j]) for j in range(N_JOINTS)])
-        commanded = (at, data.torque_commands_nm)
+        commanded = (command_angles(data), data.torque_commands_nm)
     add('torque_vs_position', report_plots.plot_torque_vs_position(
         requirement.positions_rad, requirement.torque_paper_nm, requirement.torque_exact_nm,
         requirement.actuator_torque_nm, capability_curves_deg(torque_map, params),
@@ -608,6 +670,9 @@ def bag_report(
     add('limits', report_plots.plot_limits(
         series, hit_times, {'current': params.current_limit_a, 'torque': params.torque_limit_nm,
                             'position': params.joint_range_deg}, out / 'limits.png'))
+    if data.latencies_s.size:
+        add('loop_latency', report_plots.plot_loop_latency(
+            data.latency_times_s, data.latencies_s, out / 'loop_latency.png'))
 
     report.summary = _jsonable({
         'source': str(data.source),
@@ -625,6 +690,7 @@ def bag_report(
         'both_coils_commanded_samples': limits.both_coils_samples,
         'limit_hits': hits.as_dict(),
         'limits_hit': hits.describe(),
+        'loop_latency_ms': latency_summary(data),
         'torque_requirement': {
             'acceleration': f'slope of a least-squares line through the recorded velocity '
                             f'over {smoothing_s:g} s',
@@ -661,8 +727,8 @@ def format_bag_summary(summary: dict[str, Any]) -> str:
                      f"{tracking['peak_error_percent'][j]:8.2f}")
     if summary['motions']:
         lines.append('Per recorded motion_command (error over its full-amplitude part, '
-                     f'{DEFAULT_RAMP_CYCLES:g}-period ramps assumed; % of the commanded '
-                     'amplitude), joints 1..5:')
+                     f'{DEFAULT_RAMP_CYCLES:g}-period ramps assumed, the whole motion when it '
+                     'is all ramp; % of the commanded amplitude), joints 1..5:')
     for number, motion in enumerate(summary['motions'], 1):
         window = motion['tracking']
         first, last = window['window_s']
@@ -687,6 +753,11 @@ def format_bag_summary(summary: dict[str, Any]) -> str:
                      f"{requirement['peak_required_torque_exact_nm'][j]:10.3f}  "
                      f"{requirement['peak_actuator_torque_nm'][j]:13.3f}  "
                      f"{requirement['capability_margin_nm'][j]:18.3f}")
+    latency = summary.get('loop_latency_ms')
+    if latency is not None:
+        lines.append(f"Loop latency (state -> application, the plant's p90 per second; "
+                     f"{latency['samples']} samples): median {latency['median']:.2f} ms, "
+                     f"max {latency['max']:.2f} ms")
     hits = summary['limits_hit']
     lines.append('Limits hit:' + (' none (3 A, 1.5 N·m, ±4.5 deg, no stale input)' if not hits
                                   else ''))

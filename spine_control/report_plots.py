@@ -1,5 +1,6 @@
-"""Figures of ``spine_analyze report``: recorded runs (paper Fig. 15, 16, 10/11 from data) and
-the model-only comparison of the paper model with the multibody engine (Fig. 4, 10, 11).
+"""Figures of ``spine_analyze report``: recorded runs (paper Fig. 15, 16, 10/11 from data, the
+loop latency) and the model-only comparison of the paper model with the multibody engine
+(Fig. 4, 10, 11).
 
 Every function takes already-computed arrays (SI units in, degrees only on the axes), saves
 one PNG and returns the matplotlib Figure, so tests can compare the plotted ``Line2D`` data
@@ -217,6 +218,27 @@ def plot_limits(
     return _save(figure, path)
 
 
+def plot_loop_latency(times_s: FloatArray, latencies_s: FloatArray, path: Path | str) -> Figure:
+    """The plant's measured loop latency (``loop_latency``: state → application, the 90th
+    percentile of each last second) over time, ms (gid ``loop_latency``).
+
+    Args:
+        times_s: s, (L,).
+        latencies_s: s, (L,); plotted in ms.
+        path: PNG file.
+    """
+    figure, axis = plt.subplots(figsize=(10, 3.5), constrained_layout=True)
+    axis.plot(times_s, np.asarray(latencies_s) * 1e3, color='tab:blue', marker='.',
+              markersize=3, linewidth=1.0, label='loop_latency (p90 of the last second)',
+              gid='loop_latency')
+    axis.set(title='Measured loop latency (state stamp to the step its command acts on)',
+             xlabel='time [s]', ylabel='latency [ms]')
+    axis.set_ylim(bottom=0.0)
+    axis.grid(True, alpha=0.3)
+    axis.legend(fontsize='small', loc='upper right')
+    return _save(figure, path)
+
+
 # --------------------------------------------------------------------------- torque views
 
 
@@ -245,8 +267,9 @@ def plot_torque_vs_position(
         path: PNG file.
         title: figure title.
         multibody_label: legend name of the dashed curves.
-        commanded: recorded ``(positions rad, torque commands N·m)``, each (P, 5), drawn as
-            dots in the Fig. 11 view (gid ``commanded_<j>``).
+        commanded: recorded ``(angles rad, torque commands N·m)``, each (P, 5): each command
+            at the angle it was computed for (where the allocator evaluates the torque map),
+            drawn as dots in the Fig. 11 view (gid ``commanded_<j>``).
     """
     figure, axes = plt.subplots(1, 2, figsize=(15, 5.5), constrained_layout=True)
     position_deg = np.degrees(positions_rad)

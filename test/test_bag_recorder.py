@@ -42,6 +42,9 @@ ROOT = Path(__file__).resolve().parent.parent
 TYPESTORE = get_typestore(Stores.ROS2_JAZZY)
 STATES = '/spine/joint_states'
 CURRENTS = '/spine/coil_currents'
+TORQUES = '/spine/joint_torque_command'
+COMMANDS = '/spine/coil_current_command'
+LATENCY = '/spine/loop_latency'
 DIAGNOSTICS = '/diagnostics'
 PROBE_STATUS = 'recorder_test_status'
 LATCHED_QOS = QoSProfile(depth=5000, reliability=ReliabilityPolicy.RELIABLE,
@@ -378,6 +381,70 @@ def test_killed_recorder_bag_is_recovered_up_to_the_last_chunk(
                              str(bag)], capture_output=True, text=True, timeout=60)
     assert result.returncode == 0, result.stderr
     assert 'crash_0.mcap: ' in result.stdout and 'complete' in result.stdout
+
+
+def test_command_topics_and_the_latched_latency_are_recorded_as_published(
+        ros: RosHarness, group: ProcessGroup, tmp_path: Path) -> None:
+    """The control-path contract: JointState commands (stamps, look-up angles, efforts) and
+    the plant's transient-local ``loop_latency``, whose value published before the recorder
+    started is recorded too (a transient-local subscription gets it). A topic with a
+    subscriber of another type (a node still on the old Float64MultiArray commands, or ahead
+    of them) is recorded with its publisher's type."""
+    from std_msgs.msg import Float64
+
+    from spine_control.bag_data import deserialize
+    from spine_control.nodes.common import CONTROL_QOS, JOINT_NAMES, LATENCY_QOS
+
+    latency = ros.publisher(Float64, LATENCY, LATENCY_QOS)
+    latency.publish(Float64(data=0.003))  # before the recorder exists
+    torques = ros.publisher(JointState, TORQUES, CONTROL_QOS)
+    legacy = ros.publisher(Float64MultiArray, COMMANDS, CONTROL_QOS)
+    with RosHarness(DOMAIN_ID, probe_name='new_type_listener') as other:
+        other.probe.create_subscription(JointState, COMMANDS, lambda _msg: None, CONTROL_QOS)
+        # Sorted as rclpy lists them: the subscriber's type first.
+        ros.spin_until(lambda: dict(ros.probe.get_topic_names_and_types()).get(COMMANDS) == [
+            'sensor_msgs/msg/JointState', 'std_msgs/msg/Float64MultiArray'], 10.0,
+            f'both types on {COMMANDS}')
+        bag = tmp_path / 'contract'
+        start_recorder(group, bag)
+        for publisher in (latency, torques, legacy):
+            ros.wait_for_subscribers(publisher, timeout=20.0)
+        ros.spin_for(1.0)
+        sent = []
+        for index in range(50):
+            msg = JointState(name=list(JOINT_NAMES), position=[0.01 * index + j for j in range(5)],
+                             effort=[0.1 * j - 0.01 * index for j in range(5)])
+            msg.header.stamp.sec, msg.header.stamp.nanosec = 7, index * 1_000_000
+            torques.publish(msg)
+            legacy.publish(Float64MultiArray(data=[index + k / 8 for k in range(10)]))
+            sent.append(msg)
+        latency.publish(Float64(data=0.004))
+        ros.spin_for(0.5)
+        stop_recorder(group)
+
+    metadata = read_metadata(bag)
+    topics = {item['topic_metadata']['name']: item for item in
+              metadata['topics_with_message_count']}
+    assert topics[TORQUES]['topic_metadata']['type'] == 'sensor_msgs/msg/JointState'
+    assert topics[COMMANDS]['topic_metadata']['type'] == 'std_msgs/msg/Float64MultiArray'
+    assert topics[LATENCY]['topic_metadata']['type'] == 'std_msgs/msg/Float64'
+    # (Discovery does not carry the history depth: rmw reports 0, as in ros2 bag record's.)
+    [offered] = topics[LATENCY]['topic_metadata']['offered_qos_profiles']
+    assert (offered['durability'], offered['reliability']) == ('transient_local', 'reliable')
+    recorded: dict[str, list[Any]] = {}
+    with Reader(bag) as reader:
+        for connection, _, data in reader.messages():
+            recorded.setdefault(connection.topic, []).append(
+                deserialize(TYPESTORE, data, connection.msgtype))
+    assert [msg.data for msg in recorded[LATENCY]] == [0.003, 0.004]
+    assert [state_fields(msg) for msg in recorded[TORQUES]] == [
+        state_fields(msg) for msg in sent]
+    assert [list(msg.data) for msg in recorded[COMMANDS]] == [
+        [index + k / 8 for k in range(10)] for index in range(50)]
+    by_mcap = read_mcap([bag / name for name in metadata['relative_file_paths']])
+    assert [state_fields(msg) for _, msg in by_mcap[TORQUES]] == [
+        state_fields(msg) for msg in sent]
+    assert [msg.data for _, msg in by_mcap[LATENCY]] == [0.003, 0.004]
 
 
 def test_use_sim_time_stamps_follow_clock(ros: RosHarness, group: ProcessGroup,

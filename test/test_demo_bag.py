@@ -40,6 +40,9 @@ STATES = '/spine/joint_states'
 REFERENCE = '/spine/joint_reference'
 CURRENTS = '/spine/coil_currents'
 MOTION = '/spine/motion_command'
+TORQUES = '/spine/joint_torque_command'
+COMMANDS = '/spine/coil_current_command'
+LATENCY = '/spine/loop_latency'
 STREAMS = [f'/spine/{name}' for name in demo.RECORDED_STREAMS]
 FREQUENCY_HZ = 2.0
 CYCLES = 3
@@ -164,6 +167,7 @@ def test_recorder_command_line_records_the_namespace_with_sim_time() -> None:
     assert argv[1:] == ['-m', 'spine_control.nodes.bag_recorder', '-o', 'b', '--use-sim-time']
     other = demo.recorder_argv(Path('b'), '/robot', sim_time=False)
     assert '/robot/motion_command' in other and '/diagnostics' in other
+    assert '/robot/loop_latency' in other and '/robot/coil_current_command' in other
     assert '--use-sim-time' not in other
 
 
@@ -178,6 +182,94 @@ def test_demo_command_line_picks_the_graph(capsys: pytest.CaptureFixture) -> Non
     with pytest.raises(SystemExit):
         demo.main(['--time-scale', '0.1'])  # slow motion is for the emulated MCU only
     assert 'only with --emulator' in capsys.readouterr().err
+
+
+PACED_ORIGIN_S = 1_797_539_987.314
+"""A paced plant's stamps: wall time (the origin of a real run on this machine)."""
+
+
+def observed(origin_s: float, cycles: float, *, reference_shift_s: float = 0.0,
+             error_fraction: float = 0.02) -> tuple[dict[str, np.ndarray], demo.Motion, float]:
+    """What the observer records of one swing: 1 kHz states from ``origin_s`` tracking a
+    500 Hz reference (its stamps ``reference_shift_s`` off the states' grid, as a paced
+    generator's own timer) with a constant error; commands stamped with the state they
+    answer. Returns the arrays, the motion and the command's time."""
+    from spine_control.core.trajectory import WaveMotion
+
+    motion = demo.paper_motions(cycles=cycles)[0]
+    commanded = origin_s + 0.5
+    wave = WaveMotion(motion.amplitude_rad, motion.frequency_hz, motion.phase_shift_rad,
+                      cycles=cycles, start_time=commanded + 0.0105)
+    span = 1.0 + motion.duration_s + 1.0
+    state_t = origin_s + np.arange(round(span * 1000)) / 1000.0
+    ref_t = origin_s + reference_shift_s + np.arange(round(span * 500)) / 500.0
+    reference = [wave.sample(t) for t in ref_t]
+    positions = np.array([wave.sample(t).positions for t in state_t])
+    commands = np.zeros((state_t.size, 10))
+    received_with = np.searchsorted(state_t, ref_t, side='right') - 1
+    return {
+        'state_t': state_t,
+        'state_position': positions - error_fraction * motion.amplitude_rad,
+        'ref_t': ref_t,
+        'ref_state_t': np.where(received_with >= 0, state_t[np.maximum(received_with, 0)],
+                                np.nan),
+        'ref_position': np.array([sample.positions for sample in reference]),
+        'ref_velocity': np.array([sample.velocities for sample in reference]),
+        'torque_t': state_t, 'torque': np.zeros((state_t.size, 5)),
+        'command_t': state_t, 'command': commands,
+        'current_t': state_t, 'current': commands,
+        'latency_t': state_t[::100], 'latency': np.full(state_t[::100].size, 0.003),
+    }, motion, commanded
+
+
+def test_paced_wall_clock_stamps_give_the_lockstep_analysis() -> None:
+    """The analysis depends on the plant's stamps only through their differences: a paced
+    run's wall-clock stamps (1.8e9 s) give the numbers of the same run stamped from 0."""
+    results = []
+    for origin in (0.0, PACED_ORIGIN_S):
+        data, motion, commanded = observed(origin, 5.0, reference_shift_s=0.0003)
+        result = demo.analyse_motion(data, motion, commanded)
+        results.append((origin, result))
+    (_, lockstep), (origin, paced) = results
+    assert paced.start_s - origin == pytest.approx(lockstep.start_s, abs=1e-6)
+    assert np.subtract(paced.tracking.window_s, origin) == pytest.approx(
+        lockstep.tracking.window_s, abs=1e-6)
+    assert paced.tracking.samples == lockstep.tracking.samples == 3000
+    np.testing.assert_allclose(paced.tracking.rms_error_percent, 2.0, rtol=1e-3)
+    np.testing.assert_allclose(paced.tracking.rms_error_percent,
+                               lockstep.tracking.rms_error_percent, rtol=1e-6)
+    assert paced.loop_latency_ms == pytest.approx((3.0, 3.0))
+    assert 'loop latency (state -> application' in demo.format_result(paced)
+
+
+@pytest.mark.parametrize('origin', [0.0, PACED_ORIGIN_S], ids=['lockstep', 'paced'])
+def test_a_motion_that_is_all_ramp_is_measured_as_a_whole(origin: float) -> None:
+    """``--cycles 2`` with one-period ramps has no full-amplitude part (an instant, which a
+    paced reference off the states' grid never hits): the whole motion is measured."""
+    data, motion, commanded = observed(origin, 2.0, reference_shift_s=0.0003)
+    assert demo.analysis_ramp_cycles(2.0, 1.0) == 0.0
+    assert demo.analysis_ramp_cycles(3.0, 1.0) == demo.analysis_ramp_cycles(0.0, 1.0) == 1.0
+    result = demo.analyse_motion(data, motion, commanded)
+    begin, end = result.tracking.window_s
+    assert (begin - result.start_s, end - result.start_s) == pytest.approx((0.0, 2.0))
+    assert result.tracking.samples == 2000
+    np.testing.assert_allclose(result.tracking.rms_error_percent, 2.0, rtol=1e-3)
+
+
+def test_states_and_references_on_two_clocks_are_refused() -> None:
+    """A paced plant that dropped 4 s of steps stamps 4 s behind the generator's wall clock:
+    refused, naming the offset. An observer that fell behind on the states for a while
+    (its newest states still queued when references arrived) is no reason to refuse."""
+    data, motion, commanded = observed(PACED_ORIGIN_S, 3.0)
+    behind = {key: data[key] - 4.0 for key in ('state_t', 'ref_state_t')}
+    with pytest.raises(ValueError, match=r'joint_reference is stamped \+4\.00\d s from the '
+                                         r'joint_states received with it.*two clocks'):
+        demo.analyse_motion(data | behind, motion, commanded - 4.0)
+    late = data['ref_state_t'].copy()
+    late[late.size // 2:] -= 0.7  # the second half of the run: states 0.7 s behind
+    result = demo.analyse_motion(data | {'ref_state_t': late}, motion, commanded)
+    np.testing.assert_allclose(result.tracking.rms_error_percent, 2.0, rtol=1e-3)
+    assert demo.reference_lead_s(data, commanded) == pytest.approx(0.0, abs=1e-3)
 
 
 # --------------------------------------------------------------------------- tests: the run
@@ -238,6 +330,47 @@ def test_bag_holds_every_joint_state_the_demo_saw(
     # Nothing lost inside the bag either: one state per plant step (1 ms), no gap.
     steps = np.diff(bag_ns)
     assert steps.min() > 0 and steps.max() == np.median(steps) == 1_000_000
+
+
+def test_commands_are_stamped_with_the_state_they_answer(
+        run: DemoRun, mcap_messages: dict[str, list[tuple[int, Any]]]) -> None:
+    """The control path as recorded: both commands JointStates stamped with a joint state's
+    stamp (zero only for stale-input zeros), the torque command with its look-up angle;
+    ``loop_latency`` recorded; the observer timed its commands the same way."""
+    types = {item['topic_metadata']['name']: item['topic_metadata']['type']
+             for item in read_metadata(run.bag)['topics_with_message_count']}
+    assert types[TORQUES] == types[COMMANDS] == 'sensor_msgs/msg/JointState'
+    assert types[LATENCY] == 'std_msgs/msg/Float64'
+    state_ns = {msg.header.stamp.sec * 10**9 + msg.header.stamp.nanosec
+                for _, msg in mcap_messages[STATES]}
+    for topic, names, width in ((TORQUES, [f'joint_{j}' for j in range(1, 6)], 5),
+                                (COMMANDS, list(COIL_LAYOUT), 10)):
+        messages = [msg for _, msg in mcap_messages[topic]]
+        assert all(list(msg.name) == names and len(msg.effort) == width for msg in messages)
+        answers = [bool(msg.header.stamp.sec or msg.header.stamp.nanosec) for msg in messages]
+        stamped = [msg for msg, answer in zip(messages, answers, strict=True) if answer]
+        assert len(stamped) > 0.9 * len(messages), topic
+        stamps = {msg.header.stamp.sec * 10**9 + msg.header.stamp.nanosec for msg in stamped}
+        # (The recorder may have subscribed the commands before the states.)
+        stamps = {ns for ns in stamps if min(state_ns) <= ns <= max(state_ns)}
+        assert len(stamps) > 1000 and stamps <= state_ns, (
+            f'{topic}: stamps that are no joint state\'s')
+        assert not any(any(msg.effort) for msg, answer in zip(messages, answers, strict=True)
+                       if not answer), f'{topic}: an unstamped command that is not a stop'
+        if topic == TORQUES:
+            assert all(len(msg.position) == 5 for msg in stamped)
+    latencies = np.array([msg.data for _, msg in mcap_messages[LATENCY]])
+    assert latencies.size > 0 and np.all(np.isfinite(latencies)) and latencies.min() >= 0.0
+    # The observer: stamped commands at their stamps, the rest at the latest state's (NaN
+    # before its first state); within the states it saw, every time is one of theirs.
+    seen = run.arrays['state_t']
+    for key in ('torque_t', 'command_t'):
+        times = run.arrays[key]
+        times = times[(times >= seen[0]) & (times <= seen[-1])]
+        assert times.size > 1000 and np.isin(np.round(times * 1e9),
+                                             np.round(seen * 1e9)).all(), key
+    assert run.arrays['torque_angle'].shape == run.arrays['torque'].shape
+    assert 'loop latency (state -> application' in run.stdout
 
 
 def test_report_from_the_bag_matches_the_demo_numbers(

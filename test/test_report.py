@@ -16,6 +16,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+from rosbags.rosbag2 import Reader
 
 from spine_control import analyze, report
 from spine_control.bag_data import BagError, RunData, load_npz, load_run
@@ -74,39 +75,107 @@ DIAGNOSTICS = [  # (state index it follows, level, name, message)
     (600, 2, '/spine/joint_controller', 'joint_states stale (timeout 0.05 s)'),
     (900, 2, '/spine/sim_plant', 'hard fault'),  # ERROR, but not a stale input
 ]
+STALE_ZEROS = (700, 701)
+"""States after which the controller and the allocator also send a stale-input zero (stamp 0,
+no look-up angle): it answers no state and is timed by the state received before it."""
+ANGLE_OFFSET = 0.01
+"""Look-up angle of a torque command minus the measured angle of the state it answers, rad
+(what the controller's prediction adds)."""
+LATENCY_EVERY = 50
+"""loop_latency after every 50th state (10 Hz at the 500 Hz of the synthetic run)."""
 
 
-def write_bag(path: Path, run: dict[str, np.ndarray]) -> Path:
-    """A rosbag2 MCAP bag of the synthetic run, as bag_recorder would record the graph."""
+def latency_value(index: int) -> float:
+    """The loop_latency sent after state ``index``, s."""
+    return 0.002 + 1e-6 * index
+
+
+def expected_commands(run: dict[str, np.ndarray], legacy: bool = False) -> dict[str, np.ndarray]:
+    """What the loader must return for the commands of :func:`write_bag`, times relative to
+    the first state: each command answers the state before the latest one received (one
+    period of latency); a JointState command is timed by its stamp (that state), an old
+    Float64MultiArray one by the latest state received before it (the next state); the
+    stale-input zeros by the state received before them, and they arrive before the answer to
+    that state."""
+    t, count = run['t'], run['t'].size
+    rows = list(range(count))
+    times = [t[min(k + 1, count - 1)] if legacy else t[k] for k in rows]
+    torque, command = list(run['torque']), list(run['command'])
+    angles = list(run['position'] + ANGLE_OFFSET) if not legacy else [
+        np.full(5, np.nan)] * count
+    for index in sorted(STALE_ZEROS, reverse=True):  # before the answer to state `index`
+        times.insert(index, t[index])
+        torque.insert(index, np.zeros(5))
+        command.insert(index, np.zeros(10))
+        angles.insert(index, np.full(5, np.nan))
+    return {'times': np.array(times), 'torque': np.array(torque),
+            'command': np.array(command), 'angles': np.array(angles)}
+
+
+def write_bag(path: Path, run: dict[str, np.ndarray], legacy: bool = False) -> Path:
+    """A rosbag2 MCAP bag of the synthetic run, as bag_recorder would record the graph.
+
+    ``legacy``: the commands as std_msgs/Float64MultiArray, as bags were recorded before the
+    commands became stamped JointStates (and no loop_latency).
+    """
     from builtin_interfaces.msg import Time
     from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus
     from rclpy.serialization import serialize_message
     from rosbags.rosbag2 import StoragePlugin, Writer
     from rosbags.typesys import Stores, get_typestore
     from sensor_msgs.msg import JointState
-    from std_msgs.msg import Float64MultiArray
+    from std_msgs.msg import Float64, Float64MultiArray
 
     typestore = get_typestore(Stores.ROS2_JAZZY)
     names = [f'joint_{j}' for j in range(1, 6)]
+    command_type = 'std_msgs/msg/Float64MultiArray' if legacy else 'sensor_msgs/msg/JointState'
 
     def stamp(seconds: float) -> Time:
         nanoseconds = round(seconds * 1e9)
         return Time(sec=nanoseconds // 1_000_000_000, nanosec=nanoseconds % 1_000_000_000)
 
+    def torque_command(index: int | None) -> bytes:
+        """The controller's answer to state ``index`` (None: a stale-input zero)."""
+        if legacy:
+            values = run['torque'][index] if index is not None else np.zeros(5)
+            return serialize_message(Float64MultiArray(data=values.tolist()))
+        msg = JointState(name=names, effort=[0.0] * 5)
+        if index is not None:
+            msg.position = (run['position'][index] + ANGLE_OFFSET).tolist()
+            msg.effort = run['torque'][index].tolist()
+            msg.header.stamp = stamp(T0 + run['t'][index])
+        return serialize_message(msg)
+
+    def current_command(index: int | None) -> bytes:
+        """The allocator's answer to state ``index`` (None: a stale-input zero)."""
+        values = run['command'][index] if index is not None else np.zeros(10)
+        if legacy:
+            return serialize_message(Float64MultiArray(data=values.tolist()))
+        msg = JointState(name=list(COIL_LAYOUT), effort=values.tolist())
+        if index is not None:
+            msg.header.stamp = stamp(T0 + run['t'][index])
+        return serialize_message(msg)
+
     with Writer(path, version=9, storage_plugin=StoragePlugin.MCAP) as writer:
-        connections = {
-            topic: writer.add_connection(topic, msgtype, typestore=typestore)
-            for topic, msgtype in (
-                ('/spine/joint_states', 'sensor_msgs/msg/JointState'),
-                ('/spine/joint_reference', 'sensor_msgs/msg/JointState'),
-                ('/spine/joint_torque_command', 'std_msgs/msg/Float64MultiArray'),
-                ('/spine/coil_current_command', 'std_msgs/msg/Float64MultiArray'),
-                ('/spine/coil_currents', 'std_msgs/msg/Float64MultiArray'),
-                ('/diagnostics', 'diagnostic_msgs/msg/DiagnosticArray'),
-            )
-        }
+        topics = [('/spine/joint_states', 'sensor_msgs/msg/JointState'),
+                  ('/spine/joint_reference', 'sensor_msgs/msg/JointState'),
+                  ('/spine/joint_torque_command', command_type),
+                  ('/spine/coil_current_command', command_type),
+                  ('/spine/coil_currents', 'std_msgs/msg/Float64MultiArray'),
+                  ('/diagnostics', 'diagnostic_msgs/msg/DiagnosticArray')]
+        if not legacy:
+            topics.append(('/spine/loop_latency', 'std_msgs/msg/Float64'))
+        connections = {topic: writer.add_connection(topic, msgtype, typestore=typestore)
+                       for topic, msgtype in topics}
         diagnostics = {index: (level, name, message)
                        for index, level, name, message in DIAGNOSTICS}
+
+        def answer(index: int | None, receive: int) -> None:
+            writer.write(connections['/spine/joint_torque_command'], receive,
+                         torque_command(index))
+            writer.write(connections['/spine/coil_current_command'], receive + 100,
+                         current_command(index))
+
         for k in range(COUNT):
             receive = BAG_CLOCK_NS + k * 2_000_000  # 2 ms apart, not the stamps' clock
             sim = T0 + run['t'][k]
@@ -120,12 +189,12 @@ def write_bag(path: Path, run: dict[str, np.ndarray]) -> Path:
                          serialize_message(state))
             writer.write(connections['/spine/joint_reference'], receive + 100,
                          serialize_message(reference))
-            for offset, topic, key in ((200, 'joint_torque_command', 'torque'),
-                                       (300, 'coil_current_command', 'command'),
-                                       (400, 'coil_currents', 'current')):
-                message = Float64MultiArray(data=run[key][k].tolist())
-                writer.write(connections[f'/spine/{topic}'], receive + offset,
-                             serialize_message(message))
+            if k > 0:  # one period of latency: the answer to the previous state
+                answer(k - 1, receive + 200)
+            if k in STALE_ZEROS:
+                answer(None, receive + 300)
+            writer.write(connections['/spine/coil_currents'], receive + 400,
+                         serialize_message(Float64MultiArray(data=run['current'][k].tolist())))
             if k in diagnostics:
                 level, name, message = diagnostics[k]
                 array = DiagnosticArray(status=[DiagnosticStatus(
@@ -133,6 +202,10 @@ def write_bag(path: Path, run: dict[str, np.ndarray]) -> Path:
                 array.header.stamp = stamp(1234.5)  # steady clock: must not be used
                 writer.write(connections['/diagnostics'], receive + 500,
                              serialize_message(array))
+            if not legacy and k % LATENCY_EVERY == 0:
+                writer.write(connections['/spine/loop_latency'], receive + 600,
+                             serialize_message(Float64(data=latency_value(k))))
+        answer(COUNT - 1, BAG_CLOCK_NS + COUNT * 2_000_000)
     return path
 
 
@@ -144,6 +217,11 @@ def run_data() -> dict[str, np.ndarray]:
 @pytest.fixture(scope='module')
 def bag(tmp_path_factory, run_data) -> Path:
     return write_bag(tmp_path_factory.mktemp('bags') / 'run', run_data)
+
+
+@pytest.fixture(scope='module')
+def legacy_bag(tmp_path_factory, run_data) -> Path:
+    return write_bag(tmp_path_factory.mktemp('bags') / 'legacy', run_data, legacy=True)
 
 
 # --------------------------------------------------------------------------- loader
@@ -162,12 +240,22 @@ def test_loader_returns_what_was_written(bag, run_data):
     np.testing.assert_allclose(data.references_rad, run_data['reference'], rtol=0, atol=1e-15)
     np.testing.assert_allclose(data.tracking_errors_rad, run_data['error'], rtol=0,
                                atol=1e-15)
-    np.testing.assert_array_equal(data.torque_commands_nm, run_data['torque'])
-    np.testing.assert_array_equal(data.current_commands_a, run_data['command'])
     np.testing.assert_array_equal(data.currents_a, run_data['current'])
-    # Unstamped topics carry the stamp of the joint state received just before them.
-    for times in (data.torque_times_s, data.current_command_times_s, data.current_times_s):
-        np.testing.assert_allclose(times, data.times_s, rtol=0, atol=0)
+    # Measured currents (no header) carry the stamp of the joint state received before them.
+    np.testing.assert_allclose(data.current_times_s, data.times_s, rtol=0, atol=0)
+    # Commands are timed by the state they answer (their stamp), one period before the
+    # state received just before them; the stale-input zeros (stamp 0) by that state.
+    expected = expected_commands(run_data)
+    np.testing.assert_array_equal(data.torque_commands_nm, expected['torque'])
+    np.testing.assert_array_equal(data.torque_angles_rad, expected['angles'])
+    np.testing.assert_array_equal(data.current_commands_a, expected['command'])
+    for times in (data.torque_times_s, data.current_command_times_s):
+        np.testing.assert_allclose(times, expected['times'], rtol=0, atol=2e-9)
+    # loop_latency: the values, timed by the state received before them.
+    every = slice(None, None, LATENCY_EVERY)
+    np.testing.assert_array_equal(data.latencies_s,
+                                  [latency_value(k) for k in range(COUNT)[every]])
+    np.testing.assert_array_equal(data.latency_times_s, data.times_s[every])
     assert data.diagnostics_levels.tolist() == [level for _, level, _, _ in DIAGNOSTICS]
     assert list(data.diagnostics_messages) == [message for *_, message in DIAGNOSTICS]
     np.testing.assert_array_equal(data.diagnostics_times_s,
@@ -175,6 +263,53 @@ def test_loader_returns_what_was_written(bag, run_data):
     assert data.message_counts['/spine/joint_states'] == COUNT
     assert data.message_counts['/diagnostics'] == len(DIAGNOSTICS)
     assert data.duration_s == pytest.approx((COUNT - 1) / RATE_HZ)
+
+
+def test_old_bags_with_array_commands_load_by_their_recorded_type(legacy_bag, bag, run_data):
+    """Float64MultiArray commands (bags from before the stamped JointState commands) are read
+    from ``data`` and timed by the latest state received before them."""
+    with Reader(legacy_bag) as reader:
+        types = {c.topic: c.msgtype for c in reader.connections}
+    assert types['/spine/joint_torque_command'] == 'std_msgs/msg/Float64MultiArray'
+    data = load_run(legacy_bag, progress=False)
+    expected = expected_commands(run_data, legacy=True)
+    np.testing.assert_array_equal(data.torque_commands_nm, expected['torque'])
+    np.testing.assert_array_equal(data.current_commands_a, expected['command'])
+    assert np.isnan(data.torque_angles_rad).all()
+    for times in (data.torque_times_s, data.current_command_times_s):
+        np.testing.assert_allclose(times, expected['times'], rtol=0, atol=2e-9)
+    assert data.latencies_s.size == 0 and not data.skipped
+    # The same run, so the same tracking; the commands' times are one period apart.
+    new = load_run(bag, progress=False)
+    np.testing.assert_array_equal(data.positions_rad, new.positions_rad)
+    assert np.median(data.torque_times_s - new.torque_times_s) == pytest.approx(1 / RATE_HZ)
+
+
+def test_commands_of_the_wrong_width_are_skipped_and_counted(tmp_path, run_data):
+    from rclpy.serialization import serialize_message
+    from rosbags.rosbag2 import StoragePlugin, Writer
+    from rosbags.typesys import Stores, get_typestore
+    from sensor_msgs.msg import JointState
+
+    path = write_bag(tmp_path / 'source', run_data)
+    copy = tmp_path / 'odd'
+    typestore = get_typestore(Stores.ROS2_JAZZY)
+    with Reader(path) as reader, Writer(copy, version=9,
+                                        storage_plugin=StoragePlugin.MCAP) as writer:
+        connections = {c.topic: writer.add_connection(c.topic, c.msgtype, typestore=typestore)
+                       for c in reader.connections}
+        for connection, timestamp, raw in reader.messages():
+            writer.write(connections[connection.topic], timestamp, raw)
+        # No effort (a hand-made ros2 topic pub with positions only), and 4 coils.
+        writer.write(connections['/spine/joint_torque_command'], BAG_CLOCK_NS + 10**9,
+                     serialize_message(JointState(name=[f'joint_{j}' for j in range(1, 6)],
+                                                  position=[0.0] * 5)))
+        writer.write(connections['/spine/coil_current_command'], BAG_CLOCK_NS + 10**9,
+                     serialize_message(JointState(name=list(COIL_LAYOUT[:4]),
+                                                  effort=[0.0] * 4)))
+    data = load_run(copy, progress=False)
+    assert data.skipped == {'/spine/joint_torque_command': 1, '/spine/coil_current_command': 1}
+    assert data.torque_commands_nm.shape == (COUNT + len(STALE_ZEROS), 5)
 
 
 def test_reference_is_interpolated_to_state_times_and_not_extrapolated():
@@ -192,7 +327,9 @@ def test_progress_bar_on_request(bag):
     stream = io.StringIO()
     load_run(bag, progress=True, progress_stream=stream)
     text = stream.getvalue()
-    assert '100%' in text and f'/{COUNT * 5 + len(DIAGNOSTICS)} messages' in text
+    messages = (COUNT * 5 + 2 * len(STALE_ZEROS) + len(DIAGNOSTICS)
+                + len(range(0, COUNT, LATENCY_EVERY)))
+    assert '100%' in text and f'/{messages} messages' in text
     quiet = io.StringIO()
     load_run(bag, progress=None, progress_stream=quiet)  # small bag: no bar by default
     assert quiet.getvalue() == ''
@@ -200,19 +337,37 @@ def test_progress_bar_on_request(bag):
 
 def test_demo_npz_loads_like_a_bag(tmp_path, run_data, bag):
     t = T0 + run_data['t']
+    expected = expected_commands(run_data)
+    # The observer saves in arrival order, which need not be the stamps' (an answer to an
+    # older state after a stale zero): the loader sorts by time, keeping the arrival order of
+    # equal times. Here the second half of the commands arrived first.
+    half = expected['times'].size // 2
+    arrival = np.r_[np.arange(half, expected['times'].size), np.arange(half)]
     path = tmp_path / 'demo_run.npz'
     np.savez_compressed(
         path, summary=np.array(json.dumps({'motions': [{'stale_reports': []}]})), state_t=t,
         state_position=run_data['position'], state_velocity=run_data['velocity'],
         state_effort=np.zeros_like(run_data['position']), ref_t=t,
         ref_position=run_data['reference'], ref_velocity=run_data['reference_velocity'],
-        torque_t=t, torque=run_data['torque'], command_t=t, command=run_data['command'],
-        current_t=t, current=run_data['current'])
+        torque_t=T0 + expected['times'][arrival], torque=expected['torque'][arrival],
+        torque_angle=expected['angles'][arrival], command_t=T0 + expected['times'][arrival],
+        command=expected['command'][arrival], current_t=t, current=run_data['current'],
+        latency_t=t[::LATENCY_EVERY],
+        latency=[latency_value(k) for k in range(COUNT)[::LATENCY_EVERY]])
     from_npz, from_bag = load_npz(path), load_run(bag, progress=False)
     for name in ('times_s', 'positions_rad', 'references_rad', 'currents_a',
-                 'current_times_s', 'torque_commands_nm'):
+                 'current_times_s', 'torque_commands_nm', 'torque_angles_rad', 'torque_times_s',
+                 'current_command_times_s', 'current_commands_a', 'latency_times_s',
+                 'latencies_s'):
         np.testing.assert_allclose(getattr(from_npz, name), getattr(from_bag, name),
                                    rtol=0, atol=1e-9, err_msg=name)
+    # A file of an older demo (no look-up angles, no latency) still loads.
+    old = tmp_path / 'old_run.npz'
+    with np.load(path) as saved:
+        np.savez_compressed(old, **{key: saved[key] for key in saved.files
+                                    if key not in ('torque_angle', 'latency_t', 'latency')})
+    from_old = load_npz(old)
+    assert np.isnan(from_old.torque_angles_rad).all() and from_old.latencies_s.size == 0
 
 
 # --------------------------------------------------------------------------- numerics
@@ -244,10 +399,14 @@ def test_report_cli_writes_figures_and_a_summary_from_the_data(bag, run_data, tm
     assert analyze.main(['report', str(bag), '--out', str(out), '--json']) == 0
     summary = json.loads(capsys.readouterr().out)
     for name in ('joint_positions', 'coil_currents_module1', 'torque_vs_position',
-                 'tracking_error', 'limits'):
+                 'tracking_error', 'limits', 'loop_latency'):
         png = out / f'{name}.png'
         assert png.stat().st_size > 10_000 and png.read_bytes()[:4] == b'\x89PNG'
         assert summary['figures'][name] == str(png)
+    latencies = [latency_value(k) for k in range(0, COUNT, LATENCY_EVERY)]
+    assert summary['loop_latency_ms'] == {'samples': len(latencies),
+                                          'median': pytest.approx(1e3 * np.median(latencies)),
+                                          'max': pytest.approx(1e3 * max(latencies))}
     assert json.loads((out / 'summary.json').read_text()) == summary
     assert str(out) in (out / 'summary.txt').read_text()
     # Tracking error: an independent numpy computation on what was written.
@@ -299,12 +458,29 @@ def test_plotted_series_are_the_bag_data(bag, run_data, tmp_path):
         error = find_line(figures['tracking_error'], f'error_{j}')
         np.testing.assert_allclose(error.get_ydata(), np.degrees(run_data['error'][:, j - 1]),
                                    atol=1e-12)
+    commands = expected_commands(run_data)
     for coil in ('j1c1', 'j1c2'):
         column = COIL_LAYOUT.index(coil)
         line = find_line(figures['coil_currents_module1'], f'measured_{coil}')
         np.testing.assert_array_equal(line.get_ydata(), run_data['current'][:, column])
         line = find_line(figures['coil_currents_module1'], f'command_{coil}')
-        np.testing.assert_array_equal(line.get_ydata(), run_data['command'][:, column])
+        np.testing.assert_array_equal(line.get_ydata(), commands['command'][:, column])
+        np.testing.assert_allclose(line.get_xdata(), commands['times'], rtol=0, atol=2e-9)
+    # The recorded torque commands at their look-up angles (the measured angle at the time
+    # of the stale zeros, which carry none).
+    zeros = np.isnan(commands['angles'][:, 0])
+    for j in range(1, 6):
+        dots = find_line(figures['torque_vs_position'], f'commanded_{j}')
+        np.testing.assert_array_equal(dots.get_ydata(), commands['torque'][:, j - 1])
+        angles = np.where(zeros, np.interp(commands['times'], t, run_data['position'][:, j - 1]),
+                          commands['angles'][:, j - 1])
+        np.testing.assert_allclose(dots.get_xdata(), np.degrees(angles), rtol=0, atol=1e-9)
+        assert np.all(np.abs(dots.get_xdata()[~zeros]
+                             - np.degrees(run_data['position'][:, j - 1] + ANGLE_OFFSET)) < 1e-9)
+    latency = find_line(figures['loop_latency'], 'loop_latency')
+    np.testing.assert_allclose(latency.get_xdata(), t[::LATENCY_EVERY], atol=2e-9)
+    np.testing.assert_allclose(latency.get_ydata(),
+                               [1e3 * latency_value(k) for k in range(0, COUNT, LATENCY_EVERY)])
     # Fig. 10/11 view: x = recorded position; y = the paper model at the recorded motion.
     acceleration = result.extra['acceleration_rad_s2']
     velocity = result.extra['velocity_rad_s']
@@ -472,6 +648,12 @@ def test_fast_cdr_end_padding_is_accepted_and_junk_is_not():
         typestore.deserialize_cdr(raw, 'sensor_msgs/msg/JointState')
     message = deserialize(typestore, raw, 'sensor_msgs/msg/JointState')
     assert list(message.name) == ['a'] and message.position.tolist() == [0.25]
+    # A coil_current_command of a typed publisher: only effort, 8 bytes of padding.
+    command = serialize_message(JointState(name=list(COIL_LAYOUT), effort=[1.5] * 10))
+    assert deserialize(typestore, command, 'sensor_msgs/msg/JointState').effort.tolist() == (
+        [1.5] * 10)
+    with pytest.raises(ValueError, match='9 bytes beyond the message'):
+        deserialize(typestore, command + b'\x00', 'sensor_msgs/msg/JointState')
     with pytest.raises(ValueError, match='bytes beyond the message'):
         deserialize(typestore, raw + b'\x00' * 8, 'sensor_msgs/msg/JointState')
 
@@ -531,6 +713,34 @@ def test_motion_tracking_reports_each_wave_over_its_full_amplitude_part():
                                       'motions': [first.as_dict(), second.as_dict()]})
     assert '1. 3.00 deg at 1 Hz, phase 0 deg, 3 cycles' in text
     assert '2. 1.50 deg at 2 Hz' in text
+
+
+def test_a_motion_command_the_recorder_received_late_gives_the_same_window():
+    """A busy recorder may receive the motion_command after the generator started the
+    motion (its recorded time then follows the start): the start is found all the same; a
+    reference moving for longer than a recorder's lag, or since before the previous command,
+    is not taken for it."""
+    from dataclasses import replace
+
+    amplitude = math.radians(3.0)
+    on_time = _run_with_motions([(1.0, [amplitude, 1.0, 0.0, 3.0]),
+                                 (5.0, [amplitude, 1.0, 0.0, 0.0]),
+                                 (6.5, [amplitude / 2, 1.0, 0.0, 2.0])], error_fraction=0.02)
+    [first, second, third] = report.motion_tracking(on_time)
+    late = replace(on_time, motion_command_times_s=np.add(on_time.motion_command_times_s,
+                                                          [0.05, 0.0, 0.1]))
+    # (The quintic ramp leaves rest slowly: its last rest sample is a few ms after 1 s.)
+    assert report.command_time(late, 1.05) == pytest.approx(first.start_s, abs=1e-12)
+    # Not further back than RECEIVE_LAG_S, nor than the previous command or motion.
+    assert report.command_time(late, 1.5) == 1.5
+    assert report.command_time(late, 1.05, floor_s=1.02) == 1.05
+    again = report.motion_tracking(late)
+    assert again[0].start_s == first.start_s and again[0].tracking.samples == (
+        first.tracking.samples)
+    np.testing.assert_array_equal(again[0].tracking.rms_error_rad, first.tracking.rms_error_rad)
+    assert [motion.start_s for motion in again[1:]] == [second.start_s, third.start_s]
+    # The third one is all ramp (2 cycles): measured over its whole length.
+    assert third.tracking.window_s == pytest.approx((6.5, 8.5), abs=0.01)
 
 
 def _minimal_summary() -> dict:

@@ -13,9 +13,14 @@ Drops per topic are measured three independent ways:
   the counts in the bag's metadata.yaml ``custom_data`` (``bag_recorder.lost_by_sequence``);
 * **received vs written** — every message the recorder received is in the bag
   (``bag_recorder.received`` vs the per-topic ``message_count``);
-* **stamp continuity** of ``joint_states`` — the plant stamps state k with sim time k/rate,
-  so consecutive recorded stamps must differ by exactly one period; missing = the stamps
+* **stamp continuity** of ``joint_states`` — the plant stamps state k with its origin + k
+  periods (sim time from 0 in lockstep, wall time from start-up when paced), so
+  consecutive recorded stamps must differ by exactly one period; missing = the stamps
   absent between the first and the last recorded one.
+
+The recorded topics: every ``/spine/*`` one (``EXPECTED_TOPICS`` must all be there, the
+commands as sensor_msgs/JointState, the plant's transient-local ``loop_latency`` included)
+and ``/diagnostics``.
 
 ``--mode lockstep`` runs the plant in lockstep at ``--rate-hz`` and records ``--duration``
 seconds of *simulated* time (the recorder on ``--use-sim-time``): every topic then carries
@@ -57,7 +62,10 @@ from spine_control.process_group import ProcessGroup  # noqa: E402
 SWING = [math.radians(3.0), 1.0, 0.0, 0.0]
 """motion_command of the load: the 3 deg / 1 Hz in-phase swing until stopped."""
 EXPECTED_TOPICS = ('joint_states', 'coil_currents', 'joint_reference', 'joint_torque_command',
-                   'coil_current_command')
+                   'coil_current_command', 'loop_latency')
+"""Topics of the graph the recorder must hold (under the namespace): the control path at the
+plant's rate (the two commands are sensor_msgs/JointState), the 500 Hz reference and the
+plant's 10 Hz, transient-local ``loop_latency``."""
 
 
 @dataclass
@@ -261,9 +269,11 @@ def main(args: list[str] | None = None) -> int:
         options.json.write_text(json.dumps(
             {'topics': [asdict(item) | {'drops': item.drops} for item in results], **extra},
             indent=2))
-    spine = [item for item in results if item.topic != '/diagnostics']
-    complete = len(spine) == len(EXPECTED_TOPICS)
-    return 0 if complete and all(item.drops == 0 for item in results) else 1
+    missing = sorted({f'/spine/{name}' for name in EXPECTED_TOPICS}
+                     - {item.topic for item in results})
+    if missing:
+        print(f'[benchmark] not recorded: {", ".join(missing)}', file=sys.stderr)
+    return 0 if not missing and all(item.drops == 0 for item in results) else 1
 
 
 if __name__ == '__main__':

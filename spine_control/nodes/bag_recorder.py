@@ -8,9 +8,12 @@ profiles of every recorded topic — through :class:`spine_control.recording.Bag
 - Topics: the positional list, or by default every topic under ``/spine/`` plus
   ``/diagnostics``, or ``--all`` (every non-hidden topic). The graph is polled every
   ``discovery_period_s`` (1 s), so topics that appear later are picked up.
+- A topic is recorded with its publishers' type (a subscriber of another type on the same
+  topic does not change it) once it has a publisher.
 - Subscription QoS adapts to the publishers like rosbag2: reliable if every publisher is
-  reliable, else best effort; transient local if every publisher is, else volatile;
-  keep-last with a deep queue (``queue_depth``, 10000) so bursts are not lost.
+  reliable, else best effort; transient local if every publisher is (e.g. ``loop_latency``:
+  the latched newest value is recorded too), else volatile; keep-last with a deep queue
+  (``queue_depth``, 10000) so bursts are not lost.
 - Messages arrive RAW (serialized CDR, ``raw=True``) and are written byte for byte; the
   stamp of each is its receive time on the node clock (``use_sim_time`` → sim time).
 - Hot path: each subscription callback only appends ``(topic, stamp, bytes)`` to a queue; a
@@ -226,16 +229,20 @@ class BagRecorderNode(Node):
         """Subscribe to every selected topic that has publishers and is not recorded yet."""
         if self._closed:
             return
-        for name, types in self.get_topic_names_and_types():
+        for name, _ in self.get_topic_names_and_types():
             if name in self._by_name or not self._selected(name):
                 continue
-            offered = [info.qos_profile for info in self.get_publishers_info_by_topic(name)]
-            if not offered:
-                continue  # only subscribers so far: nothing to learn the QoS from
+            publishers = self.get_publishers_info_by_topic(name)
+            if not publishers:
+                continue  # only subscribers so far: nothing to learn the type and QoS from
+            # The publishers' type, not the topic's: a subscriber of another type (say, a
+            # node still on an old message type) adds its type to the topic's list.
+            types = sorted({info.topic_type for info in publishers})
             if len(types) != 1 and name not in self._warned:
                 self._warned.add(name)
-                self.get_logger().warning(f'{name} has several types {types}: recording '
-                                          f'{types[0]}')
+                self.get_logger().warning(f'{name} is published with several types {types}: '
+                                          f'recording {types[0]}')
+            offered = [info.qos_profile for info in publishers if info.topic_type == types[0]]
             self._subscribe(name, types[0], offered)
         self._check_late_publishers()
 
