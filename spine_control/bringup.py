@@ -181,8 +181,7 @@ class GraphConfig:
         executor: what every node process (``--executor`` of the nodes) or the single
             process spins: 'events' (rclpy.experimental.EventsExecutor, the default),
             'single' (SingleThreadedExecutor) or 'multi' (MultiThreadedExecutor); see
-            :func:`spine_control.nodes.common.create_executor` (a node with guard
-            conditions, ``hw_bridge``, falls back from 'events' to 'single').
+            :func:`spine_control.nodes.common.create_executor`.
         domain_id: ROS_DOMAIN_ID of the children (inherited when ``None``).
         node_parameters: extra parameters per node name, e.g.
             ``{'joint_controller': {'gravity_compensation': False}}``.
@@ -801,7 +800,7 @@ def build_parser() -> argparse.ArgumentParser:
         default='events',
         help='rclpy executor of every node process, or of the one process with '
         '--single-process: events (EventsExecutor, default), single (SingleThreaded), multi '
-        '(MultiThreaded); hw_bridge (guard conditions) falls back from events to single',
+        '(MultiThreaded)',
     )
     parser.add_argument(
         '--domain-id', type=int, default=None, help='ROS_DOMAIN_ID (default: inherited)'

@@ -369,20 +369,27 @@ def test_lifecycle_transitions_create_and_destroy_a_timer(ros: RosHarness,
     assert_clean(managed, managed.stop(signal.SIGINT))
 
 
-def test_hw_bridge_falls_back_to_the_single_threaded_executor(ros: RosHarness,
-                                                               processes: list[NodeProcess],
-                                                               tmp_path: Path) -> None:
-    """Its guard condition (the reader thread's wake-up) is refused by rclpy 7.1's
-    EventsExecutor, so the bridge spins the SingleThreadedExecutor and still answers its
-    lifecycle services."""
-    bridge = start_node(processes, tmp_path, 'spine_hw_bridge.hw_bridge_node', 'events',
-                        f'port:={tmp_path / "no_such_port"}', 'autostart:=false')
-    wait_for_node(ros, bridge, 'hw_bridge')
-    assert _state(ros, '/spine/hw_bridge') == LifecycleStateMsg.PRIMARY_STATE_UNCONFIGURED
-    assert not _transition(ros, '/spine/hw_bridge', Transition.TRANSITION_CONFIGURE)  # no port
-    assert _state(ros, '/spine/hw_bridge') == LifecycleStateMsg.PRIMARY_STATE_UNCONFIGURED
-    assert 'spinning with the SingleThreadedExecutor' in bridge.output
-    assert_clean(bridge, bridge.stop(signal.SIGTERM))
+def test_a_node_with_a_guard_condition_falls_back_to_the_single_threaded_executor(
+        ros: RosHarness) -> None:
+    """rclpy 7.1's EventsExecutor refuses guard conditions: create_executor gives such a
+    node the SingleThreadedExecutor (and says so); without one, the EventsExecutor."""
+    from rclpy.node import Node
+
+    from spine_control.nodes.common import create_executor
+
+    plain = Node('plain_node', context=ros.context)
+    guarded = Node('guarded_node', context=ros.context)
+    guarded.create_guard_condition(lambda: None)
+    try:
+        executor, kind = create_executor('events', [plain])
+        assert kind == 'events'
+        executor.shutdown()
+        executor, kind = create_executor('events', [plain, guarded])
+        assert kind == 'single'
+        executor.shutdown()
+    finally:
+        plain.destroy_node()
+        guarded.destroy_node()
 
 
 # ---------------------------------------------------------------------- timers on /clock

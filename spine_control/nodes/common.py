@@ -600,8 +600,8 @@ def create_executor(kind: str, nodes: Sequence[Node]) -> tuple[Any, str]:
     kind actually used.
 
     rclpy 7.1's EventsExecutor refuses guard conditions (it raises on its first spin), so for
-    nodes that have one (``hw_bridge``'s reader-thread wake-up) 'events' falls back to
-    'single', which the first such node logs.
+    a node that has one 'events' falls back to 'single', which the node logs (none of the
+    spine's nodes has one: ``hw_bridge`` wakes its executor with a timer).
 
     Raises:
         ValueError: ``kind`` is not one of :data:`EXECUTORS`.
@@ -617,14 +617,15 @@ def create_executor(kind: str, nodes: Sequence[Node]) -> tuple[Any, str]:
             'support guard conditions')
         kind = 'single'
     executor: Any
+    context = nodes[0].context if nodes else None  # the nodes' (the default one normally)
     if kind == 'events':
         from rclpy.experimental import EventsExecutor
 
-        executor = EventsExecutor()
+        executor = EventsExecutor(context=context)
     elif kind == 'multi':
-        executor = MultiThreadedExecutor()
+        executor = MultiThreadedExecutor(context=context)
     else:
-        executor = SingleThreadedExecutor()
+        executor = SingleThreadedExecutor(context=context)
     for node in nodes:
         executor.add_node(node)
     return executor, kind
