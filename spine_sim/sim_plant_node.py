@@ -47,7 +47,8 @@ Modes (parameter ``mode``):
   per tick, at ``real_time_factor`` × wall speed, applying the latest command, or zero
   current when there is none or it is older than ``input_timeout_s`` (the MCU watchdog).
   A late tick catches up by several steps (at most :data:`MAX_CATCH_UP_STEPS`); a longer
-  backlog is dropped and counted, so sim time never runs away from wall time.
+  backlog is dropped and counted (``dropped_steps``) and its time skipped: the stamps jump
+  over it, so they stay on the wall clock.
 * ``lockstep``: the state at t_k is published; the command whose stamp is t_k is applied
   for exactly one period, then ``/clock`` and the state at t_k+1 are published: the plant
   advances once per answered state. Commands that answer no state (stamp 0: the
@@ -460,9 +461,12 @@ class SimPlantNode(Node):
         if due <= 0:
             return
         if due > MAX_CATCH_UP_STEPS:
+            # The dropped steps' time is skipped, not simulated: the stamps jump with it, so
+            # they stay on the wall clock (and sim time never falls behind wall time).
             skipped = due - MAX_CATCH_UP_STEPS
             self._dropped_steps += skipped
-            self._pace_origin_s += skipped * self._period_s / self._real_time_factor
+            self._origin_ns += skipped * self._period_ns
+            self._pace_origin_steps -= skipped
             due = MAX_CATCH_UP_STEPS
         stale = now - self._last_command_s > self._input_timeout_s
         if stale:

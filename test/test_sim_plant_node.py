@@ -581,3 +581,18 @@ def test_paced_stale_command_falls_back_to_zero_current(paced):
     assert max(abs(value) for value in probe.coil_currents[-1].data) < 0.05
     assert probe.diagnostics and int(probe.diagnostics[-1]['stale_command_steps']) > 0
 
+
+
+def test_paced_stamps_stay_on_the_wall_clock_when_steps_are_dropped(paced):
+    """A stalled plant (SIGSTOP, far longer than its catch-up) drops steps: their time is
+    skipped, so the stamps after the stall are wall time again, not behind it."""
+    plant, probe = paced
+    probe.spin_for(0.2)
+    dropped = int(probe.diagnostics[-1]['dropped_steps'])
+    plant.process.send_signal(signal.SIGSTOP)
+    time.sleep(0.5)
+    plant.process.send_signal(signal.SIGCONT)
+    assert probe.spin_until(
+        lambda: int(probe.diagnostics[-1]['dropped_steps']) > dropped + 100, 5.0)
+    probe.spin_for(0.2)
+    assert abs(to_ns(probe.states[-1].header.stamp) / 1e9 - time.time()) < 0.2
