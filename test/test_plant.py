@@ -479,8 +479,9 @@ def test_measurement_is_an_immutable_snapshot():
         assert not array.flags.writeable
         with pytest.raises(ValueError):
             array[0] = 1.0
-    with pytest.raises(dataclasses.FrozenInstanceError):
+    with pytest.raises(AttributeError):
         sample.time_s = 0.0
+    assert sample == sample and sample != plant.measure()._replace()  # identity, not values
     plant.step(coils(j1c1=3.0, j4c2=0.0), 0.02)
     later = plant.measure()
     assert later is not sample and later.time_s == pytest.approx(sample.time_s + 0.02)
