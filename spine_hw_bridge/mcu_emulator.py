@@ -77,6 +77,7 @@ import argparse
 import contextlib
 import errno
 import fcntl
+import gc
 import json
 import math
 import os
@@ -1636,6 +1637,12 @@ def main(argv: list[str] | None = None) -> int:
         print(f'mcu_emulator: {error}', file=sys.stderr)
         return 1
     print(_summary(runner.stats()), flush=True)
+    # Stopped cleanly: a second stop signal must not turn the exit into a kill, and the exit
+    # skips the interpreter's final garbage collection over numba's large object graph
+    # (measured 0.3-1.5 s of exit on this machine, 0.05 s frozen).
+    signal.signal(signal.SIGINT, signal.SIG_IGN)
+    signal.signal(signal.SIGTERM, signal.SIG_IGN)
+    gc.freeze()
     return 0
 
 
