@@ -61,6 +61,18 @@ Approximations (documented so nobody mistakes them for firmware requirements):
   of a spine at rest would otherwise be reported frozen), like
   ``EncoderFaultDetector(frozen_time_s=0)``.
 
+CPU cost. Every sample steps the plant (2 kHz at the default 0.5 ms physics step, whatever
+the STATE rate), so the hot path is kept lean: the plant steps with a cached set-point array
+(rebuilt only when the set-points, ENABLED or UNDER_VOLTAGE change); a due STATE keeps its raw
+wire fields and is packed with one struct call when sent (:meth:`McuFirmware._state_frame`,
+byte-equal to ``protocol.encode_frame``, tested); a lone whole SETPOINT frame is decoded by
+:meth:`McuFirmware._receive_setpoint` (anything else goes through the protocol's
+``FrameDecoder``, with identical results, tested); the runner reads the port only when
+``select`` saw input and counts frame types without COBS decoding. Measured at a 1 kHz STATE
+rate with a host answering every STATE: 24-30 % of one core on this 2-vCPU VM (before: 44-53
+%), of which ~6 % are the ~2 wake-ups per STATE period themselves (~30 µs of CPU each here);
+see the README's serial-loop benchmark.
+
 Disconnect / reconnect (``--disconnect-after S [--reconnect-after S2]``) emulate unplugging the
 LaunchPad's USB cable, which also powers the board: at S the port closes (the ``--link``
 symlink is removed, a TCP client is dropped and the listener closed) and the firmware loses

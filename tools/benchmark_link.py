@@ -30,10 +30,15 @@ every next STATE. The MCU accepts
 caps the loop; the emulator is a Python process, so on a small machine its CPU may cap it
 first (the stall counter shows it).
 
+``--realtime`` starts the emulator with ``--realtime`` and raises this host loop the same way
+(``SCHED_RR``, else ``nice -10``, when permitted): on a machine shared with other jobs the
+rates then show what the link and the emulator sustain rather than how busy the machine was
+(the CPU column is unaffected: it is CPU time, not a share of the wall clock).
+
 Usage::
 
     python tools/benchmark_link.py [--seconds 3] [--bauds 921600 3000000]
-        [--rates 500 1000 1250 1500 1600 1750 2000]
+        [--rates 500 1000 1250 1500 1600 1750 2000] [--realtime]
 """
 
 from __future__ import annotations
@@ -54,7 +59,7 @@ import serial
 
 sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
 
-from spine_hw_bridge.mcu_emulator import LISTEN_PREFIX
+from spine_hw_bridge.mcu_emulator import LISTEN_PREFIX, raise_priority
 from spine_hw_bridge.protocol import (
     MCU_TO_HOST,
     Config,
@@ -101,9 +106,11 @@ def process_cpu_s(pid: int) -> float:
     return (int(fields[11]) + int(fields[12])) / os.sysconf('SC_CLK_TCK')
 
 
-def _start_emulator(baud: int, stats: Path, seconds: float) -> tuple[subprocess.Popen, str]:
+def _start_emulator(baud: int, stats: Path, seconds: float,
+                    realtime: bool) -> tuple[subprocess.Popen, str]:
     argv = [sys.executable, '-m', 'spine_hw_bridge.mcu_emulator', '--pty', '--baud', str(baud),
-            '--stats-file', str(stats), '--duration', f'{seconds + 5.0:.1f}']
+            '--stats-file', str(stats), '--duration', f'{seconds + 5.0:.1f}',
+            *(['--realtime'] if realtime else [])]
     process = subprocess.Popen(argv, stdout=subprocess.PIPE, text=True,
                                env={**os.environ, 'PYTHONUNBUFFERED': '1'})
     assert process.stdout is not None
@@ -114,11 +121,11 @@ def _start_emulator(baud: int, stats: Path, seconds: float) -> tuple[subprocess.
     return process, line[len(LISTEN_PREFIX):].strip()
 
 
-def run_point(baud: int, rate_hz: int, seconds: float) -> LinkResult:
+def run_point(baud: int, rate_hz: int, seconds: float, realtime: bool = False) -> LinkResult:
     """One (baud, rate) point; see the module docstring."""
     with tempfile.TemporaryDirectory(prefix='spine_link_bench_') as tmp:
         stats_path = Path(tmp) / 'stats.json'
-        process, path = _start_emulator(baud, stats_path, seconds)
+        process, path = _start_emulator(baud, stats_path, seconds, realtime)
         try:
             return _host_loop(process, path, stats_path, baud, rate_hz, seconds)
         finally:
@@ -207,7 +214,11 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument('--bauds', type=int, nargs='+', default=[921_600, 3_000_000])
     parser.add_argument('--rates', type=int, nargs='+',
                         default=[500, 1000, 1250, 1500, 1600, 1750, 2000])
+    parser.add_argument('--realtime', action='store_true',
+                        help='raise the emulator and this host loop to real-time priority')
     args = parser.parse_args(argv)
+    if args.realtime:
+        print(f'host loop scheduling: {raise_priority()}')
     print(f'{"baud":>9} {"asked Hz":>8} {"host Hz":>8} {"MCU Hz":>8} {"applied":>7} '
           f'{"lat p50/p99/max ms":>20} {"repl":>5} {"wire":>5} {"wdog":>4} {"stall":>5} '
           f'{"gaps":>5} {"emu CPU":>7}  sustained')
@@ -215,7 +226,7 @@ def main(argv: list[str] | None = None) -> int:
         limit = max_frame_rate_hz(MessageType.STATE, baud)
         best = 0
         for rate in args.rates:
-            r = run_point(baud, rate, args.seconds)
+            r = run_point(baud, rate, args.seconds, args.realtime)
             p50, p99, pmax = r.latency_ms
             print(f'{baud:>9} {rate:>8} {r.host_state_hz:>8.0f} {r.mcu_state_hz:>8.0f} '
                   f'{r.applied_per_state:>7.3f} {p50:>6.2f}/{p99:>6.2f}/{pmax:>6.2f} '

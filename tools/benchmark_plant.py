@@ -17,9 +17,12 @@ command sequence, and the real-time factor it allows (1 ms / that time). Reporte
   floor of any plant built on MuJoCo at a 0.5 ms physics step.
 
 Each case runs ``--repeats`` times (the machine is shared: take the range, not one number).
-``--first-call`` also starts fresh interpreters and reports the time from a constructed plant
-to the end of its first ``step`` + ``measure`` (where a JIT compiler, if any, compiles or
-loads its cache), and the whole import + construction + first step, wall and CPU.
+``--first-call N`` also starts N fresh interpreters and reports the whole import +
+construction + first ``step`` + ``measure``, wall and CPU, and the share of it after the
+import (construction and first step, where the numba kernels are compiled or loaded from
+their cache), twice: with the kernels' on-disk cache as it is (warm after any earlier run)
+and with an empty cache directory (``NUMBA_CACHE_DIR``: everything compiled, what the very
+first run on a machine pays).
 
 Usage::
 
@@ -31,8 +34,10 @@ from __future__ import annotations
 import argparse
 import json
 import math
+import os
 import subprocess
 import sys
+import tempfile
 import time
 from collections import deque
 from pathlib import Path
@@ -64,15 +69,15 @@ import numpy as np
 from spine_control.core.actuator import default_torque_map
 from spine_control.core.params import load_spine_params
 from spine_sim.plant import SpinePlant
-plant = SpinePlant(load_spine_params(), default_torque_map())
-t1, c1 = time.perf_counter(), time.process_time()
+params, torque_map = load_spine_params(), default_torque_map()
+t1 = time.perf_counter()
+plant = SpinePlant(params, torque_map)
 currents = np.zeros(10)
 currents[0] = 1.0
 plant.step(currents, 1e-3)
 plant.measure()
 t2, c2 = time.perf_counter(), time.process_time()
-print(json.dumps({'first_wall': t2 - t1, 'first_cpu': c2 - c1,
-                  'total_wall': t2 - t0, 'total_cpu': c2 - c0}))
+print(json.dumps({'first_wall': t2 - t1, 'total_wall': t2 - t0, 'total_cpu': c2 - c0}))
 """
 
 
@@ -135,13 +140,16 @@ def time_mujoco(plant: SpinePlant, steps: int, repeats: int) -> list[float]:
     return results
 
 
-def first_call(runs: int) -> list[dict[str, float]]:
-    """Fresh-interpreter timings (s) of the first step and of import + build + first step."""
+def first_call(runs: int, cold: bool) -> list[dict[str, float]]:
+    """Fresh-interpreter timings (s) of construction + first step and of import + build +
+    first step; ``cold``: each run with an empty numba cache directory."""
     out = []
     for _ in range(runs):
-        result = subprocess.run([sys.executable, '-c', FIRST_CALL_SNIPPET], check=True,
-                                capture_output=True, text=True,
-                                cwd=Path(__file__).resolve().parent.parent)
+        with tempfile.TemporaryDirectory(prefix='spine_numba_cache_') as cache:
+            env = {**os.environ, 'NUMBA_CACHE_DIR': cache} if cold else None
+            result = subprocess.run([sys.executable, '-c', FIRST_CALL_SNIPPET], check=True,
+                                    capture_output=True, text=True, env=env,
+                                    cwd=Path(__file__).resolve().parent.parent)
         out.append(json.loads(result.stdout.strip().splitlines()[-1]))
     return out
 
@@ -181,14 +189,15 @@ def main(argv: list[str] | None = None) -> int:
         ratios = [value / base for value, base in zip(values, floor, strict=True)]
         print(f'{name:<22} {_range(values):>40}  {_range([1e3 / v for v in values], ".0f"):>22}'
               f'  {_range(ratios, ".2f"):>14}', flush=True)
-    if args.first_call > 0:
-        runs = first_call(args.first_call)
-        first = [1e3 * r['first_wall'] for r in runs]
+    for cold in (False, True) if args.first_call > 0 else ():
+        runs = first_call(args.first_call, cold)
+        first = [r['first_wall'] for r in runs]
         total = [r['total_wall'] for r in runs]
         total_cpu = [r['total_cpu'] for r in runs]
-        print(f'first step + measure of a new plant (fresh interpreter): {_range(first)} ms wall')
-        print(f'import + construction + first step: {_range(total, ".2f")} s wall, '
-              f'{_range(total_cpu, ".2f")} s CPU')
+        print(f'{"empty" if cold else "warm"} numba cache, fresh interpreter: import + '
+              f'construction + first step + measure {_range(total, ".2f")} s wall, '
+              f'{_range(total_cpu, ".2f")} s CPU; construction + first step '
+              f'{_range(first, ".2f")} s wall')
     return 0
 
 
