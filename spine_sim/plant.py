@@ -44,8 +44,12 @@ one kernel call per :meth:`SpinePlant.measure`. The kernels keep the arithmetic 
 earlier plain-Python loops (identical results to the last bit over a 4 s closed-loop swing,
 measured). Idle coils (zero set-point, current and integrator, which provably stay zero)
 are skipped and a free-wheeling coil (PI output ≤ 0 all step) is advanced in closed form.
-Measured CPU per 1 ms (2 physics steps + ``measure()``) on a swing with switching coils:
-see ``tools/benchmark_plant.py`` and the README. The test module cross-checks the current
+Measured (``tools/benchmark_plant.py``, this 2-vCPU VM shared with other jobs): a 1 ms step
+(2 physics steps) + ``measure()`` on a closed-loop swing with switching coils costs 19-28 µs
+of CPU (real-time factor 35-50), about 3× the 6.5-10 µs of its two ``mj_step`` calls alone;
+the plain-Python loops took 185-267 µs. The kernels are compiled once per machine and per
+edit of this file (4.4-6.9 s), then loaded from the cache when a plant is first built and
+stepped (0.45 s; importing numba adds 0.5 s). The test module cross-checks the current
 loops against an independent vectorised numpy implementation.
 """
 
