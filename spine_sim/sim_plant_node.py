@@ -136,7 +136,9 @@ LATENCY_WINDOW = 20_000
 INITIAL_POSITIONS = 'initial_positions_deg'
 
 LATENCY_PERIOD_S = 0.1
-"""Period of ``loop_latency``, s (10 Hz)."""
+"""Period of ``loop_latency`` and of the playout latency's refresh, s (10 Hz)."""
+MAX_PLAYOUT_NS = 100_000_000
+"""Arrival latencies beyond this (a stalled graph) do not count for the playout latency, ns."""
 
 PLANT_FIELDS = tuple(item for item in PLANT_CONFIG_FIELDS if item.name != 'initial_positions_rad')
 """Plant options declared as parameters under their dotted names (``current_loop.kp_v_per_a``,
@@ -239,10 +241,13 @@ class SimPlantNode(Node):
         self._origin_ns = (
             time.time_ns() // self._period_ns * self._period_ns if self._mode == 'paced' else 0)
         self._zero = [0.0] * N_COILS
-        # The newest accepted command and its stamp (0: it answers no state); paced, the one
-        # latched at the last step is what the next step applies (see _on_pace_tick).
+        # The command the steps apply and its stamp (0: it answers no state); paced, the
+        # stamped commands wait in _pending for their playout time (see _on_pace_tick).
         self._command: tuple[list[float], int] = (self._zero, 0)
-        self._latched: tuple[list[float], int] = (self._zero, 0)
+        self._pending: deque[tuple[int, int, list[float]]] = deque()  # stamp, step, currents
+        self._playout = bool(get('command_playout').value)
+        self._arrivals: deque[int] = deque(maxlen=max(1, rate_hz))  # state → arrival, ns
+        self._playout_ns = 0  # the playout latency beyond the next step, ns
         self._applied_stamp_ns = 0  # stamp of the command the last step applied
         self._last_command_s = -math.inf  # steady time of the last accepted command
         self._last_step_s = time.monotonic()  # steady time of the last advance or publish
@@ -338,6 +343,12 @@ class SimPlantNode(Node):
                 'has answered, wait at least this long (steady clock) after its last answer '
                 'before idling, so a controller stalled by a busy machine finds its state '
                 'still waiting, s', value_range=(0.0, 10.0))
+        declare(self, 'command_playout', True, 'paced mode: a stamped command acts at its '
+                "state's stamp + the playout latency (the 90th percentile of the last second's "
+                'state → arrival latencies, whole periods), not as soon as it arrives: a '
+                'jitter buffer, so the latency the controller predicts over is the latency '
+                'every on-time command gets; false = the newest command at the next step',
+                read_only=True)
         declare(self, 'lockstep_advance_when_idle', True, 'lockstep mode, when idle: advance '
                 'one step with zero current (true) or only re-publish the state (false)')
         declare(self, 'model_file', '', "spine model YAML ('' = shipped "
@@ -449,11 +460,10 @@ class SimPlantNode(Node):
     def _on_pace_tick(self) -> None:
         """Paced mode: advance to where wall time × real_time_factor puts sim time.
 
-        Each step applies the command latched when the step before it ended, as an MCU
-        latches set-points at its control tick: a command arriving during [t_k, t_k+1]
-        acts from t_k+1 (one period after the state it answers at best), never back in time
-        over an interval already begun. Steps of a catch-up (a late tick) after the first
-        apply the newest command.
+        A command arriving during [t_k, t_k+1] acts from t_k+1 at the earliest, as an MCU
+        latches set-points at its control tick, never back in time over an interval already
+        begun. With ``command_playout`` it waits further, until its state's stamp + the
+        playout latency (see :meth:`_next_command`).
         """
         now = time.monotonic()
         sim_elapsed_s = (now - self._pace_origin_s) * self._real_time_factor
@@ -471,10 +481,28 @@ class SimPlantNode(Node):
         stale = now - self._last_command_s > self._input_timeout_s
         if stale:
             self._stale_steps += due
-        for step in range(due):
-            command = self._latched if step == 0 else self._command
-            self._advance(*((self._zero, 0) if stale else command))
-        self._latched = self._command
+            self._pending.clear()
+        for _ in range(due):
+            self._advance(*((self._zero, 0) if stale else self._next_command()))
+
+    def _next_command(self) -> tuple[list[float], int]:
+        """The command for the step starting now: the newest pending one due by now (its
+        stamp + the playout latency; without playout, any that arrived), else the last one.
+        Commands passed over by a newer due one never act (``overwritten_commands``)."""
+        pending = self._pending
+        if not pending:
+            return self._command
+        limit = self._stamp_ns() - (self._playout_ns if self._playout else 0)
+        chosen = None
+        # A command that arrived while the current state was the newest arrived during the
+        # interval this step integrates: it may act from the next step on, not back in time.
+        while pending and pending[0][0] <= limit and pending[0][1] < self._steps:
+            if chosen is not None:
+                self._overwritten += 1
+            chosen = pending.popleft()
+        if chosen is not None:
+            self._command = (chosen[2], chosen[0])
+        return self._command
 
     def _on_idle_tick(self) -> None:
         """Lockstep mode: keep the graph (and /clock) going when no command comes."""
@@ -507,7 +535,9 @@ class SimPlantNode(Node):
             self._both_coils += 1
         stamp_ns = command.stamp_ns
         if not stamp_ns:
-            self._unstamped += 1  # a stop or a hand-made command: applied, answers nothing
+            # A stop or a hand-made command: it answers nothing and acts at the next step.
+            self._unstamped += 1
+            self._pending.clear()
             self._command = (currents, 0)
             return
         current_ns = self._stamp_ns()
@@ -525,12 +555,13 @@ class SimPlantNode(Node):
         else:
             self._answered = True
             self._last_answer_s = self._last_command_s
-        newest_stamp = self._command[1]
-        if newest_stamp and newest_stamp not in (self._applied_stamp_ns, self._latched[1]):
-            self._overwritten += 1
-        self._command = (currents, stamp_ns)
         if self._mode == 'lockstep':
+            self._command = (currents, stamp_ns)
             self._advance(currents, stamp_ns)
+            return
+        if 0 <= current_ns - stamp_ns <= MAX_PLAYOUT_NS:
+            self._arrivals.append(current_ns - stamp_ns)
+        self._pending.append((stamp_ns, self._steps, currents))
 
     def _stamp_ns(self) -> int:
         """Stamp of the current state (the time the next step starts from), ns."""
@@ -571,8 +602,21 @@ class SimPlantNode(Node):
         self._last_step_s = time.monotonic()
 
     def _publish_latency(self) -> None:
-        """``loop_latency``: the 90th percentile of the last second's state → application
-        latencies (nothing before the first stamped command was applied)."""
+        """Refresh the playout latency from the last second's arrivals (their 90th
+        percentile + one period) and publish ``loop_latency``: with playout the playout
+        latency (what every command on time gets), else the 90th percentile of the last
+        second's state → application latencies (nothing before the first stamped command
+        arrived)."""
+        if self._arrivals:
+            arrivals = sorted(self._arrivals)
+            # + one period: a command arriving during [t_k, t_k+1] can act from t_k+1.
+            self._playout_ns = (arrivals[min(len(arrivals) - 1, int(0.9 * len(arrivals)))]
+                                + self._period_ns)
+        if self._mode == 'paced' and self._playout and self._arrivals:
+            # What every on-time command gets: the latency to compensate.
+            self._latency_msg.data = self._playout_ns / NS_PER_S
+            self._latency_pub.publish(self._latency_msg)
+            return
         recent = self._recent_latencies_s
         if recent:
             ordered = sorted(recent)
@@ -587,7 +631,8 @@ class SimPlantNode(Node):
             response.success = False
             response.message = f'reset refused: {error}'
             return response
-        self._command = self._latched = (self._zero, 0)
+        self._command = (self._zero, 0)
+        self._pending.clear()
         self._last_command_s = -math.inf
         self._at_hard_stop = np.zeros(N_JOINTS, dtype=bool)
         self._publish_state(self._plant.measure())

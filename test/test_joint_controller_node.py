@@ -109,12 +109,16 @@ def test_output_equals_core_with_the_reference_extrapolated_to_the_state_stamp(r
     torque = rig.step(10.004)
     expected = core().compute(THETA, DTHETA, REF + REF_V * 0.004, REF_V).torque
     np.testing.assert_allclose(torque, expected, rtol=0, atol=1e-12)
-    # The extrapolation interval is clamped to [0, 0.05] s.
+    # Back too (a plant's stamps trail the wall clock the references are stamped with) ...
+    torque = rig.step(9.997)
+    expected = core().compute(THETA, DTHETA, REF - REF_V * 0.003, REF_V).torque
+    np.testing.assert_allclose(torque, expected, rtol=0, atol=1e-12)
+    # ... and the extrapolation interval is clamped to ±0.05 s.
     torque = rig.step(10.3)
     expected = core().compute(THETA, DTHETA, REF + REF_V * 0.05, REF_V).torque
     np.testing.assert_allclose(torque, expected, rtol=0, atol=1e-12)
     torque = rig.step(9.0)
-    expected = core().compute(THETA, DTHETA, REF, REF_V).torque
+    expected = core().compute(THETA, DTHETA, REF - REF_V * 0.05, REF_V).torque
     np.testing.assert_allclose(torque, expected, rtol=0, atol=1e-12)
 
 

@@ -264,12 +264,10 @@ class ControlOutput:
 _ZEROS = (0.0,) * N_JOINTS
 
 
-def _swing_damping(
-    mass: FloatArray, gains: Gains, ratio: float
-) -> tuple[tuple[float, ...], ...] | None:
-    """``2ζω₁·M·φ₁φ₁ᵀ·M`` for the slowest mode ``φ₁`` (``φ₁ᵀMφ₁ = 1``) of the stiffness
-    ``diag(kp)`` on ``mass``, N·m·s/rad, as nested tuples; ``None`` for ``ratio`` 0 or no
-    proportional gain (no mode to damp)."""
+def _swing_vector(mass: FloatArray, gains: Gains, ratio: float) -> tuple[float, ...] | None:
+    """``w`` with ``w·wᵀ = 2ζω₁·M·φ₁φ₁ᵀ·M`` for the slowest mode ``φ₁`` (``φ₁ᵀMφ₁ = 1``) of the
+    stiffness ``diag(kp)`` on ``mass`` (the modal damping is rank one); ``None`` for ``ratio``
+    0 or no proportional gain (no mode to damp)."""
     kp = np.asarray(gains.kp)
     if ratio == 0.0 or not np.any(kp > 0.0):
         return None
@@ -277,9 +275,8 @@ def _swing_damping(
     inverse = np.linalg.inv(lower)
     omega_sq, vectors = np.linalg.eigh(inverse @ np.diag(kp) @ inverse.T)
     mode = inverse.T @ vectors[:, 0]  # mass-normalised, the smallest ω²
-    weighted = mass @ mode
-    damping = 2.0 * ratio * math.sqrt(max(omega_sq[0], 0.0)) * np.outer(weighted, weighted)
-    return tuple(tuple(row) for row in damping.tolist())
+    scale = math.sqrt(2.0 * ratio * math.sqrt(max(omega_sq[0], 0.0)))
+    return tuple((scale * (mass @ mode)).tolist())
 
 
 @dataclass(frozen=True)
@@ -383,7 +380,7 @@ class JointController:
         self._options = options if options is not None else ControlOptions()
         self._gains = self._check_gains(gains)
         self._scalar = _ScalarTerms.of(model, springs, mass)
-        self._swing_damping = _swing_damping(mass, self._gains, self._options.swing_damping_ratio)
+        self._set_swing_damping()
 
     @staticmethod
     def _check_gains(gains: object) -> Gains:
@@ -425,12 +422,18 @@ class JointController:
     def set_gains(self, gains: Gains) -> None:
         """Replace the gains in place (validated first; the old gains stay on error)."""
         self._gains = self._check_gains(gains)
-        self._swing_damping = _swing_damping(self._mass, gains, self._options.swing_damping_ratio)
+        self._set_swing_damping()
+
+    def _set_swing_damping(self) -> None:
+        vector = _swing_vector(self._mass, self._gains, self._options.swing_damping_ratio)
+        self._swing_vector = vector
+        self._swing_damping = None if vector is None else np.outer(vector, vector)
 
     @property
     def swing_damping(self) -> FloatArray:
         """The modal damping matrix of ``swing_damping_ratio``, N·m·s/rad, (5, 5)."""
-        return _readonly(np.array(self._swing_damping or np.zeros((N_JOINTS, N_JOINTS))))
+        damping = self._swing_damping
+        return _readonly(np.zeros((N_JOINTS, N_JOINTS)) if damping is None else damping.copy())
 
     def torque_into(
         self,
@@ -453,10 +456,10 @@ class JointController:
         kp, kd = gains.kp, gains.kd
         total = [kp[k] * (theta_ref[k] - theta[k]) + kd[k] * (dtheta_ref[k] - dtheta[k])
                  for k in range(N_JOINTS)]
-        if self._swing_damping is not None:
-            rate_error = [dtheta_ref[k] - dtheta[k] for k in range(N_JOINTS)]
-            total = [value + sum(d * e for d, e in zip(row, rate_error, strict=True))
-                     for value, row in zip(total, self._swing_damping, strict=True)]
+        swing = self._swing_vector
+        if swing is not None:  # D = w·wᵀ: D·(θ̇_ref − θ̇) = w·(w·(θ̇_ref − θ̇))
+            modal = sum(w * (r - d) for w, r, d in zip(swing, dtheta_ref, dtheta, strict=True))
+            total = [value + w * modal for value, w in zip(total, swing, strict=True)]
         feedforward = options.inertial_feedforward
         if feedforward and terms.exact is not None:
             inertial, gravity = terms.exact.feedforward_and_gravity(
@@ -526,7 +529,7 @@ class JointController:
             dtheta_ref_v - dtheta_v
         )
         if self._swing_damping is not None:
-            feedback = feedback + np.array(self._swing_damping) @ (dtheta_ref_v - dtheta_v)
+            feedback = feedback + self._swing_damping @ (dtheta_ref_v - dtheta_v)
         zeros = np.zeros(N_JOINTS)
         gravity = (
             as_joint_vector('model.gravity', self._model.gravity(theta_v))

@@ -28,7 +28,7 @@ allocator looks the torque map up. The stale-input zeros are stamped 0 (they ans
 state) and carry no angle.
 
 The reference is the latest ``joint_reference`` extrapolated to the time wanted,
-``θ_ref = p + v·dt + ½a·dt²``, ``θ̇_ref = v + a·dt`` with ``dt`` clamped to [0, 0.05] s; ``a``,
+``θ_ref = p + v·dt + ½a·dt²``, ``θ̇_ref = v + a·dt`` with ``dt`` clamped to ±0.05 s; ``a``,
 also the inertial feed-forward's θ̈_ref, is the difference of consecutive reference
 velocities over their stamps. Stamps and this node's clock must be one clock (paced
 ``sim_plant`` and ``hw_bridge`` stamp with wall time; lockstep needs ``use_sim_time``); joint
@@ -407,10 +407,13 @@ class JointControllerNode(Node):
 
     def _reference_at(self, t: float) -> tuple[Sequence[float], ...]:
         """Reference position, velocity and acceleration at ``t`` (s), extrapolated from
-        the newest joint_reference (at most MAX_EXTRAPOLATION_S ahead, never back)."""
+        the newest joint_reference, forward or back by at most MAX_EXTRAPOLATION_S: a
+        plant's stamps trail the wall clock by its step and scheduling lag, so the newest
+        reference can be newer than the time wanted, and using it as is would lead the
+        motion (measured: a uniform 8 % RMS error in the real-time swing)."""
         if self._ref_from_generator and self._reference_age.is_stale:
             return self._ref_position, _ZEROS, _ZEROS
-        dt = min(max(t - self._ref_stamp, 0.0), MAX_EXTRAPOLATION_S)
+        dt = min(max(t - self._ref_stamp, -MAX_EXTRAPOLATION_S), MAX_EXTRAPOLATION_S)
         velocity, acceleration = self._ref_velocity, self._ref_acceleration
         position = [p + (v + 0.5 * a * dt) * dt
                     for p, v, a in zip(self._ref_position, velocity, acceleration, strict=True)]
