@@ -164,10 +164,11 @@ class GraphRecorder:
     The control-rate topics are subscribed raw and read with the graph's own codecs
     (:class:`~spine_control.nodes.common.JointStateReader`, ``ArrayReader``), which saves
     rclpy's conversion of each message (10-20 µs) beside a 1 kHz graph on a 2-core machine.
-    (Measured with 2,000 messages/s of the graph's five control topics: 311 µs of CPU per
-    message this way, 335 µs with typed subscriptions; the SingleThreadedExecutor's own
-    cost per message is the rest; rclpy's EventsExecutor took 119 µs, but entities that
-    tests create on this node from other threads make it no drop-in replacement.) A message
+    It spins rclpy's EventsExecutor (in 0.1 s slices, as the nodes do), which also serves
+    the service clients and subscriptions tests create on this node from other threads
+    (checked). Measured with 2,000 messages/s of the graph's five control topics: 119 µs of
+    CPU per message; 311 µs with the SingleThreadedExecutor, whose own cost per message is
+    most of that, which beside a 1 kHz graph took most of a core from it. A message
     those readers refuse (malformed, a missing name, a non-finite value) is not recorded and
     counted in :attr:`refused` per topic.
 
@@ -190,7 +191,6 @@ class GraphRecorder:
     ) -> None:
         import rclpy
         from diagnostic_msgs.msg import DiagnosticArray
-        from rclpy.executors import SingleThreadedExecutor
         from rclpy.qos import QoSProfile, ReliabilityPolicy
         from rclpy.signals import SignalHandlerOptions
         from sensor_msgs.msg import JointState
@@ -203,6 +203,7 @@ class GraphRecorder:
             LATENCY_QOS,
             ArrayReader,
             JointStateReader,
+            create_executor,
         )
 
         self.context = rclpy.Context()
@@ -263,8 +264,7 @@ class GraphRecorder:
         self.motion_publisher = self.node.create_publisher(
             Float64MultiArray, 'motion_command', CONTROL_QOS
         )
-        self.executor = SingleThreadedExecutor(context=self.context)
-        self.executor.add_node(self.node)
+        self.executor, _ = create_executor('events', [self.node])
         self._thread: threading.Thread | None = None
 
     # callbacks ---------------------------------------------------------------
@@ -354,10 +354,14 @@ class GraphRecorder:
         that is not a reason to stop observing."""
         from rclpy.executors import ExternalShutdownException
         from rclpy.impl.implementation_singleton import rclpy_implementation
+        from rclpy.task import Future
 
+        from spine_control.nodes.common import SPIN_SLICE_S
+
+        never = Future()  # the EventsExecutor spins in slices (common.SPIN_SLICE_S)
         while self.context.ok():
             try:
-                self.executor.spin_once(timeout_sec=0.1)
+                self.executor.spin_until_future_complete(never, timeout_sec=SPIN_SLICE_S)
             except ExternalShutdownException:
                 return
             except rclpy_implementation.InvalidHandle:

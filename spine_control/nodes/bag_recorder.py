@@ -43,7 +43,16 @@ from rclpy.node import Node
 from rclpy.parameter import Parameter
 from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
 
-from spine_control.nodes.common import Diagnostics, ParameterError, declare, steady_clock
+from spine_control.nodes.common import (
+    Diagnostics,
+    ParameterError,
+    ShutdownRequest,
+    create_executor,
+    declare,
+    shutdown_executor,
+    spin_until_shutdown,
+    steady_clock,
+)
 from spine_control.recording import (
     COMPRESSION_MODES,
     BagSummary,
@@ -490,6 +499,8 @@ def build_parser(prog: str | None = None) -> argparse.ArgumentParser:
                         help='stamp messages with /clock time')
     parser.add_argument('--queue-depth', dest='queue_depth', type=int,
                         default=None, metavar='N', help='subscription queue depth (10000)')
+    # Not the EventsExecutor: rclpy 7.1's fails ("SystemError: null argument to internal
+    # routine") once this node subscribes a topic it discovered while spinning.
     parser.add_argument('--executor', choices=('single', 'multi'), default='single',
                         help='rclpy executor (single-threaded by default)')
     parser.add_argument('--recover', metavar='BAG', type=Path, default=None,
@@ -523,11 +534,8 @@ def main(args: list[str] | None = None) -> int:
         InvalidParameterValueException,
         ParameterException,
     )
-    from rclpy.executors import (
-        ExternalShutdownException,
-        MultiThreadedExecutor,
-        SingleThreadedExecutor,
-    )
+    from rclpy.executors import ExternalShutdownException
+    from rclpy.signals import SignalHandlerOptions
 
     argv = list(sys.argv if args is None else args)
     ros_start = argv.index('--ros-args') if '--ros-args' in argv else len(argv)
@@ -540,32 +548,31 @@ def main(args: list[str] | None = None) -> int:
     node: BagRecorderNode | None = None
     executor: Any = None
     code = 0
-    try:
-        rclpy.init(args=[argv[0] if argv else NODE_NAME, *argv[ros_start:]])
-        node = BagRecorderNode(parameter_overrides=parameters_from_options(options))
-        if options.executor == 'multi':
-            executor = MultiThreadedExecutor()
-        else:
-            executor = SingleThreadedExecutor()
-        executor.add_node(node)
-        executor.spin()
-    except (KeyboardInterrupt, ExternalShutdownException):
-        pass
-    except (ParameterError, InvalidParameterValueException, InvalidParameterTypeException,
-            ParameterException) as error:
-        print(f'[ERROR] parameter refused: {error}', file=sys.stderr)
-        code = 2
-    finally:
-        if node is not None:
-            summary = node.close()
-            if node.error:
-                print(f'[ERROR] {node.error}', file=sys.stderr)
-                code = 1
-            print(node.format_summary(summary), flush=True)
-            node.destroy_node()
-        if executor is not None:
-            executor.shutdown()
-        rclpy.try_shutdown()
+    # SIGINT/SIGTERM stop the spin instead of raising in a callback (see run_node).
+    with ShutdownRequest() as request:
+        try:
+            rclpy.init(args=[argv[0] if argv else NODE_NAME, *argv[ros_start:]],
+                       signal_handler_options=SignalHandlerOptions.NO)
+            node = BagRecorderNode(parameter_overrides=parameters_from_options(options))
+            executor, _ = create_executor(options.executor, [node])
+            spin_until_shutdown(executor, request)
+        except (KeyboardInterrupt, ExternalShutdownException):
+            pass
+        except (ParameterError, InvalidParameterValueException, InvalidParameterTypeException,
+                ParameterException) as error:
+            print(f'[ERROR] parameter refused: {error}', file=sys.stderr)
+            code = 2
+        finally:
+            if node is not None:
+                summary = node.close()
+                if node.error:
+                    print(f'[ERROR] {node.error}', file=sys.stderr)
+                    code = 1
+                print(node.format_summary(summary), flush=True)
+                node.destroy_node()
+            if executor is not None:
+                shutdown_executor(executor)
+            rclpy.try_shutdown()
     return code
 
 
