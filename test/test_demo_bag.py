@@ -362,12 +362,15 @@ def test_commands_are_stamped_with_the_state_they_answer(
     assert latencies.size > 0 and np.all(np.isfinite(latencies)) and latencies.min() >= 0.0
     # The observer: stamped commands at their stamps, the rest at the latest state's (NaN
     # before its first state); within the states it saw, every time is one of theirs.
+    # (The observer can miss a state now and then: the plant's writer keeps 10 samples, and
+    # an observer that falls further behind for a moment loses the oldest; the bag, recorded
+    # with its own deep queue, has them all, as checked above.)
     seen = run.arrays['state_t']
     for key in ('torque_t', 'command_t'):
         times = run.arrays[key]
         times = times[(times >= seen[0]) & (times <= seen[-1])]
-        assert times.size > 1000 and np.isin(np.round(times * 1e9),
-                                             np.round(seen * 1e9)).all(), key
+        known = np.isin(np.round(times * 1e9), np.round(seen * 1e9))
+        assert times.size > 1000 and known.mean() > 0.99, (key, int((~known).sum()))
     assert run.arrays['torque_angle'].shape == run.arrays['torque'].shape
     assert 'loop latency (state -> application' in run.stdout
 

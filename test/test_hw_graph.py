@@ -14,10 +14,9 @@ order:
 
 1. during the swing the loop is closed through the serial path: joint_states at the MCU's
    STATE rate, set-points sent at the loop rate, the 3 A limit on every command, the link up
-   (the MCU's counts of applied set-points, watchdog and over-current trips are printed: the
-   real-time loop on this machine is not stable, see 2.);
-2. the tracking bound in real time: a strict ``xfail`` — at 250 Hz on two cores the loop
-   latency is several ms plus jitter, and the shipped gains limit-cycle between the stops;
+   (the MCU's counts of applied set-points, watchdog and over-current trips are printed);
+2. the tracking bound in real time (the loop latency, several ms plus jitter here, is
+   measured by the bridge and compensated by the controller, docs/control.md);
 3. the host stops sending (``current_allocator`` frozen with SIGSTOP): the MCU's watchdog
    zeroes the currents within its period (MCU time, from the emulator's counters), the bridge
    reports WATCHDOG on ``/diagnostics``, and control resumes when the host sends again;
@@ -27,9 +26,8 @@ order:
    the bridge's CRC-error and dropped-frame counters equal the number of corruptions the
    emulator injected.
 
-Wall-clock speed is never asserted. The real-time graph runs at the MCU STATE rate
-:data:`RATE_HZ`: six real-time processes share two cores, and at 1 kHz they do not all keep
-up.
+Before that shared graph, real-time graphs of their own at 500 Hz and 1 kHz STATE rates
+track both motions within the bound. Wall-clock speed is never asserted.
 """
 
 from __future__ import annotations
@@ -61,6 +59,7 @@ SLOWED_RATE_HZ = 1000
 SLOWED_TIME_SCALE = 0.1
 AMPLITUDE_RAD = math.radians(3.0)
 SWING = Motion('swing', AMPLITUDE_RAD, 1.0, 0.0, 3.0)
+PHASE = Motion('pi/3', AMPLITUDE_RAD, 1.0, math.pi / 3.0, 3.0)
 ENDLESS_SWING = [AMPLITUDE_RAD, 1.0, 0.0, 0.0]
 TARGET_PERCENT = 5.0
 WATCHDOG_S = 0.05
@@ -237,6 +236,25 @@ def test_slowed_emulated_graph_tracks_the_swing_within_the_simulated_bound(
     assert mcu('setpoints_applied') >= 0.9 * mcu('states_sent') > 0.9 * SLOWED_RATE_HZ * 3.0
 
 
+@pytest.mark.parametrize('rate_hz', [500, 1000])
+def test_real_time_emulated_graph_tracks_both_motions(tmp_path: Path, rate_hz: int) -> None:
+    """``spine_bringup --emulator`` in real time (time scale 1) at the MCU STATE rate
+    ``rate_hz``: the swing and the π/3 wave within 5 % RMS, through the serial path and
+    the real latency (the bridge measures it; the controller compensates it). Its own graph,
+    stopped before the next one starts."""
+    with emulated_graph(tmp_path, rate_hz,
+                        node_parameters={'hw_bridge': {'link_timeout_s': 0.2}}) as graph:
+        for motion in (SWING, PHASE):
+            graph.rearm_if_tripped()
+            result = graph.run_motion(motion)
+            rms = result.tracking.rms_error_percent
+            print(f'real time, {rate_hz} Hz, {motion.name}: RMS error % of amplitude '
+                  f'{rms.round(2)}, loop latency (median, max) {result.loop_latency_ms} ms')
+            assert np.all(rms < TARGET_PERCENT), f'{motion.name}: RMS error % per joint: {rms}'
+            assert float(np.max(result.limits.peak_command_a)) <= 3.0
+            assert not np.any(result.limits.hard_stop), f'{motion.name}: a joint hit its stop'
+
+
 def test_emulated_graph_closes_the_loop_through_the_serial_path(emulated: Emulated) -> None:
     _assert_loop_closed(emulated, SWING)
     report = emulated.bridge_reports(0.0)[-1][1]
@@ -244,15 +262,14 @@ def test_emulated_graph_closes_the_loop_through_the_serial_path(emulated: Emulat
     assert int(report['crc_errors']) == 0 and int(report['dropped_frames']) == 0, report
 
 
-@pytest.mark.xfail(strict=True, reason='in real time on this 2-core machine the loop latency '
-                   'exceeds what the shipped gains tolerate (the slowed graph above tracks); '
-                   'README, "Emulated hardware"')
 def test_real_time_emulated_graph_tracks_the_swing_within_the_simulated_bound(
     emulated: Emulated,
 ) -> None:
     emulated.rearm_if_tripped()
     result = emulated.run_motion(SWING)
     rms = result.tracking.rms_error_percent
+    print(f'real time, {RATE_HZ} Hz: RMS error % of amplitude {rms.round(2)}, loop latency '
+          f'(median, max) {result.loop_latency_ms} ms')
     assert np.all(rms < TARGET_PERCENT), f'RMS error % of amplitude per joint: {rms}'
 
 

@@ -174,10 +174,11 @@ def test_closed_loop_tracks_the_phase_shifted_motion(session: Session) -> None:
 
 def test_controller_stalls_leave_the_lockstep_pairing_intact(session: Session) -> None:
     # On a starved machine the controller can stall past sim_plant's lockstep_idle_s (0.1 s).
-    # Before the fix the plant idled on and paired the stalled controller's late answers with
-    # newer states, leaving every later command a step late for good (measured: two 0.35 s
-    # stalls, then this swing at 38-78 % RMS error). Now the plant waits out stalls up to
-    # lockstep_stall_tolerance_s (1 s) and, past it, counts the late answers as such.
+    # When the plant paired answers by arrival, it idled on and took the stalled controller's
+    # late answers for answers to newer states, leaving every later command a step late for
+    # good (measured: two 0.35 s stalls, then this swing at 38-78 % RMS error). Commands now
+    # carry the stamp of the state they answer: the plant waits out stalls up to
+    # lockstep_stall_tolerance_s (1 s) and, past it, does not advance on the late answers.
     # (Before the ablation test: after a swing without compensation the next swings carry a
     # decaying residual for several seconds, 7 % then 4 % then 2.4 % here.)
     def plant(key: str) -> int:
@@ -191,17 +192,17 @@ def test_controller_stalls_leave_the_lockstep_pairing_intact(session: Session) -
             session.graph.group.signal('joint_controller', signal.SIGCONT, expected=False)
         time.sleep(0.6)  # a diagnostics period
 
-    keys = ('idle_steps', 'late_answers_not_advancing', 'early_commands', 'extra_commands',
-            'zero_commands_not_advancing', 'unanswered_states', 'commands_received')
+    keys = ('idle_steps', 'late_commands', 'unstamped_commands', 'unknown_stamp_commands',
+            'unanswered_states', 'commands_received')
     counters_before = {key: plant(key) for key in keys}
     idle_before = plant('idle_steps')
     for _ in range(2):
         stall(0.35)
     assert plant('idle_steps') == idle_before, 'the plant idled during a short stall'
-    late_before = plant('late_answers_not_advancing')
+    late_before = plant('late_commands')
     stall(1.3)  # past the tolerance: a few idle advances, then late answers
     assert plant('idle_steps') > idle_before
-    late = plant('late_answers_not_advancing') - late_before
+    late = plant('late_commands') - late_before
     result = session.run_motion(SWING)
     rms = result.tracking.rms_error_percent
     counters = {key: plant(key) - counters_before[key] for key in keys}
