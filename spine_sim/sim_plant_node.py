@@ -238,8 +238,7 @@ class SimPlantNode(Node):
         # Stamps: steps × period after the origin. Paced, the origin is the system clock at
         # start (a whole number of periods), so that nodes on wall time and nodes on /clock
         # see the same stamps as this plant; lockstep runs its own time from 0.
-        self._origin_ns = (
-            time.time_ns() // self._period_ns * self._period_ns if self._mode == 'paced' else 0)
+        self._origin_ns = 0  # paced: set when pacing starts (_start_timers)
         self._zero = [0.0] * N_COILS
         # The command the steps apply and its stamp (0: it answers no state); paced, the
         # stamped commands wait in _pending for their playout time (see _on_pace_tick).
@@ -449,6 +448,10 @@ class SimPlantNode(Node):
         if self._mode == 'paced':
             self._pace_origin_s = time.monotonic()
             self._pace_origin_steps = self._steps
+            # Stamps on the wall clock from here: the current state is "now" (the start-up
+            # time is not carried over as an offset; stamps never go back).
+            now_ns = time.time_ns() // self._period_ns * self._period_ns
+            self._origin_ns = max(self._origin_ns, now_ns - self._steps * self._period_ns)
             self._pace_timer = self.create_timer(
                 self._period_s / self._real_time_factor, self._on_pace_tick, clock=self._steady
             )

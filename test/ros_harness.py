@@ -276,7 +276,8 @@ def cpu_cores(pid: int, seconds: float) -> float:
 
 
 def start_graph(
-    config: Any, node_name: str = 'system_test', ready_timeout_s: float = 60.0
+    config: Any, node_name: str = 'system_test', ready_timeout_s: float = 60.0,
+    topics: Any = None,
 ) -> tuple[Any, Any]:
     """Start a :class:`~spine_control.bringup.SpineGraph` in its own domain and an observer.
 
@@ -299,7 +300,8 @@ def start_graph(
             graph.wait_ready(probe.ready, timeout_s=ready_timeout_s)
         finally:
             probe.close()
-        recorder = GraphRecorder(config.namespace, config.domain_id, node_name=node_name)
+        recorder = GraphRecorder(config.namespace, config.domain_id, node_name=node_name,
+                                 topics=topics)
         recorder.start()
         assert recorder.wait_for_subscribers(), 'motion_command has no subscriber'
         deadline = time.monotonic() + 20.0

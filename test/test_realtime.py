@@ -11,6 +11,7 @@ teardown, also on failure.
 
 from __future__ import annotations
 
+import contextlib
 import math
 import os
 import shutil
@@ -23,7 +24,6 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
-import pytest
 
 from spine_control.bringup import GraphConfig, default_params_file
 from spine_control.demo import GraphRecorder, Motion, MotionResult, analyse_motion
@@ -38,6 +38,11 @@ PHASE = Motion('pi/3', AMPLITUDE_RAD, 1.0, math.pi / 3.0, 3.0)
 TARGET_PERCENT = 5.0
 REST_S = 0.5
 ROS2_RUN_NODES = ('sim_plant', 'current_allocator', 'joint_controller', 'trajectory_generator')
+
+
+SETTLE_S = 2.0
+"""Rest before the first motion: the loop has just closed (start-up transients, the plant's
+latency measurement and the playout settling)."""
 
 
 def run_motion(recorder: GraphRecorder, motion: Motion, check: Any = None) -> MotionResult:
@@ -73,32 +78,33 @@ def assert_tracks(result: MotionResult, recorder: GraphRecorder, label: str) -> 
     assert not np.any(result.limits.hard_stop), 'a joint reached its stop'
 
 
-@pytest.fixture(scope='module')
-def bringup(tmp_path_factory: pytest.TempPathFactory) -> Iterator[Any]:
-    """``spine_bringup`` with its defaults: paced 1 kHz, separate processes."""
-    config = GraphConfig(domain_id=DOMAIN_ID, log_dir=tmp_path_factory.mktemp('realtime'))
+OBSERVED = ('joint_states', 'joint_reference', 'coil_current_command', 'loop_latency',
+            '/diagnostics')
+"""What the observer records: tracking, current limits, latency. Every subscription of an
+observer beside a 1 kHz graph on two cores costs the graph CPU (~0.1 ms per message)."""
+
+
+def test_default_bringup_graph_tracks_both_motions_in_real_time(tmp_path: Path) -> None:
+    """``spine_bringup`` with its defaults: paced 1 kHz plant, separate processes, the
+    control nodes on wall time."""
+    config = GraphConfig(domain_id=DOMAIN_ID, log_dir=tmp_path)
     assert config.mode == 'paced' and not config.single_process and not config.sim_time
-    graph, recorder = start_graph(config, node_name='realtime_test')
+    graph, recorder = start_graph(config, node_name='realtime_test', topics=OBSERVED)
     try:
-        yield graph, recorder
+        time.sleep(SETTLE_S)
+        for motion in (SWING, PHASE):
+            assert_tracks(run_motion(recorder, motion, graph.check), recorder, 'spine_bringup')
     finally:
         stop_graph(graph, recorder)
 
 
-@pytest.mark.parametrize('motion', [SWING, PHASE], ids=['swing', 'pi3'])
-def test_default_bringup_graph_tracks_in_real_time(bringup: Any, motion: Motion) -> None:
-    graph, recorder = bringup
-    assert_tracks(run_motion(recorder, motion, graph.check), recorder, 'spine_bringup')
-
-
-@pytest.fixture(scope='module')
-def ros2_run_graph(tmp_path_factory: pytest.TempPathFactory) -> Iterator[GraphRecorder]:
+@contextlib.contextmanager
+def nodes_started_by_hand(logs: Path, domain_id: int) -> Iterator[GraphRecorder]:
     """The four nodes as the README starts them by hand:
     ``ros2 run spine_control <node> --ros-args -r __ns:=/spine --params-file
-    <share>/config/spine.yaml`` (here the installed executables of that same lookup), each
-    its own process, nothing else set."""
-    logs = tmp_path_factory.mktemp('ros2_run')
-    env = isolated_environment(DOMAIN_ID + 1)
+    <share>/config/spine.yaml`` (here the installed executables that lookup finds), each its
+    own process, nothing else set; stopped with SIGINT (exit 0) at the end."""
+    env = isolated_environment(domain_id)
     params = default_params_file()
     processes = []
     recorder = None
@@ -110,7 +116,8 @@ def ros2_run_graph(tmp_path_factory: pytest.TempPathFactory) -> Iterator[GraphRe
             processes.append(subprocess.Popen(
                 [executable, '--ros-args', '-r', '__ns:=/spine', '--params-file', str(params)],
                 env=env, stdout=log, stderr=subprocess.STDOUT, start_new_session=True))
-        recorder = GraphRecorder('/spine', DOMAIN_ID + 1, node_name='ros2_run_test')
+        recorder = GraphRecorder('/spine', domain_id, node_name='ros2_run_test',
+                                 topics=OBSERVED)
         recorder.start()
         assert recorder.wait_for_subscribers(30.0), 'motion_command has no subscriber'
         poll_until(lambda: not math.isnan(recorder.sim_time_s) and recorder.command, 30.0,
@@ -129,12 +136,13 @@ def ros2_run_graph(tmp_path_factory: pytest.TempPathFactory) -> Iterator[GraphRe
             except subprocess.TimeoutExpired:
                 os.killpg(process.pid, signal.SIGKILL)
                 process.wait()
-        assert all(process.returncode == 0 for process in processes), \
-            [(name, process.returncode) for name, process in zip(ROS2_RUN_NODES, processes,
-                                                                  strict=True)]
+    codes = {name: process.returncode for name, process in zip(ROS2_RUN_NODES, processes,
+                                                                strict=True)}
+    assert all(code == 0 for code in codes.values()), codes
 
 
-@pytest.mark.parametrize('motion', [SWING, PHASE], ids=['swing', 'pi3'])
-def test_nodes_started_by_hand_track_in_real_time(ros2_run_graph: GraphRecorder,
-                                                  motion: Motion) -> None:
-    assert_tracks(run_motion(ros2_run_graph, motion), ros2_run_graph, 'ros2 run')
+def test_nodes_started_by_hand_track_both_motions_in_real_time(tmp_path: Path) -> None:
+    with nodes_started_by_hand(tmp_path, DOMAIN_ID + 1) as recorder:
+        time.sleep(SETTLE_S)
+        for motion in (SWING, PHASE):
+            assert_tracks(run_motion(recorder, motion), recorder, 'ros2 run')
