@@ -65,6 +65,10 @@ TARGET_PERCENT = 5.0
 WATCHDOG_S = 0.05
 CORRUPT_FRACTION = 0.05
 BRIDGE = '/spine/hw_bridge'
+LIGHT_OBSERVER = ('joint_states', 'joint_reference', 'coil_current_command', 'loop_latency',
+                  '/diagnostics')
+"""The real-time tracking graphs' observer: every subscription beside a 1 kHz graph on two
+cores costs it CPU (~0.1 ms per message)."""
 
 
 @dataclass
@@ -135,7 +139,7 @@ class Emulated:
 @contextlib.contextmanager
 def emulated_graph(logs: Path, rate_hz: int, time_scale: float = 1.0,
                    node_parameters: dict[str, dict[str, Any]] | None = None,
-                   ) -> Iterator[Emulated]:
+                   topics: tuple[str, ...] | None = None) -> Iterator[Emulated]:
     """``spine_bringup --emulator`` at STATE rate ``rate_hz`` (and ``--time-scale``), with an
     observer and the emulator's stats file; everything stopped at exit."""
     stats_file = logs / 'mcu_stats.json'
@@ -149,7 +153,7 @@ def emulated_graph(logs: Path, rate_hz: int, time_scale: float = 1.0,
         node_parameters={'trajectory_generator': {'publish_rate_hz': float(rate_hz)},
                          **(node_parameters or {})},
     )
-    graph, recorder = start_graph(config, node_name='hw_graph_test')
+    graph, recorder = start_graph(config, node_name='hw_graph_test', topics=topics)
     try:
         yield Emulated(graph, recorder, stats_file, time_scale)
     finally:
@@ -242,8 +246,9 @@ def test_real_time_emulated_graph_tracks_both_motions(tmp_path: Path, rate_hz: i
     ``rate_hz``: the swing and the π/3 wave within 5 % RMS, through the serial path and
     the real latency (the bridge measures it; the controller compensates it). Its own graph,
     stopped before the next one starts."""
-    with emulated_graph(tmp_path, rate_hz,
-                        node_parameters={'hw_bridge': {'link_timeout_s': 0.2}}) as graph:
+    with emulated_graph(tmp_path, rate_hz, node_parameters={'hw_bridge': {'link_timeout_s': 0.2}},
+                        topics=LIGHT_OBSERVER) as graph:
+        time.sleep(2.0)  # the loop has just closed: start-up transients, latency settling
         for motion in (SWING, PHASE):
             graph.rearm_if_tripped()
             result = graph.run_motion(motion)

@@ -57,8 +57,9 @@ MAX_HORIZON_S = 0.1
 """Longest latency the compensator accepts, s (a longer one is clamped to it)."""
 
 MAX_GAP_S = 0.05
-"""States further apart than this restart the observer from the measurement (a stall, a
-restarted plant), s; a shorter gap (missed states) is bridged by the model."""
+"""States further apart than this (or not after the last one) restart the observer from the
+measurement (a stall, a restarted plant), s; a shorter gap (missed states) is bridged by the
+model, in whole periods."""
 
 DEFAULT_POSITION_GAIN = 0.5
 """Observer: share of the position innovation taken per sample (α of an α-β filter)."""
@@ -176,11 +177,14 @@ class DelayCompensator:
         position, velocity = self._position, self._velocity
         previous = self._estimate_stamp_s
         elapsed = stamp_s - previous if previous is not None else math.inf
-        if not 0.5 * period_s < elapsed <= MAX_GAP_S:
+        if not 0.0 < elapsed <= MAX_GAP_S:
             position[:] = theta
             velocity[:] = dtheta
             self.restarts += 1
         else:
+            # Whole periods, at least one: a host stamps serial STATEs when it reads them,
+            # and two read together come stamped a fraction of a period apart.
+            elapsed = max(1, round(elapsed / period_s)) * period_s
             kernels.integrate(self._chain, self._torque_map, self._springs, self._damping,
                               position, velocity, previous, elapsed, period_s, substeps,
                               self._latency_s, self._stamps, self._commands, self._count)

@@ -63,6 +63,7 @@ from __future__ import annotations
 
 import collections
 import math
+import statistics
 import time
 from collections.abc import Sequence
 from typing import Any
@@ -117,6 +118,8 @@ REFERENCE_WAIT_S = 0.1
 half of ``input_timeout_s``)."""
 REFERENCE_GAPS = 8
 """Recent reference-stamp gaps whose minimum is taken as the generator's period."""
+STATE_GAPS = 15
+"""Recent state-stamp gaps whose median is taken as the loop period."""
 STAMP_TOLERANCE_S = 1e-6
 """Stamps closer than this count as equal, s."""
 DEFAULT_PERIOD_S = 0.001
@@ -203,7 +206,7 @@ class JointControllerNode(Node):
         self._zero_msg = encode_joint_state(
             JointStateData(0, 0, '', JOINT_NAMES, (), (), _ZEROS))
         self._period_s = DEFAULT_PERIOD_S
-        self._state_gaps: collections.deque[float] = collections.deque(maxlen=REFERENCE_GAPS)
+        self._state_gaps: collections.deque[float] = collections.deque(maxlen=STATE_GAPS)
         self._last_state_stamp = -math.inf
         self._last_state_steady = 0.0
         self._clock_offset_s = 0.0  # this node's clock minus the states' stamps, s
@@ -396,12 +399,13 @@ class JointControllerNode(Node):
         return self._latency_s if self._latency_s >= 0.0 else self._measured_latency_s
 
     def _note_stamp(self, stamp: float) -> None:
-        """Track the loop period (the shortest recent gap between state stamps) and when
-        the state arrived, for the clock check of the diagnostics."""
+        """Track the loop period (the median of recent gaps between state stamps: a host
+        stamps a serial STATE when it reads it, with jitter) and when the state arrived, for
+        the clock check of the diagnostics."""
         gap = stamp - self._last_state_stamp
         if 0.0 < gap <= MAX_EXTRAPOLATION_S:
             self._state_gaps.append(gap)
-            self._period_s = min(self._state_gaps)
+            self._period_s = statistics.median(self._state_gaps)
         self._last_state_stamp = stamp
         self._last_state_steady = time.monotonic()
 
