@@ -150,6 +150,7 @@ from spine_control.nodes.common import (
     CONTROL_QOS,
     JOINT_NAMES,
     LATENCY_QOS,
+    STREAM_QOS,
     Diagnostics,
     JointStateReader,
     MessageError,
@@ -856,14 +857,14 @@ class HwBridgeNode(LifecycleNode):
         self._currents_codec = Float64MultiArrayCodec.labelled(COIL_LABELS)
         self._command_reader = JointStateReader(COIL_LABELS, layout=('effort',),
                                                 require_position=False, require_effort=True)
-        self._state_pub = self.create_publisher(JointState, 'joint_states', CONTROL_QOS)
+        self._state_pub = self.create_publisher(JointState, 'joint_states', STREAM_QOS)
         self._mcu_clock: McuClock | None = None
         self._clock_pub = None
         if self._param('clock_source') == 'mcu':
             self._mcu_clock = McuClock()
             self._clock_pub = self.create_publisher(ClockMsg, '/clock', CLOCK_QOS)
         self._currents_pub = self.create_publisher(Float64MultiArray, 'coil_currents',
-                                                   CONTROL_QOS)
+                                                   STREAM_QOS)
         self._latency_pub = self.create_publisher(Float64, 'loop_latency', LATENCY_QOS)
         self._latency_msg = Float64()
         self.create_subscription(JointState, 'coil_current_command', self._on_command,

@@ -104,6 +104,7 @@ from spine_control.nodes.common import (
     CONTROL_QOS,
     JOINT_NAMES,
     LATENCY_QOS,
+    STREAM_QOS,
     Diagnostics,
     JointStateReader,
     MessageError,
@@ -283,8 +284,8 @@ class SimPlantNode(Node):
         self._latency_msg = Float64()
 
         self._clock_pub = self.create_publisher(ClockMsg, '/clock', CLOCK_QOS)
-        self._state_pub = self.create_publisher(JointState, 'joint_states', CONTROL_QOS)
-        self._currents_pub = self.create_publisher(Float64MultiArray, 'coil_currents', CONTROL_QOS)
+        self._state_pub = self.create_publisher(JointState, 'joint_states', STREAM_QOS)
+        self._currents_pub = self.create_publisher(Float64MultiArray, 'coil_currents', STREAM_QOS)
         self._latency_pub = self.create_publisher(Float64, 'loop_latency', LATENCY_QOS)
         self._command_sub = self.create_subscription(
             JointState, 'coil_current_command', self._on_command, CONTROL_QOS, raw=True

@@ -44,6 +44,15 @@ CONTROL_QOS = QoSProfile(depth=10, reliability=ReliabilityPolicy.RELIABLE)
 """QoS of every spine topic: reliable, volatile, depth 10, i.e. what ``ros2 topic pub`` and
 ``ros2 bag record`` use by default, so the command-line tools interoperate."""
 
+STREAM_QOS = QoSProfile(depth=1000, reliability=ReliabilityPolicy.RELIABLE)
+"""QoS of the publishers of the control-rate streams (states, references, commands, coil
+currents): :data:`CONTROL_QOS` with a writer history of 1000 samples (1 s at 1 kHz). A
+reliable keep-last writer can no longer resend a sample its history dropped, so a subscriber
+that stalled for a moment on a busy machine (a recorder, a Python observer) lost states:
+measured in lockstep, 60-221 states per run with depth 10 and gaps of 100-200 ms still with
+depth 100; none in the runs since. Depth is not part of QoS matching: subscribers and the
+command-line tools match exactly as before."""
+
 
 LATENCY_QOS = QoSProfile(
     history=HistoryPolicy.KEEP_LAST,

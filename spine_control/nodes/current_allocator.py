@@ -44,6 +44,7 @@ from spine_control.core.params import N_JOINTS
 from spine_control.nodes.common import (
     COIL_LABELS,
     CONTROL_QOS,
+    STREAM_QOS,
     Diagnostics,
     JointStateReader,
     MessageError,
@@ -136,7 +137,7 @@ class CurrentAllocatorNode(Node):
 
         # Raw subscriptions and bytes publishing: see nodes.common, "raw messages".
         self._publisher = self.create_publisher(
-            JointState, 'coil_current_command', CONTROL_QOS
+            JointState, 'coil_current_command', STREAM_QOS
         )
         # joint_states only while commands come without angles (see _on_torque_command).
         self._states_subscription: Any = None

@@ -90,6 +90,7 @@ from spine_control.nodes.common import (
     CONTROL_QOS,
     JOINT_NAMES,
     LATENCY_QOS,
+    STREAM_QOS,
     Diagnostics,
     JointSample,
     JointStateReader,
@@ -213,7 +214,7 @@ class JointControllerNode(Node):
 
         # Raw subscriptions and bytes publishing: see nodes.common, "raw messages".
         self._publisher = self.create_publisher(
-            JointState, 'joint_torque_command', CONTROL_QOS
+            JointState, 'joint_torque_command', STREAM_QOS
         )
         self.create_subscription(Float64, 'loop_latency', self._on_loop_latency, LATENCY_QOS)
         self.create_subscription(JointState, 'joint_states', self._on_joint_states, CONTROL_QOS,

@@ -71,6 +71,7 @@ from spine_control.core.trajectory import (
 from spine_control.nodes.common import (
     CONTROL_QOS,
     JOINT_NAMES,
+    STREAM_QOS,
     Diagnostics,
     JointSample,
     JointStateReader,
@@ -144,7 +145,7 @@ class TrajectoryGeneratorNode(Node):
         self._refused = 0
         self._last_refusal = ''
 
-        self._publisher = self.create_publisher(JointState, 'joint_reference', CONTROL_QOS)
+        self._publisher = self.create_publisher(JointState, 'joint_reference', STREAM_QOS)
         self.create_subscription(
             Float64MultiArray, 'motion_command', self._on_motion_command, CONTROL_QOS
         )
