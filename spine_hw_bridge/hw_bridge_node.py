@@ -38,7 +38,7 @@ Topics (relative names; the nodes run in ``/spine`` by default):
   MCU in slow motion.
 * publishes ``coil_currents`` (std_msgs/Float64MultiArray, serialized): the 10 measured
   currents of modules 1..5, A (module 6 dropped), labelled with the COIL_LAYOUT.
-* publishes ``loop_latency`` (std_msgs/Float64, 10 Hz, QoS ``LATENCY_QOS``: keep-last 1,
+* publishes ``loop_latency`` (std_msgs/Float64, 10 Hz, QoS ``LATENCY_QOS``: keep-last 10,
   transient local): the 90th percentile of the state → application latencies (see
   "Latency") of the last second of stamps, s, for the joint controller's delay
   compensation; nothing while no stamped command was applied in that second.

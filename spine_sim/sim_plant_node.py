@@ -20,7 +20,7 @@ Topics (relative names; the nodes run in ``/spine`` by default):
   ``header.stamp`` = time of the sample (see "Time").
 * publishes ``coil_currents`` (std_msgs/Float64MultiArray): 10 measured coil currents, A,
   labelled with the COIL_LAYOUT.
-* publishes ``loop_latency`` (std_msgs/Float64, 10 Hz, keep-last 1, transient local): the
+* publishes ``loop_latency`` (std_msgs/Float64, 10 Hz, keep-last 10, transient local): the
   90th percentile of the last second's state → application latencies, s, for the joint
   controller's delay compensation (``latency_s: -1``).
 * publishes ``/clock`` (rosgraph_msgs/Clock) on every step, so the other nodes can run with
@@ -65,7 +65,10 @@ Latency (both modes): when a stamped command starts acting (the step it is first
 to), the plant records ``step time − command stamp``, the loop's state → application
 latency as the plant sees it: 0 in lockstep, whole periods in paced mode.
 ``/diagnostics`` reports ``latency_p50_ms``, ``latency_p99_ms`` and ``latency_max_ms`` over
-the last :data:`LATENCY_WINDOW` applied commands (``latency_samples``), and
+the last :data:`LATENCY_WINDOW` applied commands (``latency_samples``); ``response_p50_ms``,
+``response_p99_ms``, ``response_max_ms``: a state's publication → the arrival of the command
+stamped with it (steady clock, the states answered before the next one), the graph's own
+response time, before any playout; and
 ``loop_latency`` the recent 90th percentile. A command replaced by a newer one before any
 step applied it counts in ``overwritten_commands``; a state with no answer before the next
 one in ``unanswered_states`` (in paced mode its cycle ran on the previous command).
@@ -247,6 +250,7 @@ class SimPlantNode(Node):
         self._pending: deque[tuple[int, int, list[float]]] = deque()  # stamp, step, currents
         self._playout = bool(get('command_playout').value)
         self._arrivals: deque[int] = deque(maxlen=max(1, rate_hz))  # state → arrival, ns
+        self._responses_s: deque[float] = deque(maxlen=LATENCY_WINDOW)
         self._playout_ns = 0  # the playout latency beyond the next step, ns
         self._applied_stamp_ns = 0  # stamp of the command the last step applied
         self._last_command_s = -math.inf  # steady time of the last accepted command
@@ -559,6 +563,7 @@ class SimPlantNode(Node):
         else:
             self._answered = True
             self._last_answer_s = self._last_command_s
+            self._responses_s.append(self._last_command_s - self._last_step_s)
         if self._mode == 'lockstep':
             self._command = (currents, stamp_ns)
             self._advance(currents, stamp_ns)
@@ -705,8 +710,14 @@ class SimPlantNode(Node):
                     'latency_max_ms': nan}
         values = np.fromiter(self._latencies_s, float) * 1e3
         p50, p99 = np.percentile(values, (50.0, 99.0))
-        return {'latency_samples': int(values.size), 'latency_p50_ms': float(p50),
-                'latency_p99_ms': float(p99), 'latency_max_ms': float(values.max())}
+        summary = {'latency_samples': int(values.size), 'latency_p50_ms': float(p50),
+                   'latency_p99_ms': float(p99), 'latency_max_ms': float(values.max())}
+        if self._responses_s:
+            responses = np.fromiter(self._responses_s, float) * 1e3
+            p50, p99 = np.percentile(responses, (50.0, 99.0))
+            summary |= {'response_p50_ms': float(p50), 'response_p99_ms': float(p99),
+                        'response_max_ms': float(responses.max())}
+        return summary
 
 
 HELP_DESCRIPTION = (

@@ -229,6 +229,11 @@ def test_joint_states_are_dropped_while_commands_carry_angles_and_taken_back_aft
     assert all(sub.topic_name != '/spine/joint_states' for sub in rig.node.subscriptions)
     assert np.max(rig.command([0.1] * 5)) == 0.0  # no measured angle yet
     assert rig.node._needs_states()
+    # It had states before it dropped them: stale, not "none yet" (a dead plant, found by
+    # the controller's zeros, which come without angles).
+    rig.node._refresh_diagnostics()
+    assert rig.node._diagnostics._message == (
+        'joint_states stale: none since it was subscribed again: zero current')
     rig.state(np.zeros(5))
     currents = rig.command([0.1] * 5)
     expected = allocate([0.1] * 5, np.zeros(5), default_torque_map()).currents

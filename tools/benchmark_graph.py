@@ -21,13 +21,15 @@ same run, are what to compare.
      published) and states answered by no command before the next one
      (``unanswered_states``: the plant ran that cycle on the previous command), both counted
      over the window, and in % of the rate × window;
-   * state → current-command latency p50 / p99 / max, ms: the plant's own measurement
-     (publication of a state to the arrival of the first command after it, see
-     ``spine_sim.sim_plant_node``). It counts only the states answered before the next one
-     was published (the others are the unanswered ones), so a loop that falls behind shows
-     as missed cycles more than as latency: read the two together. The plant keeps these over
-     its last 200,000 states, so they cover the run since the loop closed (warm-up
-     included), not only the window;
+   * state → current-command latency p50 / p99 / max, ms: the plant's own measurement from
+     the commands' stamps (the state each answers), see ``spine_sim.sim_plant_node``:
+     *response* (a state's publication → the arrival of the command stamped with it, the
+     plant's steady clock; states answered before the next one) and *applied* (state stamp →
+     the step the command starts acting in: whole periods, and with the command playout the
+     jitter buffer's latency). The plant keeps these over its last
+     20,000 commands, so they cover the run since the loop closed (warm-up included), not
+     only the window; a loop that falls behind also shows as unanswered states: read the
+     two together;
    * CPU cores of every process the layout starts (supervisor included) over the window;
      CPU per cycle = all of them / the achieved rate, and its ratio to the floor's CPU per
      round trip (ping + pong) of the same executor; the latency p50's ratio to the floor's
@@ -128,6 +130,9 @@ class GraphResult:
     load_average: float
     floor_cpu_ratio: float = math.nan
     floor_latency_ratio: float = math.nan
+    response_p50_ms: float = math.nan
+    response_p99_ms: float = math.nan
+    response_max_ms: float = math.nan
     executor_used: str = ''
     notes: list[str] = field(default_factory=list)
 
@@ -438,6 +443,9 @@ def run_graph(layout: str, executor: str, mode: str, rate_hz: int, condition: st
         latency_p50_ms=_value(b, 'latency_p50_ms'),
         latency_p99_ms=_value(b, 'latency_p99_ms'),
         latency_max_ms=_value(b, 'latency_max_ms'),
+        response_p50_ms=_value(b, 'response_p50_ms'),
+        response_p99_ms=_value(b, 'response_p99_ms'),
+        response_max_ms=_value(b, 'response_max_ms'),
         cores={proc: (cpu1[proc] - cpu0[proc]) / wall for proc in pids},
         observer_cores=(own1 - own0) / wall,
         exit_code=code, load_average=load, executor_used=bringup.executor_used, notes=notes)
@@ -470,27 +478,29 @@ def _cores_text(cores: dict[str, float]) -> str:
 
 def format_paced(results: Sequence[GraphResult]) -> str:
     lines = ['| layout | executor | Hz | motion | achieved Hz | missed % (dropped/unanswered) | '
-             'latency p50 / p99 / max ms | cores (per process) | CPU µs/cycle | × floor CPU | '
-             '× floor RTT | exit |', '|' + '---|' * 12]
+             'state → command response p50 / p99 / max ms | applied p50 / p99 ms | '
+             'cores (per process) | CPU µs/cycle | × floor CPU | × floor RTT | exit |',
+             '|' + '---|' * 13]
     for r in results:
         lines.append(
             f'| {r.layout} | {r.executor_used or r.executor} | {r.rate_hz} | {r.condition} | '
             f'{_f(r.achieved_rate_hz, 1)} | {_f(r.missed_percent)} ({r.dropped_steps}/'
-            f'{r.unanswered_states}) | {_f(r.latency_p50_ms)} / {_f(r.latency_p99_ms)} / '
-            f'{_f(r.latency_max_ms, 1)} | {r.total_cores:.2f} ({_cores_text(r.cores)}) | '
+            f'{r.unanswered_states}) | {_f(r.response_p50_ms)} / {_f(r.response_p99_ms)} / '
+            f'{_f(r.response_max_ms, 1)} | {_f(r.latency_p50_ms)} / {_f(r.latency_p99_ms)} | '
+            f'{r.total_cores:.2f} ({_cores_text(r.cores)}) | '
             f'{_f(r.cpu_us_per_cycle, 0)} | {_f(r.floor_cpu_ratio, 1)} | '
             f'{_f(r.floor_latency_ratio, 1)} | {r.exit_code} |')
     return '\n'.join(lines)
 
 
 def format_lockstep(results: Sequence[GraphResult]) -> str:
-    lines = ['| layout | executor | Hz | motion | sim s / wall s | steps/s | latency p50 / p99 ms '
+    lines = ['| layout | executor | Hz | motion | sim s / wall s | steps/s | response p50 / p99 ms '
              '| cores (per process) | CPU µs/cycle | × floor CPU | exit |', '|' + '---|' * 11]
     for r in results:
         lines.append(
             f'| {r.layout} | {r.executor_used or r.executor} | {r.rate_hz} | {r.condition} | '
             f'{_f(r.sim_s_per_wall_s, 3)} | {_f(r.achieved_rate_hz, 0)} | '
-            f'{_f(r.latency_p50_ms)} / {_f(r.latency_p99_ms)} | {r.total_cores:.2f} '
+            f'{_f(r.response_p50_ms)} / {_f(r.response_p99_ms)} | {r.total_cores:.2f} '
             f'({_cores_text(r.cores)}) | {_f(r.cpu_us_per_cycle, 0)} | '
             f'{_f(r.floor_cpu_ratio, 1)} | {r.exit_code} |')
     return '\n'.join(lines)
@@ -501,7 +511,9 @@ def with_floor_ratios(result: GraphResult, floors: dict[str, FloorResult]) -> Gr
     floor = floors.get(result.executor_used or result.executor)
     if floor is not None:
         result.floor_cpu_ratio = result.cpu_us_per_cycle / floor.cpu_us_per_round
-        result.floor_latency_ratio = result.latency_p50_ms / floor.rtt_p50_ms
+        latency = (result.response_p50_ms if math.isfinite(result.response_p50_ms)
+                   else result.latency_p50_ms)
+        result.floor_latency_ratio = latency / floor.rtt_p50_ms
     return result
 
 

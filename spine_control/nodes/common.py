@@ -56,13 +56,15 @@ command-line tools match exactly as before."""
 
 LATENCY_QOS = QoSProfile(
     history=HistoryPolicy.KEEP_LAST,
-    depth=1,
+    depth=10,
     reliability=ReliabilityPolicy.RELIABLE,
     durability=DurabilityPolicy.TRANSIENT_LOCAL,
 )
-"""``loop_latency`` (the plant's measured state → application latency, 10 Hz): only the
-newest value matters, and a controller started later gets it at once (transient local;
-``ros2 topic echo`` and bags, volatile readers, are served as well)."""
+"""``loop_latency`` (the plant's measured state → application latency, 10 Hz): a controller
+started later gets the recent values at once, the newest last (transient local; ``ros2 topic
+echo`` and bags, volatile readers, are served as well). Depth 10, not 1: a keep-last-1 writer
+replaced values a recorder that stalled for 100 ms had not acknowledged (measured: 2 lost in
+a CI-like run)."""
 
 
 CLOCK_QOS = QoSProfile(

@@ -258,15 +258,21 @@ class CurrentAllocatorNode(Node):
         self._stale_zeros += 1
         self._zero_output.note(False)
 
+    def _stale_text(self, name: str, age_s: float) -> str:
+        if math.isfinite(age_s):
+            return f'{name} stale for {age_s * 1e3:.0f} ms'
+        if name == 'joint_states' and self._commands_with_angle:
+            # Subscribed again after a run of commands with angles: it had states before.
+            return 'joint_states stale: none since it was subscribed again'
+        return f'no {name} yet'
+
     def _refresh_diagnostics(self) -> None:
         torque_age, states_age = self._torque_age.age_s(), self._states_age.age_s()
         inputs = [('joint_torque_command', torque_age, self._torque_age)]
         if self._needs_states():
             inputs.append(('joint_states', states_age, self._states_age))
-        stale = [
-            f'{name} stale for {age * 1e3:.0f} ms' if math.isfinite(age) else f'no {name} yet'
-            for name, age, input_age in inputs if input_age.is_stale
-        ]
+        stale = [self._stale_text(name, age) for name, age, input_age in inputs
+                 if input_age.is_stale]
         if math.isinf(torque_age) and math.isinf(states_age):
             level, message = Diagnostics.WARN, 'no input received yet: zero current'
         elif stale:
