@@ -147,9 +147,9 @@ from spine_control.core.params import N_JOINTS
 from spine_control.nodes.common import (
     CLOCK_QOS,
     COIL_LABELS,
-    CONTROL_QOS,
     JOINT_NAMES,
     LATENCY_QOS,
+    NEWEST_QOS,
     STREAM_QOS,
     Diagnostics,
     JointStateReader,
@@ -868,7 +868,7 @@ class HwBridgeNode(LifecycleNode):
         self._latency_pub = self.create_publisher(Float64, 'loop_latency', LATENCY_QOS)
         self._latency_msg = Float64()
         self.create_subscription(JointState, 'coil_current_command', self._on_command,
-                                 CONTROL_QOS, raw=True)
+                                 NEWEST_QOS, raw=True)
         self.create_service(SetBool, '~/enable', self._on_enable)
         self.create_timer(LATENCY_PERIOD_S, self._publish_latency, clock=steady_clock())
         self._heartbeat_timer = None

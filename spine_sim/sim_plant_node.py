@@ -107,6 +107,7 @@ from spine_control.nodes.common import (
     CONTROL_QOS,
     JOINT_NAMES,
     LATENCY_QOS,
+    NEWEST_QOS,
     STREAM_QOS,
     Diagnostics,
     JointStateReader,
@@ -291,8 +292,11 @@ class SimPlantNode(Node):
         self._state_pub = self.create_publisher(JointState, 'joint_states', STREAM_QOS)
         self._currents_pub = self.create_publisher(Float64MultiArray, 'coil_currents', STREAM_QOS)
         self._latency_pub = self.create_publisher(Float64, 'loop_latency', LATENCY_QOS)
+        # Paced, only the newest command is worth a queue slot (NEWEST_QOS); lockstep waits
+        # for every answer, and an unstamped zero queued behind one must not displace it.
         self._command_sub = self.create_subscription(
-            JointState, 'coil_current_command', self._on_command, CONTROL_QOS, raw=True
+            JointState, 'coil_current_command', self._on_command,
+            NEWEST_QOS if self._mode == 'paced' else CONTROL_QOS, raw=True
         )
         self._reset_srv = self.create_service(Trigger, '~/reset', self._on_reset)
         self._diagnostics = Diagnostics(

@@ -630,9 +630,11 @@ def test_a_refused_command_keeps_the_last_good_one(ros: RosHarness, mcus: list[F
     good_seq = mcu.last_setpoint_seq
     wait_diag(ros, diagnostics, lambda s, v: v['last_setpoint_seq_applied'] == str(good_seq),
               message='the good SETPOINT applied')
-    for bad in ([1.0, -0.5] * 5, [math.inf] * 10):
+    # One at a time: the bridge keeps only the newest coil_current_command (NEWEST_QOS).
+    for count, bad in enumerate(([1.0, -0.5] * 5, [math.inf] * 10), start=1):
         publisher.publish(coil_command(bad))
-    wait_diag(ros, diagnostics, lambda s, v: v['commands_refused'] == '2', message='both refused')
+        wait_diag(ros, diagnostics, lambda s, v, count=count: v['commands_refused'] == str(count),
+                  message=f'{count} refused')
     ros.spin_for(0.2)  # 40 STATE periods: any SETPOINT of a refused command would be applied
     values = diagnostic_values(last_status(diagnostics))
     # Nothing was sent for them: the MCU still runs the good set-points.

@@ -213,9 +213,11 @@ def test_bad_messages_are_refused_and_counted(ros):
         make_joint_state(stamp(10.0), [math.nan, 0, 0, 0, 0], np.zeros(5)),       # NaN
         make_joint_state(stamp(10.0), np.zeros(5)),                               # no velocity
     ]
-    for msg in bad:
+    # One at a time: the controller keeps only the newest joint_states (NEWEST_QOS).
+    for count, msg in enumerate(bad, start=1):
         rig.states.publish(msg)
-    ros.spin_until(lambda: rig.node._refused_states == 3, message='3 refusals')
+        ros.spin_until(lambda count=count: rig.node._refused_states == count,
+                       message=f'{count} refusals')
     assert 'velocity' in rig.node._last_refusal
     assert rig.node._loops == 1
 

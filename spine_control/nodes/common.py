@@ -44,6 +44,14 @@ CONTROL_QOS = QoSProfile(depth=10, reliability=ReliabilityPolicy.RELIABLE)
 """QoS of every spine topic: reliable, volatile, depth 10, i.e. what ``ros2 topic pub`` and
 ``ros2 bag record`` use by default, so the command-line tools interoperate."""
 
+NEWEST_QOS = QoSProfile(depth=1, reliability=ReliabilityPolicy.RELIABLE)
+"""QoS of the control path's subscriptions (the controller's joint_states, the allocator's
+torque commands, the bridge's current commands): :data:`CONTROL_QOS` keeping only the newest
+message. Only the newest state or command is worth acting on: a consumer that fell behind on
+a busy machine skips what is outdated instead of working through a queue, where each queued
+message added a period of latency (measured: with depth 10 the emulated 1 kHz loop went from
+3 to 5-12 ms of latency under load and lost the π/3 wave). Depth is not matched."""
+
 STREAM_QOS = QoSProfile(depth=1000, reliability=ReliabilityPolicy.RELIABLE)
 """QoS of the publishers of the control-rate streams (states, references, commands, coil
 currents): :data:`CONTROL_QOS` with a writer history of 1000 samples (1 s at 1 kHz). A

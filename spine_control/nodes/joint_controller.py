@@ -90,6 +90,7 @@ from spine_control.nodes.common import (
     CONTROL_QOS,
     JOINT_NAMES,
     LATENCY_QOS,
+    NEWEST_QOS,
     STREAM_QOS,
     Diagnostics,
     JointSample,
@@ -217,7 +218,7 @@ class JointControllerNode(Node):
             JointState, 'joint_torque_command', STREAM_QOS
         )
         self.create_subscription(Float64, 'loop_latency', self._on_loop_latency, LATENCY_QOS)
-        self.create_subscription(JointState, 'joint_states', self._on_joint_states, CONTROL_QOS,
+        self.create_subscription(JointState, 'joint_states', self._on_joint_states, NEWEST_QOS,
                                  raw=True)
         self.create_subscription(
             JointState, 'joint_reference', self._on_joint_reference, CONTROL_QOS, raw=True
