@@ -146,3 +146,66 @@ def test_nodes_started_by_hand_track_both_motions_in_real_time(tmp_path: Path) -
         time.sleep(SETTLE_S)
         for motion in (SWING, PHASE):
             assert_tracks(run_motion(recorder, motion), recorder, 'ros2 run')
+
+
+FOREIGN_S = 2.0
+"""How long the foreign publisher drives every joint's coil 1 at 3 A (as a stray
+``ros2 topic pub -r 200 .../coil_current_command`` would)."""
+
+
+def push_into_the_stops(recorder: GraphRecorder, seconds: float) -> None:
+    """Publish unstamped 3 A commands on every coil 1 at ~200 Hz for ``seconds``: the
+    plant applies each at its next step, between the controller's own commands."""
+    from sensor_msgs.msg import JointState
+
+    from spine_control.nodes.common import COIL_LABELS, CONTROL_QOS
+
+    publisher = recorder.node.create_publisher(JointState, 'coil_current_command', CONTROL_QOS)
+    message = JointState(name=list(COIL_LABELS), effort=[3.0, 0.0] * 5)
+    try:
+        poll_until(lambda: publisher.get_subscription_count() > 0, 10.0, 'the plant to match')
+        end = time.monotonic() + seconds
+        while time.monotonic() < end:
+            publisher.publish(message)
+            time.sleep(0.005)
+    finally:
+        recorder.node.destroy_publisher(publisher)
+
+
+def test_real_time_loop_recovers_from_foreign_commands_and_comes_to_rest(tmp_path: Path) -> None:
+    """The default graph in real time, disturbed: 2 s of foreign 3 A commands push the
+    joints toward their stops; the swing commanded as they end is tracked within 5 % over
+    its full-amplitude second (1-2 s later). After the swing (ramped to rest), 1 s on, every
+    joint moves less than 0.1 deg peak to peak."""
+    config = GraphConfig(domain_id=DOMAIN_ID + 2, log_dir=tmp_path)
+    graph, recorder = start_graph(config, node_name='disturbance_test', topics=OBSERVED)
+    try:
+        time.sleep(SETTLE_S)
+        pushed_from = recorder.sim_time_s
+        push_into_the_stops(recorder, FOREIGN_S)
+        data = recorder.arrays()
+        pushed = np.degrees(np.max(np.abs(
+            data['state_position'][data['state_t'] >= pushed_from]), axis=0))
+        assert np.all(pushed > 1.0), f'the foreign commands did not move the joints: {pushed}'
+        result = run_motion(recorder, SWING, graph.check)
+        rms = result.tracking.rms_error_percent
+        begin, end = result.tracking.window_s
+        data = recorder.arrays()
+        window = (data['state_t'] >= begin) & (data['state_t'] <= end)
+        peak = np.degrees(np.max(np.abs(data['state_position'][window]), axis=0))
+        print(f'\nafter foreign commands: swing RMS error % {rms.round(2)} over '
+              f'{begin - result.start_s:.2f}-{end - result.start_s:.2f} s after its start; '
+              f'peak {peak.round(2)} deg')
+        assert np.all(rms < TARGET_PERCENT), f'RMS error % of amplitude per joint: {rms}'
+        assert np.all(peak < 4.0), f'peak deg in the tracking window: {peak}'
+        assert not result.limits.over_current_command and not result.limits.both_coils_commanded
+        rest_from = recorder.sim_time_s + 0.5  # 1 s after the swing's end (run_motion: 0.5 s)
+        poll_until(lambda: recorder.sim_time_s >= rest_from + 0.5, 10.0, 'rest', graph.check)
+        data = recorder.arrays()
+        still = data['state_t'] >= rest_from
+        span = np.degrees(np.ptp(data['state_position'][still], axis=0))
+        print(f'pushed to {pushed.round(2)} deg; at rest 1 s after the swing: span {span.round(3)}'
+              ' deg over 0.5 s')
+        assert np.all(span < 0.1), f'peak-to-peak deg 1 s after the swing: {span}'
+    finally:
+        stop_graph(graph, recorder)

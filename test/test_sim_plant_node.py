@@ -542,8 +542,12 @@ def test_paced_publishes_at_about_the_rate_even_with_use_sim_time_requested(pace
     assert np.mean(steps == 2_000_000) > 0.5
     assert 'use_sim_time:=true ignored' in plant.output()
     # A use_sim_time subscriber (TimeSource QoS) follows the plant's /clock.
+    # (The probe's states can trail its /clock, which keeps only the newest time, by the
+    # backlog of a probe behind on a busy machine: it catches up to that time.)
     now = probe.sim_time_node.get_clock().now().nanoseconds
-    assert stamps[0] <= now <= stamps[-1] + 100_000_000
+    assert stamps[0] <= now
+    assert probe.spin_until(lambda: to_ns(probe.states[-1].header.stamp) >= now, 5.0)
+    assert to_ns(probe.states[-1].header.stamp) - now < 100_000_000
 
 
 def test_paced_stamps_are_wall_time_and_latency_is_measured_from_them(paced):
