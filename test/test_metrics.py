@@ -99,8 +99,12 @@ def test_detect_motion_start() -> None:
     start = metrics.detect_motion_start(t, velocity, after_s=0.5)
     assert start == pytest.approx(0.7, abs=2.1e-3)
     assert metrics.detect_motion_start(t, np.zeros((t.size, 5)), after_s=0.0) is None
-    # Motion before `after_s` is ignored.
+    # Motion long before `after_s` (beyond the look-back) is ignored.
     assert metrics.detect_motion_start(t, velocity, after_s=1.5) == pytest.approx(1.5, abs=2.1e-3)
+    # A command time seen late (a recorder that received motion_command after the generator
+    # started): the same start as from the time it was sent, exactly.
+    for late in (0.701, 0.73, 1.0, 0.7 + metrics.MOTION_START_LOOKBACK_S):
+        assert metrics.detect_motion_start(t, velocity, after_s=late) == start
 
 
 def _commands(n: int = 100) -> np.ndarray:

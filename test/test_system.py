@@ -199,16 +199,15 @@ def test_controller_stalls_leave_the_lockstep_pairing_intact(session: Session) -
     for _ in range(2):
         stall(0.35)
     assert plant('idle_steps') == idle_before, 'the plant idled during a short stall'
-    late_before = plant('late_commands')
-    stall(1.3)  # past the tolerance: a few idle advances, then late answers
+    # Past the tolerance: a few idle advances; the controller resumes on the newest state
+    # (it keeps only that one), so few or no answers come late (counted, printed).
+    stall(1.3)
     assert plant('idle_steps') > idle_before
-    late = plant('late_commands') - late_before
     result = session.run_motion(SWING)
     rms = result.tracking.rms_error_percent
     counters = {key: plant(key) - counters_before[key] for key in keys}
     print(f'after controller stalls (2 x 0.35 s, 1.3 s): RMS % {rms.round(2)}; sim_plant '
           f'counters during stalls and swing: {counters}')
-    assert late >= 1
     assert np.all(rms < TARGET_PERCENT), f'RMS error % of amplitude per joint: {rms}'
 
 

@@ -83,16 +83,32 @@ def wave_window(
     return start_time_s + ramp, start_time_s + duration - ramp
 
 
+MOTION_START_LOOKBACK_S = 0.5
+"""How far before the command time the start of a motion may lie, s: the command's time is
+when an observer (the demo, a recorder on its own /clock) saw it go out or come in, and the
+generator may have started the motion earlier than that observer's clock says."""
+
+
 def detect_motion_start(
-    times_s: ArrayLike, velocities: ArrayLike, after_s: float, threshold: float = 1e-6
+    times_s: ArrayLike, velocities: ArrayLike, after_s: float, threshold: float = 1e-6,
+    lookback_s: float = MOTION_START_LOOKBACK_S,
 ) -> float | None:
-    """First time at or after ``after_s`` at which any reference velocity leaves zero.
+    """Start of the motion that is under way at or after ``after_s``.
+
+    The first sample at or after ``after_s`` with any reference velocity off zero belongs
+    to the motion; its start is the last sample at rest before the moving run that sample
+    is in, looked for back to ``after_s - lookback_s`` (so an observer whose clock saw the
+    command late, or a recorder that received it late, finds the same start as one that
+    saw it early).
 
     Args:
         times_s: reference sample times, s, (n,).
         velocities: reference velocities, rad/s, (n, 5).
-        after_s: ignore samples before this time, s.
+        after_s: the command's time, s.
         threshold: |velocity| above this counts as moving, rad/s.
+        lookback_s: how far before ``after_s`` the moving run is followed back, s; a run
+            still moving there (a command given during another motion) starts at its first
+            sample after ``after_s``.
 
     Returns:
         The time in s of the last sample at rest before the motion (the motion's start to
@@ -102,11 +118,18 @@ def detect_motion_start(
     v = _series('velocities', velocities, N_JOINTS)
     if t.shape[0] != v.shape[0]:
         raise ValueError('times_s and velocities differ in length')
-    moving = (t >= after_s) & np.any(np.abs(v) > threshold, axis=1)
-    hits = np.flatnonzero(moving)
+    moving = np.any(np.abs(v) > threshold, axis=1)
+    hits = np.flatnonzero((t >= after_s) & moving)
     if hits.size == 0:
         return None
     first = int(hits[0])
+    k = first
+    while k > 0 and moving[k - 1] and t[k - 1] >= after_s - lookback_s:
+        k -= 1
+    if k > 0 and not moving[k - 1]:
+        return float(t[k - 1])
+    if k == 0 and k < first:
+        return float(t[0])  # moving since the first sample: as early as it is known
     return float(t[first - 1]) if first > 0 and t[first - 1] >= after_s else float(t[first])
 
 

@@ -45,10 +45,12 @@ CONTROL_QOS = QoSProfile(depth=10, reliability=ReliabilityPolicy.RELIABLE)
 ``ros2 bag record`` use by default, so the command-line tools interoperate."""
 
 NEWEST_QOS = QoSProfile(depth=1, reliability=ReliabilityPolicy.RELIABLE)
-"""QoS of the control path's subscriptions (the controller's joint_states, the allocator's
-torque commands, the bridge's current commands): :data:`CONTROL_QOS` keeping only the newest
-message. Only the newest state or command is worth acting on: a consumer that fell behind on
-a busy machine skips what is outdated instead of working through a queue, where each queued
+"""QoS of the control path's subscriptions to what the plant side sends and receives (the
+controller's joint_states, the bridge's and the paced plant's current commands):
+:data:`CONTROL_QOS` keeping only the newest message. (Not the allocator's torque commands:
+in lockstep a stale-input zero queued behind the controller's answer must not displace it.)
+Only the newest state or command is worth acting on: a consumer that fell behind on a busy
+machine skips what is outdated instead of working through a queue, where each queued
 message added a period of latency (measured: with depth 10 the emulated 1 kHz loop went from
 3 to 5-12 ms of latency under load and lost the π/3 wave). Depth is not matched."""
 

@@ -44,7 +44,6 @@ from spine_control.core.params import N_JOINTS
 from spine_control.nodes.common import (
     COIL_LABELS,
     CONTROL_QOS,
-    NEWEST_QOS,
     STREAM_QOS,
     Diagnostics,
     JointStateReader,
@@ -145,7 +144,7 @@ class CurrentAllocatorNode(Node):
         self._subscribe_states()
         self._with_angle_run = 0  # consecutive commands that carried their angles
         self.create_subscription(
-            JointState, 'joint_torque_command', self._on_torque_command, NEWEST_QOS, raw=True
+            JointState, 'joint_torque_command', self._on_torque_command, CONTROL_QOS, raw=True
         )
         self._watchdog = self.create_timer(WATCHDOG_PERIOD_S, self._on_watchdog,
                                            clock=steady_clock())
