@@ -1,4 +1,4 @@
-# ros__parameters of the spine graph (DESIGN.md section 3), passed with --params-file.
+# ros__parameters of the spine graph (README, 'The node graph'), passed with --params-file.
 # Node keys are written `/**/<node>` so they match the nodes in any namespace (/spine by
 # default): a bare `<node>:` key only matches a node in the root namespace.
 /**/current_allocator:  # any namespace (nodes run under /spine); a bare 'current_allocator:' key would not match /spine/current_allocator

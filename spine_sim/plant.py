@@ -1,6 +1,6 @@
 """ROS-free simulated spine: MuJoCo multibody, coil current loops and encoders.
 
-:class:`SpinePlant` is the plant of DESIGN.md §2 "Plant model". It is built from the same
+:class:`SpinePlant` is the plant of docs/model.md, "The plant model". It is built from the same
 :class:`~spine_sim.chain_model.ChainGeometry` as the URDF and contains:
 
 * **Multibody** (MuJoCo, :func:`~spine_sim.chain_model.build_mjcf`): six links (the I-core
@@ -429,8 +429,8 @@ class PlantMeasurement(NamedTuple):
         positions_rad: measured joint angles 1..5 (noise + quantisation), rad, shape (5,).
         velocities_rad_s: filtered finite-difference velocity estimate, rad/s, shape (5,).
         effort_nm: net coil torque applied to each joint over the last physics step, N·m,
-            shape (5,) (the "net actuator torque" of DESIGN.md; springs, damping and stops
-            excluded).
+            shape (5,) (the ``joint_states`` effort, README "The node graph"; springs, damping
+            and stops excluded).
         coil_currents_a: coil currents at ``time_s``, A, shape (10,), :data:`COIL_LAYOUT`
             order (the current sensors are modelled as exact).
         at_hard_stop: per joint, True when its true angle is within

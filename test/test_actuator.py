@@ -47,11 +47,11 @@ def _random_map(seed: int = 0) -> TorqueMap:
     return TorqueMap.from_arrays(angles, currents, table)
 
 
-# --- the default map against DESIGN.md's stated checks ----------------------------------------
+# --- the default map against the calibration checks of docs/model.md -------------------------
 
 
 def test_unit_current_curve_ends_match_design():
-    """DESIGN: tau(theta, 1 A) ≈ 0.019 Nm at -4.5 deg and ≈ 0.34 Nm at +4.5 deg.
+    """docs/model.md: tau(theta, 1 A) ≈ 0.019 Nm at -4.5 deg and ≈ 0.34 Nm at +4.5 deg.
 
     Tolerance ±5 % of the stated value (the statement itself has two significant digits).
     """
@@ -99,7 +99,7 @@ def test_spring_improves_capability_5x_at_max_gap_and_costs_25_percent_at_min_ga
 
 
 def test_coil2_capability_at_plus_range_is_below_the_2hz_swing_requirement():
-    """DESIGN: at +4.5 deg, 3 A gives coil 2 only ≈ 0.17 Nm, short of the ≈ 0.29 Nm the
+    """docs/model.md: at +4.5 deg, 3 A gives coil 2 only ≈ 0.17 Nm, short of the ≈ 0.29 Nm the
     4.5 deg / 2 Hz swing needs on joint 1 (tolerance ±5 % on 0.17 Nm)."""
     available = float(default_torque_map().capability(2, RANGE_RAD, 3.0))
     assert available < 0.0
@@ -377,7 +377,7 @@ def test_model_is_quadratic_below_the_knee_and_continuous_at_it():
         eps = 1e-7
         below, above = model.torque(theta, knee - eps), model.torque(theta, knee + eps)
         assert float(above - below) == pytest.approx(2 * k * knee * 2 * eps, rel=1e-3)
-        # The knee torque is ≈ 1.5 N·m at every angle (DESIGN).
+        # The knee torque is ≈ 1.5 N·m at every angle (docs/model.md).
         assert k * knee**2 == pytest.approx(1.5, rel=0.01)
         # Saturation: less torque than the square law would promise.
         assert float(model.torque(theta, 1.5 * knee)) < k * (1.5 * knee) ** 2

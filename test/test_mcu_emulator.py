@@ -636,10 +636,20 @@ def test_pty_emulator_streams_follows_setpoints_and_counts_corruption(tmp_path: 
         port = serial.Serial(str(link), 921600, timeout=0)
         host = SerialHost(port)
         port.write(b'\x00')
-        host.send(Enable(True))
-        host.pump(1.5, currents(c0=1.0, c6=0.5))
-        assert any(a.acked_type == MessageType.ENABLE and a.status == AckStatus.OK
-                   for a in host.acks)
+
+        def enabled() -> bool:
+            return any(a.acked_type == MessageType.ENABLE and a.status == AckStatus.OK
+                       for a in host.acks)
+
+        # As a host does: ENABLE again until it is acknowledged (once in a full CI-like run
+        # the first one's ACK never came within 1.5 s on the loaded machine).
+        for _ in range(10):
+            host.send(Enable(True))
+            host.pump(0.5, currents(c0=1.0, c6=0.5))
+            if enabled():
+                break
+        assert enabled()
+        host.pump(1.0, currents(c0=1.0, c6=0.5))
         snapshot = _read_stats(stats_path)
         host.pump(1.0, currents(c0=1.0, c6=0.5))  # everything counted in snapshot arrives
         port.close()

@@ -3,7 +3,7 @@
 
 The paper's FEA map (Fig. 5) is not published as numbers, so the shipped
 ``config/torque_map_coil1.csv`` is sampled from
-:class:`spine_control.core.actuator.ReluctanceModel` (DESIGN.md "Actuator torque map").
+:class:`spine_control.core.actuator.ReluctanceModel` (docs/model.md, "The reluctance model").
 Re-run after changing the model; ``test/test_actuator.py`` checks that the shipped file is
 exactly what this script produces with its defaults.
 

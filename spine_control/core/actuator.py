@@ -1,6 +1,6 @@
 """Torque of the spine's reluctance actuator as a function of joint angle and coil current.
 
-Conventions (DESIGN.md §1, §2 "Actuator torque map"):
+Conventions (docs/model.md, "Torque map conventions"):
 
 - Joint angle ``theta`` is the deviation from straight, in **rad** (the CSV files use deg).
 - Coil 1 produces counter-clockwise (positive) torque and closes its airgap as ``theta``
@@ -339,7 +339,7 @@ def _read_grid_csv(path: Path) -> TorqueGrid:
 
 
 def load_torque_map_csv(path: str | Path, coil2_path: str | Path | None = None) -> TorqueMap:
-    """Load a torque map from CSV (DESIGN.md format).
+    """Load a torque map from CSV (the format of docs/model.md, "CSV format").
 
     Format: the header row holds a label cell (e.g. ``angle_deg``) then the grid currents in
     A; each following row holds an angle in deg then the torque in N·m at each current. Both
@@ -416,7 +416,7 @@ def default_torque_map() -> TorqueMap:
 
 @dataclass(frozen=True)
 class ReluctanceModel:
-    """Analytic coil-1 model behind the default map (DESIGN.md "Actuator torque map").
+    """Analytic coil-1 model behind the default map (docs/model.md, "The reluctance model").
 
     Calibrated to the paper's statements, not to FEA data (Fig. 5 is not published as
     numbers):
@@ -433,9 +433,10 @@ class ReluctanceModel:
     raise ``ValueError`` once ``gamma`` would reach zero.
 
     Attributes:
-        gap_coefficient: ``a``, dimensionless (0.615; DESIGN.md calibration).
-        k0_nm_per_a2: ``K0``, N·m/A² (0.0503; DESIGN.md calibration).
-        knee_current_a: ``i_k0``, knee current at ``gamma = 1``, A (5.47; DESIGN.md).
+        gap_coefficient: ``a``, dimensionless (0.615; calibrated, docs/model.md).
+        k0_nm_per_a2: ``K0``, N·m/A² (0.0503; calibrated, docs/model.md).
+        knee_current_a: ``i_k0``, knee current at ``gamma = 1``, A (5.47; calibrated,
+            docs/model.md).
         range_deg: joint half-range that normalises the gap, deg (4.5; paper Sec. II-A).
         l0_h: ``L0``, H. ESTIMATE (12.8 mH): the value co-energy consistency demands,
             ``0.5·i²·dL/dtheta = K(theta)·i²`` ⇒ ``L0 = 2·K0·sin(range)/a`` = 12.83 mH.

@@ -1,4 +1,4 @@
-"""bag_recorder: ``ros2 bag record`` for machines without rosbag2 (DESIGN.md section 3).
+"""bag_recorder: ``ros2 bag record`` for machines without rosbag2 (README, 'The node graph').
 
 Writes a rosbag2 bag — MCAP storage, ``metadata.yaml`` version 9 (Jazzy), the offered QoS
 profiles of every recorded topic — through :class:`spine_control.recording.BagWriter`

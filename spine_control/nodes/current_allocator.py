@@ -1,4 +1,4 @@
-"""current_allocator: joint torques → coil currents (paper Eq. 6, Fig. 6; DESIGN.md section 3).
+"""current_allocator: joint torques → coil currents (Eq. 6, Fig. 6; README, 'The node graph').
 
 On each ``joint_torque_command`` (sensor_msgs/JointState: ``effort`` the 5 torques N·m,
 ``position`` the angles the torques are for) the core

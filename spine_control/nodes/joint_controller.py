@@ -1,4 +1,4 @@
-"""joint_controller: the paper's Eq. 7 on every ``joint_states`` message (DESIGN.md section 3).
+"""joint_controller: the paper's Eq. 7 on every ``joint_states`` message (README, 'The node graph').
 
 Event driven, no control timer: each ``joint_states`` (sensor_msgs/JointState, all of
 joint_1..joint_5 in any order, position rad and velocity rad/s) gives one evaluation of the

@@ -1,4 +1,4 @@
-"""trajectory_generator: the reference source of the spine (DESIGN.md section 3).
+"""trajectory_generator: the reference source of the spine (README, 'The node graph').
 
 Publishes ``joint_reference`` (sensor_msgs/JointState: position rad, velocity rad/s, joints
 joint_1..joint_5, stamp = now on the node clock, which follows ``/clock`` under
