@@ -64,6 +64,11 @@ class LoopConfig:
         input_timeout_s: the plant's stale-command timeout, s.
         controller: ``joint_controller`` parameter overrides on top of the shipped YAML.
         seed: jitter seed.
+        playout: the plant plays each command out at its state's time + the playout latency
+            (the 90th percentile of the last second's arrival ages in whole periods + one
+            period, refreshed with ``loop_latency``, which then reports it), as the paced
+            ``sim_plant`` does with ``command_playout``; a late command acts from the next
+            step. False: the newest arrived command acts from the next step.
     """
 
     rate_hz: int = 1000
@@ -80,6 +85,7 @@ class LoopConfig:
     input_timeout_s: float = 0.05
     controller: dict[str, Any] = field(default_factory=dict)
     seed: int = 1
+    playout: bool = False
 
 
 @dataclass(frozen=True)
@@ -163,6 +169,9 @@ def simulate(
     latencies: list[float] = []
     recent: deque[float] = deque(maxlen=config.rate_hz)
     measured_latency = 0.0
+    arrival_ages: deque[int] = deque(maxlen=config.rate_hz)  # whole periods (playout)
+    pending: deque[tuple[float, list[float]]] = deque()  # stamp, currents (playout)
+    playout_s = 0.0
     next_refresh = LATENCY_REFRESH_S
     last_arrival = -math.inf
     torque = [0.0] * N_JOINTS
@@ -185,11 +194,30 @@ def simulate(
     for k in range(round(config.duration_s * config.rate_hz)):
         t = k * period
         while in_flight and in_flight[0][0] <= t + 1e-12:
-            arrived_at, applied_stamp, applied_currents = in_flight.popleft()
-            latencies.append(t - applied_stamp)
-            recent.append(t - applied_stamp)
-        if t >= next_refresh and recent:
-            measured_latency = sorted(recent)[int(0.9 * (len(recent) - 1))]
+            arrival, stamp, currents = in_flight.popleft()
+            if not config.playout:
+                arrived_at, applied_stamp, applied_currents = arrival, stamp, currents
+                latencies.append(t - applied_stamp)
+                recent.append(t - applied_stamp)
+                continue
+            # Arrived during [t - period, t]: its age in whole periods at the state then.
+            arrival_ages.append(max(0, round((t - stamp) / period) - 1))
+            pending.append((stamp, currents))
+        if config.playout:
+            due = None
+            while pending and pending[0][0] + playout_s <= t + 1e-12:
+                due = pending.popleft()
+            if due is not None:
+                applied_stamp, applied_currents = due
+                arrived_at = t
+                latencies.append(t - applied_stamp)
+        if t >= next_refresh:
+            if config.playout and arrival_ages:
+                ages = sorted(arrival_ages)
+                playout_s = (ages[min(len(ages) - 1, int(0.9 * len(ages)))] + 1) * period
+                measured_latency = playout_s
+            elif recent:
+                measured_latency = sorted(recent)[int(0.9 * (len(recent) - 1))]
             next_refresh += LATENCY_REFRESH_S
         sample = plant.measure()
         if not _within(config.stall_s, t):

@@ -159,3 +159,15 @@ def test_a_stop_leaves_less_than_a_tenth_of_a_degree_within_1_s() -> None:
     late = result.times_s >= 4.5  # at rest from 3.5 s
     span = np.degrees(np.ptp(result.angles_rad[late], axis=0))
     assert np.all(span < 0.1), span
+
+
+def test_with_command_playout_20_ms_of_jittered_latency_is_tracked_at_500_hz() -> None:
+    """The plant's jitter buffer (sim_plant ``command_playout``) makes the latency the
+    prediction assumes the one every on-time command gets: the π/3 wave at 500 Hz with
+    20 ms ± 1 ms, unstable without it (docs/control.md), is tracked within 5 %."""
+    result = simulate(LoopConfig(rate_hz=500, phase_rad=math.pi / 3.0, latency_s=0.02,
+                                 jitter_s=0.001, playout=True))
+    assert np.max(result.rms_percent) < 5.0, result.rms_percent
+    assert result.max_angle_deg < 4.45
+    # 20 ms ± 1 ms, p90 in whole periods + one: every command acts 22 ms after its state.
+    assert result.latency_p50_ms == pytest.approx(22.0) == result.latency_p99_ms

@@ -48,6 +48,9 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument('--motions', nargs='+', choices=sorted(MOTIONS), default=['swing', 'pi/3'])
     parser.add_argument('--set', action='append', default=[], metavar='PARAM=VALUE',
                         help='joint_controller parameter override (YAML value)')
+    parser.add_argument('--playout', action='store_true',
+                        help="the plant plays commands out at a fixed latency (sim_plant's "
+                        'command_playout: a jitter buffer)')
     parser.add_argument('--json', type=Path, help='write the results as JSON')
     args = parser.parse_args(argv)
     overrides = {}
@@ -64,11 +67,13 @@ def main(argv: list[str] | None = None) -> int:
                 latency = max(latency_ms * 1e-3, 1.0 / rate) if latency_ms else 0.0
                 jitter = args.jitter_ms * 1e-3 if latency > 1.5 / rate else 0.0
                 config = LoopConfig(rate_hz=rate, latency_s=latency, jitter_s=jitter,
-                                    phase_rad=MOTIONS[motion], controller=overrides)
+                                    phase_rad=MOTIONS[motion], controller=overrides,
+                                    playout=args.playout)
                 started = time.process_time()
                 result = simulate(config)
                 rms = [round(float(value), 2) for value in result.rms_percent]
-                rows.append({'rate_hz': rate, 'motion': motion, 'latency_ms': latency * 1e3,
+                rows.append({'rate_hz': rate, 'motion': motion, 'playout': args.playout,
+                             'latency_ms': latency * 1e3,
                              'jitter_ms': jitter * 1e3, 'rms_percent': rms,
                              'max_angle_deg': result.max_angle_deg,
                              'latency_p50_ms': result.latency_p50_ms,
