@@ -383,6 +383,7 @@ def test_killing_sim_plant_zeroes_the_outputs_and_a_restart_resumes(session: Ses
     session.wait_sim(1.6)  # mid-swing, large currents
     assert float(np.max(np.abs(recorder.command[-1]))) > 0.0
     session.graph.kill_node('sim_plant', signal.SIGKILL)
+    killed_at = time.monotonic()
     time.sleep(1.5)  # diagnostics publish every 0.5 s
     data = recorder.arrays()
     last_state = float(data['state_arrival'][-1])
@@ -394,10 +395,19 @@ def test_killing_sim_plant_zeroes_the_outputs_and_a_restart_resumes(session: Ses
     # time.monotonic) is what the bound is on: delivery to this observer can lag behind it
     # (the allocator's writer still has the dead plant's reader to serve until DDS notices it
     # is gone; once, on a loaded machine, the observer received the controller's zeros 1 s late).
+    # The record is read from a status the node published after the kill: a status delivered
+    # late still says -1 (once in a run of test_system the allocator's, 1.5 s after).
+    def zero_since_after_kill(node: str) -> float | None:
+        for _, arrival, name, _, _, values in reversed(recorder.diagnostics):
+            if name == f'{NAMESPACE}/{node}' and arrival > killed_at + 0.6:
+                value = float(values['zero_output_since_s'])
+                return value if value >= 0.0 else None
+        return None
+
     delays_ms = {}
     for node in ('joint_controller', 'current_allocator'):
-        zero_since = float(session.latest_diagnostic(f'{NAMESPACE}/{node}',
-                                                     'zero_output_since_s'))
+        zero_since = session.wait_until(lambda node=node: zero_since_after_kill(node), 5.0,
+                                        f'{node}: a status with its zero-output time')
         assert 0.0 < zero_since - last_state <= WATCHDOG_BOUND_S, (node, zero_since, last_state)
         delays_ms[node] = round(1e3 * (zero_since - last_state))
     observed_ms = [round(1e3 * (t - last_state)) for t in (torque_zero, current_zero)]
