@@ -184,6 +184,10 @@ def test_controller_stalls_leave_the_lockstep_pairing_intact(session: Session) -
     def plant(key: str) -> int:
         return int(session.latest_diagnostic(f'{NAMESPACE}/sim_plant', key))
 
+    # Run first in a fresh module, the plant may not have published its status yet.
+    session.wait_until(lambda: session.latest_diagnostic(f'{NAMESPACE}/sim_plant') is not None,
+                       5.0, 'a sim_plant status on /diagnostics')
+
     def stall(seconds: float) -> None:
         session.graph.group.signal('joint_controller', signal.SIGSTOP, expected=False)
         try:
@@ -385,12 +389,23 @@ def test_killing_sim_plant_zeroes_the_outputs_and_a_restart_resumes(session: Ses
     session.graph.kill_node('sim_plant', signal.SIGKILL)
     killed_at = time.monotonic()
     time.sleep(1.5)  # diagnostics publish every 0.5 s
-    data = recorder.arrays()
+
+    # On a loaded machine the observer can see the zeros a second or more after they were
+    # sent (once: none within 1.5 s with two CPU hogs running); the bound below is on each
+    # node's own record, so here the observer only has to see them at all.
+    def zeros_seen() -> tuple[float, float, Any] | None:
+        data = recorder.arrays()
+        last_state = float(data['state_arrival'][-1])
+        torque_zero = _first_zero_after(data['torque_arrival'], data['torque'], last_state)
+        current_zero = _first_zero_after(data['command_arrival'], data['command'], last_state)
+        if torque_zero is None or current_zero is None:
+            return None
+        return torque_zero, current_zero, data
+
+    torque_zero, current_zero, data = session.wait_until(
+        zeros_seen, 10.0, 'zero torque and zero current at the observer after the kill')
     last_state = float(data['state_arrival'][-1])
-    torque_zero = _first_zero_after(data['torque_arrival'], data['torque'], last_state)
-    current_zero = _first_zero_after(data['command_arrival'], data['command'], last_state)
-    assert torque_zero is not None, 'joint_controller never published zero torque'
-    assert current_zero is not None, 'current_allocator never published zero current'
+    assert last_state < torque_zero and last_state < current_zero
     # Each node's own record of when its output went to zero (CLOCK_MONOTONIC, like
     # time.monotonic) is what the bound is on: delivery to this observer can lag behind it
     # (the allocator's writer still has the dead plant's reader to serve until DDS notices it

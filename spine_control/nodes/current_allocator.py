@@ -225,7 +225,11 @@ class CurrentAllocatorNode(Node):
         else:
             self._with_angle_run = 0
             if self._states_subscription is None:
+                # No measured angles until the new subscription delivers: answer with zeros
+                # first, so a slow subscription set-up cannot delay the safe output.
+                self._publish_zero()
                 self._subscribe_states()
+                return
             if self._theta_outdated():
                 self._publish_zero()
                 return
