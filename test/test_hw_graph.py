@@ -1,12 +1,14 @@
 """The whole graph through the real serial path: nodes ↔ hw_bridge ↔ pty ↔ mcu_emulator.
 
-First, in slow motion: ``spine_bringup --emulator --rate-hz 1000 --time-scale 0.1`` (the MCU's
-1 kHz STATE rate, one MCU second per ten wall seconds; the nodes follow the MCU's time on
-``/clock`` from the bridge). The 3 deg / 1 Hz swing tracks within the simulated graph's bound
-(RMS error < 5 % of the amplitude per joint), every STATE is answered by a set-point, the
-watchdog never trips. Slow motion is what lets this two-core host keep the loop latency, in
-MCU time, below the ≈ 3 ms the gains tolerate (README, "Emulated hardware"); the bytes, the
-codec, the bridge, the calibration and the nodes are the real ones.
+First, in slow motion: ``spine_bringup --emulator --rate-hz 1000 --time-scale 0.1
+--emulator-args "--latency-ms 80"`` (the MCU's 1 kHz STATE rate, one MCU second per ten wall
+seconds; the nodes follow the MCU's time on ``/clock`` from the bridge; every STATE frame
+held back 80 wall ms on the link, 8 ms of MCU time). The π/3 wave tracks within the simulated
+graph's bound (RMS error < 5 % of the amplitude per joint) through that latency, which the
+bridge measures and the controller compensates; every STATE is answered by a set-point, the
+watchdog never trips. Slow motion makes the latency large and the same in every cycle (the
+host's own scheduling shrinks by the time scale); the bytes, the codec, the bridge, the
+calibration and the nodes are the real ones.
 
 Then one real-time emulated graph (``spine_bringup --emulator``: the three control nodes,
 ``hw_bridge`` and ``mcu_emulator`` as separate processes) is shared by the other tests, in
@@ -57,6 +59,7 @@ DOMAIN_ID = domain_id_for(__file__)
 RATE_HZ = 250
 SLOWED_RATE_HZ = 1000
 SLOWED_TIME_SCALE = 0.1
+SLOWED_LINK_LATENCY_MS = 80  # wall ms on every STATE frame: 8 ms of MCU time
 AMPLITUDE_RAD = math.radians(3.0)
 SWING = Motion('swing', AMPLITUDE_RAD, 1.0, 0.0, 3.0)
 PHASE = Motion('pi/3', AMPLITUDE_RAD, 1.0, math.pi / 3.0, 3.0)
@@ -139,7 +142,8 @@ class Emulated:
 @contextlib.contextmanager
 def emulated_graph(logs: Path, rate_hz: int, time_scale: float = 1.0,
                    node_parameters: dict[str, dict[str, Any]] | None = None,
-                   topics: tuple[str, ...] | None = None) -> Iterator[Emulated]:
+                   topics: tuple[str, ...] | None = None,
+                   emulator_args: list[str] | None = None) -> Iterator[Emulated]:
     """``spine_bringup --emulator`` at STATE rate ``rate_hz`` (and ``--time-scale``), with an
     observer and the emulator's stats file; everything stopped at exit."""
     stats_file = logs / 'mcu_stats.json'
@@ -149,7 +153,7 @@ def emulated_graph(logs: Path, rate_hz: int, time_scale: float = 1.0,
         time_scale=time_scale,
         domain_id=DOMAIN_ID,
         log_dir=logs,
-        emulator_args=['--stats-file', str(stats_file)],
+        emulator_args=['--stats-file', str(stats_file), *(emulator_args or [])],
         node_parameters={'trajectory_generator': {'publish_rate_hz': float(rate_hz)},
                          **(node_parameters or {})},
     )
@@ -165,7 +169,8 @@ def slowed(tmp_path: Path) -> Iterator[Emulated]:
     """The emulated graph at the MCU's 1 kHz STATE rate in slow motion (one MCU second per
     ten wall seconds). Function scoped and used by the first test only, so it is stopped
     before the real-time graph of the other tests starts: they must not share the CPU."""
-    with emulated_graph(tmp_path, SLOWED_RATE_HZ, SLOWED_TIME_SCALE) as graph:
+    with emulated_graph(tmp_path, SLOWED_RATE_HZ, SLOWED_TIME_SCALE,
+                        emulator_args=['--latency-ms', str(SLOWED_LINK_LATENCY_MS)]) as graph:
         yield graph
 
 
@@ -218,11 +223,15 @@ def _assert_loop_closed(emulated: Emulated, motion: Motion, *, state_fraction: f
     return result
 
 
-def test_slowed_emulated_graph_tracks_the_swing_within_the_simulated_bound(
+def test_slowed_emulated_graph_tracks_the_pi3_wave_through_a_large_link_latency(
     slowed: Emulated,
 ) -> None:
+    """In slow motion every STATE frame is held back by ``--latency-ms`` of wall time on the
+    link: a large loop latency in MCU time, the same in every cycle (the host's own few wall
+    milliseconds shrink by the time scale). The π/3 wave is tracked within the bound through
+    it, the measured latency shows it was there."""
     before = slowed.stats()
-    result = slowed.run_motion(SWING)
+    result = slowed.run_motion(PHASE)
     time.sleep(0.6)  # one more stats-file period
     after = slowed.stats()
 
@@ -230,11 +239,16 @@ def test_slowed_emulated_graph_tracks_the_swing_within_the_simulated_bound(
         return int(after[name]) - int(before[name])
 
     rms = result.tracking.rms_error_percent
-    print(f'slowed x{1 / SLOWED_TIME_SCALE:g}, {SLOWED_RATE_HZ} Hz: RMS error % of amplitude '
-          f'{rms.round(2)}; STATEs {mcu("states_sent")}, set-points applied '
+    print(f'slowed x{1 / SLOWED_TIME_SCALE:g}, {SLOWED_RATE_HZ} Hz, '
+          f'{SLOWED_LINK_LATENCY_MS} ms link latency (wall): {PHASE.name} RMS error % of '
+          f'amplitude {rms.round(2)}, loop latency (median, max) {result.loop_latency_ms} ms '
+          f'(MCU time); STATEs {mcu("states_sent")}, set-points applied '
           f'{mcu("setpoints_applied")}, watchdog trips {mcu("watchdog_trips")}')
+    expected_ms = SLOWED_LINK_LATENCY_MS * SLOWED_TIME_SCALE
+    assert result.loop_latency_ms[0] >= expected_ms, result.loop_latency_ms
     assert np.all(rms < TARGET_PERCENT), f'RMS error % of amplitude per joint: {rms}'
     assert float(np.max(result.limits.peak_command_a)) <= 3.0
+    assert not np.any(result.limits.hard_stop), 'a joint hit its stop'
     assert mcu('watchdog_trips') == 0 and mcu('over_current_trips') == 0
     # The loop was closed through the MCU: (nearly) every STATE answered by a set-point.
     assert mcu('setpoints_applied') >= 0.9 * mcu('states_sent') > 0.9 * SLOWED_RATE_HZ * 3.0

@@ -161,13 +161,44 @@ def test_a_stop_leaves_less_than_a_tenth_of_a_degree_within_1_s() -> None:
     assert np.all(span < 0.1), span
 
 
-def test_with_command_playout_20_ms_of_jittered_latency_is_tracked_at_500_hz() -> None:
+@pytest.mark.parametrize(('rate_hz', 'applied_ms'), [(250, 24.0), (500, 22.0), (1000, 21.0)])
+def test_with_command_playout_20_ms_of_jittered_latency_is_stable_and_tracked(
+        rate_hz, applied_ms):
     """The plant's jitter buffer (sim_plant ``command_playout``) makes the latency the
-    prediction assumes the one every on-time command gets: the π/3 wave at 500 Hz with
-    20 ms ± 1 ms, unstable without it (docs/control.md), is tracked within 5 %."""
-    result = simulate(LoopConfig(rate_hz=500, phase_rad=math.pi / 3.0, latency_s=0.02,
-                                 jitter_s=0.001, playout=True))
+    prediction assumes the one every on-time command gets: the π/3 wave with 20 ms ± 1 ms
+    (unstable without the buffer, docs/control.md) is tracked within 5 % and stays away
+    from the stops for 8 s (before the current decay was modelled and the observer gain
+    scaled to the period, 250 Hz grew into the stops from 2.5 s on)."""
+    result = simulate(LoopConfig(rate_hz=rate_hz, phase_rad=math.pi / 3.0, latency_s=0.02,
+                                 jitter_s=0.001, playout=True, duration_s=8.0))
     assert np.max(result.rms_percent) < 5.0, result.rms_percent
-    assert result.max_angle_deg < 4.45
-    # 20 ms ± 1 ms, p90 in whole periods + one: every command acts 22 ms after its state.
-    assert result.latency_p50_ms == pytest.approx(22.0) == result.latency_p99_ms
+    late = result.times_s > 2.5
+    assert np.degrees(np.max(np.abs(result.angles_rad[late]))) < 4.0
+    # 20 ms ± 1 ms, p90 in whole periods + one: every command acts this long after its state.
+    assert result.latency_p50_ms == pytest.approx(applied_ms) == result.latency_p99_ms
+
+
+def test_predicted_coil_currents_follow_the_plants_current_loops() -> None:
+    """The prediction's coil model (fast rise, L(θ)/R free-wheeling fall) against the
+    plant's PI loops on a set-point step up and back to zero: within 0.02 A of a 1 A step
+    (the set-point itself is 0.88 A off one millisecond after the step down)."""
+    from spine_control.core.actuator import ReluctanceModel
+    from spine_control.core.prediction import CURRENT_RISE_TIME_CONSTANT_S
+    from spine_sim.plant import SpinePlant
+
+    plant = SpinePlant(PARAMS, TORQUE_MAP)
+    model = kernels.pack_coil_model(ReluctanceModel(), CURRENT_RISE_TIME_CONSTANT_S)
+    setpoints, coils = np.zeros(2 * N_JOINTS), np.zeros(2 * N_JOINTS)
+    setpoints[0], setpoints[3] = 1.0, 0.6
+    errors = []
+    for k in range(60):
+        if k == 20:
+            setpoints[:] = 0.0
+        theta = np.array(plant.joint_positions_rad)
+        for _ in range(2):
+            kernels.advance_coils(model, theta, setpoints, coils, 5e-4)
+        plant.step(setpoints, 1e-3)
+        errors.append(np.max(np.abs(np.array(plant.coil_currents_a) - coils)))
+        if k == 20:
+            assert plant.coil_currents_a[0] > 0.85  # still flowing after the step down
+    assert max(errors) < 0.02, max(errors)

@@ -18,7 +18,7 @@ import numba
 import numpy as np
 from numpy.typing import NDArray
 
-from spine_control.core.actuator import TorqueMap
+from spine_control.core.actuator import ReluctanceModel, TorqueMap
 from spine_control.core.dynamics import ZERO_CONFIGURATION_OFFSET_RAD, chain_bodies
 from spine_control.core.params import N_JOINTS, SpineParams
 
@@ -175,18 +175,50 @@ def forward_dynamics(chain: FloatArray, theta: FloatArray, dtheta: FloatArray,
 
 
 
+def pack_coil_model(model: ReluctanceModel, rise_time_constant_s: float) -> FloatArray:
+    """The coil's ``L(θ)`` and ``R`` (:class:`~spine_control.core.actuator.ReluctanceModel`)
+    and the current loop's rise time constant, s, as a flat array for :func:`integrate`."""
+    return np.array([model.gap_coefficient, math.sin(math.radians(model.range_deg)),
+                     model.l0_h, model.l_sigma_h, model.resistance_ohm, rise_time_constant_s,
+                     math.radians(model.range_deg)])
+
+
+@numba.njit(cache=True)
+def advance_coils(coil_model: FloatArray, theta: FloatArray, setpoints: FloatArray,
+                  coils: FloatArray, dt: float) -> None:
+    """Advance the coil currents ``coils`` (10 A, wire layout) in place over ``dt`` s toward
+    their ``setpoints``: a rise follows the current loop (first order, the rise time
+    constant); a fall is the free-wheeling decay with the coil's ``L(θ)/R`` (a buck converter
+    cannot reverse the voltage), never below the set-point."""
+    gap, sin_range, l0, l_sigma = coil_model[0], coil_model[1], coil_model[2], coil_model[3]
+    resistance, rise, coil_range = coil_model[4], coil_model[5], coil_model[6]
+    rise_factor = math.exp(-dt / rise) if rise > 0.0 else 0.0
+    for index in range(coils.size):
+        target, current = setpoints[index], coils[index]
+        if target >= current:
+            coils[index] = target - (target - current) * rise_factor
+            continue
+        angle = -theta[index >> 1] if index & 1 else theta[index >> 1]
+        angle = min(max(angle, -coil_range), coil_range)
+        inductance = l_sigma + l0 / (1.0 - gap * math.sin(angle) / sin_range)
+        coils[index] = max(target, current * math.exp(-dt * resistance / inductance))
+
+
 @numba.njit(cache=True)
 def integrate(chain: FloatArray, torque_map: FloatArray, springs: FloatArray, damping: float,
-              position: FloatArray, velocity: FloatArray, start_s: float, duration_s: float,
-              period_s: float, substeps: int, latency_s: float, stamps: FloatArray,
-              currents: FloatArray, count: int) -> None:
-    """Advance ``position``, ``velocity`` (5,) in place from ``start_s`` over ``duration_s``
-    (whole periods) with the recorded commands acting as the plant applies them.
+              coil_model: FloatArray, position: FloatArray, velocity: FloatArray,
+              coils: FloatArray, start_s: float, duration_s: float, period_s: float,
+              substeps: int, latency_s: float, stamps: FloatArray, currents: FloatArray,
+              count: int) -> None:
+    """Advance ``position``, ``velocity`` (5,) and the coil currents ``coils`` (10,) in place
+    from ``start_s`` over ``duration_s`` (whole periods) with the recorded commands acting as
+    the plant applies them.
 
-    The commands are ``count`` rows: ``stamps[i]`` (s, increasing) and ``currents[i]`` (10 A);
-    the one acting during the period from τ is the newest whose ``stamp + latency_s`` is at
-    most τ (half a period tolerance), none (zero current) before the first. Semi-implicit
-    Euler with ``substeps`` per period; springs and pin damping as in the plant.
+    The commands are ``count`` rows: ``stamps[i]`` (s, increasing) and ``currents[i]`` (10
+    set-points, A); the one acting during the period from τ is the newest whose
+    ``stamp + latency_s`` is at most τ (half a period tolerance), none (zero current) before
+    the first. The currents follow their set-points as :func:`advance_coils` models it.
+    Semi-implicit Euler with ``substeps`` per period; springs and pin damping as in the plant.
     """
     n = position.size
     periods = round(duration_s / period_s)
@@ -201,7 +233,8 @@ def integrate(chain: FloatArray, torque_map: FloatArray, springs: FloatArray, da
             active += 1
         row = currents[active] if active >= 0 else zero
         for _ in range(substeps):
-            coil_torques(torque_map, position, row, torque)
+            advance_coils(coil_model, position, row, coils, dt)
+            coil_torques(torque_map, position, coils, torque)
             for j in range(n):
                 torque[j] -= springs[j] * position[j] + damping * velocity[j]
             forward_dynamics(chain, position, velocity, torque, acceleration)
@@ -218,6 +251,8 @@ def warm_up() -> None:
 
     chain = pack_chain(SpineParams())
     grids = pack_torque_map(default_torque_map())
+    coil_model = pack_coil_model(ReluctanceModel(), 3e-4)
     zeros = np.zeros(N_JOINTS)
-    integrate(chain, grids, zeros, 0.0, zeros.copy(), zeros.copy(), 0.0, 0.001, 0.001, 1,
-              0.0, np.zeros(1), np.zeros((1, 2 * N_JOINTS)), 1)
+    integrate(chain, grids, zeros, 0.0, coil_model, zeros.copy(), zeros.copy(),
+              np.zeros(2 * N_JOINTS), 0.0, 0.001, 0.001, 1, 0.0, np.zeros(1),
+              np.zeros((1, 2 * N_JOINTS)), 1)

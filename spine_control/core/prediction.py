@@ -23,9 +23,12 @@ damping ``b`` of the model file), semi-implicit Euler with sub-steps of at most
 latency at 1 kHz instead of ≈ 40 µs in plain Python). The damping matters more than its size
 suggests: without it the predicted upper-joint modes overshoot over 10 ms and the π/3 wave
 at 10 ms latency failed (6-136 % RMS error instead of 1-3 %; half or twice the damping:
-1-3.3 %). The coil currents are taken as their set-points (the current loops are ≈ 500 Hz;
-their slower turn-off, the coil's L/R decay, is not modelled: measured to change the
-tracking error by < 0.1 percentage points at 1 kHz).
+1-3.3 %). The coil currents follow their set-points as the MCU's current loops make them:
+a rise within ≈ 1 ms (first order, :data:`CURRENT_RISE_TIME_CONSTANT_S`), a fall only with
+the coil's ``L(θ)/R`` decay (8-19 ms: a buck converter cannot reverse the voltage), from the
+coil model of :class:`~spine_control.core.actuator.ReluctanceModel`. The slow fall matters
+at long horizons: with the currents taken as their set-points the π/3 wave at 250 Hz and
+20 ms of latency hit the stops (26-77 % RMS error).
 
 The state at ``t_s`` is estimated by a model-based α-β observer rather than taken from the
 measured velocity: the model advanced from the last estimate by the commands that acted in
@@ -44,13 +47,13 @@ from collections.abc import Sequence
 import numpy as np
 
 from spine_control.core import kernels
-from spine_control.core.actuator import TorqueMap, scalar_unit_current_torques
+from spine_control.core.actuator import ReluctanceModel, TorqueMap, scalar_unit_current_torques
 from spine_control.core.allocation import allocate_currents
 from spine_control.core.params import N_JOINTS, SpineParams
 
 N_COILS = 2 * N_JOINTS
 
-DEFAULT_SUBSTEP_S = 1e-3
+DEFAULT_SUBSTEP_S = 5e-4
 """Longest integration sub-step of the prediction, s."""
 
 MAX_HORIZON_S = 0.1
@@ -62,10 +65,20 @@ measurement (a stall, a restarted plant), s; a shorter gap (missed states) is br
 model, in whole periods."""
 
 DEFAULT_POSITION_GAIN = 0.5
-"""Observer: share of the position innovation taken per sample (α of an α-β filter)."""
+"""Observer: share of the position innovation taken per millisecond (α of an α-β filter;
+per sample of period ``T`` the share is ``1 − (1 − α)^(T / 1 ms)``: 0.75 at 500 Hz, 0.94 at
+250 Hz)."""
+
+OBSERVER_GAIN_PERIOD_S = 1e-3
+"""The sample period :data:`DEFAULT_POSITION_GAIN` (and ``position_gain``) is given for, s."""
 
 DEFAULT_VELOCITY_GAIN = 0.1
 """Observer: velocity correction per sample, as β·innovation / elapsed time."""
+
+CURRENT_RISE_TIME_CONSTANT_S = 1.0 / (2.0 * math.pi * 500.0)
+"""A coil current's rise toward a higher set-point, s: first order at the current loop's
+bandwidth. ESTIMATE: the MCU's PI gains are not published; 500 Hz is the bandwidth of the
+default (pole-zero cancelling) gains the plant model and the bridge's CONFIG use."""
 
 _CAPACITY = 512
 """Commands kept (the newest); a full buffer drops its older half."""
@@ -84,9 +97,11 @@ class DelayCompensator:
         torque_map: the actuator map (the allocator's).
         current_limit_a: the allocator's current limit, A.
         torque_limit_nm: the allocator's torque limit, N·m.
-        position_gain: α, in (0, 1].
+        position_gain: α, share of the position innovation per millisecond, in (0, 1].
         velocity_gain: β, in [0, 1].
         substep_s: longest integration sub-step, s, > 0.
+        coil_model: the coils' ``L(θ)`` and ``R`` for the currents' decay (default: the
+            :class:`~spine_control.core.actuator.ReluctanceModel` estimates the plant uses).
 
     Raises:
         ValueError: naming a gain or ``substep_s`` out of range.
@@ -102,6 +117,7 @@ class DelayCompensator:
         position_gain: float = DEFAULT_POSITION_GAIN,
         velocity_gain: float = DEFAULT_VELOCITY_GAIN,
         substep_s: float = DEFAULT_SUBSTEP_S,
+        coil_model: ReluctanceModel | None = None,
     ) -> None:
         if not 0.0 < position_gain <= 1.0:
             raise ValueError(f'position_gain: must be in (0, 1], got {position_gain!r}')
@@ -113,6 +129,11 @@ class DelayCompensator:
         self._torque_map = kernels.pack_torque_map(torque_map)
         self._springs = np.array(params.spring_rates_nm_per_rad, dtype=float)
         self._damping = float(params.pin_damping_nms_per_rad)
+        self._coil_model = kernels.pack_coil_model(
+            coil_model if coil_model is not None else ReluctanceModel(),
+            CURRENT_RISE_TIME_CONSTANT_S)
+        self._coils = np.zeros(N_COILS)  # the coil currents at the estimate's stamp, A
+        self._predicted_coils = np.zeros(N_COILS)
         self._substep_s = float(substep_s)
         self._curves = scalar_unit_current_torques(torque_map)
         self._current_limit_a = float(current_limit_a)
@@ -147,6 +168,7 @@ class DelayCompensator:
         """Forget the estimate and the recorded commands (after a stop: none is acting)."""
         self._estimate_stamp_s = None
         self._count = 0
+        self._coils[:] = 0.0
 
     def predict(
         self,
@@ -186,9 +208,13 @@ class DelayCompensator:
             # and two read together come stamped a fraction of a period apart.
             elapsed = max(1, round(elapsed / period_s)) * period_s
             kernels.integrate(self._chain, self._torque_map, self._springs, self._damping,
-                              position, velocity, previous, elapsed, period_s, substeps,
-                              self._latency_s, self._stamps, self._commands, self._count)
-            alpha, beta = self._alpha, self._beta / elapsed
+                              self._coil_model, position, velocity, self._coils, previous,
+                              elapsed, period_s, substeps, self._latency_s, self._stamps,
+                              self._commands, self._count)
+            # α is the share per millisecond: the same correction time constant at every
+            # rate (at 250 Hz α = 0.5 per sample let the π/3 wave at 20 ms grow into the stops).
+            alpha = 1.0 - (1.0 - self._alpha) ** (period_s / OBSERVER_GAIN_PERIOD_S)
+            beta = self._beta / elapsed
             for joint in range(N_JOINTS):
                 innovation = theta[joint] - position[joint]
                 position[joint] += alpha * innovation
@@ -199,10 +225,12 @@ class DelayCompensator:
         predicted_position[:] = position
         predicted_velocity[:] = velocity
         if horizon > 0.0:
+            predicted_coils = self._predicted_coils
+            predicted_coils[:] = self._coils
             kernels.integrate(self._chain, self._torque_map, self._springs, self._damping,
-                              predicted_position, predicted_velocity, stamp_s, horizon,
-                              period_s, substeps, horizon, self._stamps, self._commands,
-                              self._count)
+                              self._coil_model, predicted_position, predicted_velocity,
+                              predicted_coils, stamp_s, horizon, period_s, substeps, horizon,
+                              self._stamps, self._commands, self._count)
         return predicted_position.tolist(), predicted_velocity.tolist(), horizon
 
     def commit(self, stamp_s: float, torque: Sequence[float],

@@ -271,7 +271,8 @@ class JointControllerNode(Node):
                 '(loop_latency topic), 0 until the first measurement', value_range=(-1.0,
                                                                                    MAX_HORIZON_S))
         declare(self, 'observer_position_gain', 0.5,
-                'Delay compensation observer: share of the position innovation per sample',
+                'Delay compensation observer: share of the position innovation per millisecond '
+                '(per sample of period T: 1 - (1 - gain)^(T / 1 ms))',
                 value_range=(0.01, 1.0), read_only=True)
         declare(self, 'observer_velocity_gain', 0.1,
                 'Delay compensation observer: velocity correction per sample, '
@@ -547,7 +548,8 @@ parameters (run-time changeable unless noted; config/spine.yaml sets the shipped
   swing_damping_ratio 0.0 [0, 2]: modal damping of the slowest (swing) mode
   delay_compensation false (read only): control the state predicted over the latency
   latency_s -1.0 [-1, 0.1]: latency to compensate, s; -1 = the plant's loop_latency
-  observer_position_gain 0.5 (0, 1], observer_velocity_gain 0.1 [0, 1] (read only)
+  observer_position_gain 0.5 (0, 1] (share per ms), observer_velocity_gain 0.1 [0, 1]
+    (read only)
   torque_map_file '' (the allocator's map, for the prediction; read only)
   torque_limit_nm 1.5 [0.001, 1.5], input_timeout_s 0.05 [0.001, 1] (steady clock)
   model_file '' (shipped config/spine_model.yaml; read at start), use_sim_time
