@@ -40,7 +40,6 @@ import contextlib
 import importlib
 import math
 import os
-import re
 import shlex
 import signal
 import sys
@@ -51,6 +50,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, Literal
 
+from spine_control.params_file import node_pattern_matches, read_params_file
 from spine_control.process_group import ChildExited, ProcessGroup, describe_returncode
 
 NODE_MODULES: dict[str, str] = {
@@ -96,41 +96,19 @@ def default_params_file() -> Path:
 def yaml_parameter(params_files: Sequence[Path], namespace: str, node: str,
                    name: str) -> Any:
     """The value of parameter ``name`` that node ``namespace/node`` gets from ``params_files``
-    (ROS 2 rules: node keys are fully qualified names where ``/**`` stands for any namespace
-    and ``*`` for one name token, a key without a leading ``/`` is in the root namespace; later
-    keys and later files win), or ``None`` when none sets it.
+    (ROS 2 rules, :mod:`spine_control.params_file`: later keys and later files win), or
+    ``None`` when none sets it.
 
     Raises:
-        ValueError: a file is not YAML of ``node: {ros__parameters: {...}}`` sections.
+        ParamsFileError: (a ``ValueError``) a file is missing or not a ROS 2 parameter file.
     """
-    import yaml
-
     fqn = f'{namespace.rstrip("/")}/{node}'
     found = None
     for path in params_files:
-        try:
-            data = yaml.safe_load(Path(path).read_text())
-        except (OSError, yaml.YAMLError) as error:
-            raise ValueError(f'params file {path}: cannot read it ({error})') from None
-        if data is None:
-            continue
-        if not isinstance(data, dict):
-            raise ValueError(f'params file {path}: expected node sections at the top level')
-        for key, section in data.items():
-            if not _node_key_matches(str(key), fqn):
-                continue
-            parameters = section.get('ros__parameters') if isinstance(section, dict) else None
-            if isinstance(parameters, dict) and name in parameters:
-                found = parameters[name]
+        for pattern, values in read_params_file(str(path)).items():
+            if name in values and node_pattern_matches(pattern, fqn):
+                found = values[name]
     return found
-
-
-def _node_key_matches(key: str, fqn: str) -> bool:
-    key = key if key.startswith('/') else '/' + key
-    pattern = ''.join(
-        '(/[^/]+)*' if token == '/**' else '/[^/]+' if token == '/*' else re.escape(token)
-        for token in re.split(r'(/\*\*|/\*)(?=/|$)', key) if token)
-    return re.fullmatch(pattern, fqn) is not None
 
 
 def format_parameter(value: ParameterValue) -> str:
@@ -255,6 +233,7 @@ class GraphConfig:
         for path in self.params_files:
             if not path.is_file():
                 raise ValueError(f'params file not found: {path}')
+            read_params_file(str(path))  # ParamsFileError names the file and the YAML error
         self._stretched = self._stretch_timeouts()
 
     def _stretch_timeouts(self) -> dict[tuple[str, str], float]:

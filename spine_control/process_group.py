@@ -55,6 +55,8 @@ class ChildExited(RuntimeError):  # noqa: N818 - it is an event, not a programmi
         text = f'{name} exited unexpectedly with {describe_returncode(returncode)}'
         if log_tail:
             text += f'; last output:\n{log_tail}'
+        else:
+            text += ' (its reason, if it gave one, is in its output above)'
         super().__init__(text)
 
 

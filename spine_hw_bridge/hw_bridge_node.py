@@ -142,6 +142,7 @@ from spine_control.core.actuator import (
     load_torque_map_csv,
     scalar_coil_torques,
 )
+from spine_control.core.allocation import both_coils_text
 from spine_control.core.cdr import Float64MultiArrayCodec, JointStateCodec, encode_clock
 from spine_control.core.params import N_JOINTS
 from spine_control.nodes.common import (
@@ -1370,6 +1371,10 @@ class HwBridgeNode(LifecycleNode):
         try:
             command = self._command_reader.read(data)
             currents, clamped = parse_current_command(command.effort, self._limit_a)
+            reason = both_coils_text(currents)
+            if reason is not None:
+                self._counts['both_coils_commands'] += 1
+                raise MessageError(reason)
         except MessageError as error:
             self._counts['commands_refused'] += 1
             self._last_refusal = str(error)
@@ -1449,6 +1454,7 @@ class HwBridgeNode(LifecycleNode):
             last_ack_error=self._last_ack_error,
             commands_received=self._counts['commands_received'],
             commands_refused=self._counts['commands_refused'],
+            both_coils_commands=self._counts['both_coils_commands'],
             unstamped_commands=self._counts['unstamped_commands'],
             last_refusal=self._last_refusal or 'none',
             currents_clamped=self._counts['currents_clamped'],

@@ -320,6 +320,8 @@ class FirmwareCounters:
     acks: Counter[str] = field(default_factory=Counter)
     heartbeat_acks: int = 0
     setpoints_applied: int = 0
+    both_coils_refused: int = 0
+    """SETPOINTs refused because both coils of a module were non-zero (ACK BOTH_COILS)."""
     setpoints_stale: int = 0
     watchdog_trips: int = 0
     last_watchdog_gap_ms: float | None = None
@@ -527,6 +529,7 @@ class McuFirmware:
             'acks': dict(c.acks),
             'heartbeat_acks': c.heartbeat_acks,
             'setpoints_applied': c.setpoints_applied,
+            'both_coils_refused': c.both_coils_refused,
             'setpoints_stale': c.setpoints_stale,
             'last_setpoint_seq': self.last_setpoint_seq,
             'watchdog_trips': c.watchdog_trips,
@@ -598,6 +601,12 @@ class McuFirmware:
         if round(max(currents_a) * 1000) > round(self.config.current_limit_a * 1000):
             self._reply(Ack(seq, MessageType.SETPOINT, AckStatus.LIMIT))
             return
+        for index in range(0, len(currents_a), 2):
+            if currents_a[index] > 0.0 and currents_a[index + 1] > 0.0:
+                # Never both coils of a module: the whole frame is refused, as for LIMIT.
+                self.counters.both_coils_refused += 1
+                self._reply(Ack(seq, MessageType.SETPOINT, AckStatus.BOTH_COILS))
+                return
         self.setpoints_a = list(currents_a)
         self._last_valid_us = self._steps * self._h_us
         self.watchdog_tripped = False

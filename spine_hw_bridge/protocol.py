@@ -121,6 +121,7 @@ class AckStatus(IntEnum):
     RANGE = 2      # CONFIG refused: a field outside the MCU's accepted range
     BAD_TYPE = 3   # a well-formed frame (CRC ok, version 1) of a type the MCU does not accept
     DISABLED = 4   # SETPOINT refused: power stage disabled
+    BOTH_COILS = 5  # SETPOINT refused: both coils of one module non-zero (never both)
 
 
 class FaultFlags(IntFlag):
@@ -282,7 +283,8 @@ class Setpoint:
     Attributes:
         currents_a: 12 set-points, A, each 0..65.535 (u16, 1 mA/LSB), order module 1 coil 1,
             module 1 coil 2, ..., module 6 coil 2 (the host keeps module 6 at 0). The MCU
-            refuses the whole frame (ACK LIMIT) if any value exceeds its current limit.
+            refuses the whole frame if any value exceeds its current limit (ACK LIMIT) or
+            both coils of a module are non-zero (ACK BOTH_COILS).
     """
 
     currents_a: tuple[float, ...]

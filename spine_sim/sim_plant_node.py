@@ -14,7 +14,8 @@ Topics (relative names; the nodes run in ``/spine`` by default):
   state (the stale-input zeros of the controller and allocator, a hand-made
   ``ros2 topic pub``). Refused (logged, counted, last good command kept) when a coil is
   missing or unknown, or a set-point is NaN/inf, negative (set-points are magnitudes; the
-  coil decides the direction) or above ``current_limit_a`` of the model file (3 A).
+  coil decides the direction) or above ``current_limit_a`` of the model file (3 A), or both
+  coils of a joint are on (never both: counted as ``both_coils_commands``).
 * publishes ``joint_states`` (sensor_msgs/JointState): ``joint_1``..``joint_5`` encoder
   position (rad), velocity estimate (rad/s) and net actuator (coil) torque (N·m);
   ``header.stamp`` = time of the sample (see "Time").
@@ -99,6 +100,7 @@ from std_msgs.msg import Float64, Float64MultiArray
 from std_srvs.srv import Trigger
 
 from spine_control.core.actuator import TorqueMap, default_torque_map, load_torque_map_csv
+from spine_control.core.allocation import both_coils_text
 from spine_control.core.cdr import Float64MultiArrayCodec, JointStateCodec, encode_clock
 from spine_control.core.params import N_JOINTS, ConfigError, SpineParams, load_spine_params
 from spine_control.nodes.common import (
@@ -177,6 +179,7 @@ def parse_current_command(data: Sequence[float], limit_a: float) -> list[float]:
         if value > ceiling:
             raise MessageError(f'{where}: {value:g} A above the {limit_a:g} A limit')
     return currents
+
 
 
 def stamp_from_ns(nanoseconds: int) -> TimeMsg:
@@ -533,6 +536,10 @@ class SimPlantNode(Node):
         try:
             command = self._command_reader.read(data)
             currents = parse_current_command(command.effort, self._current_limit_a)
+            reason = both_coils_text(currents)
+            if reason is not None:
+                self._both_coils += 1
+                raise MessageError(reason)
         except MessageError as error:
             self._refused += 1
             self._last_refusal = str(error)
@@ -542,9 +549,6 @@ class SimPlantNode(Node):
             return
         self._received += 1
         self._last_command_s = time.monotonic()
-        if any(coil1 > 0.0 and coil2 > 0.0 for coil1, coil2 in zip(currents[0::2],
-                                                                 currents[1::2], strict=True)):
-            self._both_coils += 1
         stamp_ns = command.stamp_ns
         if not stamp_ns:
             # A stop or a hand-made command: it answers nothing and acts at the next step.

@@ -383,3 +383,13 @@ def test_allocate_currents_refuses_bad_shapes_and_limits(kwargs, message):
     with pytest.raises(ValueError, match=message):
         allocate_currents(arguments.pop('torque_nm'), arguments.pop('theta'), CURVES, out,
                           **arguments)
+
+
+def test_both_coils_text_names_the_first_joint_with_both_coils_on() -> None:
+    from spine_control.core.allocation import both_coils_text
+
+    assert both_coils_text([1.0, 0.0] * 5) is None
+    assert both_coils_text([0.0] * 10) is None
+    text = both_coils_text([0.0, 0.0, 0.0, 0.0, 0.5, 3.0, 1.0, 1.0, 0.0, 0.0])
+    assert text is not None and text.startswith('effort[4], effort[5] (j3c1, j3c2)')
+    assert 'joint 3' in text and '0.5 A, 3 A' in text

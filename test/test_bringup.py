@@ -320,7 +320,7 @@ def test_time_scale_stretches_the_params_file_timeouts_not_the_defaults(tmp_path
                 node_parameters={'current_allocator': {'input_timeout_s': 0.9}})
     broken = tmp_path / 'broken.yaml'
     broken.write_text('/**/hw_bridge: [unclosed\n')
-    with pytest.raises(ValueError, match=r'broken\.yaml: cannot read it'):
+    with pytest.raises(ValueError, match=r'broken\.yaml: not valid YAML at line 2'):
         GraphConfig(params_files=[broken], emulator=True, time_scale=0.5)
 
 
@@ -340,9 +340,9 @@ def test_time_scale_stretches_the_params_file_timeouts_not_the_defaults(tmp_path
 ])
 def test_params_file_node_keys_match_as_ros2_matches_them(key: str, fqn: str,
                                                           matches: bool) -> None:
-    from spine_control.bringup import _node_key_matches
+    from spine_control.params_file import node_pattern_matches
 
-    assert _node_key_matches(key, fqn) is matches
+    assert node_pattern_matches(key, fqn) is matches
 
 
 @pytest.mark.parametrize(('kwargs', 'message'), [

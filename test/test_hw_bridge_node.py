@@ -631,7 +631,8 @@ def test_a_refused_command_keeps_the_last_good_one(ros: RosHarness, mcus: list[F
     wait_diag(ros, diagnostics, lambda s, v: v['last_setpoint_seq_applied'] == str(good_seq),
               message='the good SETPOINT applied')
     # One at a time: the bridge keeps only the newest coil_current_command (NEWEST_QOS).
-    for count, bad in enumerate(([1.0, -0.5] * 5, [math.inf] * 10), start=1):
+    both_coils = [0.0, 0.0, 2.0, 2.0] + [0.0] * 6
+    for count, bad in enumerate(([1.0, -0.5] * 5, [math.inf] * 10, both_coils), start=1):
         publisher.publish(coil_command(bad))
         wait_diag(ros, diagnostics, lambda s, v, count=count: v['commands_refused'] == str(count),
                   message=f'{count} refused')
@@ -640,7 +641,9 @@ def test_a_refused_command_keeps_the_last_good_one(ros: RosHarness, mcus: list[F
     # Nothing was sent for them: the MCU still runs the good set-points.
     assert mcu.messages(Setpoint) == [setpoint_of(good)]
     assert values['last_setpoint_seq_applied'] == str(good_seq)
-    assert values['setpoints_sent'] == '1' and values['commands_refused'] == '2'
+    assert values['setpoints_sent'] == '1' and values['commands_refused'] == '3'
+    assert values['both_coils_commands'] == '1'
+    assert 'both coils of joint 2 on' in values['last_refusal']
 
 
 def setpoint_of(currents: Sequence[float]) -> Setpoint:

@@ -188,6 +188,25 @@ def test_setpoint_above_limit_refused_whole_and_does_not_feed_watchdog() -> None
     assert host.fw.setpoints_a[2] == 1.0 and not host.fw.watchdog_tripped
 
 
+def test_setpoint_with_both_coils_of_a_module_refused_whole() -> None:
+    """Never both coils of a joint (docs/wire_protocol.md §7.4): the whole frame is refused
+    with ACK BOTH_COILS, the previous set-points kept, the watchdog not fed; counted."""
+    host = Host()
+    host.enable()
+    host.run(0.01, currents(c0=1.0))
+    applied_seq = host.fw.last_setpoint_seq
+    seq = host.send(Setpoint(currents(c2=3.0, c3=3.0)))
+    assert host.acks[-1] == Ack(seq, MessageType.SETPOINT, AckStatus.BOTH_COILS)
+    assert host.fw.setpoints_a == list(currents(c0=1.0))
+    assert host.fw.last_setpoint_seq == applied_seq
+    seq = host.send(Setpoint(currents(c10=0.001, c11=0.001)))  # module 6 too
+    assert host.acks[-1] == Ack(seq, MessageType.SETPOINT, AckStatus.BOTH_COILS)
+    assert host.fw.counters.both_coils_refused == 2
+    host.run(0.06, currents(c8=1.0, c9=1.0))
+    assert host.fw.watchdog_tripped and host.fw.setpoints_a == [0.0] * 12
+    assert host.fw.stats()['both_coils_refused'] == 62
+
+
 def test_config_range_errors_refused_whole_and_valid_config_applied() -> None:
     host = Host()
     bad = [Config(current_limit_a=3.001), Config(watchdog_s=0.0), Config(watchdog_s=1.001),

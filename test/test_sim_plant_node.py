@@ -478,13 +478,17 @@ def test_bad_commands_are_refused_without_advancing_and_the_node_keeps_running(l
         return int(probe.diagnostics[-1]['commands_refused']) if probe.diagnostics else 0
 
     start_refused = refused()
-    bad = [[0.0] * 9, currents(j2c2=math.nan), currents(j3c1=-1.0), currents(j1c1=3.5)]
+    start_both = int(probe.diagnostics[-1]['both_coils_commands']) if probe.diagnostics else 0
+    bad = [[0.0] * 9, currents(j2c2=math.nan), currents(j3c1=-1.0),
+           currents(j4c1=3.0, j4c2=3.0), currents(j1c1=3.5)]
     for data in bad:
         probe.send(data)
     probe.spin_for(IDLE_S / 3)  # well inside the idle time: nothing may advance
     assert len(probe.states) == count, 'a refused command advanced the plant'
-    assert probe.spin_until(lambda: refused() >= start_refused + 4, 5.0)
+    assert probe.spin_until(lambda: refused() >= start_refused + 5, 5.0)
     assert probe.diagnostics[-1]['last_refusal'] == 'effort[0] (j1c1): 3.5 A above the 3 A limit'
+    assert int(probe.diagnostics[-1]['both_coils_commands']) == start_both + 1
+    assert 'both coils of joint 4 on (3 A, 3 A)' in plant.output()
     assert 'coil_current_command refused: effort: expected 10' in plant.output()
     # Still running: a good command advances exactly one period.
     count = len(probe.states)

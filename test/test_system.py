@@ -305,13 +305,22 @@ def test_bad_motion_commands_are_refused_and_the_motion_goes_on(
 
     session.wait_until(lambda: refused() is not None, 5.0, 'trajectory_generator diagnostics')
     before = refused()
-    session.recorder.publish_motion([0.0524, 1.0, 0.0, 0.0])
+    t_cmd = session.recorder.publish_motion([0.0524, 1.0, 0.0, 0.0])
     session.wait_sim(1.2)
     session.recorder.publish_motion(command)
     session.wait_until(lambda: (refused() or 0) > (before or 0), 10.0, f'refusal of {what}')
-    session.wait_sim(1.0)
+    # The wave starts when the generator takes the command (on a loaded machine once 0.2 s
+    # of sim time after it was sent): its one-period ramp is over 1 s after that.
+    data = session.recorder.arrays()
+    moving = (data['ref_t'] >= t_cmd) & np.any(data['ref_velocity'] != 0.0, axis=1)
+    assert np.any(moving), 'the swing did not start'
+    full_from = float(data['ref_t'][moving][0]) + 1.0 + 1e-3
+    session.wait_until(lambda: session.recorder.arrays()['ref_t'][-1] >= full_from + 1.0, 30.0,
+                       'a second of the swing at full amplitude')
+    data = session.recorder.arrays()
+    window = (data['ref_t'] >= full_from) & (data['ref_t'] <= full_from + 1.0)
     # The swing goes on with its 3 deg amplitude: the reference kept the current motion.
-    span = _span_deg(_recent(session, 1.0, 'ref_position'))
+    span = _span_deg(data['ref_position'][window])
     assert np.all(np.abs(span - 6.0) < 0.05), f'{what}: reference span {span} deg'
     session.graph.check()
     response = session.call(Trigger, f'{NAMESPACE}/trajectory_generator/stop', Trigger.Request())

@@ -184,6 +184,56 @@ def test_bad_commands_are_refused_and_the_motion_continues(ros):
     assert_matches(references.messages, wave)
 
 
+def test_foreign_joint_states_behind_in_time_are_refused_and_the_motion_continues(ros):
+    """Following joint_states (lockstep): a state stamped behind the reference time among
+    the plant's own (another publisher, stamp 0) is refused and counted, the motion goes on;
+    BACKWARD_RUN such states in a row, rising, are a restarted plant: the reference holds."""
+    from spine_control.nodes.trajectory_generator import BACKWARD_RUN
+
+    node = ros.add_node(TrajectoryGeneratorNode(
+        **ros.node_kwargs(follow_joint_states=True, publish_rate_hz=500.0)))
+    references = ros.record(JointState, '/spine/joint_reference')
+    diagnostics = ros.record(DiagnosticArray, '/diagnostics')
+    states = ros.publisher(JointState, '/spine/joint_states')
+    ros.wait_for_subscribers(states)
+    t0_ns = node.get_clock().now().nanoseconds
+    sent = [0]
+
+    def state_at(stamp_ns: int) -> JointState:
+        return make_joint_state(Time(sec=stamp_ns // 10**9, nanosec=stamp_ns % 10**9), P0,
+                                np.zeros(5))
+
+    def feed(count: int) -> None:
+        for _ in range(count):
+            states.publish(state_at(t0_ns + sent[0] * 2_000_000))
+            sent[0] += 1
+            ros.spin_for(0.002)
+
+    feed(20)
+    command(ros, [2.0 * DEG, 1.0, 0.0, 0.0])
+    wave = wait_for_new_trajectory(ros, node, None)
+    for _ in range(3):
+        states.publish(state_at(0))  # a hand-made message: stamp 0
+        feed(5)
+    assert node.active_trajectory is wave
+
+    def refused_states() -> int:
+        counts = [int(diagnostic_values(status).get('refused_states', 0))
+                  for status in diagnostic_status(diagnostics, NAME)]
+        return max(counts, default=0)
+
+    ros.spin_until(lambda: refused_states() == 3, timeout=5.0, message='3 refused states')
+    assert node.active_trajectory is wave
+    stamps = [seconds(msg.header.stamp) for msg in references.messages]
+    assert stamps == sorted(stamps) and min(stamps) > 0.0  # nothing published for stamp 0
+    # A restarted plant: its time starts again and rises.
+    for k in range(BACKWARD_RUN):
+        states.publish(state_at(k * 2_000_000))
+        ros.spin_for(0.005)
+    ros.spin_until(lambda: node.active_trajectory is None, timeout=5.0,
+                   message='hold after the restarted plant')
+
+
 def test_refusal_reasons_name_the_field(ros):
     node, _ = start_generator(ros)
     cases = {

@@ -45,6 +45,25 @@ COIL_LAYOUT: tuple[str, ...] = tuple(
 """Labels of the 10-element wire layout ``[j1c1, j1c2, …, j5c1, j5c2]`` of coil currents."""
 
 
+def both_coils_text(currents: Sequence[float]) -> str | None:
+    """Why wire-layout set-points ``[j1c1, j1c2, …]`` (A) are unsafe, or ``None``: the
+    first joint whose two coils both have a non-zero set-point.
+
+    Never both coils of a joint at once is a safety invariant of this actuator (the two
+    coils pull the same pin against each other: the current heats the coils and the
+    structure and does no work); the allocation never does it, so a command that does came
+    from elsewhere (a foreign publisher, a hand-made message) and is refused where it would
+    act: ``sim_plant``, ``hw_bridge`` and the MCU (ACK BOTH_COILS, docs/wire_protocol.md).
+    """
+    for index in range(0, len(currents) - 1, 2):
+        coil1, coil2 = currents[index], currents[index + 1]
+        if coil1 > 0.0 and coil2 > 0.0:
+            return (f'effort[{index}], effort[{index + 1}] ({COIL_LAYOUT[index]}, '
+                    f'{COIL_LAYOUT[index + 1]}): both coils of joint {index // 2 + 1} on '
+                    f'({coil1:g} A, {coil2:g} A); a joint takes one coil at a time')
+    return None
+
+
 @dataclass(frozen=True, eq=False)
 class Allocation:
     """Coil currents for one torque command.

@@ -36,6 +36,12 @@ from spine_control.core.cdr import (
     JointStateCodec,
 )
 from spine_control.core.params import N_JOINTS, ConfigError
+from spine_control.params_file import (
+    ParamsFileError,
+    node_pattern_matches,
+    params_files,
+    read_params_file,
+)
 
 JOINT_NAMES: tuple[str, ...] = tuple(f'joint_{index}' for index in range(1, N_JOINTS + 1))
 """Actuated joints, bottom to top, in the order of every array on the wire."""
@@ -689,6 +695,28 @@ def shutdown_executor(executor: Any) -> None:
     executor.shutdown()
 
 
+def undeclared_parameters(node: Node, sections: dict[str, dict[str, Any]]) -> list[str]:
+    """Keys of parameter-file sections that name ``node`` (their last token is its name, not
+    a wildcard) and match no parameter it declared: a typo, or a key for another node."""
+    name = node.get_fully_qualified_name()
+    unknown = []
+    for pattern, values in sections.items():
+        if pattern.rsplit('/', 1)[-1] != node.get_name() or not node_pattern_matches(pattern, name):
+            continue
+        unknown += [f'{pattern}: {key}' for key in values if not node.has_parameter(key)]
+    return unknown
+
+
+def _unknown_option_hint(unknown: Sequence[str]) -> str:
+    ros_like = [arg for arg in unknown if arg in ('--params-file', '-p', '--param', '-r',
+                                                   '--remap', '--log-level')
+                or ':=' in arg]
+    if ros_like:
+        return (f'ROS arguments go after --ros-args: did you mean --ros-args '
+                f'{" ".join(unknown)}?')
+    return 'see --help for the options; ROS arguments go after --ros-args'
+
+
 def run_node(
     factory: Callable[[], Node],
     args: Sequence[str] | None,
@@ -700,8 +728,11 @@ def run_node(
     Parses ``--help`` and ``--executor`` (one of :data:`EXECUTORS`, default
     :data:`DEFAULT_EXECUTOR`) with argparse before ROS starts (everything else goes to rclpy),
     builds the node with ``factory``, spins until SIGINT/SIGTERM (:class:`ShutdownRequest`)
-    and shuts down cleanly (exit 0). A parameter refused at start (out of range, wrong
-    length, unreadable file) is logged with its reason and gives exit code 2.
+    and shuts down cleanly (exit 0). Exit code 2, with the reason on stderr: an option this
+    executable does not know (ROS arguments belong after ``--ros-args``), a ``--params-file``
+    that is missing or not valid YAML, ROS arguments rcl refuses, a parameter refused at
+    start (out of range, wrong length, unreadable file). Keys of a parameter file that name
+    this node but match none of its parameters are warned about.
     """
     import argparse
     import sys
@@ -730,16 +761,37 @@ def run_node(
         help=f'rclpy executor to spin with (default {DEFAULT_EXECUTOR}: EventsExecutor)')
     # Only the arguments before --ros-args are ours; ROS arguments go to rclpy untouched.
     ros_start = argv.index('--ros-args') if '--ros-args' in argv else len(argv)
-    options, remaining = parser.parse_known_args(argv[1:ros_start])
-    remaining += argv[ros_start:]
+    options, unknown = parser.parse_known_args(argv[1:ros_start])
+    if unknown:
+        parser.error(f'unrecognized arguments: {" ".join(unknown)} '
+                     f'({_unknown_option_hint(unknown)})')
+    ros_args = argv[ros_start:]
+    sections: dict[str, dict[str, Any]] = {}
+    try:
+        for path in params_files(ros_args):
+            for pattern, values in read_params_file(path).items():
+                sections.setdefault(pattern, {}).update(values)
+    except ParamsFileError as error:
+        print(f'[ERROR] {error}', file=sys.stderr)
+        return 2
     node: Node | None = None
     executor: Any = None
     code = 0
+    initialised = False
     with ShutdownRequest() as request:
         try:
-            rclpy.init(args=[argv[0] if argv else 'node', *remaining],
-                       signal_handler_options=SignalHandlerOptions.NO)
+            try:
+                rclpy.init(args=[argv[0] if argv else 'node', *ros_args],
+                           signal_handler_options=SignalHandlerOptions.NO)
+            except RCLError as error:
+                print(f'[ERROR] ROS arguments refused ({" ".join(ros_args)}): {error}',
+                      file=sys.stderr)
+                return 2
+            initialised = True
             node = factory()
+            for key in undeclared_parameters(node, sections):
+                node.get_logger().warning(
+                    f'parameter file key matches no parameter of this node: {key}')
             executor, _ = create_executor(options.executor, [node])
             spin_until_shutdown(executor, request)
         except ExternalShutdownException:
@@ -747,7 +799,7 @@ def run_node(
         except (RCLError, RuntimeError):
             # A context shut down by other means than our signals (a callback) can leave a
             # publish or take failing on the invalid context: not an error then.
-            if rclpy.ok():
+            if rclpy.ok() or not initialised:
                 raise
         except (
             ParameterError,

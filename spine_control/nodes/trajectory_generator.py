@@ -91,6 +91,10 @@ MOTION_FIELDS = ('amplitude_rad', 'frequency_hz', 'phase_shift_rad', 'cycles')
 _AT_REST_RAD_S = 1e-9
 _SAME_POSITION_RAD = 1e-6
 _LOG_THROTTLE_S = 0.5
+BACKWARD_RUN = 5
+"""In ``follow_joint_states`` mode, joint_states stamped behind the reference time are refused
+(a foreign or hand-made message, e.g. stamp 0) unless this many come in a row, each later than
+the one before: that is a restarted plant, whose time starts again."""
 
 
 class ChainedTrajectory(Trajectory):
@@ -143,7 +147,11 @@ class TrajectoryGeneratorNode(Node):
         self._published = 0
         self._accepted = 0
         self._refused = 0
+        self._refused_states = 0
         self._last_refusal = ''
+        self._backward_run = 0
+        self._backward_last_ns = -1
+        self._clock_jumps = 0
 
         self._publisher = self.create_publisher(JointState, 'joint_reference', STREAM_QOS)
         self.create_subscription(
@@ -253,10 +261,15 @@ class TrajectoryGeneratorNode(Node):
         self.get_logger().info(f'new motion: {motion}')
 
     def _refuse(self, topic: str, error: Exception) -> None:
-        self._refused += 1
+        if topic == 'joint_states':
+            self._refused_states += 1
+            count = self._refused_states
+        else:
+            self._refused += 1
+            count = self._refused
         self._last_refusal = f'{topic}: {error}'
         self.get_logger().warning(
-            f'{topic} refused, keeping the current motion: {error}',
+            f'{topic} refused ({count} so far), keeping the current motion: {error}',
             throttle_duration_sec=_LOG_THROTTLE_S,
         )
 
@@ -271,9 +284,10 @@ class TrajectoryGeneratorNode(Node):
         """Sample the active trajectory at ``now_time`` and publish it as the reference."""
         t = now_time.nanoseconds * 1e-9
         if self._last_t is not None and t < self._last_t:
+            self._clock_jumps += 1
             self.get_logger().warning(
-                f'clock jumped back by {self._last_t - t:.3f} s: holding the reference'
-            )
+                f'clock jumped back by {self._last_t - t:.3f} s: holding the reference '
+                f'({self._clock_jumps} jumps so far)', throttle_duration_sec=_LOG_THROTTLE_S)
             self._trajectory = None
             self._motion = 'hold (clock jumped back)'
             self._state = TrajectoryPoint.at_rest(self._state.positions)
@@ -317,7 +331,19 @@ class TrajectoryGeneratorNode(Node):
         stamp_ns = state.stamp_ns
         last_ns = None if self._last_t is None else round(self._last_t * 1e9)
         elapsed_ns = None if last_ns is None else stamp_ns - last_ns
-        # A restarted plant starts its time again: publish (and hold) rather than wait.
+        if elapsed_ns is not None and elapsed_ns < 0:
+            # A restarted plant starts its time again (publish, and hold); one state behind
+            # among the plant's own is a foreign one and must not abort the motion.
+            run = self._backward_run + 1 if stamp_ns > self._backward_last_ns else 1
+            self._backward_run, self._backward_last_ns = run, stamp_ns
+            if run < BACKWARD_RUN:
+                self._refuse('joint_states', MessageError(
+                    f'header.stamp {stamp_ns * 1e-9:.3f} s is {-elapsed_ns * 1e-9:.3f} s behind '
+                    f'the reference time (another publisher on joint_states?); {BACKWARD_RUN} '
+                    'in a row are taken as a restarted plant'))
+                return
+        else:
+            self._backward_run, self._backward_last_ns = 0, -1
         if elapsed_ns is None or elapsed_ns < 0 or elapsed_ns >= self._period_ns - 1000:
             self._publish_at(Time(nanoseconds=stamp_ns,
                                   clock_type=self.get_clock().clock_type))
@@ -541,6 +567,8 @@ class TrajectoryGeneratorNode(Node):
             published=self._published,
             accepted_commands=self._accepted,
             refused_commands=self._refused,
+            refused_states=self._refused_states,
+            clock_jumps=self._clock_jumps,
             last_refusal=self._last_refusal or '-',
             motion=self._motion,
         )
