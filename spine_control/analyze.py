@@ -111,9 +111,13 @@ def requirement_report(
     )
 
 
-def requirement_summary(report: RequirementReport, motion: dict[str, float]) -> dict[str, Any]:
+def requirement_summary(report: RequirementReport, motion: dict[str, float],
+                        params: SpineParams | None = None) -> dict[str, Any]:
+    params = params if params is not None else SpineParams()
     return {
         'motion': motion,
+        'current_limit_a': params.current_limit_a,
+        'torque_limit_nm': params.torque_limit_nm,
         'feasible': bool(report.feasible),
         'joints': [
             {
@@ -199,7 +203,8 @@ def _print_requirement(summary: dict[str, Any]) -> None:
               f"{joint['peak_actuator_torque_nm']:13.3f}  {joint['capability_margin_nm']:11.3f}"
               f"  {'yes' if joint['feasible'] else 'NO'}")
     verdict = 'fits' if summary['feasible'] else 'does NOT fit'
-    print(f'The motion {verdict} within the 3 A capability with springs (torque limit applied).')
+    print(f"The motion {verdict} within the {summary['current_limit_a']:g} A capability with "
+          f"springs (torque limit {summary['torque_limit_nm']:g} N·m applied).")
 
 
 def _print_allocation(summary: dict[str, Any]) -> None:
@@ -279,7 +284,7 @@ def main(args: Sequence[str] | None = None) -> int:
                 'amplitude_deg': options.amplitude_deg,
                 'frequency_hz': options.frequency_hz,
                 'phase_deg': options.phase_deg,
-            })
+            }, params)
             if options.plot is not None:
                 from spine_control.plots import plot_requirement
 

@@ -1378,8 +1378,9 @@ class HwBridgeNode(LifecycleNode):
         except MessageError as error:
             self._counts['commands_refused'] += 1
             self._last_refusal = str(error)
-            self.get_logger().warning(f'coil_current_command refused: {error}',
-                                      throttle_duration_sec=_LOG_THROTTLE_S)
+            self.get_logger().warning(
+                f'coil_current_command refused ({self._counts["commands_refused"]} so far): '
+                f'{error}', throttle_duration_sec=_LOG_THROTTLE_S)
             return
         self._counts['currents_clamped'] += clamped
         if not self._active:

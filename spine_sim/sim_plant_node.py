@@ -544,7 +544,8 @@ class SimPlantNode(Node):
             self._refused += 1
             self._last_refusal = str(error)
             self.get_logger().warning(
-                f'coil_current_command refused: {error}', throttle_duration_sec=1.0
+                f'coil_current_command refused ({self._refused} so far): {error}',
+                throttle_duration_sec=1.0
             )
             return
         self._received += 1

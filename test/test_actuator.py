@@ -39,11 +39,12 @@ def _load_generator():
 
 
 def _random_map(seed: int = 0) -> TorqueMap:
-    """A non-separable, non-symmetric positive table on an uneven grid."""
+    """A non-separable, non-symmetric positive table on an uneven grid, growing with the
+    current (as the CSV loader requires)."""
     rng = np.random.default_rng(seed)
     angles = np.radians([-4.5, -3.0, -0.5, 1.0, 4.5])
     currents = np.array([0.0, 0.4, 1.0, 2.5, 3.0, 6.0])
-    table = rng.uniform(0.01, 2.0, size=(angles.size, currents.size))
+    table = np.cumsum(rng.uniform(0.01, 0.5, size=(angles.size, currents.size)), axis=1)
     return TorqueMap.from_arrays(angles, currents, table)
 
 
@@ -341,6 +342,10 @@ BAD_CSV_CASES = [
     ('angle_deg,1\n-4.5,0.02\n4.5,0.34\n', r'at least 2 currents'),
     ('angle_deg,2,3\n-4.5,0.08,0.2\n4.5,1.36,3\n', r'must span 1.0 A'),
     (GOOD_HEADER + '-4.5,0,0,0.08\n' + ROW_HIGH, r'coil 1.*> 0'),
+    (GOOD_HEADER + '-4.5,0,-0.02,0.08\n' + ROW_HIGH,
+     r'line 2, column 3 \(torque at 1 A\): -0.02 N·m has the wrong sign.*coil 1 torques'),
+    (GOOD_HEADER + ROW_LOW + '4.5,0,0.34,0.3\n',
+     r'line 3, column 4 \(torque at 2 A\).*less than \|0.34\| N·m at 1 A'),
 ]
 
 
@@ -398,3 +403,10 @@ def test_model_inductance_is_consistent_with_its_torque():
 def test_model_rejects_angles_where_its_gap_closes():
     with pytest.raises(ValueError, match='airgap'):
         ReluctanceModel().torque(math.radians(30.0), 1.0)
+
+
+def test_a_coil2_csv_with_a_positive_torque_is_refused(tmp_path):
+    (tmp_path / 'c1.csv').write_text(GOOD_HEADER + GOOD_ROWS)
+    (tmp_path / 'c2.csv').write_text(GOOD_HEADER + '-4.5,0,-1.36,-2\n4.5,0,0.02,-0.08\n')
+    with pytest.raises(ConfigError, match=r'c2.csv: line 3, column 3.*coil 2 torques are ≤ 0'):
+        load_torque_map_csv(tmp_path / 'c1.csv', tmp_path / 'c2.csv')

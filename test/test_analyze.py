@@ -98,3 +98,35 @@ def test_text_output_and_errors(capsys):
     assert '--amplitude-deg' in capsys.readouterr().err
     assert main(['allocate', '--angles-deg', '0', '1', '--torques-nm', '0.1']) == 2
     assert '--torques-nm' in capsys.readouterr().err
+
+
+def _model_file(tmp_path, **changes) -> str:
+    import yaml
+
+    from spine_control.resources import config_path
+
+    data = yaml.safe_load(config_path('spine_model.yaml').read_text())
+    for key, value in changes.items():
+        if value is None:
+            del data[key]
+        else:
+            data[key] = value
+    path = tmp_path / 'model.yaml'
+    path.write_text(yaml.safe_dump(data))
+    return str(path)
+
+
+def test_model_files_beyond_the_spine_or_incomplete_are_refused_and_text_uses_the_values(
+        capsys, tmp_path):
+    """A 30 A current limit would turn the 4.5 deg / 2 Hz swing into "fits": refused, as is a
+    model file missing a key; a lower limit is honoured and printed as loaded."""
+    swing = ['requirement', '--amplitude-deg', '4.5', '--frequency-hz', '2']
+    assert main(['--model-file', _model_file(tmp_path, current_limit_a=30), *swing]) == 2
+    assert 'current_limit_a: 30 is above the spine\'s 3' in capsys.readouterr().err
+    assert main(['--model-file', _model_file(tmp_path, module_mass_kg=None), *swing]) == 2
+    assert 'module_mass_kg: missing' in capsys.readouterr().err
+    assert main(['--model-file', _model_file(tmp_path, current_limit_a=2.0), 'requirement']) == 0
+    assert 'within the 2 A capability' in capsys.readouterr().out
+    assert main(['requirement']) == 0
+    assert 'within the 3 A capability with springs (torque limit 1.5 N·m' in (
+        capsys.readouterr().out)

@@ -80,3 +80,29 @@ def test_malformed_yaml_and_missing_file_name_the_file(tmp_path):
     top.write_text('- 1\n- 2\n')
     with pytest.raises(ConfigError, match='expected a YAML mapping'):
         load_spine_params(top)
+
+
+@pytest.mark.parametrize(('key', 'message'), [
+    ('module_mass_kg', 'module_mass_kg: missing'),
+    ('pin_damping_nms_per_rad', 'pin_damping_nms_per_rad: missing'),
+])
+def test_every_key_of_the_model_file_is_required(key, message):
+    data = _shipped()
+    del data[key]
+    with pytest.raises(ConfigError, match=message):
+        params_from_mapping(data)
+    data = _shipped()
+    del data['springs']['lever_arm_m']
+    with pytest.raises(ConfigError, match=r'springs\.lever_arm_m: missing'):
+        params_from_mapping(data)
+
+
+@pytest.mark.parametrize(('key', 'value'), [
+    ('current_limit_a', 3.01), ('torque_limit_nm', 2.0), ('joint_range_deg', 6.0)])
+def test_ratings_and_travel_may_be_lowered_not_raised(key, value):
+    data = _shipped()
+    data[key] = value
+    with pytest.raises(ConfigError, match=f'{key}: {value:g} is above the spine'):
+        params_from_mapping(data)
+    data[key] = 0.5
+    assert getattr(params_from_mapping(data), key) == 0.5

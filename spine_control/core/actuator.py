@@ -277,7 +277,7 @@ def _parse_float(text: str, where: str, path: Path) -> float:
     return value
 
 
-def _read_grid_csv(path: Path) -> TorqueGrid:
+def _read_grid_csv(path: Path, sign: float = 1.0) -> TorqueGrid:
     try:
         with path.open(newline='', encoding='utf-8-sig') as handle:  # -sig: tolerate Excel BOM
             rows = [
@@ -332,6 +332,19 @@ def _read_grid_csv(path: Path) -> TorqueGrid:
                 f'{path}: line {lines[k + 1]}, column 1: angles must be strictly increasing, '
                 f'but {angles[k]:g} deg follows {angles[k - 1]:g} deg'
             )
+    coil = 'coil 1' if sign > 0 else 'coil 2'
+    for (line, _), values in zip(rows[1:], table, strict=True):
+        for col, (value, current) in enumerate(zip(values, currents, strict=True)):
+            where = f'{path}: line {line}, column {col + 2} (torque at {current:g} A)'
+            if sign * value < 0.0:
+                raise ConfigError(
+                    f'{where}: {value:g} N·m has the wrong sign: a coil only pulls, so {coil} '
+                    f'torques are {"≥" if sign > 0 else "≤"} 0 (docs/model.md, "CSV format")')
+            if col and sign * value < sign * values[col - 1]:
+                raise ConfigError(
+                    f'{where}: |{value:g}| N·m is less than |{values[col - 1]:g}| N·m at '
+                    f'{currents[col - 1]:g} A: the torque magnitude must not fall as the '
+                    'current grows')
     try:
         return TorqueGrid(np.radians(angles), currents, table)
     except ConfigError as error:
@@ -350,11 +363,12 @@ def load_torque_map_csv(path: str | Path, coil2_path: str | Path | None = None) 
     Raises:
         ConfigError: naming the file, the line/column and the fault (unreadable or empty
             file, non-numeric or non-finite cell, ragged row, non-increasing grid, fewer than
-            2 angles or currents, no 1 A in the current range, 1 A curve of the wrong sign).
+            2 angles or currents, no 1 A in the current range, a torque of the wrong sign
+            (coil 1 ≥ 0, coil 2 ≤ 0) or one whose magnitude falls as the current grows).
     """
     path = Path(path)
     coil1 = _read_grid_csv(path)
-    coil2 = None if coil2_path is None else _read_grid_csv(Path(coil2_path))
+    coil2 = None if coil2_path is None else _read_grid_csv(Path(coil2_path), sign=-1.0)
     try:
         return TorqueMap(coil1, coil2)
     except ConfigError as error:

@@ -123,6 +123,15 @@ _POSITIVE = {
     'torque_limit_nm',
 }
 _NON_NEGATIVE = {'top_core_com_distance_m', 'top_core_inertia_kgm2', 'pin_damping_nms_per_rad'}
+PHYSICAL_LIMITS = {
+    'current_limit_a': 3.0,
+    'torque_limit_nm': 1.5,
+    'joint_range_deg': 4.5,
+}
+"""Upper bounds of the actuator's ratings and the pins' travel (paper Sec. II-A, II-D): a model
+file may lower them (a gentler test), never raise them, since the safety limits every node
+enforces are these."""
+
 _SPRING_KEYS = {
     'spring_1_rate_lbs_per_in',
     'spring_2_rate_lbs_per_in',
@@ -163,6 +172,10 @@ def _springs_from_mapping(data: Any) -> SpringSpec:
     if unknown:
         first = sorted(unknown)[0]
         raise ConfigError(f'springs.{first}: unknown key (known: {sorted(_SPRING_KEYS)})')
+    missing = sorted(_SPRING_KEYS - set(data))
+    if missing:
+        raise ConfigError(f'springs.{missing[0]}: missing (every key of the model file is '
+                          'required; lever_arm_m may be null)')
     kwargs: dict[str, Any] = {}
     for key in ('spring_1_rate_lbs_per_in', 'spring_2_rate_lbs_per_in'):
         if key in data:
@@ -179,9 +192,10 @@ def params_from_mapping(data: Any, source: str = '<mapping>') -> SpineParams:
     """Build :class:`SpineParams` from a parsed YAML mapping, validating every field.
 
     Raises:
-        ConfigError: on an unknown key, a non-number, NaN/inf, a non-positive mass or
-            length, or a spring count list of the wrong length. The message starts with
-            the source and the field name.
+        ConfigError: on a missing or unknown key, a non-number, NaN/inf, a non-positive mass
+            or length, a current limit, torque limit or joint range above the spine's
+            (:data:`PHYSICAL_LIMITS`), or a spring count list of the wrong length. The
+            message starts with the source and the field name.
     """
     if not isinstance(data, Mapping):
         kind = type(data).__name__
@@ -196,6 +210,15 @@ def params_from_mapping(data: Any, source: str = '<mapping>') -> SpineParams:
                 kwargs[key] = _springs_from_mapping(value)
             else:
                 kwargs[key] = _number(key, value, positive=key in _POSITIVE)
+                if key in PHYSICAL_LIMITS and kwargs[key] > PHYSICAL_LIMITS[key]:
+                    raise ConfigError(
+                        f'{key}: {kwargs[key]:g} is above the spine\'s {PHYSICAL_LIMITS[key]:g} '
+                        f'(range (0, {PHYSICAL_LIMITS[key]:g}]; a model file may lower a '
+                        'rating or the travel, not raise it)')
+        missing = sorted(known - set(data))
+        if missing:
+            raise ConfigError(f'{missing[0]}: missing (every key of the model file is required; '
+                              'the shipped config/spine_model.yaml lists them all)')
         params = SpineParams(**kwargs)
         if params.com_distance_m > params.link_length_m:
             raise ConfigError(

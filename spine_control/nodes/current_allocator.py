@@ -165,7 +165,8 @@ class CurrentAllocatorNode(Node):
 
     def _refuse(self, topic: str, error: Exception) -> None:
         self._last_refusal = f'{topic}: {error}'
-        self.get_logger().warning(f'{topic} refused: {error}',
+        count = self._refused_states + self._refused_commands
+        self.get_logger().warning(f'{topic} refused ({count} refused so far): {error}',
                                   throttle_duration_sec=_LOG_THROTTLE_S)
 
     def _subscribe_states(self) -> None:

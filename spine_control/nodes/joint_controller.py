@@ -327,7 +327,8 @@ class JointControllerNode(Node):
 
     def _refuse(self, topic: str, error: Exception) -> None:
         self._last_refusal = f'{topic}: {error}'
-        self.get_logger().warning(f'{topic} refused: {error}',
+        count = self._refused_states + self._refused_references
+        self.get_logger().warning(f'{topic} refused ({count} refused so far): {error}',
                                   throttle_duration_sec=_LOG_THROTTLE_S)
 
     def _on_joint_reference(self, data: bytes) -> None:
