@@ -145,6 +145,7 @@ from spine_hw_bridge.protocol import (
     MessageType,
     SequenceTracker,
     Setpoint,
+    SetpointAt,
     State,
     encode_frame,
     wire_size,
@@ -193,6 +194,14 @@ _SETPOINT_PAYLOAD = struct.Struct('<BBH' + Setpoint.STRUCT.format.lstrip('<') + 
 """A whole SETPOINT payload (header, body, CRC): the firmware's fast receive path."""
 
 _SETPOINT_WIRE_SIZE = wire_size(MessageType.SETPOINT)
+
+_SETPOINT_AT_PAYLOAD = struct.Struct('<BBH' + SetpointAt.STRUCT.format.lstrip('<') + 'I')
+"""A whole SETPOINT_AT payload: the fast receive path, as for SETPOINT."""
+
+_SETPOINT_AT_WIRE_SIZE = wire_size(MessageType.SETPOINT_AT)
+
+TIMED_QUEUE_CAPACITY = 64
+"""SETPOINT_ATs the firmware holds until their release time (the oldest dropped beyond)."""
 
 _OVER_CURRENT_BIT = int(FaultFlags.OVER_CURRENT)
 _WATCHDOG_BIT = int(FaultFlags.WATCHDOG)
@@ -323,6 +332,13 @@ class FirmwareCounters:
     both_coils_refused: int = 0
     """SETPOINTs refused because both coils of a module were non-zero (ACK BOTH_COILS)."""
     setpoints_stale: int = 0
+    timed_setpoints: int = 0
+    """SETPOINT_ATs accepted (queued, or applied at once when already due)."""
+    late_setpoints: int = 0
+    """SETPOINT_ATs that arrived at or after their release time (applied on arrival)."""
+    timed_dropped: int = 0
+    """Queued SETPOINT_ATs dropped: superseded by a newer one due no later, by a plain
+    SETPOINT, or by a full queue (:data:`TIMED_QUEUE_CAPACITY`)."""
     watchdog_trips: int = 0
     last_watchdog_gap_ms: float | None = None
     """MCU time from the last valid SETPOINT to the last watchdog trip, ms."""
@@ -374,6 +390,9 @@ class McuFirmware:
         self.under_voltage = self._bus_voltage_v < UNDER_VOLTAGE_V
         self.setpoints_a = [0.0] * NUM_COILS
         self.last_setpoint_seq = 0
+        self._slack_us = 0
+        self._timed: deque[tuple[int, int, list[float], int]] = deque()
+        """Queued SETPOINT_ATs, due time increasing: (due µs unwrapped, seq, A, slack µs)."""
         self.encoder_faults = [False] * NUM_JOINTS
         self._encoder_fault_bits = 0
         self._t0: float | None = None
@@ -530,6 +549,9 @@ class McuFirmware:
             'heartbeat_acks': c.heartbeat_acks,
             'setpoints_applied': c.setpoints_applied,
             'both_coils_refused': c.both_coils_refused,
+            'timed_setpoints': c.timed_setpoints,
+            'late_setpoints': c.late_setpoints,
+            'timed_dropped': c.timed_dropped,
             'setpoints_stale': c.setpoints_stale,
             'last_setpoint_seq': self.last_setpoint_seq,
             'watchdog_trips': c.watchdog_trips,
@@ -550,40 +572,49 @@ class McuFirmware:
             self.counters.heartbeat_acks += 1
 
     def _receive_setpoint(self, data: bytes) -> bool:
-        """Fast path of :meth:`receive` for the common input, exactly one whole valid SETPOINT
-        frame with nothing buffered: decoded and checked here (COBS, length, CRC, version,
-        type; what :func:`~spine_hw_bridge.protocol.decode_payload` checks) and counted in
-        the decoder's ``frames_ok`` as the decoder would. Anything else returns False with
-        the decoder untouched, for :meth:`FrameDecoder.feed` to process."""
-        size = _SETPOINT_WIRE_SIZE
-        if (type(data) is not bytes or len(data) != size or data.find(0) != size - 1
-                or self.decoder.buffered):
+        """Fast path of :meth:`receive` for the common input, exactly one whole valid
+        SETPOINT or SETPOINT_AT frame with nothing buffered: decoded and checked here (COBS,
+        length, CRC, version, type; what :func:`~spine_hw_bridge.protocol.decode_payload`
+        checks) and counted in the decoder's ``frames_ok`` as the decoder would. Anything
+        else returns False with the decoder untouched, for :meth:`FrameDecoder.feed`."""
+        size = len(data) if type(data) is bytes else 0
+        if size == _SETPOINT_WIRE_SIZE:
+            layout, expected = _SETPOINT_PAYLOAD, MessageType.SETPOINT
+        elif size == _SETPOINT_AT_WIRE_SIZE:
+            layout, expected = _SETPOINT_AT_PAYLOAD, MessageType.SETPOINT_AT
+        else:
+            return False
+        if data.find(0) != size - 1 or self.decoder.buffered:
             return False
         try:
             payload = cobs.decode(data[:-1])
         except cobs.DecodeError:
             return False
-        if len(payload) != _SETPOINT_PAYLOAD.size:
+        if len(payload) != layout.size:
             return False
-        version, kind, seq, *raw, crc = _SETPOINT_PAYLOAD.unpack(payload)
-        if (version != PROTOCOL_VERSION or kind != MessageType.SETPOINT
+        version, kind, seq, *raw, crc = layout.unpack(payload)
+        if (version != PROTOCOL_VERSION or kind != expected
                 or zlib.crc32(payload[:-_CRC.size]) != crc):
             return False
         self.decoder.frames_ok += 1
-        if self._rx_seq.update(seq).is_new:
+        if not self._rx_seq.update(seq).is_new:
+            self.counters.setpoints_stale += 1
+        elif expected == MessageType.SETPOINT:
             self._on_setpoint(seq, tuple([value / 1000 for value in raw]))
         else:
-            self.counters.setpoints_stale += 1
+            self._on_setpoint_at(seq, raw[0], tuple([value / 1000 for value in raw[1:]]))
         return True
 
     def _handle(self, frame: Frame) -> None:
         result = self._rx_seq.update(frame.seq)
         message = frame.message
-        if isinstance(message, Setpoint):
+        if isinstance(message, Setpoint | SetpointAt):
             if not result.is_new:
                 self.counters.setpoints_stale += 1
-                return
-            self._on_setpoint(frame.seq, message.currents_a)
+            elif isinstance(message, SetpointAt):
+                self._on_setpoint_at(frame.seq, message.release_mcu_time_us, message.currents_a)
+            else:
+                self._on_setpoint(frame.seq, message.currents_a)
         elif isinstance(message, Enable):
             self._rx_seq.reset()
             self._set_enabled(bool(message.enabled))
@@ -593,25 +624,69 @@ class McuFirmware:
         elif isinstance(message, Config):
             self._on_config(frame.seq, message)
 
-    def _on_setpoint(self, seq: int, currents_a: tuple[float, ...]) -> None:
+    def _refused(self, seq: int, kind: MessageType, currents_a: tuple[float, ...]) -> bool:
+        """§7.4 checks 2-4 of a SETPOINT or SETPOINT_AT; True (and the ACK sent) if refused."""
         if not self.enabled:
-            self._reply(Ack(seq, MessageType.SETPOINT, AckStatus.DISABLED))
-            return
+            self._reply(Ack(seq, kind, AckStatus.DISABLED))
+            return True
         # round() is monotonic: the largest value decides (values are whole mA on the wire).
         if round(max(currents_a) * 1000) > round(self.config.current_limit_a * 1000):
-            self._reply(Ack(seq, MessageType.SETPOINT, AckStatus.LIMIT))
-            return
+            self._reply(Ack(seq, kind, AckStatus.LIMIT))
+            return True
         for index in range(0, len(currents_a), 2):
             if currents_a[index] > 0.0 and currents_a[index + 1] > 0.0:
                 # Never both coils of a module: the whole frame is refused, as for LIMIT.
                 self.counters.both_coils_refused += 1
-                self._reply(Ack(seq, MessageType.SETPOINT, AckStatus.BOTH_COILS))
-                return
+                self._reply(Ack(seq, kind, AckStatus.BOTH_COILS))
+                return True
+        return False
+
+    def _apply(self, seq: int, currents_a: Sequence[float], slack_us: int) -> None:
         self.setpoints_a = list(currents_a)
         self._last_valid_us = self._steps * self._h_us
         self.watchdog_tripped = False
         self.last_setpoint_seq = seq
+        self._slack_us = min(0x7FFF, max(-0x8000, slack_us))
         self.counters.setpoints_applied += 1
+
+    def _on_setpoint(self, seq: int, currents_a: tuple[float, ...]) -> None:
+        if self._refused(seq, MessageType.SETPOINT, currents_a):
+            return
+        if self._timed:  # a plain set-point (a stop, the stale-input zeros) acts now, alone
+            self.counters.timed_dropped += len(self._timed)
+            self._timed.clear()
+        self._apply(seq, currents_a, 0)
+
+    def _on_setpoint_at(self, seq: int, release_us: int, currents_a: tuple[float, ...]) -> None:
+        if self._refused(seq, MessageType.SETPOINT_AT, currents_a):
+            return
+        self.counters.timed_setpoints += 1
+        now_us = self._steps * self._h_us
+        ahead = (release_us - now_us) & 0xFFFFFFFF
+        if ahead == 0 or ahead >= 0x80000000:  # due or past (u32 MCU time wraps)
+            self.counters.late_setpoints += int(ahead != 0)
+            self._apply(seq, currents_a, ahead - (1 << 32) if ahead else 0)
+            return
+        timed = self._timed
+        due_us = now_us + ahead
+        while timed and timed[-1][0] >= due_us:  # superseded: this one is newer, due no later
+            timed.pop()
+            self.counters.timed_dropped += 1
+        if len(timed) == TIMED_QUEUE_CAPACITY:
+            timed.popleft()
+            self.counters.timed_dropped += 1
+        timed.append((due_us, seq, list(currents_a), ahead))
+
+    def _release_due(self, now_us: int) -> None:
+        """Apply the queued SETPOINT_ATs due by ``now_us`` (the newest of them acts)."""
+        timed = self._timed
+        due = None
+        while timed and timed[0][0] <= now_us:
+            if due is not None:
+                self.counters.timed_dropped += 1  # due in the same sample: never acted
+            due = timed.popleft()
+        if due is not None:
+            self._apply(due[1], due[2], due[3])
 
     def _on_config(self, seq: int, message: Config) -> None:
         if message.mcu_range_errors():
@@ -628,6 +703,7 @@ class McuFirmware:
 
     def _set_enabled(self, enabled: bool) -> None:
         self.setpoints_a = [0.0] * NUM_COILS
+        self._timed.clear()
         self.driver.reset_integrators()
         self.watchdog_tripped = False
         self._over_us = 0
@@ -661,6 +737,8 @@ class McuFirmware:
     def _sample(self) -> None:
         """One firmware sample (one physics step)."""
         start_us = self._steps * self._h_us
+        if self._timed:
+            self._release_due(start_us)
         self._check_watchdog(start_us)
         self._check_injections(start_us * 1e-6)
         self._check_under_voltage()
@@ -784,7 +862,7 @@ class McuFirmware:
             min(0xFFFF, max(0, round(self._bus_voltage_v * 100))),
             self._fault_word(),
             self.last_setpoint_seq,
-            0,
+            self._slack_us,
         )
         self._last_state_sample_us = now_us
         period_us = 1e6 / self.config.state_rate_hz

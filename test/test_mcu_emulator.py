@@ -49,6 +49,7 @@ from spine_hw_bridge.protocol import (
     MessageType,
     SequenceTracker,
     Setpoint,
+    SetpointAt,
     State,
     encode_frame,
 )
@@ -205,6 +206,44 @@ def test_setpoint_with_both_coils_of_a_module_refused_whole() -> None:
     host.run(0.06, currents(c8=1.0, c9=1.0))
     assert host.fw.watchdog_tripped and host.fw.setpoints_a == [0.0] * 12
     assert host.fw.stats()['both_coils_refused'] == 62
+
+
+def test_setpoint_at_acts_from_its_release_time_and_states_report_the_slack() -> None:
+    """SETPOINT_AT (§7.4): held until the MCU time it names, then applied (watchdog fed,
+    ``last_setpoint_seq``), the STATE carrying release − arrival; one already due acts at
+    once with a negative slack; a plain SETPOINT acts now and drops the queued ones; a newer
+    one due no later supersedes a queued one."""
+    host = Host()
+    host.enable()
+    host.run(0.01, currents(c0=1.0))
+    now_us = host.fw.mcu_time_us
+    seq = host.send(SetpointAt(now_us + 5000, currents(c2=2.0)))
+    host.run(0.004)
+    assert host.fw.setpoints_a == list(currents(c0=1.0))  # not yet
+    host.run(0.002)
+    assert host.fw.setpoints_a == list(currents(c2=2.0)) and host.fw.last_setpoint_seq == seq
+    assert host.last.last_setpoint_seq == seq and host.last.setpoint_slack_us == 5000
+    # Late: released 3 ms ago, applied on arrival, slack -3000 µs.
+    late = host.send(SetpointAt(host.fw.mcu_time_us - 3000, currents(c4=0.5)))
+    host.run(0.001)
+    assert host.fw.last_setpoint_seq == late and host.last.setpoint_slack_us == -3000
+    assert host.fw.counters.late_setpoints == 1
+    # Queued, then a stop (plain SETPOINT of zeros): the queued one never acts.
+    host.send(SetpointAt(host.fw.mcu_time_us + 4000, currents(c6=1.0)))
+    stop = host.send(Setpoint(currents()))
+    host.run(0.006)
+    assert host.fw.setpoints_a == [0.0] * 12 and host.fw.last_setpoint_seq == stop
+    assert host.last.setpoint_slack_us == 0
+    # A newer one due earlier supersedes the queued one.
+    base = host.fw.mcu_time_us
+    host.send(SetpointAt(base + 6000, currents(c0=3.0)))
+    newer = host.send(SetpointAt(base + 3000, currents(c1=0.2)))
+    host.run(0.008, None)
+    assert host.fw.last_setpoint_seq == newer and host.fw.setpoints_a == list(currents(c1=0.2))
+    assert host.fw.counters.timed_dropped == 2  # the one before the stop, the superseded one
+    # The same checks as SETPOINT: both coils refused with ACK BOTH_COILS.
+    seq = host.send(SetpointAt(host.fw.mcu_time_us + 2000, currents(c0=1.0, c1=1.0)))
+    assert host.acks[-1] == Ack(seq, MessageType.SETPOINT_AT, AckStatus.BOTH_COILS)
 
 
 def test_config_range_errors_refused_whole_and_valid_config_applied() -> None:

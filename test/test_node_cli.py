@@ -127,3 +127,15 @@ def test_params_file_reader_flattens_nesting_and_names_bad_sections(tmp_path: Pa
     bad.write_text('/**/sim_plant:\n  ros__parameters: 3\n')
     with pytest.raises(ParamsFileError, match=r"'/\*\*/sim_plant/ros__parameters' must be a"):
         read_params_file(str(bad))
+
+
+def test_spine_bringup_refuses_a_malformed_params_file_before_starting_anything(
+        tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
+    from spine_control.bringup import main
+
+    broken = tmp_path / 'broken.yaml'
+    broken.write_text('/**/joint_controller:\n  ros__parameters:\n    kp: [1.0,\n')
+    with pytest.raises(SystemExit) as exit_info:
+        main(['--params-file', str(broken)])
+    assert exit_info.value.code == 2
+    assert f'--params-file {broken}: not valid YAML at line 4' in capsys.readouterr().err
