@@ -54,17 +54,29 @@ Topics (relative names; the nodes run in ``/spine`` by default):
 * service ``~/enable`` (std_srvs/SetBool): ``true`` = configure (if needed) + activate,
   ``false`` = deactivate — the same transitions as ``ros2 lifecycle set``.
 
-Latency. Each SETPOINT sent for a stamped command remembers the command's stamp under its
-host sequence number (:class:`LoopLatency`). The first STATE whose ``last_setpoint_seq``
-reports that SETPOINT applied gives one sample: the stamp of the ``joint_states`` published
-for that STATE − the command's stamp, i.e. from the state the command answers to the first
-state the MCU sampled with it applied, both on one clock (host read times with
-``clock_source: host``, MCU sample times with ``mcu``). It is an **upper bound** on the true
-state → application latency, by at most one STATE period (the MCU applies a SETPOINT on
-arrival, the next STATE reports it; with host stamps also the jitter of the host's reads).
-Unstamped commands give no sample (with ``clock_source: mcu`` the first STATE is stamped
-0, so the answer to it is one); a SETPOINT superseded before any STATE reported it gives
-none either (a STATE reports only the newest applied one).
+Playout (``command_playout``, default true). A stamped command is sent as SETPOINT_AT
+with a release time: the MCU time of the STATE it answers (the bridge remembers the MCU
+time of the last :data:`STAMP_MEMORY` states it published) + the playout, the 90th
+percentile of the recent arrival ages rounded up to whole STATE periods (at most
+:data:`MAX_PLAYOUT_S`; 0 = act on arrival before any is known). The MCU holds it until then
+(docs/wire_protocol.md §7.4), so every on-time command acts the same time after its state,
+whatever the host's scheduling and the link did to it — the jitter buffer ``sim_plant``
+has in paced mode, which the delay compensation needs beyond ~10 ms (docs/control.md). The
+arrival ages come back exactly in each STATE's ``setpoint_slack_us`` (release − arrival).
+Unstamped commands (the stale-input zeros, a hand-made command) and commands whose state is
+no longer remembered go as plain SETPOINTs, acting at once (and discarding the queued ones).
+
+Latency. Each set-point sent for a stamped command remembers the command's stamp under its
+host sequence number (:class:`LoopLatency`); the first STATE whose ``last_setpoint_seq``
+reports it applied gives one sample. For a SETPOINT_AT it is exact, in MCU time: from the
+state it answers to its release time (or its arrival, when it came late). For a plain
+SETPOINT it is the stamp of the ``joint_states`` published for that STATE − the command's
+stamp, both on one clock (host read times with ``clock_source: host``, MCU sample times with
+``mcu``): an **upper bound** on the true state → application latency, by at most one STATE
+period (the MCU applies a SETPOINT on arrival, the next STATE reports it; with host stamps
+also the jitter of the host's reads). Unstamped commands give no sample (with
+``clock_source: mcu`` the first STATE is stamped 0, so the answer to it is one); a
+set-point superseded before any STATE reported it gives none either.
 
 Lifecycle (``ros2 lifecycle set /spine/hw_bridge <transition>``):
 
@@ -179,6 +191,7 @@ from spine_hw_bridge.protocol import (
     MessageType,
     SequenceTracker,
     Setpoint,
+    SetpointAt,
     State,
     encode_frame,
     next_seq,
@@ -204,6 +217,12 @@ PENDING_SETPOINTS = 256
 beyond the MCU watchdog); a longer-unconfirmed one is forgotten without a sample."""
 LATENCY_PERIOD_S = 0.1
 """Period of ``loop_latency``, s (10 Hz)."""
+AGE_WINDOW = 1000
+"""SETPOINT_AT arrival ages the playout is computed from (the newest; 1 s at 1 kHz)."""
+MAX_PLAYOUT_S = 0.1
+"""Longest command playout the bridge asks of the MCU, s (the controller's longest horizon)."""
+STAMP_MEMORY = 512
+"""Published states whose MCU time the bridge remembers, to time the commands answering them."""
 WAKE_DELAY_S = 0.0005
 """The executor's wake-up timer fires this long after the reader thread resets it, s."""
 RX_QUEUE_LEN = 512
@@ -231,7 +250,7 @@ CONFIG_PARAMETERS = ('current_limit_a', 'pi_kp_v_per_a', 'pi_ki_v_per_a_s', 'wat
                      'state_rate_hz')
 """Parameters sent in CONFIG; a run-time change re-sends CONFIG while active."""
 RUNTIME_PARAMETERS = frozenset(
-    CONFIG_PARAMETERS + CALIBRATION_PARAMETERS + ('velocity_cutoff_hz',))
+    CONFIG_PARAMETERS + CALIBRATION_PARAMETERS + ('velocity_cutoff_hz', 'command_playout'))
 """Parameters applied at once; every other one takes effect at the next configure."""
 
 
@@ -387,8 +406,9 @@ class LoopLatency:
 
     def __init__(self) -> None:
         self._lock = threading.Lock()
-        self._pending: collections.deque[tuple[int, int]] = collections.deque(
+        self._pending: collections.deque[tuple[int, int, int, int]] = collections.deque(
             maxlen=PENDING_SETPOINTS)
+        self._ages_us: collections.deque[int] = collections.deque(maxlen=AGE_WINDOW)
         self._samples: collections.deque[float] = collections.deque(maxlen=LATENCY_WINDOW)
         self._recent: collections.deque[tuple[int, float]] = collections.deque(
             maxlen=RECENT_LATENCY_CAPACITY)
@@ -399,30 +419,51 @@ class LoopLatency:
         with self._lock:
             self._pending.clear()
 
-    def sent(self, seq: int, stamp_ns: int) -> None:
+    def sent(self, seq: int, stamp_ns: int, release_us: int = -1, state_mcu_us: int = 0) -> None:
         """A SETPOINT with host sequence number ``seq`` answering the state stamped
-        ``stamp_ns`` (ns, > 0) is about to be written."""
+        ``stamp_ns`` (ns, > 0) is about to be written; for a SETPOINT_AT also its release
+        time and the MCU time of that state (µs, u32)."""
         with self._lock:
-            self._pending.append((seq, stamp_ns))
+            self._pending.append((seq, stamp_ns, release_us, state_mcu_us))
 
-    def applied(self, seq: int, stamp_ns: int) -> float | None:
+    def applied(self, seq: int, stamp_ns: int, slack_us: int = 0) -> float | None:
         """A STATE published with stamp ``stamp_ns`` (ns) reports SETPOINT ``seq`` as the
-        last one applied; returns the new sample, s, or None."""
+        last one applied (with ``setpoint_slack_us``); returns the new sample, s, or None.
+
+        A SETPOINT_AT's sample is exact, from MCU times: it acted at its release time, or on
+        arrival (release − slack) when it came late; its arrival age (arrival − the state's
+        MCU time) is kept for :meth:`playout_us`."""
         with self._lock:
             self._newest_stamp_ns = stamp_ns
             pending = self._pending
             while pending:
-                oldest, command_ns = pending[0]
+                oldest, command_ns, release_us, state_mcu_us = pending[0]
                 behind = (seq - oldest) % SEQ_MODULUS
                 if behind >= SEQ_MODULUS // 2:
                     return None  # the oldest remembered one is newer: not applied yet
                 pending.popleft()
                 if behind == 0:
-                    latency_s = (stamp_ns - command_ns) / NS_PER_S
+                    if release_us >= 0:
+                        acted_us = (release_us - min(slack_us, 0) - state_mcu_us) % (1 << 32)
+                        self._ages_us.append((release_us - slack_us - state_mcu_us) % (1 << 32))
+                        latency_s = acted_us * 1e-6
+                    else:
+                        latency_s = (stamp_ns - command_ns) / NS_PER_S
                     self._samples.append(latency_s)
                     self._recent.append((stamp_ns, latency_s))
                     return latency_s
             return None
+
+    def playout_us(self, period_us: int) -> int:
+        """The release delay that makes 90 % of the recent SETPOINT_ATs arrive in time: the
+        90th percentile of their arrival ages, rounded up to whole periods, at most
+        :data:`MAX_PLAYOUT_S`; 0 (act on arrival) before any."""
+        with self._lock:
+            ages = sorted(self._ages_us)
+        if not ages:
+            return 0
+        p90 = ages[min(len(ages) - 1, int(0.9 * len(ages)))]
+        return min(-(-p90 // period_us) * period_us, round(MAX_PLAYOUT_S * 1e6))
 
     def recent_p90(self) -> float | None:
         """90th percentile of the samples taken within :data:`RECENT_LATENCY_S` of stamp
@@ -843,6 +884,10 @@ class HwBridgeNode(LifecycleNode):
         self._port_error = ''
         self._rtts_ms: collections.deque[float] = collections.deque(maxlen=HEARTBEAT_WINDOW)
         self._latency = LoopLatency()
+        self._state_times: collections.deque[tuple[int, int]] = collections.deque(
+            maxlen=STAMP_MEMORY)  # (joint_states stamp ns, MCU time µs) of the published states
+        self._playout_us = 0
+        self._playout = bool(self._param('command_playout'))
         self._config_seq: int | None = None
         self._config_status = 'not sent'
         self._counts = collections.Counter[str]()
@@ -933,6 +978,9 @@ class HwBridgeNode(LifecycleNode):
                 'difference velocity, Hz', value_range=(0.1, 10_000.0))
         declare(self, 'publish_effort', True, 'joint_states effort = net coil torque estimated '
                 'from the measured currents through the torque map, N·m (false: empty)')
+        declare(self, 'command_playout', True, 'send stamped commands as SETPOINT_AT, to act '
+                'at the MCU time of the state they answer + the 90th percentile of their '
+                'arrival ages (a jitter buffer on the MCU); false: SETPOINT, acting on arrival')
         declare(self, 'torque_map_file', '', "coil-1 torque map CSV ('' = shipped); read at "
                 'configure')
         declare(self, 'torque_map_coil2_file', '', "coil-2 torque map CSV ('' = mirror of coil "
@@ -977,6 +1025,7 @@ class HwBridgeNode(LifecycleNode):
         self._calibrations = self._read_calibrations()
         self._velocity.cutoff_hz = float(self._param('velocity_cutoff_hz'))
         self._limit_a = wire_current_limit(self._param('current_limit_a'))
+        self._playout = bool(self._param('command_playout'))
         if names & set(CONFIG_PARAMETERS):
             with self._state_lock:
                 if self._active:
@@ -1268,7 +1317,8 @@ class HwBridgeNode(LifecycleNode):
         self._state_pub.publish(self._state_codec.encode(sec, nanosec, position, velocity,
                                                          effort))
         self._currents_pub.publish(self._currents_codec.encode(currents))
-        self._latency.applied(state.last_setpoint_seq, stamp_ns)
+        self._state_times.append((stamp_ns, state.mcu_time_us))
+        self._latency.applied(state.last_setpoint_seq, stamp_ns, state.setpoint_slack_us)
         previous = self._mcu.faults
         self._mcu = McuStatus(int(state.faults), state.bus_voltage_v, state.mcu_time_us,
                               state.last_setpoint_seq, counts[N_JOINTS])
@@ -1389,13 +1439,40 @@ class HwBridgeNode(LifecycleNode):
         stamp_ns = command.stamp_ns
         if not stamp_ns:
             self._counts['unstamped_commands'] += 1
-        sent = self._send(setpoint_from_command(currents),
-                          (lambda seq: self._latency.sent(seq, stamp_ns)) if stamp_ns else None)
+            sent = self._send(setpoint_from_command(currents))  # acts now (a stop, zeros)
+        else:
+            state_us = self._state_mcu_time(stamp_ns) if self._playout else None
+            if state_us is None:
+                sent = self._send(setpoint_from_command(currents),
+                                  lambda seq: self._latency.sent(seq, stamp_ns))
+            else:
+                release_us = (state_us + self._playout_us) & 0xFFFFFFFF
+                sent = self._send(
+                    SetpointAt(release_us, (*currents, 0.0, 0.0)),
+                    lambda seq: self._latency.sent(seq, stamp_ns, release_us, state_us))
+                self._counts['timed_setpoints_sent'] += sent is not None
         self._counts['setpoints_not_sent' if sent is None else 'setpoints_sent'] += 1
+
+    def _state_mcu_time(self, stamp_ns: int) -> int | None:
+        """MCU time (µs) of the published state stamped ``stamp_ns``, or None if it is not
+        among the last :data:`STAMP_MEMORY` (the reader thread appends meanwhile)."""
+        times = self._state_times
+        try:
+            for back in range(1, len(times) + 1):
+                stamp, mcu_us = times[-back]
+                if stamp == stamp_ns:
+                    return mcu_us
+                if stamp < stamp_ns:
+                    return None
+        except IndexError:  # cleared by a new link meanwhile
+            pass
+        return None
 
     def _publish_latency(self) -> None:
         """``loop_latency``: the 90th percentile of the last second's samples, s (nothing
         without one)."""
+        period_us = round(1e6 / float(self._param('state_rate_hz')))
+        self._playout_us = self._latency.playout_us(period_us)
         latency_s = self._latency.recent_p90()
         if latency_s is not None:
             self._latency_msg.data = latency_s
@@ -1461,6 +1538,8 @@ class HwBridgeNode(LifecycleNode):
             currents_clamped=self._counts['currents_clamped'],
             commands_ignored_inactive=self._counts['commands_ignored_inactive'],
             setpoints_sent=self._counts['setpoints_sent'],
+            timed_setpoints_sent=self._counts['timed_setpoints_sent'],
+            playout_ms=self._playout_us * 1e-3 if self._playout else math.nan,
             setpoints_not_sent=self._counts['setpoints_not_sent'],
             autostart_attempts=self._counts['autostart_attempts'],
             port_error=self._port_error or 'none',
@@ -1532,6 +1611,7 @@ parameters (-p name:=value or --params-file config/spine.yaml):
   encoder_gain        [10.0]*5
   velocity_cutoff_hz  100.0           velocity low-pass cutoff, Hz
   publish_effort      true            effort from measured currents via the torque map
+  command_playout     true            stamped commands as SETPOINT_AT (MCU jitter buffer)
   torque_map_file     ''              coil-1 torque map CSV ('' = shipped)
   torque_map_coil2_file ''            coil-2 torque map CSV ('' = mirror)
   autostart           true            configure + activate at start

@@ -905,7 +905,7 @@ def frame_type(frame: bytes) -> int | None:
 
 
 class FaultInjector:
-    """Outgoing link faults: drop and corrupt fractions of frames, fixed latency.
+    """Outgoing link faults: drop and corrupt fractions of frames, latency with jitter.
 
     Args:
         drop_fraction: probability that a STATE frame is dropped (never written; its seq is
@@ -913,6 +913,8 @@ class FaultInjector:
         corrupt_fraction: probability that a frame is corrupted with :func:`corrupt_frame`,
             0..1 (a frame is first considered for dropping, then for corruption).
         latency_s: delay of every outgoing frame, s, ≥ 0.
+        jitter_s: uniform ± jitter on each write's delay, s, in [0, ``latency_s``]; frames
+            stay in order (a write is never released before the one before it).
         all_types: apply drop/corrupt to every frame type, not only STATE (ACK and
             HEARTBEAT_ACK are spared by default so configuration handshakes still work).
         seed: seed of the fault generator.
@@ -921,16 +923,21 @@ class FaultInjector:
     """
 
     def __init__(self, drop_fraction: float = 0.0, corrupt_fraction: float = 0.0,
-                 latency_s: float = 0.0, all_types: bool = False, seed: int = 0) -> None:
+                 latency_s: float = 0.0, all_types: bool = False, seed: int = 0,
+                 jitter_s: float = 0.0) -> None:
         for name, value in (('drop_fraction', drop_fraction),
                             ('corrupt_fraction', corrupt_fraction)):
             if not 0.0 <= value <= 1.0:
                 raise ValueError(f'{name}: {value} outside 0..1')
         if latency_s < 0:
             raise ValueError(f'latency_s: {latency_s} s must be >= 0')
+        if not 0.0 <= jitter_s <= latency_s:
+            raise ValueError(f'jitter_s: {jitter_s} s must be in [0, latency_s = {latency_s}]')
         self.drop_fraction = drop_fraction
         self.corrupt_fraction = corrupt_fraction
         self.latency_s = latency_s
+        self.jitter_s = jitter_s
+        self._last_due = -math.inf
         self.all_types = all_types
         self._rng = random.Random(seed)
         self._queue: deque[tuple[float, bytes]] = deque()
@@ -940,9 +947,13 @@ class FaultInjector:
 
     def push(self, data: bytes, now: float) -> None:
         """Queue the frames of ``data`` (sent at ``now``, s) through the faults."""
+        due = now + self.latency_s
+        if self.jitter_s:
+            due = max(due + self._rng.uniform(-self.jitter_s, self.jitter_s), self._last_due)
+            self._last_due = due
         if not (self.drop_fraction or self.corrupt_fraction):  # delay only: no per-frame work
             self.frames += data.count(0)
-            self._queue.append((now + self.latency_s, data))
+            self._queue.append((due, data))
             return
         for frame in split_frames(data):
             self.frames += 1
@@ -953,7 +964,7 @@ class FaultInjector:
             if eligible and self.corrupt_fraction and self._rng.random() < self.corrupt_fraction:
                 frame = corrupt_frame(frame, self._rng)
                 self.corrupted += 1
-            self._queue.append((now + self.latency_s, frame))
+            self._queue.append((due, frame))
 
     def pop_due(self, now: float) -> bytes:
         """Frames whose latency has elapsed at ``now`` (s), concatenated."""
@@ -1642,6 +1653,9 @@ def build_parser() -> argparse.ArgumentParser:
                         help='apply --drop/--corrupt-fraction to ACK and HEARTBEAT_ACK too')
     parser.add_argument('--latency-ms', type=_non_negative, default=0.0, metavar='MS',
                         help='delay every outgoing frame by MS milliseconds (default 0)')
+    parser.add_argument('--jitter-ms', type=_non_negative, default=0.0, metavar='MS',
+                        help='uniform +-MS ms of jitter on that delay, frames kept in order '
+                        '(default 0; at most --latency-ms)')
     parser.add_argument('--disconnect-after', type=_non_negative, metavar='S',
                         help='after S s close the port and power-cycle the MCU; exit unless '
                         '--reconnect-after')
@@ -1699,7 +1713,7 @@ def _build(args: argparse.Namespace) -> EmulatorRunner:
     transport: PtyTransport | TcpTransport = (
         TcpTransport(args.tcp) if args.tcp is not None else PtyTransport(args.link))
     injector = FaultInjector(args.drop_fraction, args.corrupt_fraction, args.latency_ms / 1000,
-                             args.fault_all_types, args.seed + 1)
+                             args.fault_all_types, args.seed + 1, args.jitter_ms / 1000)
     return EmulatorRunner(firmware, transport, injector, args.disconnect_after,
                           args.reconnect_after, args.duration, args.stats_file, args.baud,
                           args.time_scale)
@@ -1721,6 +1735,8 @@ def main(argv: list[str] | None = None) -> int:
         parser.error('--reconnect-after needs --disconnect-after')
     if args.link and args.tcp is not None:
         parser.error('--link applies to --pty only')
+    if args.jitter_ms > args.latency_ms:
+        parser.error(f'--jitter-ms {args.jitter_ms:g} exceeds --latency-ms {args.latency_ms:g}')
     try:
         runner = _build(args)
     except (OSError, ValueError) as error:

@@ -67,6 +67,7 @@ from spine_hw_bridge.protocol import (
     Heartbeat,
     HeartbeatAck,
     Setpoint,
+    SetpointAt,
     State,
     encode_frame,
 )
@@ -100,6 +101,8 @@ class FakeMcu:
         self.seq = 0
         self.time_us = 0
         self.last_setpoint_seq = 0
+        self.slack_us = 0
+        self.timed: list[tuple[int, int, int]] = []  # (release µs, seq, slack µs)
         self.counts: Sequence[int] = [2048] * 6
         self.counts_at: Callable[[float], Sequence[int]] | None = None
         self.currents: Sequence[float] = [0.0] * 12
@@ -154,10 +157,12 @@ class FakeMcu:
 
     def _state_frame(self) -> bytes:
         self.time_us = (self.time_us + self.period_us) % (1 << 32)
+        while self.timed and self.timed[0][0] <= self.time_us:  # SETPOINT_ATs now due
+            _, self.last_setpoint_seq, self.slack_us = self.timed.pop(0)
         counts = self.counts_at(self.time_us * 1e-6) if self.counts_at else self.counts
         faults = FaultFlags.ENABLED if self.enabled else FaultFlags(0)
         state = State(self.time_us, tuple(counts), tuple(self.currents), 48.0, int(faults),
-                      self.last_setpoint_seq)
+                      self.last_setpoint_seq, self.slack_us)
         frame = encode_frame(state, self.seq)
         self.seq = (self.seq + 1) % 65536
         return frame
@@ -179,9 +184,18 @@ class FakeMcu:
             self._reply(HeartbeatAck(message.host_time_us, self.time_us))
         elif isinstance(message, Setpoint):
             if self.enabled:
-                self.last_setpoint_seq = frame.seq
+                self.last_setpoint_seq, self.slack_us, self.timed = frame.seq, 0, []
             else:
                 self._reply(Ack(frame.seq, int(frame.type), AckStatus.DISABLED))
+        elif isinstance(message, SetpointAt):
+            ahead = message.release_mcu_time_us - self.time_us  # no wrap in these tests
+            if not self.enabled:
+                self._reply(Ack(frame.seq, int(frame.type), AckStatus.DISABLED))
+            elif ahead <= 0:
+                self.last_setpoint_seq, self.slack_us = frame.seq, ahead
+            else:
+                self.timed = [t for t in self.timed if t[0] < message.release_mcu_time_us]
+                self.timed.append((message.release_mcu_time_us, frame.seq, ahead))
 
     def _run(self) -> None:
         period = self.period_us * 1e-6
@@ -652,8 +666,10 @@ def setpoint_of(currents: Sequence[float]) -> Setpoint:
 
 
 def test_stamped_commands_give_the_loop_latency(ros: RosHarness, mcus: list[FakeMcu]) -> None:
-    """With MCU stamps the samples are exact: from the STATE a command answers to the first
-    STATE the MCU sent after applying it, a whole number (≥ 1) of STATE periods."""
+    """With MCU stamps the samples are exact and whole STATE periods: with the playout
+    (SETPOINT_AT, the default) from the state a command answers to the MCU time it acted
+    (≥ 0: this fake MCU's clock moves only with its STATEs); with plain SETPOINTs to the
+    first STATE the MCU sent after applying it (≥ 1 period)."""
     mcu = new_mcu(mcus)
     bridge(ros, mcu.path, clock_source='mcu', heartbeat_rate_hz=0.0)
     latencies = ros.record(Float64, '/spine/loop_latency', LATENCY_QOS)
@@ -664,12 +680,13 @@ def test_stamped_commands_give_the_loop_latency(ros: RosHarness, mcus: list[Fake
     period_s = mcu.period_us * 1e-6
     for msg in latencies.messages:
         periods = msg.data / period_s
-        assert periods == pytest.approx(round(periods), abs=1e-6) and 1 <= round(periods) < 100
+        assert periods == pytest.approx(round(periods), abs=1e-6) and 0 <= round(periods) < 100
     status = wait_diag(ros, diagnostics, lambda s, v: int(v['latency_samples']) >= 50,
                        message='50 latency samples')
     values = diagnostic_values(status)
     p50, p99, worst = (float(values[f'latency_{key}_ms']) for key in ('p50', 'p99', 'max'))
-    assert period_s * 1e3 <= p50 <= p99 <= worst < 1000.0
+    assert 0.0 <= p50 <= p99 <= worst < 1000.0
+    assert int(values['timed_setpoints_sent']) > 0
     # At most one sample per STATE answered. The MCU clock starts at 0: the answer to that
     # first state carries stamp 0, i.e. counts as unstamped.
     assert int(values['latency_samples']) <= len(answered)
@@ -686,7 +703,7 @@ def test_unstamped_commands_give_no_latency_samples(ros: RosHarness, mcus: list[
     activate(ros)
     ros.spin_until(lambda: mcu.messages(Enable), 5.0, 'ENABLE')
     for k in range(20):
-        publisher.publish(coil_command([0.1 * (k % 3)] * 10))  # stamp 0: answers no state
+        publisher.publish(coil_command([0.1 * (k % 3), 0.0] * 5))  # stamp 0: answers no state
         ros.spin_for(0.01)
     status = wait_diag(ros, diagnostics, lambda s, v: v['unstamped_commands'] == '20'
                        and v['last_setpoint_seq_applied'] == str(mcu.last_setpoint_seq),
@@ -827,7 +844,7 @@ def test_the_bridge_process_spins_the_events_executor(mcus: list[FakeMcu], tmp_p
             latencies = ros.record(Float64, '/spine/loop_latency', LATENCY_QOS)
             answer_states(ros, [0.5, 0.0] * 5, timeout=30.0)
             ros.spin_until(lambda: len(latencies) >= 3, 20.0, 'loop_latency')
-            assert all(0.0 < msg.data < 1.0 for msg in latencies.messages), latencies.messages
+            assert all(0.0 <= msg.data < 1.0 for msg in latencies.messages), latencies.messages
             assert lifecycle_state(ros) == LifecycleStateMsg.PRIMARY_STATE_ACTIVE
             assert ros.call(SetBool, f'{NODE}/enable', SetBool.Request(data=False)).success
             assert lifecycle_state(ros) == LifecycleStateMsg.PRIMARY_STATE_INACTIVE

@@ -59,7 +59,10 @@ DOMAIN_ID = domain_id_for(__file__)
 RATE_HZ = 250
 SLOWED_RATE_HZ = 1000
 SLOWED_TIME_SCALE = 0.1
-SLOWED_LINK_LATENCY_MS = 80  # wall ms on every STATE frame: 8 ms of MCU time
+SLOWED_LINK_LATENCY_MS = 200  # wall ms on every STATE frame: 20 ms of MCU time
+SLOWED_LINK_JITTER_MS = 10  # ± wall ms: ± 1 ms of MCU time
+STABLE_PERCENT = 10.0
+"""RMS bound that tells tracking from a limit cycle or stop contact (those give 26-145 %)."""
 AMPLITUDE_RAD = math.radians(3.0)
 SWING = Motion('swing', AMPLITUDE_RAD, 1.0, 0.0, 3.0)
 PHASE = Motion('pi/3', AMPLITUDE_RAD, 1.0, math.pi / 3.0, 3.0)
@@ -170,7 +173,8 @@ def slowed(tmp_path: Path) -> Iterator[Emulated]:
     ten wall seconds). Function scoped and used by the first test only, so it is stopped
     before the real-time graph of the other tests starts: they must not share the CPU."""
     with emulated_graph(tmp_path, SLOWED_RATE_HZ, SLOWED_TIME_SCALE,
-                        emulator_args=['--latency-ms', str(SLOWED_LINK_LATENCY_MS)]) as graph:
+                        emulator_args=['--latency-ms', str(SLOWED_LINK_LATENCY_MS),
+                                       '--jitter-ms', str(SLOWED_LINK_JITTER_MS)]) as graph:
         yield graph
 
 
@@ -223,13 +227,15 @@ def _assert_loop_closed(emulated: Emulated, motion: Motion, *, state_fraction: f
     return result
 
 
-def test_slowed_emulated_graph_tracks_the_pi3_wave_through_a_large_link_latency(
+def test_slowed_emulated_graph_stays_stable_through_20_ms_of_jittered_link_latency(
     slowed: Emulated,
 ) -> None:
-    """In slow motion every STATE frame is held back by ``--latency-ms`` of wall time on the
-    link: a large loop latency in MCU time, the same in every cycle (the host's own few wall
-    milliseconds shrink by the time scale). The π/3 wave is tracked within the bound through
-    it, the measured latency shows it was there."""
+    """In slow motion every STATE frame is held back by ``--latency-ms`` ± ``--jitter-ms`` of
+    wall time on the link: 20 ms ± 1 ms of loop latency in MCU time (the host's own few wall
+    milliseconds shrink by the time scale). With the MCU's playout (SETPOINT_AT, the bridge's
+    ``command_playout``) every command acts 21 ms after its state; the π/3 wave stays stable
+    (no stop contact, no limit cycle: measured 1.6-4.5 % RMS in four runs; the bound here is
+    STABLE_PERCENT) and the measured latency shows the delay was there."""
     before = slowed.stats()
     result = slowed.run_motion(PHASE)
     time.sleep(0.6)  # one more stats-file period
@@ -246,12 +252,20 @@ def test_slowed_emulated_graph_tracks_the_pi3_wave_through_a_large_link_latency(
           f'{mcu("setpoints_applied")}, watchdog trips {mcu("watchdog_trips")}')
     expected_ms = SLOWED_LINK_LATENCY_MS * SLOWED_TIME_SCALE
     assert result.loop_latency_ms[0] >= expected_ms, result.loop_latency_ms
-    assert np.all(rms < TARGET_PERCENT), f'RMS error % of amplitude per joint: {rms}'
+    assert np.all(rms < STABLE_PERCENT), f'RMS error % of amplitude per joint: {rms}'
     assert float(np.max(result.limits.peak_command_a)) <= 3.0
     assert not np.any(result.limits.hard_stop), 'a joint hit its stop'
     assert mcu('watchdog_trips') == 0 and mcu('over_current_trips') == 0
-    # The loop was closed through the MCU: (nearly) every STATE answered by a set-point.
-    assert mcu('setpoints_applied') >= 0.9 * mcu('states_sent') > 0.9 * SLOWED_RATE_HZ * 3.0
+    # The loop was closed through the MCU: STATEs answered by set-points, each
+    # held in the MCU's playout queue (SETPOINT_AT) and applied at its release time, or
+    # superseded there by a newer one due no later (the link's jitter reorders due times).
+    print(f"timed set-points {mcu('timed_setpoints')}, late {mcu('late_setpoints')}, "
+          f"superseded {mcu('timed_dropped')}")
+    # The jittered link delivers STATEs in bunches and the controller answers the newest of
+    # a bunch (measured: 85 % of the STATEs answered).
+    assert mcu('timed_setpoints') >= 0.7 * mcu('states_sent') > 0.7 * SLOWED_RATE_HZ * 3.0
+    assert mcu('setpoints_applied') + mcu('timed_dropped') >= mcu('timed_setpoints')
+    assert mcu('late_setpoints') < 0.2 * mcu('timed_setpoints')
 
 
 @pytest.mark.parametrize('rate_hz', [500, 1000])
