@@ -206,7 +206,9 @@ def test_controller_stalls_leave_the_lockstep_pairing_intact(session: Session) -
     # Past the tolerance: a few idle advances; the controller resumes on the newest state
     # (it keeps only that one), so few or no answers come late (counted, printed).
     stall(1.3)
-    assert plant('idle_steps') > idle_before
+    # Its status can reach a loaded observer late: wait for one that counts the idle steps.
+    session.wait_until(lambda: plant('idle_steps') > idle_before, 5.0,
+                       'sim_plant idle steps after the 1.3 s stall')
     result = session.run_motion(SWING)
     rms = result.tracking.rms_error_percent
     counters = {key: plant(key) - counters_before[key] for key in keys}
