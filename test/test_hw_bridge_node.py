@@ -358,6 +358,28 @@ def test_loop_latency_pairs_each_setpoint_with_the_first_state_reporting_it() ->
     assert 1.0 <= summary['latency_p50_ms'] <= summary['latency_p99_ms'] <= 3.0
 
 
+def test_timed_setpoints_give_exact_samples_and_the_playout_from_their_arrival_ages() -> None:
+    """SETPOINT_AT: the sample is release − state time (or arrival − state time when it came
+    late, slack < 0), in MCU µs; the playout is the p90 of the arrival ages (release − slack
+    − state time) rounded up to whole periods, 0 before any."""
+    latency = LoopLatency()
+    assert latency.playout_us(1000) == 0
+    state_us = 5_000_000
+    for k in range(10):  # arrival ages 18.2, 18.4, ..., 20.0 ms; released 21 ms after
+        seq = 100 + k
+        latency.sent(seq, 1 + k, release_us=state_us + 21_000, state_mcu_us=state_us)
+        slack = 21_000 - (18_200 + 200 * k)
+        assert latency.applied(seq, 10**9, slack_us=slack) == pytest.approx(0.021)
+    assert latency.playout_us(1000) == 20_000  # p90 20.0 ms → 20 periods
+    # Late (it arrived 2 ms after its release time): acted on arrival, 23 ms after its state.
+    latency.sent(200, 50, release_us=state_us + 21_000, state_mcu_us=state_us)
+    assert latency.applied(200, 10**9, slack_us=-2000) == pytest.approx(0.023)
+    # Across the u32 wrap of MCU time.
+    latency.sent(201, 60, release_us=5000, state_mcu_us=(1 << 32) - 15_000)
+    assert latency.applied(201, 10**9, slack_us=1000) == pytest.approx(0.020)
+    assert latency.playout_us(3000) == 21_000  # p90 of the 12 ages 20.0 ms, in 3 ms periods
+
+
 def test_loop_latency_memory_is_bounded_and_recent_p90_covers_the_last_second() -> None:
     latency = LoopLatency()
     assert latency.recent_p90() is None and latency.summary()['latency_samples'] == 0
