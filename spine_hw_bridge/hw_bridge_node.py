@@ -39,9 +39,10 @@ Topics (relative names; the nodes run in ``/spine`` by default):
 * publishes ``coil_currents`` (std_msgs/Float64MultiArray, serialized): the 10 measured
   currents of modules 1..5, A (module 6 dropped), labelled with the COIL_LAYOUT.
 * publishes ``loop_latency`` (std_msgs/Float64, 10 Hz, QoS ``LATENCY_QOS``: keep-last 10,
-  transient local): the 90th percentile of the state → application latencies (see
-  "Latency") of the last second of stamps, s, for the joint controller's delay
-  compensation; nothing while no stamped command was applied in that second.
+  transient local), for the joint controller's delay compensation, s: with the playout the
+  playout latency (what every on-time command gets, see "Playout"), else the 90th
+  percentile of the state → application latencies (see "Latency") of the last second of
+  stamps; nothing while no stamped command was applied in that second.
 * publishes ``/diagnostics``: lifecycle state, link up/down (+ reason), STATE frames per
   second, CRC and framing errors, dropped/out-of-order/duplicate frames (sequence tracking),
   MCU fault flags by name, bus voltage, the loop latency (``latency_p50_ms``,
@@ -58,7 +59,8 @@ Playout (``command_playout``, default true). A stamped command is sent as SETPOI
 with a release time: the MCU time of the STATE it answers (the bridge remembers the MCU
 time of the last :data:`STAMP_MEMORY` states it published) + the playout, the 90th
 percentile of the recent arrival ages rounded up to whole STATE periods (at most
-:data:`MAX_PLAYOUT_S`; 0 = act on arrival before any is known). The MCU holds it until then
+:data:`MAX_PLAYOUT_S`; 0 = act on arrival before any is known), approached one period at a
+time (up at 10 Hz, down at most once per :data:`PLAYOUT_DECREASE_S`). The MCU holds it until then
 (docs/wire_protocol.md §7.4), so every on-time command acts the same time after its state,
 whatever the host's scheduling and the link did to it — the jitter buffer ``sim_plant``
 has in paced mode, which the delay compensation needs beyond ~10 ms (docs/control.md). The
@@ -221,6 +223,9 @@ AGE_WINDOW = 1000
 """SETPOINT_AT arrival ages the playout is computed from (the newest; 1 s at 1 kHz)."""
 MAX_PLAYOUT_S = 0.1
 """Longest command playout the bridge asks of the MCU, s (the controller's longest horizon)."""
+PLAYOUT_DECREASE_S = 1.0
+"""The playout is lowered by at most one STATE period per this long, s (raised by one per
+``loop_latency`` period)."""
 STAMP_MEMORY = 512
 """Published states whose MCU time the bridge remembers, to time the commands answering them."""
 WAKE_DELAY_S = 0.0005
@@ -887,6 +892,7 @@ class HwBridgeNode(LifecycleNode):
         self._state_times: collections.deque[tuple[int, int]] = collections.deque(
             maxlen=STAMP_MEMORY)  # (joint_states stamp ns, MCU time µs) of the published states
         self._playout_us = 0
+        self._playout_lowered_at = 0.0
         self._playout = bool(self._param('command_playout'))
         self._config_seq: int | None = None
         self._config_status = 'not sent'
@@ -1468,11 +1474,32 @@ class HwBridgeNode(LifecycleNode):
             pass
         return None
 
+    def _step_playout(self, target_us: int, period_us: int) -> int:
+        """Move the playout toward ``target_us`` by one STATE period: up at every refresh,
+        down at most once per :data:`PLAYOUT_DECREASE_S`. Each change moves the time the
+        commands in flight act at, a disturbance to the prediction; a host stall that
+        pushes the arrival ages up for a moment must not jump the playout by many periods
+        (in real time at 1 kHz a jump from 4 to 13 ms threw the π/3 wave into the stops)."""
+        current = self._playout_us
+        now = time.monotonic()
+        if target_us > current:
+            return min(target_us, current + period_us)
+        if target_us < current and now - self._playout_lowered_at >= PLAYOUT_DECREASE_S:
+            self._playout_lowered_at = now
+            return max(target_us, current - period_us)
+        return current
+
     def _publish_latency(self) -> None:
-        """``loop_latency``: the 90th percentile of the last second's samples, s (nothing
-        without one)."""
+        """Refresh the playout and publish ``loop_latency``: with the playout, the playout
+        itself (what every on-time command gets, as ``sim_plant`` publishes it: the
+        controller then predicts over the latency the MCU applies from now on), else the
+        90th percentile of the last second's samples, s (nothing without one)."""
         period_us = round(1e6 / float(self._param('state_rate_hz')))
-        self._playout_us = self._latency.playout_us(period_us)
+        self._playout_us = self._step_playout(self._latency.playout_us(period_us), period_us)
+        if self._playout and self._playout_us:
+            self._latency_msg.data = self._playout_us * 1e-6
+            self._latency_pub.publish(self._latency_msg)
+            return
         latency_s = self._latency.recent_p90()
         if latency_s is not None:
             self._latency_msg.data = latency_s

@@ -264,7 +264,8 @@ def test_slowed_emulated_graph_stays_stable_through_20_ms_of_jittered_link_laten
     # The jittered link delivers STATEs in bunches and the controller answers the newest of
     # a bunch (measured: 85 % of the STATEs answered).
     assert mcu('timed_setpoints') >= 0.7 * mcu('states_sent') > 0.7 * SLOWED_RATE_HZ * 3.0
-    assert mcu('setpoints_applied') + mcu('timed_dropped') >= mcu('timed_setpoints')
+    # (less those still queued when the counters were read: at most the queue's capacity)
+    assert mcu('setpoints_applied') + mcu('timed_dropped') >= mcu('timed_setpoints') - 64
     assert mcu('late_setpoints') < 0.2 * mcu('timed_setpoints')
 
 
