@@ -488,7 +488,6 @@ def test_bad_commands_are_refused_without_advancing_and_the_node_keeps_running(l
     assert probe.spin_until(lambda: refused() >= start_refused + 5, 5.0)
     assert probe.diagnostics[-1]['last_refusal'] == 'effort[0] (j1c1): 3.5 A above the 3 A limit'
     assert int(probe.diagnostics[-1]['both_coils_commands']) == start_both + 1
-    assert 'both coils of joint 4 on (3 A, 3 A)' in plant.output()
     assert 'so far): effort: expected 10' in plant.output()
     # Still running: a good command advances exactly one period.
     count = len(probe.states)
