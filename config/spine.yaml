@@ -78,7 +78,8 @@
     encoder_gain: [10.0, 10.0, 10.0, 10.0, 10.0]
     velocity_cutoff_hz: 100.0   # low-pass of the finite-difference velocity, Hz
     publish_effort: true        # effort = net coil torque from measured currents via the torque map
-    command_playout: true       # stamped commands as SETPOINT_AT: act at their state's MCU time + p90 arrival age (MCU jitter buffer)
+    command_playout: false      # true: stamped commands as SETPOINT_AT, acting at their state's MCU time + p90 arrival age
+                                # (MCU jitter buffer; for links with >= 10 ms of latency, docs/control.md)
     torque_map_file: ''         # coil-1 torque map CSV ('' = shipped)
     torque_map_coil2_file: ''   # coil-2 torque map CSV ('' = mirror of coil 1)
     autostart: true             # configure + activate at start (retries a failed configure)

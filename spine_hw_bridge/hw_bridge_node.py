@@ -55,7 +55,8 @@ Topics (relative names; the nodes run in ``/spine`` by default):
 * service ``~/enable`` (std_srvs/SetBool): ``true`` = configure (if needed) + activate,
   ``false`` = deactivate — the same transitions as ``ros2 lifecycle set``.
 
-Playout (``command_playout``, default true). A stamped command is sent as SETPOINT_AT
+Playout (``command_playout``, default false: for links with 10 ms or more of latency, see
+below). A stamped command is sent as SETPOINT_AT
 with a release time: the MCU time of the STATE it answers (the bridge remembers the MCU
 time of the last :data:`STAMP_MEMORY` states it published) + the playout, the 90th
 percentile of the recent arrival ages rounded up to whole STATE periods (at most
@@ -67,6 +68,10 @@ has in paced mode, which the delay compensation needs beyond ~10 ms (docs/contro
 arrival ages come back exactly in each STATE's ``setpoint_slack_us`` (release − arrival).
 Unstamped commands (the stale-input zeros, a hand-made command) and commands whose state is
 no longer remembered go as plain SETPOINTs, acting at once (and discarding the queued ones).
+Off by default: on this 2-core host at 1 kHz in real time the host's scheduling delays are
+heavy-tailed, the p90 playout rose to 10-11 ms in one full test run and the π/3 wave went
+into the stops, where acting on arrival (2-4 ms) tracks; through 20 ms ± 1 ms of link
+latency the playout is what keeps the loop stable (docs/control.md).
 
 Latency. Each set-point sent for a stamped command remembers the command's stamp under its
 host sequence number (:class:`LoopLatency`); the first STATE whose ``last_setpoint_seq``
@@ -984,9 +989,10 @@ class HwBridgeNode(LifecycleNode):
                 'difference velocity, Hz', value_range=(0.1, 10_000.0))
         declare(self, 'publish_effort', True, 'joint_states effort = net coil torque estimated '
                 'from the measured currents through the torque map, N·m (false: empty)')
-        declare(self, 'command_playout', True, 'send stamped commands as SETPOINT_AT, to act '
+        declare(self, 'command_playout', False, 'send stamped commands as SETPOINT_AT, to act '
                 'at the MCU time of the state they answer + the 90th percentile of their '
-                'arrival ages (a jitter buffer on the MCU); false: SETPOINT, acting on arrival')
+                'arrival ages (a jitter buffer on the MCU; for links with >= 10 ms of latency); '
+                'false: SETPOINT, acting on arrival')
         declare(self, 'torque_map_file', '', "coil-1 torque map CSV ('' = shipped); read at "
                 'configure')
         declare(self, 'torque_map_coil2_file', '', "coil-2 torque map CSV ('' = mirror of coil "
@@ -1638,7 +1644,7 @@ parameters (-p name:=value or --params-file config/spine.yaml):
   encoder_gain        [10.0]*5
   velocity_cutoff_hz  100.0           velocity low-pass cutoff, Hz
   publish_effort      true            effort from measured currents via the torque map
-  command_playout     true            stamped commands as SETPOINT_AT (MCU jitter buffer)
+  command_playout     false           stamped commands as SETPOINT_AT (MCU jitter buffer)
   torque_map_file     ''              coil-1 torque map CSV ('' = shipped)
   torque_map_coil2_file ''            coil-2 torque map CSV ('' = mirror)
   autostart           true            configure + activate at start

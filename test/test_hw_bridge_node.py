@@ -689,11 +689,11 @@ def setpoint_of(currents: Sequence[float]) -> Setpoint:
 
 def test_stamped_commands_give_the_loop_latency(ros: RosHarness, mcus: list[FakeMcu]) -> None:
     """With MCU stamps the samples are exact and whole STATE periods: with the playout
-    (SETPOINT_AT, the default) from the state a command answers to the MCU time it acted
+    (SETPOINT_AT) from the state a command answers to the MCU time it acted
     (≥ 0: this fake MCU's clock moves only with its STATEs); with plain SETPOINTs to the
     first STATE the MCU sent after applying it (≥ 1 period)."""
     mcu = new_mcu(mcus)
-    bridge(ros, mcu.path, clock_source='mcu', heartbeat_rate_hz=0.0)
+    bridge(ros, mcu.path, clock_source='mcu', heartbeat_rate_hz=0.0, command_playout=True)
     latencies = ros.record(Float64, '/spine/loop_latency', LATENCY_QOS)
     diagnostics = ros.record(DiagnosticArray, '/diagnostics')
     answered = answer_states(ros, [0.5, 0.0] * 5)

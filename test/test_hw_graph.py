@@ -173,6 +173,7 @@ def slowed(tmp_path: Path) -> Iterator[Emulated]:
     ten wall seconds). Function scoped and used by the first test only, so it is stopped
     before the real-time graph of the other tests starts: they must not share the CPU."""
     with emulated_graph(tmp_path, SLOWED_RATE_HZ, SLOWED_TIME_SCALE,
+                        node_parameters={'hw_bridge': {'command_playout': True}},
                         emulator_args=['--latency-ms', str(SLOWED_LINK_LATENCY_MS),
                                        '--jitter-ms', str(SLOWED_LINK_JITTER_MS)]) as graph:
         yield graph
