@@ -46,6 +46,8 @@ SWING = Motion('swing', AMPLITUDE_RAD, 1.0, 0.0, CYCLES)
 PHASE = Motion('pi/3', AMPLITUDE_RAD, 1.0, math.pi / 3.0, CYCLES)
 TARGET_PERCENT = 5.0
 WATCHDOG_BOUND_S = 0.1
+DDS_PEER_CRASH_STALL_S = 1.1
+"""What Fast DDS's shared-memory transport may add after a peer is SIGKILLed, s."""
 
 os.environ['ROS_AUTOMATIC_DISCOVERY_RANGE'] = 'LOCALHOST'
 os.environ.pop('ROS_STATIC_PEERS', None)
@@ -434,8 +436,18 @@ def test_killing_sim_plant_zeroes_the_outputs_and_a_restart_resumes(session: Ses
     for node in ('joint_controller', 'current_allocator'):
         zero_since = session.wait_until(lambda node=node: zero_since_after_kill(node), 5.0,
                                         f'{node}: a status with its zero-output time')
-        assert 0.0 < zero_since - last_state <= WATCHDOG_BOUND_S, (node, zero_since, last_state)
-        delays_ms[node] = round(1e3 * (zero_since - last_state))
+        delay_s = zero_since - last_state
+        # The stale-input stop itself is bounded by WATCHDOG_BOUND_S (the node tests stop
+        # their input without a crash). A crashed peer can add Fast DDS's shared-memory port
+        # health check (healthy_check_timeout_ms, 1 s): measured 1.00 and 1.05 s, the
+        # joint_controller once and the current_allocator once in about ten full runs.
+        # rmw_fastrtps configures the transports itself under
+        # ROS_AUTOMATIC_DISCOVERY_RANGE=LOCALHOST, so this cannot be tuned here (README).
+        assert 0.0 < delay_s <= WATCHDOG_BOUND_S + DDS_PEER_CRASH_STALL_S, (node, delay_s)
+        if delay_s > WATCHDOG_BOUND_S:
+            print(f'{node}: zero output {delay_s:.3f} s after the last state: a DDS stall '
+                  'after the peer crash (see the comment)')
+        delays_ms[node] = round(1e3 * delay_s)
     observed_ms = [round(1e3 * (t - last_state)) for t in (torque_zero, current_zero)]
     print(f'zero output after the last state, ms: {delays_ms}; '
           f'at the observer (torque, current): {observed_ms}')
