@@ -235,7 +235,7 @@ def test_slowed_emulated_graph_stays_stable_through_20_ms_of_jittered_link_laten
     wall time on the link: 20 ms ± 1 ms of loop latency in MCU time (the host's own few wall
     milliseconds shrink by the time scale). With the MCU's playout (SETPOINT_AT, the bridge's
     ``command_playout``) every command acts 21 ms after its state; the π/3 wave stays stable
-    (no stop contact, no limit cycle: measured 1.6-4.5 % RMS in four runs; the bound here is
+    (no stop contact, no limit cycle: measured 1.3-4.5 % RMS in six runs; the bound here is
     STABLE_PERCENT) and the measured latency shows the delay was there."""
     before = slowed.stats()
     result = slowed.run_motion(PHASE)
