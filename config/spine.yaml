@@ -7,6 +7,7 @@
     torque_limit_nm: 1.5      # N·m, [0.001, 1.5]
     input_timeout_s: 0.05     # s, [0.001, 1]; stale torque command or joint_states → zeros
     torque_map_file: ''       # '' = shipped config/torque_map_coil1.csv (coil 2 mirrored)
+    torque_map_coil2_file: '' # coil-2 map, signed torque ('' = mirror of coil 1): the plant's coil-2 map, if it has one
 /**/joint_controller:  # any namespace (nodes run under /spine); a bare 'joint_controller:' key would not match /spine/joint_controller
   ros__parameters:
     # Eq. 7 PD gains of joints 1..5; run-time changeable (ros2 param set).
@@ -38,6 +39,7 @@
     observer_position_gain: 0.5   # share of the position innovation per ms (scaled to the period), (0, 1], read only
     observer_velocity_gain: 0.1   # velocity correction x innovation / period, [0, 1], read only
     torque_map_file: ''           # the allocator's coil-1 map ('' = shipped), for the prediction; read only
+    torque_map_coil2_file: ''     # the allocator's coil-2 map ('' = mirror), for the prediction; read only
 /**/trajectory_generator:  # any namespace (nodes run under /spine); a bare 'trajectory_generator:' key would not match /spine/trajectory_generator
   ros__parameters:
     publish_rate_hz: 500.0            # Hz, [10, 2000], read only (restart to change)

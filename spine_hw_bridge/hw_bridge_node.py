@@ -157,8 +157,6 @@ from std_srvs.srv import SetBool
 
 from spine_control.core.actuator import (
     TorqueMap,
-    default_torque_map,
-    load_torque_map_csv,
     scalar_coil_torques,
 )
 from spine_control.core.allocation import both_coils_text
@@ -177,6 +175,7 @@ from spine_control.nodes.common import (
     ParameterError,
     check_ranges,
     declare,
+    load_torque_map,
     run_node,
     steady_clock,
 )
@@ -1086,13 +1085,8 @@ class HwBridgeNode(LifecycleNode):
         )
 
     def _load_torque_map(self) -> TorqueMap:
-        coil1 = str(self._param('torque_map_file'))
-        coil2 = str(self._param('torque_map_coil2_file'))
-        if not coil1:
-            if coil2:
-                raise ValueError('torque_map_coil2_file: needs torque_map_file as well')
-            return default_torque_map()
-        return load_torque_map_csv(coil1, coil2 or None)
+        return load_torque_map(str(self._param('torque_map_file')),
+                               str(self._param('torque_map_coil2_file')))
 
     # ------------------------------------------------------------------ lifecycle
 

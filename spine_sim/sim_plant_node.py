@@ -85,7 +85,6 @@ import sys
 import time
 from collections import deque
 from collections.abc import Sequence
-from pathlib import Path
 from typing import Any
 
 import numpy as np
@@ -99,7 +98,7 @@ from sensor_msgs.msg import JointState
 from std_msgs.msg import Float64, Float64MultiArray
 from std_srvs.srv import Trigger
 
-from spine_control.core.actuator import TorqueMap, default_torque_map, load_torque_map_csv
+from spine_control.core.actuator import TorqueMap
 from spine_control.core.allocation import both_coils_text
 from spine_control.core.cdr import Float64MultiArrayCodec, JointStateCodec, encode_clock
 from spine_control.core.params import N_JOINTS, ConfigError, SpineParams, load_spine_params
@@ -117,6 +116,7 @@ from spine_control.nodes.common import (
     ParameterError,
     check_ranges,
     declare,
+    load_torque_map,
     run_node,
     steady_clock,
 )
@@ -421,19 +421,8 @@ class SimPlantNode(Node):
             raise ParameterError(f'model_file: {error}') from None
 
     def _load_torque_map(self) -> TorqueMap:
-        coil1 = str(self.get_parameter('torque_map_file').value)
-        coil2 = str(self.get_parameter('torque_map_coil2_file').value)
-        if not coil1:
-            if coil2:
-                raise ParameterError('torque_map_coil2_file: needs torque_map_file as well')
-            return default_torque_map()
-        for name, path in (('torque_map_file', coil1), ('torque_map_coil2_file', coil2)):
-            if path and not Path(path).is_file():
-                raise ParameterError(f'{name}: no such file {path!r}')
-        try:
-            return load_torque_map_csv(coil1, coil2 or None)
-        except ConfigError as error:
-            raise ParameterError(f'torque_map_file: {error}') from None
+        return load_torque_map(str(self.get_parameter('torque_map_file').value),
+                               str(self.get_parameter('torque_map_coil2_file').value))
 
     def _plant_config(self) -> PlantConfig:
         values: dict[str, Any] = {

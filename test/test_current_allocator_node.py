@@ -108,6 +108,34 @@ def test_output_equals_core_allocate_and_respects_the_limits(ros):
     assert sum(rig.node._torque_limit_hits) > 0
 
 
+def test_a_coil2_map_of_its_own_is_allocated_with(ros, tmp_path):
+    """Given ``torque_map_coil2_file`` (the plant's own coil-2 map, here half the mirrored
+    torque), negative torques are allocated from that map's 1 A curve (√2 × the current the
+    mirror gives), positive ones from coil 1's; before, the allocator had no such parameter
+    and drove a plant with its own coil-2 map by the mirror."""
+    from spine_control.core.actuator import TorqueGrid, TorqueMap, write_torque_map_csv
+
+    shipped = default_torque_map()
+    coil1 = shipped.coil1
+    coil2 = TorqueGrid(-coil1.angles_rad[::-1], coil1.currents_a,
+                       -0.5 * coil1.torque_nm[::-1, :])
+    own = TorqueMap(coil1, coil2)
+    write_torque_map_csv(own, tmp_path / 'c1.csv', coil2_path=tmp_path / 'c2.csv')
+    rig = Rig(ros, torque_map_file=str(tmp_path / 'c1.csv'),
+              torque_map_coil2_file=str(tmp_path / 'c2.csv'))
+    theta = np.array([1.0, -2.0, 0.5, 0.0, 3.0]) * DEG
+    torque = np.array([-0.05, -0.03, 0.15, -0.02, -0.06])  # within 3 A with either map
+    rig.state(theta)
+    currents = rig.command(torque)
+    loaded = rig.node.torque_map
+    np.testing.assert_allclose(currents, flatten_currents(allocate(torque, theta, loaded).currents),
+                               rtol=0, atol=1e-12)
+    mirrored = flatten_currents(allocate(torque, theta, shipped).currents)
+    negative = [2 * k + 1 for k in range(5) if torque[k] < 0]
+    np.testing.assert_allclose(currents[negative], math.sqrt(2.0) * np.array(mirrored)[negative],
+                               rtol=1e-3)
+
+
 def test_enforce_output_clamps_and_never_drives_both_coils():
     currents = [4.0, 0.0, 0.5, 0.7, 0.0, -1.0, math.nan, 1.0, 0.0, 2.0]
     violations = enforce_output(currents, 3.0)

@@ -104,8 +104,12 @@ class CurrentAllocatorNode(Node):
         declare(self, 'torque_map_file', '',
                 "Coil-1 torque map CSV ('' = shipped config/torque_map_coil1.csv), read at start",
                 read_only=True)
+        declare(self, 'torque_map_coil2_file', '',
+                "Coil-2 torque map CSV, signed torque ('' = mirror of coil 1), read at start",
+                read_only=True)
         self._torque_map: TorqueMap = load_torque_map(
-            self.get_parameter('torque_map_file').value)
+            self.get_parameter('torque_map_file').value,
+            self.get_parameter('torque_map_coil2_file').value)
         self._unit_curves = scalar_unit_current_torques(self._torque_map)
         self.add_post_set_parameters_callback(self._apply_parameters)
 
@@ -320,7 +324,8 @@ topics (relative; start with --ros-args -r __ns:=/spine):
 parameters:
   current_limit_a 3.0 [0.01, 3], torque_limit_nm 1.5 [0.001, 1.5],
   input_timeout_s 0.05 [0.001, 1] (steady clock),
-  torque_map_file '' (shipped config/torque_map_coil1.csv; read at start), use_sim_time
+  torque_map_file '' (shipped config/torque_map_coil1.csv; read at start),
+  torque_map_coil2_file '' (mirror of coil 1; read at start), use_sim_time
 """
 
 

@@ -160,7 +160,8 @@ class JointControllerNode(Node):
         # Both models are built once; the parameter dynamics_model picks one (run-time).
         self._models = {name: make_dynamics_model(params, name) for name in DYNAMICS_MODELS}
         self._springs = params.spring_rates_nm_per_rad
-        torque_map = load_torque_map(self.get_parameter('torque_map_file').value)
+        torque_map = load_torque_map(self.get_parameter('torque_map_file').value,
+                                     self.get_parameter('torque_map_coil2_file').value)
         self._compensator = DelayCompensator(
             params, torque_map,
             position_gain=float(self.get_parameter('observer_position_gain').value),
@@ -280,6 +281,9 @@ class JointControllerNode(Node):
         declare(self, 'torque_map_file', '',
                 "Coil-1 torque map CSV of the allocator ('' = shipped), for the prediction; "
                 'read at start', read_only=True)
+        declare(self, 'torque_map_coil2_file', '',
+                "Coil-2 torque map CSV of the allocator ('' = mirror of coil 1), for the "
+                'prediction; read at start', read_only=True)
 
     def _build_controller(self, changes: dict[str, Any]) -> JointController:
         """A controller from the current parameters overlaid with ``changes`` (validated)."""
@@ -551,7 +555,8 @@ parameters (run-time changeable unless noted; config/spine.yaml sets the shipped
   latency_s -1.0 [-1, 0.1]: latency to compensate, s; -1 = the plant's loop_latency
   observer_position_gain 0.5 (0, 1] (share per ms), observer_velocity_gain 0.1 [0, 1]
     (read only)
-  torque_map_file '' (the allocator's map, for the prediction; read only)
+  torque_map_file '', torque_map_coil2_file '' (the allocator's maps, for the prediction;
+    read only)
   torque_limit_nm 1.5 [0.001, 1.5], input_timeout_s 0.05 [0.001, 1] (steady clock)
   model_file '' (shipped config/spine_model.yaml; read at start), use_sim_time
   wait_for_reference false (read only): hold each joint_states until the reference for its
