@@ -55,12 +55,9 @@ import numpy as np
 from numpy.typing import NDArray
 
 from spine_control.core.allocation import COIL_LAYOUT
-from spine_control.core.params import N_JOINTS
+from spine_control.core.params import N_COILS, N_JOINTS
 
 FloatArray = NDArray[np.float64]
-
-N_COILS = 2 * N_JOINTS
-"""Coils of the spine, two per joint."""
 
 JOINT_NAMES = tuple(f'joint_{index + 1}' for index in range(N_JOINTS))
 """Joint names as the sim plant and the controllers publish them."""

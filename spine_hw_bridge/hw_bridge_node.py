@@ -161,7 +161,7 @@ from spine_control.core.actuator import (
 )
 from spine_control.core.allocation import both_coils_text
 from spine_control.core.cdr import Float64MultiArrayCodec, JointStateCodec, encode_clock
-from spine_control.core.params import N_JOINTS
+from spine_control.core.params import N_COILS, N_JOINTS
 from spine_control.nodes.common import (
     CLOCK_QOS,
     COIL_LABELS,
@@ -206,8 +206,6 @@ from spine_hw_bridge.protocol import (
 NODE_NAME = 'hw_bridge'
 CLOCK_SOURCES = ('host', 'mcu')
 """Values of ``clock_source``: stamps from the host's ROS clock, or the MCU's STATE time."""
-N_COILS = 2 * N_JOINTS
-"""Coils driven by the graph (modules 1..5); module 6's two channels are always 0 A."""
 HEARTBEAT_WINDOW = 100
 """HEARTBEAT round trips kept for the p50/max round trip on /diagnostics (10 s at 10 Hz)."""
 LATENCY_WINDOW = 20_000

@@ -101,7 +101,7 @@ from std_srvs.srv import Trigger
 from spine_control.core.actuator import TorqueMap
 from spine_control.core.allocation import both_coils_text
 from spine_control.core.cdr import Float64MultiArrayCodec, JointStateCodec, encode_clock
-from spine_control.core.params import N_JOINTS, ConfigError, SpineParams, load_spine_params
+from spine_control.core.params import N_COILS, N_JOINTS, ConfigError, SpineParams, load_spine_params
 from spine_control.nodes.common import (
     CLOCK_QOS,
     COIL_LABELS,
@@ -129,7 +129,6 @@ from spine_sim.plant import (
 )
 
 NODE_NAME = 'sim_plant'
-N_COILS = 2 * N_JOINTS
 MODES = ('paced', 'lockstep')
 NS_PER_S = 1_000_000_000
 MAX_CATCH_UP_STEPS = 10

@@ -22,6 +22,9 @@ from spine_control.resources import config_path
 N_JOINTS = 5
 """Actuated joints 1..5 (bottom to top). Joint 6 carries the I-core and is held at 0."""
 
+N_COILS = 2 * N_JOINTS
+"""Coils of the actuated joints, two per joint (wire layout ``[j1c1, j1c2, …, j5c2]``)."""
+
 LBS_PER_IN_TO_N_PER_M = 4.4482216152605 / 0.0254
 """One pound-force per inch in newtons per metre."""
 

@@ -49,9 +49,7 @@ import numpy as np
 from spine_control.core import kernels
 from spine_control.core.actuator import ReluctanceModel, TorqueMap, scalar_unit_current_torques
 from spine_control.core.allocation import allocate_currents
-from spine_control.core.params import N_JOINTS, SpineParams
-
-N_COILS = 2 * N_JOINTS
+from spine_control.core.params import N_COILS, N_JOINTS, SpineParams
 
 DEFAULT_SUBSTEP_S = 5e-4
 """Longest integration sub-step of the prediction, s."""
