@@ -56,12 +56,12 @@ Topics (relative names; the nodes run in ``/spine`` by default):
   ``false`` = deactivate — the same transitions as ``ros2 lifecycle set``.
 
 Playout (``command_playout``, default false: for links with 10 ms or more of latency, see
-below). A stamped command is sent as SETPOINT_AT
-with a release time: the MCU time of the STATE it answers (the bridge remembers the MCU
-time of the last :data:`STAMP_MEMORY` states it published) + the playout, the 90th
-percentile of the recent arrival ages rounded up to whole STATE periods (at most
-:data:`MAX_PLAYOUT_S`; 0 = act on arrival before any is known), approached one period at a
-time (up at 10 Hz, down at most once per :data:`PLAYOUT_DECREASE_S`). The MCU holds it until then
+below). A stamped command is sent as SETPOINT_AT with a release time: the MCU time of the
+STATE it answers (the bridge remembers the MCU time of the last :data:`STAMP_MEMORY` states
+it published) + the playout, the 90th percentile of the recent arrival ages rounded up to
+whole STATE periods (at most :data:`MAX_PLAYOUT_S`; 0 = act on arrival before any is
+known), approached one period at a time (up at 10 Hz, down at most once per
+:data:`PLAYOUT_DECREASE_S`). The MCU holds it until then
 (docs/wire_protocol.md §7.4), so every on-time command acts the same time after its state,
 whatever the host's scheduling and the link did to it — the jitter buffer ``sim_plant``
 has in paced mode, which the delay compensation needs beyond ~10 ms (docs/control.md). The
