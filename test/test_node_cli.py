@@ -25,6 +25,10 @@ NODE_MODULES = {
     'sim_plant': 'spine_sim.sim_plant_node',
     'hw_bridge': 'spine_hw_bridge.hw_bridge_node',
 }
+EXTRA_MODULES = {
+    'robot_description': 'spine_control.nodes.robot_description',
+}
+"""Nodes outside the params file (no section in config/spine.yaml)."""
 SHIPPED = str(config_path('spine.yaml'))
 
 
@@ -33,11 +37,19 @@ def run(module: str, *args: str, timeout_s: float = 60.0) -> subprocess.Complete
                           text=True, timeout=timeout_s, env=isolated_environment(DOMAIN_ID))
 
 
-@pytest.mark.parametrize('node', sorted(NODE_MODULES))
+@pytest.mark.parametrize('node', sorted({**NODE_MODULES, **EXTRA_MODULES}))
 def test_an_unknown_option_exits_2_naming_it(node: str) -> None:
-    result = run(NODE_MODULES[node], '--bogus-flag')
+    result = run({**NODE_MODULES, **EXTRA_MODULES}[node], '--bogus-flag')
     assert result.returncode == 2, result
     assert 'unrecognized arguments: --bogus-flag' in result.stderr
+
+
+@pytest.mark.parametrize('node', sorted(EXTRA_MODULES))
+def test_help_names_topics_and_parameters(node: str) -> None:
+    result = run(EXTRA_MODULES[node], '--help')
+    assert result.returncode == 0, result
+    assert 'usage' in result.stdout and 'parameters' in result.stdout
+    assert 'robot_description' in result.stdout
 
 
 def test_ros_arguments_without_ros_args_exit_2_and_say_what_was_meant() -> None:
