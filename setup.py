@@ -16,6 +16,7 @@ CONSOLE_SCRIPTS = [
     'hw_bridge = spine_hw_bridge.hw_bridge_node:main',
     'bag_recorder = spine_control.nodes.bag_recorder:main',
     'robot_description = spine_control.nodes.robot_description:main',
+    'spine_viewer = spine_control.nodes.spine_viewer:main',
     'spine_bringup = spine_control.bringup:main',
     'spine_demo = spine_control.demo:main',
     'spine_analyze = spine_control.analyze:main',

@@ -67,6 +67,17 @@ the two plants, ``sim_plant`` or ``hw_bridge``."""
 PLANT_NODES: tuple[str, ...] = ('sim_plant', 'hw_bridge')
 """The interchangeable plant nodes: same topics, same units."""
 
+AUX_MODULES: dict[str, str] = {
+    'robot_description': 'spine_control.nodes.robot_description',
+    'spine_viewer': 'spine_control.nodes.spine_viewer',
+}
+"""Optional children outside the control loop, started after it: ``robot_description`` (the
+URDF, latched; ``--robot-description``) and ``spine_viewer`` (the Foxglove WebSocket view,
+its own process; ``--viewer``, which implies ``robot_description``)."""
+
+DEFAULT_VIEWER_HOST = '127.0.0.1'
+DEFAULT_VIEWER_PORT = 8765
+
 EMULATOR_MODULE = 'spine_hw_bridge.mcu_emulator'
 """Module of the firmware emulator child (a plain process, not a ROS node)."""
 
@@ -173,6 +184,12 @@ class GraphConfig:
         time_scale: emulator mode: MCU seconds per wall second (``mcu_emulator
             --time-scale``), in [0.05, 1]; below 1 implies ``use_sim_time`` (see the module
             docstring).
+        robot_description: also start ``robot_description`` (the URDF of the plant's model
+            file on ``robot_description``, transient local).
+        viewer: also start ``spine_viewer`` (implies ``robot_description``).
+        viewer_host, viewer_port: where the viewer's WebSocket server listens (port 0: any
+            free one, in its log).
+        viewer_rate_hz: the viewer's send rate, Hz.
     """
 
     params_files: list[Path] = field(default_factory=list)
@@ -190,8 +207,19 @@ class GraphConfig:
     emulator: bool = False
     emulator_args: list[str] = field(default_factory=list)
     time_scale: float = 1.0
+    robot_description: bool = False
+    viewer: bool = False
+    viewer_host: str = DEFAULT_VIEWER_HOST
+    viewer_port: int = DEFAULT_VIEWER_PORT
+    viewer_rate_hz: float = 50.0
 
     def __post_init__(self) -> None:
+        if self.viewer:
+            self.robot_description = True
+        if not 0 <= self.viewer_port <= 65535:
+            raise ValueError(f'viewer_port: {self.viewer_port} is outside [0, 65535]')
+        if not (math.isfinite(self.viewer_rate_hz) and 1.0 <= self.viewer_rate_hz <= 500.0):
+            raise ValueError(f'viewer_rate_hz: {self.viewer_rate_hz!r} is outside [1, 500]')
         if self.mode not in ('paced', 'lockstep'):
             raise ValueError(f"mode: expected 'paced' or 'lockstep', got {self.mode!r}")
         if self.executor not in EXECUTORS:
@@ -255,6 +283,25 @@ class GraphConfig:
                     f'a larger --time-scale or a shorter {name}')
             stretched[node, name] = wall_s
         return stretched
+
+    @property
+    def aux_nodes(self) -> tuple[str, ...]:
+        """The :data:`AUX_MODULES` children this config starts."""
+        return tuple(name for name, wanted in (('robot_description', self.robot_description),
+                                               ('spine_viewer', self.viewer)) if wanted)
+
+    def aux_parameters(self, name: str) -> dict[str, ParameterValue]:
+        """Parameters of an :data:`AUX_MODULES` child: the plant's ``model_file`` (so the URDF
+        and the viewer's frames are the simulated geometry) and the viewer's address."""
+        values: dict[str, ParameterValue] = {}
+        model = self.node_parameters.get('sim_plant', {}).get('model_file') or yaml_parameter(
+            self.params_files, self.namespace, 'sim_plant', 'model_file')
+        if model:
+            values['model_file'] = str(model)
+        if name == 'spine_viewer':
+            values.update(host=self.viewer_host, port=int(self.viewer_port),
+                          rate_hz=float(self.viewer_rate_hz))
+        return values
 
     @property
     def hardware(self) -> bool:
@@ -366,6 +413,14 @@ class SpineGraph:
             argv += ['-p', f'{key}:={format_parameter(value)}']
         return argv
 
+    def aux_argv(self, name: str) -> list[str]:
+        """Command line of the :data:`AUX_MODULES` child ``name``."""
+        argv = [sys.executable, '-m', AUX_MODULES[name], '--ros-args', '-r',
+                f'__ns:={self.config.namespace}']
+        for key, value in self.config.aux_parameters(name).items():
+            argv += ['-p', f'{key}:={format_parameter(value)}']
+        return argv
+
     def emulator_argv(self, args: Sequence[str] | None = None) -> list[str]:
         """Command line of ``mcu_emulator`` (emulator mode), with ``args`` or the config's
         ``emulator_args``. ``--realtime`` is always given: the emulated MCU shares the host
@@ -426,9 +481,11 @@ class SpineGraph:
             self.start_emulator(emulator_timeout_s)
         if self.config.single_process:
             self.group.start('spine_graph', self.single_process_argv())
-            return
-        for name in self.config.nodes:
-            self.start_node(name)
+        else:
+            for name in self.config.nodes:
+                self.start_node(name)
+        for name in self.config.aux_nodes:  # after the loop: never in its way
+            self.group.start(name, self.aux_argv(name))
 
     def start_emulator(self, timeout_s: float = 30.0, args: Sequence[str] | None = None) -> None:
         """Start (or restart) ``mcu_emulator`` and wait until its pty link exists.
@@ -799,8 +856,37 @@ def build_parser() -> argparse.ArgumentParser:
         action='store_true',
         help='if a node dies, report it but keep the others running',
     )
+    add_viewer_arguments(parser)
+    parser.add_argument(
+        '--robot-description', action='store_true',
+        help='also start robot_description: the URDF on <namespace>/robot_description '
+        '(latched), for RViz / robot_state_publisher (implied by --viewer)',
+    )
     parser.add_argument('--quiet', action='store_true', help='no banner')
     return parser
+
+
+def add_viewer_arguments(parser: argparse.ArgumentParser) -> None:
+    """``--viewer``, ``--viewer-host``, ``--viewer-port``, ``--viewer-rate-hz`` (shared with
+    ``spine_demo``)."""
+    parser.add_argument(
+        '--viewer', action='store_true',
+        help='also start spine_viewer (own process): the graph live on a Foxglove WebSocket '
+        'server (and robot_description); open Foxglove and connect to ws://localhost:8765',
+    )
+    parser.add_argument('--viewer-host', default=DEFAULT_VIEWER_HOST,
+                        help=f'address the viewer binds ({DEFAULT_VIEWER_HOST}: this machine '
+                        'only; 0.0.0.0: every interface)')
+    parser.add_argument('--viewer-port', type=int, default=DEFAULT_VIEWER_PORT,
+                        help=f'TCP port of the viewer ({DEFAULT_VIEWER_PORT}; 0: any free one)')
+    parser.add_argument('--viewer-rate-hz', type=float, default=50.0,
+                        help='rate of what the viewer sends, Hz (50)')
+
+
+def viewer_config(options: argparse.Namespace) -> dict[str, Any]:
+    """The :class:`GraphConfig` fields of :func:`add_viewer_arguments`' options."""
+    return {'viewer': options.viewer, 'viewer_host': options.viewer_host,
+            'viewer_port': options.viewer_port, 'viewer_rate_hz': options.viewer_rate_hz}
 
 
 def config_from_args(args: argparse.Namespace) -> GraphConfig:
@@ -819,6 +905,8 @@ def config_from_args(args: argparse.Namespace) -> GraphConfig:
         emulator=args.emulator,
         emulator_args=shlex.split(args.emulator_args),
         time_scale=args.time_scale,
+        robot_description=args.robot_description,
+        **viewer_config(args),
     )
 
 
@@ -944,6 +1032,10 @@ def banner(graph: SpineGraph) -> str:
             lines.append("  clock           control nodes on /clock (the MCU's time)")
     if config.log_dir is not None:
         lines.append(f'  logs            {config.log_dir}/<node>.log')
+    if config.viewer:
+        lines.append(f'  viewer          ws://{config.viewer_host}:{config.viewer_port} '
+                     '(Foxglove: Open connection -> Foxglove WebSocket; layout '
+                     'config/foxglove_layout.json)')
     lines += ['', try_next_text(config, graph.domain_id), '', 'Ctrl-C stops every node.']
     return '\n'.join(lines)
 
@@ -956,8 +1048,10 @@ def main(args: Sequence[str] | None = None) -> int:
         config = config_from_args(options)
     except ValueError as error:
         parser.error(str(error))
-    if options.single_process:
+    if options.single_process and not config.aux_nodes:
         return run_single_process(config, quiet=options.quiet)
+    # With --viewer / --robot-description a --single-process graph is one supervised child
+    # beside theirs.
     return supervise(
         config,
         ready_timeout_s=options.ready_timeout,

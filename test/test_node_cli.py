@@ -27,6 +27,7 @@ NODE_MODULES = {
 }
 EXTRA_MODULES = {
     'robot_description': 'spine_control.nodes.robot_description',
+    'spine_viewer': 'spine_control.nodes.spine_viewer',
 }
 """Nodes outside the params file (no section in config/spine.yaml)."""
 SHIPPED = str(config_path('spine.yaml'))

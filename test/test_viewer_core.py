@@ -127,6 +127,8 @@ def test_diagnostics_become_one_log_entry_per_change() -> None:
     assert error.status_id == 'diagnostics:/spine/joint_controller'
     assert log.update('/spine/sim_plant', 0, 'running') is not None  # another node
     assert log.update('/spine/joint_controller', 3, 'stale').level == 'warning'
+    assert [(e.name, e.message) for e in log.current()] == [
+        ('/spine/joint_controller', 'stale'), ('/spine/sim_plant', 'running')]
 
 
 def test_the_waiting_notice_repeats_until_the_graph_arrives() -> None:

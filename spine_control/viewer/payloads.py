@@ -149,6 +149,7 @@ class DiagnosticsLog:
 
     def __init__(self) -> None:
         self._last: dict[str, tuple[int, str]] = {}
+        self._entries: dict[str, LogEntry] = {}
 
     def update(self, name: str, level: int, message: str) -> LogEntry | None:
         """The entry for status ``name`` at ``level`` (DiagnosticStatus level) with
@@ -157,7 +158,13 @@ class DiagnosticsLog:
         if self._last.get(name) == key:
             return None
         self._last[name] = key
-        return LogEntry(name, LEVEL_NAMES.get(int(level), 'warning'), str(message))
+        entry = LogEntry(name, LEVEL_NAMES.get(int(level), 'warning'), str(message))
+        self._entries[name] = entry
+        return entry
+
+    def current(self) -> list[LogEntry]:
+        """The latest entry of every node (for a client that subscribes later)."""
+        return list(self._entries.values())
 
 
 class WaitingNotice:

@@ -1,0 +1,395 @@
+"""spine_viewer: the graph, live, on a Foxglove WebSocket server (README, 'Seeing the spine
+live').
+
+Subscribes to the graph and serves, with the Foxglove SDK (``foxglove-sdk``), on
+``ws://<host>:<port>`` (127.0.0.1:8765 by default; the Foxglove app connects to it with
+"Open connection" → Foxglove WebSocket):
+
+============================== ========================== ==================================
+Foxglove topic                 schema                     contents
+============================== ========================== ==================================
+``/spine/joint_states``        foxglove.JointStates       measured angle rad, velocity rad/s,
+                                                          actuator torque N·m per joint
+``/spine/joint_reference``     foxglove.JointStates       reference angle rad, velocity rad/s
+``/spine/tracking``            JSON                       ``reference_deg``, ``measured_deg``,
+                                                          ``error_deg`` (and ``_rad``) [5]
+``/spine/joint_torque_command`` JSON                      ``torque_nm`` [5] (commanded)
+``/spine/coil_current_command`` JSON                      ``current_a`` [10] (set-points)
+``/spine/coil_currents``       JSON                       ``current_a`` [10] (measured)
+``/tf``                        foxglove.FrameTransforms   base_module → link_1 … link_5 →
+                                                          top_core at the measured angles
+``/spine/robot_description``   JSON std_msgs/String       the URDF (``data``), every
+                                                          ``urdf_period_s``
+``/spine/diagnostics``         foxglove.Log               a line per change of a node's
+                                                          /diagnostics level or message
+============================== ========================== ==================================
+
+WARN and ERROR diagnostics also show as the server's status messages (the Foxglove
+"problems" list) until the node is OK again. Stamps (``timestamp``, the messages' log time)
+are the ROS messages' ``header.stamp``.
+
+Cost. The viewer runs in its own process. Its ROS callbacks on the control-rate topics are
+``raw=True`` subscriptions that only keep the newest serialized message
+(:class:`~spine_control.viewer.payloads.LatestSamples`); a steady-clock timer at ``rate_hz``
+(50 Hz) decodes what is new and sends it. The link frames come from the chain model
+(:class:`~spine_control.viewer.frames.LinkFrames` of the ``model_file`` geometry, the one the
+plant and the URDF are built from). The URDF served is the one the graph publishes on
+``robot_description`` (transient local) once received, until then the one built from
+``model_file``.
+
+Started without a graph it serves anyway and says every ``wait_notice_s`` that it waits
+for ``joint_states``. Clients may come, go, or send garbage: the SDK answers a bad client
+message with a status message to that client and drops nothing else.
+"""
+
+from __future__ import annotations
+
+import json
+import time
+from typing import Any
+
+from diagnostic_msgs.msg import DiagnosticArray
+from foxglove import ServerListener
+from rclpy.node import Node
+from sensor_msgs.msg import JointState
+from std_msgs.msg import Float64MultiArray, String
+
+from spine_control.nodes.common import (
+    COIL_LABELS,
+    CONTROL_QOS,
+    JOINT_NAMES,
+    ArrayReader,
+    JointSample,
+    JointStateReader,
+    MessageError,
+    ParameterError,
+    declare,
+    run_node,
+    steady_clock,
+)
+from spine_control.nodes.robot_description import DESCRIPTION_QOS, load_model
+from spine_control.viewer.frames import FrameTransform, LinkFrames
+from spine_control.viewer.payloads import (
+    DEFAULT_RATE_HZ,
+    MAX_RATE_HZ,
+    MIN_RATE_HZ,
+    STRING_SCHEMA,
+    TRACKING_SCHEMA,
+    DiagnosticsLog,
+    LatestSamples,
+    LogEntry,
+    WaitingNotice,
+    period_s,
+    tracking_payload,
+    vector_payload,
+    vector_schema,
+)
+
+NODE_NAME = 'spine_viewer'
+DEFAULT_HOST = '127.0.0.1'
+DEFAULT_PORT = 8765
+TF_TOPIC = '/tf'
+
+_STATE, _REFERENCE, _TORQUE, _COIL_COMMAND, _COIL_CURRENT = (
+    'joint_states', 'joint_reference', 'joint_torque_command', 'coil_current_command',
+    'coil_currents')
+
+
+class SpineViewerNode(Node):
+    """Serves the graph on a Foxglove WebSocket server (see the module docstring).
+
+    Parameters: ``rate_hz`` (send rate, [1, 500] Hz, default 50), ``host`` (bind address,
+    default 127.0.0.1), ``port`` (TCP port, [0, 65535], 0 = any free one, default 8765),
+    ``model_file`` (spine model YAML of the link frames, '' = shipped), ``wait_notice_s``
+    ([0.5, 60] s), ``urdf_period_s`` ([0.1, 60] s). All read at start.
+
+    Raises:
+        ParameterError: the model file is refused, or the server cannot listen on
+            host:port (in use, bad address).
+    """
+
+    def __init__(self, **kwargs: Any) -> None:
+        super().__init__(NODE_NAME, **kwargs)
+        import foxglove
+        from foxglove.channels import (
+            FrameTransformsChannel,
+            JointStatesChannel,
+            LogChannel,
+        )
+
+        from spine_sim.chain_model import ChainGeometry
+        from spine_sim.urdf import build_urdf
+
+        self._rate_hz = float(declare(
+            self, 'rate_hz', DEFAULT_RATE_HZ, 'Rate of everything sent to Foxglove clients, Hz '
+            '(newest sample per topic; read at start)', value_range=(MIN_RATE_HZ, MAX_RATE_HZ),
+            read_only=True))
+        host = str(declare(self, 'host', DEFAULT_HOST, 'Address the WebSocket server binds '
+                           '(127.0.0.1: this machine only; 0.0.0.0: every interface)',
+                           read_only=True))
+        port = int(declare(self, 'port', DEFAULT_PORT, 'TCP port of the WebSocket server '
+                           '(0 = any free port, logged)', value_range=(0, 65535),
+                           read_only=True))
+        declare(self, 'model_file', '', "spine model YAML of the link frames ('' = shipped "
+                'config/spine_model.yaml; read at start)', read_only=True)
+        wait_notice_s = float(declare(
+            self, 'wait_notice_s', 5.0, 'Period of the "waiting for the graph" message, s',
+            value_range=(0.5, 60.0), read_only=True))
+        urdf_period_s = float(declare(
+            self, 'urdf_period_s', 1.0, 'Period at which the URDF is re-sent (for clients '
+            'that subscribe later), s', value_range=(0.1, 60.0), read_only=True))
+        try:
+            period = period_s(self._rate_hz)
+        except ValueError as error:
+            raise ParameterError(str(error)) from None
+        params = load_model(str(self.get_parameter('model_file').value))
+        self._frames = LinkFrames(ChainGeometry.from_params(params))
+        self._urdf = build_urdf(params)
+        self._urdf_source = 'model_file'
+
+        self._fox = foxglove
+        self._fox_context = foxglove.Context()
+        try:
+            self._server = foxglove.start_server(
+                name='spine_viewer', host=host, port=port, context=self._fox_context,
+                server_listener=_Listener(self))
+        except Exception as error:  # the SDK raises RuntimeError or OSError
+            raise ParameterError(f'host/port: cannot serve on {host}:{port}: {error} (in use? '
+                                 'give another -p port:=...)') from None
+        self.url = f'ws://{host}:{self._server.port}'
+        ns = self.get_namespace().rstrip('/')
+        self._topic_prefix = ns
+        context = self._fox_context
+        self._ch_state = JointStatesChannel(f'{ns}/joint_states', context=context)
+        self._ch_reference = JointStatesChannel(f'{ns}/joint_reference', context=context)
+        self._ch_tf = FrameTransformsChannel(TF_TOPIC, context=context)
+        self._ch_log = LogChannel(f'{ns}/diagnostics', context=context)
+        self._ch_tracking = foxglove.Channel(f'{ns}/tracking', schema=TRACKING_SCHEMA,
+                                             context=context)
+        self._ch_torque = foxglove.Channel(f'{ns}/joint_torque_command',
+                                           schema=vector_schema('torque_nm', 'N·m'),
+                                           context=context)
+        self._ch_coil_command = foxglove.Channel(f'{ns}/coil_current_command',
+                                                 schema=vector_schema('current_a', 'A'),
+                                                 context=context)
+        self._ch_coil_current = foxglove.Channel(f'{ns}/coil_currents',
+                                                 schema=vector_schema('current_a', 'A'),
+                                                 context=context)
+        self._ch_urdf = foxglove.Channel(
+            f'{ns}/robot_description', message_encoding='json',
+            schema=foxglove.Schema(name='std_msgs/String', encoding='jsonschema',
+                                   data=json.dumps(STRING_SCHEMA).encode()),
+            context=context)
+
+        self._latest = LatestSamples()
+        self._state_reader = JointStateReader(JOINT_NAMES)
+        self._reference_reader = JointStateReader(JOINT_NAMES, layout=('position', 'velocity'))
+        self._torque_reader = JointStateReader(JOINT_NAMES, layout=('position', 'effort'),
+                                               require_position=False, require_effort=True)
+        self._coil_command_reader = JointStateReader(COIL_LABELS, layout=('effort',),
+                                                     require_position=False,
+                                                     require_effort=True)
+        self._coil_reader = ArrayReader(COIL_LABELS)
+        self._reference: JointSample | None = None
+        self._diagnostics = DiagnosticsLog()
+        self._pending_logs: list[LogEntry] = []
+        self.resend_logs = False
+        """Set by the server's thread when a client subscribes to the log: the tick re-sends
+        every node's current status."""
+        self._waiting = WaitingNotice(wait_notice_s)
+        self.sent = 0
+        self.refused = 0
+        for topic, msg_type in ((_STATE, JointState), (_REFERENCE, JointState),
+                                (_TORQUE, JointState), (_COIL_COMMAND, JointState),
+                                (_COIL_CURRENT, Float64MultiArray)):
+            self.create_subscription(msg_type, topic, self._keeper(topic), CONTROL_QOS,
+                                     raw=True)
+        self.create_subscription(DiagnosticArray, '/diagnostics', self._on_diagnostics,
+                                 CONTROL_QOS)
+        self.create_subscription(String, 'robot_description', self._on_description,
+                                 DESCRIPTION_QOS)
+        clock = steady_clock()
+        self._tick_timer = self.create_timer(period, self._tick, clock=clock)
+        self._slow_timer = self.create_timer(urdf_period_s, self._send_urdf, clock=clock)
+        self._notice_timer = self.create_timer(0.5, self._notice, clock=clock)
+        self.get_logger().info(
+            f'serving {ns}/* on {self.url} at {self._rate_hz:g} Hz (Foxglove: Open connection '
+            f'→ Foxglove WebSocket → {self.url})')
+
+    # ------------------------------------------------------------------ callbacks
+
+    def _keeper(self, topic: str) -> Any:
+        put = self._latest.put
+
+        def keep(data: bytes) -> None:
+            put(topic, data)
+
+        return keep
+
+    def _on_diagnostics(self, msg: DiagnosticArray) -> None:
+        for status in msg.status:
+            entry = self._diagnostics.update(status.name, status.level[0]
+                                             if isinstance(status.level, bytes)
+                                             else int(status.level), status.message)
+            if entry is not None:
+                self._pending_logs.append(entry)
+
+    def _on_description(self, msg: String) -> None:
+        self._urdf = msg.data
+        self._urdf_source = 'robot_description'
+        self.get_logger().info(f'serving the URDF of {self._topic_prefix}/robot_description '
+                               f'({len(msg.data)} characters)')
+        self._send_urdf()
+
+    def _notice(self) -> None:
+        if self._waiting.due(time.monotonic()):
+            self.get_logger().warning(
+                f'waiting for {self._topic_prefix}/joint_states: no graph running in this '
+                f'ROS domain yet? (start it with spine_bringup); serving {self.url} meanwhile')
+
+    # ------------------------------------------------------------------ the send timer
+
+    def _tick(self) -> None:
+        new = self._latest.take()
+        for topic, data in new.items():
+            try:
+                self._send(topic, data)
+            except MessageError as error:
+                self.refused += 1
+                self.get_logger().warning(f'{topic}: message refused ({error})',
+                                          throttle_duration_sec=5.0)
+        logs, self._pending_logs = self._pending_logs, []
+        if self.resend_logs:
+            self.resend_logs = False
+            logs = self._diagnostics.current()
+        for entry in logs:
+            self._send_log(entry)
+
+    def _send(self, topic: str, data: bytes) -> None:
+        fox = self._fox.messages
+        if topic == _STATE:
+            sample = self._state_reader.read(data)
+            if self._waiting.waiting:
+                self._waiting.arrived()
+                self.get_logger().info(f'receiving {self._topic_prefix}/joint_states; '
+                                       f'serving on {self.url}')
+            stamp = fox.Timestamp(sec=sample.sec, nsec=sample.nanosec)
+            self._ch_state.log(self._joint_states(sample, stamp), log_time=sample.stamp_ns)
+            transforms = self._frames.transforms(sample.position)
+            self._ch_tf.log(fox.FrameTransforms(
+                transforms=[self._transform(item, stamp) for item in transforms]),
+                log_time=sample.stamp_ns)
+            if self._reference is not None:
+                self._ch_tracking.log(tracking_payload(
+                    sample.stamp_s, self._reference.position, sample.position),
+                    log_time=sample.stamp_ns)
+            self.sent += 1
+        elif topic == _REFERENCE:
+            sample = self._reference_reader.read(data)
+            self._reference = sample
+            stamp = fox.Timestamp(sec=sample.sec, nsec=sample.nanosec)
+            self._ch_reference.log(self._joint_states(sample, stamp), log_time=sample.stamp_ns)
+        elif topic == _TORQUE:
+            sample = self._torque_reader.read(data)
+            self._ch_torque.log(vector_payload(sample.stamp_s, 'torque_nm', sample.effort,
+                                               JOINT_NAMES), log_time=sample.stamp_ns or None)
+        elif topic == _COIL_COMMAND:
+            sample = self._coil_command_reader.read(data)
+            self._ch_coil_command.log(vector_payload(sample.stamp_s, 'current_a', sample.effort,
+                                                     COIL_LABELS),
+                                      log_time=sample.stamp_ns or None)
+        elif topic == _COIL_CURRENT:
+            values = self._coil_reader.read(data)
+            self._ch_coil_current.log(vector_payload(time.time(), 'current_a', values,
+                                                     COIL_LABELS))
+
+    def _joint_states(self, sample: JointSample, stamp: Any) -> Any:
+        fox = self._fox.messages
+        joints = []
+        for index, name in enumerate(JOINT_NAMES):
+            fields: dict[str, Any] = {'name': name, 'position': sample.position[index]}
+            if sample.velocity:
+                fields['velocity'] = sample.velocity[index]
+            if sample.effort:
+                fields['effort'] = sample.effort[index]
+            joints.append(fox.JointState(**fields))
+        return fox.JointStates(timestamp=stamp, joints=joints)
+
+    def _transform(self, item: FrameTransform, stamp: Any) -> Any:
+        fox = self._fox.messages
+        x, y, z = item.translation_m
+        qx, qy, qz, qw = item.rotation
+        return fox.FrameTransform(
+            timestamp=stamp, parent_frame_id=item.parent, child_frame_id=item.child,
+            translation=fox.Vector3(x=x, y=y, z=z),
+            rotation=fox.Quaternion(x=qx, y=qy, z=qz, w=qw))
+
+    def _send_log(self, entry: LogEntry) -> None:
+        fox = self._fox.messages
+        level = {'info': fox.LogLevel.Info, 'warning': fox.LogLevel.Warning,
+                 'error': fox.LogLevel.Error}[entry.level]
+        now = time.time_ns()
+        self._ch_log.log(fox.Log(
+            timestamp=fox.Timestamp(sec=now // 1_000_000_000, nsec=now % 1_000_000_000),
+            level=level, message=entry.message, name=entry.name))
+        if entry.level == 'info':
+            self._server.remove_status([entry.status_id])
+        else:
+            status = (self._fox.StatusLevel.Warning if entry.level == 'warning'
+                      else self._fox.StatusLevel.Error)
+            self._server.publish_status(f'{entry.name}: {entry.message}', status,
+                                        entry.status_id)
+
+    def _send_urdf(self) -> None:
+        self._ch_urdf.log({'data': self._urdf})
+
+    def destroy_node(self) -> None:
+        """Stop the WebSocket server (clients are disconnected), then the node."""
+        server = getattr(self, '_server', None)
+        if server is not None:
+            server.stop()
+            self._server = None
+        super().destroy_node()
+
+
+class _Listener(ServerListener):
+    """The server's callbacks (called from its own thread: they only set a flag)."""
+
+    def __init__(self, viewer: SpineViewerNode) -> None:
+        self._viewer = viewer
+        self._log_topic = f'{viewer.get_namespace().rstrip("/")}/diagnostics'
+
+    def on_subscribe(self, _client: Any, channel: Any) -> None:
+        if channel.topic == self._log_topic:
+            self._viewer.resend_logs = True
+
+
+HELP = """\
+topics (relative; start with --ros-args -r __ns:=/spine):
+  subscribes  joint_states, joint_reference, joint_torque_command, coil_current_command
+              (sensor_msgs/JointState), coil_currents (std_msgs/Float64MultiArray),
+              robot_description (std_msgs/String, transient local), /diagnostics
+  serves      ws://host:port (Foxglove WebSocket protocol, foxglove-sdk): <ns>/joint_states,
+              <ns>/joint_reference (foxglove.JointStates), <ns>/tracking,
+              <ns>/joint_torque_command, <ns>/coil_current_command, <ns>/coil_currents
+              (JSON), /tf (foxglove.FrameTransforms of the URDF links),
+              <ns>/robot_description (the URDF), <ns>/diagnostics (foxglove.Log)
+parameters (read at start):
+  rate_hz 50.0 [1, 500] (newest sample per topic at this rate), host '127.0.0.1',
+  port 8765 [0, 65535] (0 = any free port), model_file '' (shipped spine_model.yaml),
+  wait_notice_s 5.0 [0.5, 60], urdf_period_s 1.0 [0.1, 60]
+example:
+  spine_viewer --ros-args -r __ns:=/spine -p port:=8765
+  then in Foxglove: Open connection -> Foxglove WebSocket -> ws://localhost:8765, and
+  import the layout config/foxglove_layout.json
+"""
+
+
+def main(args: list[str] | None = None) -> int:
+    """Entry point of ``ros2 run spine_control spine_viewer``."""
+    return run_node(SpineViewerNode, args,
+                    'Live view of the spine graph on a Foxglove WebSocket server.', HELP)
+
+
+if __name__ == '__main__':
+    raise SystemExit(main())
