@@ -4,6 +4,8 @@
 # phase-shifted motion — while bag_recorder records it into a rosbag2 bag; prints per-joint
 # tracking error, peak coil currents and limit hits, and writes the report of that run from
 # its bag (Fig. 15, 16, 10/11 views) plus the model-only figures.
+# Options go to spine_demo, e.g. ./run_demo.sh --viewer: watch it live in Foxglove
+# (ws://localhost:8765, layout config/foxglove_layout.json; README, 'Seeing the spine live').
 set -euo pipefail
 cd "$(dirname "$0")"
 . scripts/bootstrap.sh

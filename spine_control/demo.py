@@ -54,7 +54,14 @@ from typing import Any
 
 import numpy as np
 
-from spine_control.bringup import GraphConfig, GraphProbe, ParameterValue, SpineGraph
+from spine_control.bringup import (
+    GraphConfig,
+    GraphProbe,
+    ParameterValue,
+    SpineGraph,
+    add_viewer_arguments,
+    viewer_config,
+)
 from spine_control.core import metrics
 from spine_control.core.allocation import COIL_LAYOUT
 from spine_control.core.params import N_JOINTS
@@ -1149,6 +1156,7 @@ def build_parser() -> argparse.ArgumentParser:
     parser.add_argument('--strict', action='store_true',
                         help='exit 1 when a motion misses the tracking/current target')
     parser.add_argument('--quiet', action='store_true', help='no progress lines')
+    add_viewer_arguments(parser)
     return parser
 
 
@@ -1206,6 +1214,7 @@ def graph_config(options: argparse.Namespace) -> GraphConfig:
         domain_id=options.domain_id,
         node_parameters=parse_set(options.set),
         log_dir=options.log_dir,
+        **viewer_config(options),
     )
 
 

@@ -297,12 +297,14 @@ class Bringup:
     """``spine_bringup`` as a subprocess, its output in ``log_dir/spine_bringup.log``."""
 
     def __init__(self, layout: str, executor: str, mode: str, rate_hz: int, domain_id: int,
-                 log_dir: Path, env: dict[str, str]) -> None:
+                 log_dir: Path, env: dict[str, str], viewer: bool = False) -> None:
         log_dir.mkdir(parents=True, exist_ok=True)
         self.log = log_dir / 'spine_bringup.log'
         argv = [sys.executable, '-m', 'spine_control.bringup', '--domain-id', str(domain_id),
                 '--executor', executor, '--mode', mode, '--rate-hz', str(rate_hz)]
         argv += ['--single-process'] if layout == 'single' else ['--log-dir', str(log_dir)]
+        if viewer:  # spine_viewer (and robot_description) beside the graph, any free port
+            argv += ['--viewer', '--viewer-port', '0']
         with self.log.open('w') as handle:
             self.process = subprocess.Popen(argv, env=env, stdout=handle,
                                             stderr=subprocess.STDOUT, start_new_session=True)
@@ -373,12 +375,12 @@ def _wait_for(predicate: Any, timeout_s: float, what: str, bringup: Bringup) -> 
 
 def run_graph(layout: str, executor: str, mode: str, rate_hz: int, condition: str,
               seconds: float, warmup_s: float, domain_id: int, log_root: Path,
-              env: dict[str, str]) -> GraphResult:
+              env: dict[str, str], viewer: bool = False) -> GraphResult:
     """Bring one graph up with ``spine_bringup``, warm up, measure a window, stop it."""
     from spine_control.demo import GraphRecorder
 
-    name = f'{layout}_{executor}_{mode}_{rate_hz}_{condition}'
-    bringup = Bringup(layout, executor, mode, rate_hz, domain_id, log_root / name, env)
+    name = f'{layout}_{executor}_{mode}_{rate_hz}_{condition}' + ('_viewer' if viewer else '')
+    bringup = Bringup(layout, executor, mode, rate_hz, domain_id, log_root / name, env, viewer)
     recorder = None
     notes: list[str] = []
     try:
@@ -433,7 +435,8 @@ def run_graph(layout: str, executor: str, mode: str, rate_hz: int, condition: st
 
     wall = t1 - t0
     return GraphResult(
-        layout=layout, executor=executor, mode=mode, rate_hz=rate_hz, condition=condition,
+        layout=layout + ('+viewer' if viewer else ''), executor=executor, mode=mode,
+        rate_hz=rate_hz, condition=condition,
         window_s=span,
         achieved_rate_hz=delta('steps') / span if span > 0 else math.nan,
         sim_s_per_wall_s=delta('sim_time_s') / span if span > 0 else math.nan,
@@ -555,6 +558,10 @@ def build_parser() -> argparse.ArgumentParser:
     parser.add_argument('--domain-id', type=int, default=77, help='ROS_DOMAIN_ID (77)')
     parser.add_argument('--log-dir', type=Path, default=ROOT / 'output' / 'benchmark_logs',
                         help='where each run leaves its logs (output/benchmark_logs)')
+    parser.add_argument('--viewer', action='store_true',
+                        help='run every separate-process graph twice: without and with '
+                        'spine_viewer (spine_bringup --viewer), to show what the viewer costs '
+                        'the loop')
     parser.add_argument('--json', type=Path, default=None, help='also write results as JSON')
     parser.add_argument('--pingpong-role', choices=('ping', 'pong'), help=argparse.SUPPRESS)
     return parser
@@ -583,19 +590,25 @@ def main(argv: list[str] | None = None) -> int:
     plan = [(layout, executor, 'paced', rate, condition) for layout in args.layouts
             for executor in args.executors for rate in args.rates
             for condition in args.conditions]
+    if args.viewer:
+        plan = [(*entry, viewer) for entry in plan
+                for viewer in ((False, True) if entry[0] == 'separate' else (False,))]
+    else:
+        plan = [(*entry, False) for entry in plan]
     if args.lockstep_rate > 0:
-        plan += [(layout, executor, 'lockstep', args.lockstep_rate, condition)
+        plan += [(layout, executor, 'lockstep', args.lockstep_rate, condition, False)
                  for layout in args.layouts for executor in args.executors
                  for condition in args.conditions]
     results: list[GraphResult] = []
     failures: list[str] = []
-    for layout, executor, mode, rate, condition in plan:
-        what = f'{layout} processes, {executor} executor, {mode} {rate} Hz, {condition}'
+    for layout, executor, mode, rate, condition, viewer in plan:
+        what = (f'{layout} processes, {executor} executor, {mode} {rate} Hz, {condition}'
+                + (', with spine_viewer' if viewer else ''))
         print(f'[benchmark] {what}, {args.seconds:g} s ...', flush=True)
         try:
             result = with_floor_ratios(
                 run_graph(layout, executor, mode, rate, condition, args.seconds, args.warmup,
-                          args.domain_id, args.log_dir, env), floors)
+                          args.domain_id, args.log_dir, env, viewer), floors)
         except RuntimeError as error:
             failures.append(f'{what}: {error}')
             print(f'[benchmark] FAILED: {error}', flush=True)
