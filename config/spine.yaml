@@ -37,7 +37,7 @@
     delay_compensation: true      # read only
     latency_s: -1.0               # s; -1 = as measured by the plant (loop_latency topic)
     observer_position_gain: 0.5   # share of the position innovation per ms (scaled to the period), (0, 1], read only
-    observer_velocity_gain: 0.1   # velocity correction x innovation / period, [0, 1], read only
+    observer_velocity_gain: 0.03  # velocity correction x innovation / period, [0, 1], read only
     torque_map_file: ''           # the allocator's coil-1 map ('' = shipped), for the prediction; read only
     torque_map_coil2_file: ''     # the allocator's coil-2 map ('' = mirror), for the prediction; read only
 /**/trajectory_generator:  # any namespace (nodes run under /spine); a bare 'trajectory_generator:' key would not match /spine/trajectory_generator

@@ -60,8 +60,8 @@ below). A stamped command is sent as SETPOINT_AT with a release time: the MCU ti
 STATE it answers (the bridge remembers the MCU time of the last :data:`STAMP_MEMORY` states
 it published) + the playout, the 90th percentile of the recent arrival ages rounded up to
 whole STATE periods (at most :data:`MAX_PLAYOUT_S`; 0 = act on arrival before any is
-known), approached one period at a time (up at 10 Hz, down at most once per
-:data:`PLAYOUT_DECREASE_S`). The MCU holds it until then
+known), taken whole the first time, then approached one period at a time (up at 10 Hz,
+down at most once per :data:`PLAYOUT_DECREASE_S`). The MCU holds it until then
 (docs/wire_protocol.md §7.4), so every on-time command acts the same time after its state,
 whatever the host's scheduling and the link did to it — the jitter buffer ``sim_plant``
 has in paced mode, which the delay compensation needs beyond ~10 ms (docs/control.md). The
@@ -1477,9 +1477,16 @@ class HwBridgeNode(LifecycleNode):
         down at most once per :data:`PLAYOUT_DECREASE_S`. Each change moves the time the
         commands in flight act at, a disturbance to the prediction; a host stall that
         pushes the arrival ages up for a moment must not jump the playout by many periods
-        (in real time at 1 kHz a jump from 4 to 13 ms threw the π/3 wave into the stops)."""
+        (in real time at 1 kHz a jump from 4 to 13 ms threw the π/3 wave into the stops).
+        The first playout is taken whole: until then every command acted on arrival, too
+        early for the prediction over a long latency (at 20 ms, ramping up one period at a
+        time took 0.2 s of MCU time, into the start of a motion commanded at once; one such
+        π/3 run in thirteen went to the stops and stayed there)."""
         current = self._playout_us
         now = time.monotonic()
+        if current == 0:
+            self._playout_lowered_at = now
+            return target_us
         if target_us > current:
             return min(target_us, current + period_us)
         if target_us < current and now - self._playout_lowered_at >= PLAYOUT_DECREASE_S:

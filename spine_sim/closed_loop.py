@@ -29,7 +29,11 @@ from spine_control.core.actuator import TorqueMap, default_torque_map, scalar_un
 from spine_control.core.allocation import allocate_currents
 from spine_control.core.control import ControlOptions, Gains, JointController, make_dynamics_model
 from spine_control.core.params import N_JOINTS, SpineParams, load_spine_params
-from spine_control.core.prediction import DelayCompensator
+from spine_control.core.prediction import (
+    DEFAULT_POSITION_GAIN,
+    DEFAULT_VELOCITY_GAIN,
+    DelayCompensator,
+)
 from spine_control.core.trajectory import Trajectory, WaveMotion
 from spine_control.resources import config_path
 from spine_sim.plant import SpinePlant
@@ -130,8 +134,8 @@ def build_controller(
     if values.get('delay_compensation', False):
         compensator = DelayCompensator(
             params, torque_map,
-            position_gain=float(values.get('observer_position_gain', 0.5)),
-            velocity_gain=float(values.get('observer_velocity_gain', 0.1)))
+            position_gain=float(values.get('observer_position_gain', DEFAULT_POSITION_GAIN)),
+            velocity_gain=float(values.get('observer_velocity_gain', DEFAULT_VELOCITY_GAIN)))
     return controller, compensator
 
 

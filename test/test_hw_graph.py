@@ -1,14 +1,15 @@
 """The whole graph through the real serial path: nodes ↔ hw_bridge ↔ pty ↔ mcu_emulator.
 
 First, in slow motion: ``spine_bringup --emulator --rate-hz 1000 --time-scale 0.1
---emulator-args "--latency-ms 80"`` (the MCU's 1 kHz STATE rate, one MCU second per ten wall
-seconds; the nodes follow the MCU's time on ``/clock`` from the bridge; every STATE frame
-held back 80 wall ms on the link, 8 ms of MCU time). The π/3 wave tracks within the simulated
-graph's bound (RMS error < 5 % of the amplitude per joint) through that latency, which the
-bridge measures and the controller compensates; every STATE is answered by a set-point, the
-watchdog never trips. Slow motion makes the latency large and the same in every cycle (the
-host's own scheduling shrinks by the time scale); the bytes, the codec, the bridge, the
-calibration and the nodes are the real ones.
+--emulator-args "--latency-ms 200 --jitter-ms 10"`` (the MCU's 1 kHz STATE rate, one MCU
+second per ten wall seconds; the nodes follow the MCU's time on ``/clock`` from the bridge;
+every STATE frame held back 200 ± 10 wall ms on the link, 20 ms ± 1 ms of MCU time; and
+again at 10 ms ± 1 ms), with the bridge's ``command_playout``. The π/3 wave tracks within
+the simulated graph's bound (RMS error < 5 % of the amplitude per joint, no stop contact)
+through that latency, which the bridge measures and the controller compensates; the STATEs
+are answered by set-points, the watchdog never trips. Slow motion makes the latency large
+and deterministic (the host's own scheduling shrinks by the time scale); the bytes, the
+codec, the bridge, the calibration and the nodes are the real ones.
 
 Then one real-time emulated graph (``spine_bringup --emulator``: the three control nodes,
 ``hw_bridge`` and ``mcu_emulator`` as separate processes) is shared by the other tests, in
@@ -59,7 +60,7 @@ DOMAIN_ID = domain_id_for(__file__)
 RATE_HZ = 250
 SLOWED_RATE_HZ = 1000
 SLOWED_TIME_SCALE = 0.1
-SLOWED_LINK_LATENCY_MS = 100  # wall ms on every STATE frame: 10 ms of MCU time
+SLOWED_LINK_LATENCIES_MS = (100, 200)  # wall ms on every STATE frame: 10, 20 ms of MCU time
 SLOWED_LINK_JITTER_MS = 10  # ± wall ms: ± 1 ms of MCU time
 AMPLITUDE_RAD = math.radians(3.0)
 SWING = Motion('swing', AMPLITUDE_RAD, 1.0, 0.0, 3.0)
@@ -84,6 +85,8 @@ class Emulated:
     stats_file: Path
     time_scale: float = 1.0
     """MCU seconds per wall second (``--time-scale``)."""
+    link_latency_ms: float = 0.0
+    """The emulator's ``--latency-ms`` on every STATE frame, wall ms."""
     counters_at_restart: dict[str, str] | None = None
     """The bridge's diagnostics when the emulator was restarted with fault injection."""
 
@@ -165,15 +168,18 @@ def emulated_graph(logs: Path, rate_hz: int, time_scale: float = 1.0,
         stop_graph(graph, recorder)
 
 
-@pytest.fixture
-def slowed(tmp_path: Path) -> Iterator[Emulated]:
+@pytest.fixture(params=SLOWED_LINK_LATENCIES_MS, ids=lambda ms: f'{ms // 10}ms')
+def slowed(request: pytest.FixtureRequest, tmp_path: Path) -> Iterator[Emulated]:
     """The emulated graph at the MCU's 1 kHz STATE rate in slow motion (one MCU second per
-    ten wall seconds). Function scoped and used by the first test only, so it is stopped
-    before the real-time graph of the other tests starts: they must not share the CPU."""
+    ten wall seconds), every STATE frame held back by one of :data:`SLOWED_LINK_LATENCIES_MS`
+    ± :data:`SLOWED_LINK_JITTER_MS` (``graph.link_latency_ms``). Function scoped and used by
+    the first test only, so it is stopped before the real-time graph of the other tests
+    starts: they must not share the CPU."""
     with emulated_graph(tmp_path, SLOWED_RATE_HZ, SLOWED_TIME_SCALE,
                         node_parameters={'hw_bridge': {'command_playout': True}},
-                        emulator_args=['--latency-ms', str(SLOWED_LINK_LATENCY_MS),
+                        emulator_args=['--latency-ms', str(request.param),
                                        '--jitter-ms', str(SLOWED_LINK_JITTER_MS)]) as graph:
+        graph.link_latency_ms = request.param
         yield graph
 
 
@@ -226,16 +232,14 @@ def _assert_loop_closed(emulated: Emulated, motion: Motion, *, state_fraction: f
     return result
 
 
-def test_slowed_emulated_graph_tracks_through_10_ms_of_jittered_link_latency(
-    slowed: Emulated,
-) -> None:
+def test_slowed_emulated_graph_tracks_through_jittered_link_latency(slowed: Emulated) -> None:
     """In slow motion every STATE frame is held back by ``--latency-ms`` ± ``--jitter-ms`` of
-    wall time on the link: 10 ms ± 1 ms of loop latency in MCU time (the host's own few wall
-    milliseconds shrink by the time scale). With the MCU's playout (SETPOINT_AT, the bridge's
-    ``command_playout``) every command acts the same time after its state; the π/3 wave is
-    tracked within the bound, no stop contact, and the measured latency shows the delay was
-    there. (At 20 ms ± 1 ms, 200 ± 10 wall ms: 1.3-4.5 % in six runs, 4.8-14.5 % in a
-    seventh: marginal, docs/control.md.)"""
+    wall time on the link: 10 ms ± 1 ms and 20 ms ± 1 ms of loop latency in MCU time (the
+    host's own few wall milliseconds shrink by the time scale). With the MCU's playout
+    (SETPOINT_AT, the bridge's ``command_playout``) every command acts the same time after
+    its state; the π/3 wave is tracked within the bound, no stop contact, and the measured
+    latency shows the delay was there. (Measured at 20 ms: 1.9-3.0 % worst joint, peak
+    angle ≤ 3.2 deg in eight runs; docs/control.md.)"""
     before = slowed.stats()
     result = slowed.run_motion(PHASE)
     time.sleep(0.6)  # one more stats-file period
@@ -246,11 +250,13 @@ def test_slowed_emulated_graph_tracks_through_10_ms_of_jittered_link_latency(
 
     rms = result.tracking.rms_error_percent
     print(f'slowed x{1 / SLOWED_TIME_SCALE:g}, {SLOWED_RATE_HZ} Hz, '
-          f'{SLOWED_LINK_LATENCY_MS} ms link latency (wall): {PHASE.name} RMS error % of '
-          f'amplitude {rms.round(2)}, loop latency (median, max) {result.loop_latency_ms} ms '
+          f'{slowed.link_latency_ms:g} ms link latency (wall): {PHASE.name} RMS error % of '
+          f'amplitude {rms.round(2)}, peak angle '
+          f'{np.degrees(result.limits.peak_position_rad).round(2)} deg, loop latency (median, '
+          f'max) {result.loop_latency_ms} ms '
           f'(MCU time); STATEs {mcu("states_sent")}, set-points applied '
           f'{mcu("setpoints_applied")}, watchdog trips {mcu("watchdog_trips")}')
-    expected_ms = SLOWED_LINK_LATENCY_MS * SLOWED_TIME_SCALE
+    expected_ms = slowed.link_latency_ms * SLOWED_TIME_SCALE
     assert result.loop_latency_ms[0] >= expected_ms, result.loop_latency_ms
     assert np.all(rms < TARGET_PERCENT), f'RMS error % of amplitude per joint: {rms}'
     assert float(np.max(result.limits.peak_command_a)) <= 3.0

@@ -70,8 +70,12 @@ per sample of period ``T`` the share is ``1 − (1 − α)^(T / 1 ms)``: 0.75 at
 OBSERVER_GAIN_PERIOD_S = 1e-3
 """The sample period :data:`DEFAULT_POSITION_GAIN` (and ``position_gain``) is given for, s."""
 
-DEFAULT_VELOCITY_GAIN = 0.1
-"""Observer: velocity correction per sample, as β·innovation / elapsed time."""
+DEFAULT_VELOCITY_GAIN = 0.03
+"""Observer: velocity correction per sample, as β·innovation / elapsed time. Kept small: the
+correction passes the encoder's noise (≈ 1e-4 rad rms) into the velocity, which the
+prediction multiplies by the latency; through the emulated serial path at 20 ms ± 1 ms,
+β = 0.1 let bursts of the upper joints' 40 Hz mode reach 3.8 deg and once the stop (π/3
+wave, 1 kHz), β = 0.03 kept them ≤ 3.2 deg (docs/control.md)."""
 
 CURRENT_RISE_TIME_CONSTANT_S = 1.0 / (2.0 * math.pi * 500.0)
 """A coil current's rise toward a higher set-point, s: first order at the current loop's

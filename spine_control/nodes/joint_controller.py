@@ -275,7 +275,7 @@ class JointControllerNode(Node):
                 'Delay compensation observer: share of the position innovation per millisecond '
                 '(per sample of period T: 1 - (1 - gain)^(T / 1 ms))',
                 value_range=(0.01, 1.0), read_only=True)
-        declare(self, 'observer_velocity_gain', 0.1,
+        declare(self, 'observer_velocity_gain', 0.03,
                 'Delay compensation observer: velocity correction per sample, '
                 '× innovation / period', value_range=(0.0, 1.0), read_only=True)
         declare(self, 'torque_map_file', '',
@@ -553,7 +553,7 @@ parameters (run-time changeable unless noted; config/spine.yaml sets the shipped
   swing_damping_ratio 0.0 [0, 2]: modal damping of the slowest (swing) mode
   delay_compensation false (read only): control the state predicted over the latency
   latency_s -1.0 [-1, 0.1]: latency to compensate, s; -1 = the plant's loop_latency
-  observer_position_gain 0.5 (0, 1] (share per ms), observer_velocity_gain 0.1 [0, 1]
+  observer_position_gain 0.5 (0, 1] (share per ms), observer_velocity_gain 0.03 [0, 1]
     (read only)
   torque_map_file '', torque_map_coil2_file '' (the allocator's maps, for the prediction;
     read only)
