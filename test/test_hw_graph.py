@@ -238,8 +238,8 @@ def test_slowed_emulated_graph_tracks_through_jittered_link_latency(slowed: Emul
     host's own few wall milliseconds shrink by the time scale). With the MCU's playout
     (SETPOINT_AT, the bridge's ``command_playout``) every command acts the same time after
     its state; the π/3 wave is tracked within the bound, no stop contact, and the measured
-    latency shows the delay was there. (Measured at 20 ms: 1.9-3.0 % worst joint, peak
-    angle ≤ 3.2 deg in eight runs; docs/control.md.)"""
+    latency shows the delay was there. (Measured at 20 ms: 2.9-3.4 % worst joint, peak
+    angle ≤ 3.41 deg in 16 runs; docs/control.md.)"""
     before = slowed.stats()
     result = slowed.run_motion(PHASE)
     time.sleep(0.6)  # one more stats-file period
