@@ -207,6 +207,9 @@ def test_a_foxglove_client_sees_the_joint_states_and_the_spine_bending(viewer_gr
         motion = ros.publisher(Float64MultiArray, f'{NS}/motion_command')
         ros.wait_for_subscribers(motion, timeout=30.0)
         motion.publish(Float64MultiArray(data=SWING))
+        # The probe's joint_states subscription is matched (and, reliable, misses nothing
+        # from now on) before the client can see any state to compare.
+        ros.spin_until(lambda: len(states) >= 1, 30.0, 'the probe receiving joint_states')
         client = FoxgloveClient(url)
         try:
             pump_until(client, lambda: set(WANTED) <= set(client.channels), 30.0,
