@@ -59,9 +59,9 @@ Playout (``command_playout``, default false: for links with 10 ms or more of lat
 below). A stamped command is sent as SETPOINT_AT with a release time: the MCU time of the
 STATE it answers (the bridge remembers the MCU time of the last :data:`STAMP_MEMORY` states
 it published) + the playout, the 90th percentile of the recent arrival ages rounded up to
-whole STATE periods (at most :data:`MAX_PLAYOUT_S`; 0 = act on arrival before any is
-known), taken whole the first time, then approached one period at a time (up at 10 Hz,
-down at most once per :data:`PLAYOUT_DECREASE_S`). The MCU holds it until then
+whole STATE periods (at most ``MAX_PLAYOUT_S``; 0 = act on arrival before any is known),
+taken whole the first time, then approached one period at a time (up at 10 Hz, down at
+most once a second; :class:`~spine_hw_bridge.timing.PlayoutStep`). The MCU holds it until then
 (docs/wire_protocol.md §7.4), so every on-time command acts the same time after its state,
 whatever the host's scheduling and the link did to it — the jitter buffer ``sim_plant``
 has in paced mode, which the delay compensation needs beyond ~10 ms (docs/control.md). The
@@ -140,12 +140,11 @@ import math
 import sys
 import threading
 import time
-from collections.abc import Callable, Sequence
+from collections.abc import Callable
 from dataclasses import dataclass
 from typing import Any
 
 import numpy as np
-import serial
 from rcl_interfaces.msg import SetParametersResult
 from rclpy.impl.implementation_singleton import rclpy_implementation as _rclpy
 from rclpy.lifecycle import LifecycleNode, LifecycleState, TransitionCallbackReturn
@@ -179,10 +178,14 @@ from spine_control.nodes.common import (
     run_node,
     steady_clock,
 )
+from spine_hw_bridge.commands import (
+    fault_names,
+    parse_current_command,
+    setpoint_from_command,
+    wire_current_limit,
+)
 from spine_hw_bridge.protocol import (
     MCU_MAX_CURRENT_LIMIT_A,
-    MCU_TO_HOST,
-    NUM_COILS,
     Ack,
     AckStatus,
     Config,
@@ -190,17 +193,22 @@ from spine_hw_bridge.protocol import (
     EncoderCalibration,
     FaultFlags,
     Frame,
-    FrameDecoder,
     Heartbeat,
     HeartbeatAck,
     Message,
     MessageType,
-    SequenceTracker,
-    Setpoint,
     SetpointAt,
     State,
-    encode_frame,
-    next_seq,
+)
+from spine_hw_bridge.serial_link import LinkEvent, LinkSettings, SerialLink
+from spine_hw_bridge.timing import (
+    NS_PER_S,
+    U32_MODULUS,
+    LoopLatency,
+    McuClock,
+    PlayoutStep,
+    VelocityFilter,
+    host_time_us,
 )
 
 NODE_NAME = 'hw_bridge'
@@ -208,43 +216,18 @@ CLOCK_SOURCES = ('host', 'mcu')
 """Values of ``clock_source``: stamps from the host's ROS clock, or the MCU's STATE time."""
 HEARTBEAT_WINDOW = 100
 """HEARTBEAT round trips kept for the p50/max round trip on /diagnostics (10 s at 10 Hz)."""
-LATENCY_WINDOW = 20_000
-"""Loop-latency samples kept for the percentiles on /diagnostics (20 s at 1 kHz)."""
-RECENT_LATENCY_S = 1.0
-"""``loop_latency`` is the p90 of the samples of this much stamp time before the newest
-STATE, s."""
-RECENT_LATENCY_CAPACITY = 4096
-"""Samples kept for ``loop_latency``: at most one per STATE, so this holds more than
-:data:`RECENT_LATENCY_S` at the protocol's 2000 Hz maximum STATE rate."""
-PENDING_SETPOINTS = 256
-"""Stamped SETPOINTs remembered until a STATE reports them applied (256 ms at 1 kHz, far
-beyond the MCU watchdog); a longer-unconfirmed one is forgotten without a sample."""
 LATENCY_PERIOD_S = 0.1
 """Period of ``loop_latency``, s (10 Hz)."""
-AGE_WINDOW = 1000
-"""SETPOINT_AT arrival ages the playout is computed from (the newest; 1 s at 1 kHz)."""
-MAX_PLAYOUT_S = 0.1
-"""Longest command playout the bridge asks of the MCU, s (the controller's longest horizon)."""
-PLAYOUT_DECREASE_S = 1.0
-"""The playout is lowered by at most one STATE period per this long, s (raised by one per
-``loop_latency`` period)."""
 STAMP_MEMORY = 512
 """Published states whose MCU time the bridge remembers, to time the commands answering them."""
 WAKE_DELAY_S = 0.0005
 """The executor's wake-up timer fires this long after the reader thread resets it, s."""
 RX_QUEUE_LEN = 512
 """Frames/events buffered between the reader thread and the executor; older ones drop."""
-NS_PER_S = 1_000_000_000
-SEQ_MODULUS = 1 << 16
-"""Host and MCU sequence numbers are u16 and wrap (protocol §5)."""
-MAX_VELOCITY_GAP_S = 0.1
-"""Samples further apart than this (MCU time) restart the velocity filter at zero, s."""
 DIAGNOSTICS_PERIOD_S = 0.5
 AUTOSTART_TICK_S = 0.05
 """Period of the autostart retry check, s (the retry delay itself backs off)."""
-CURRENT_LSB_A = 0.001
 _LOG_THROTTLE_S = 1.0
-_U32 = 1 << 32
 
 CALIBRATION_PARAMETERS = ('encoder_offset', 'encoder_amplitude', 'encoder_gain')
 LIST_RANGES = {
@@ -259,572 +242,6 @@ CONFIG_PARAMETERS = ('current_limit_a', 'pi_kp_v_per_a', 'pi_ki_v_per_a_s', 'wat
 RUNTIME_PARAMETERS = frozenset(
     CONFIG_PARAMETERS + CALIBRATION_PARAMETERS + ('velocity_cutoff_hz', 'command_playout'))
 """Parameters applied at once; every other one takes effect at the next configure."""
-
-
-# ------------------------------------------------------------------------------ helpers
-
-
-def parse_current_command(data: Sequence[float], limit_a: float) -> tuple[list[float], int]:
-    """Validate the set-points of a ``coil_current_command`` (its ``effort``, in
-    :data:`COIL_LABELS` order) and clamp them to ``limit_a``.
-
-    Returns:
-        The 10 set-points, A, each in [0, ``limit_a``], and how many were clamped.
-
-    Raises:
-        MessageError: naming the element (index and coil label) that is missing, not
-            finite or negative.
-    """
-    if len(data) != N_COILS:
-        raise MessageError(
-            f'effort: expected {N_COILS} coil currents ({",".join(COIL_LABELS)}), '
-            f'got {len(data)}')
-    currents = [float(value) for value in data]
-    if min(currents) < 0.0 or not math.isfinite(sum(currents)):
-        for index, value in enumerate(currents):
-            where = f'effort[{index}] ({COIL_LABELS[index]})'
-            if not math.isfinite(value):
-                raise MessageError(f'{where}: not a finite number ({value})')
-            if value < 0.0:
-                raise MessageError(f'{where}: negative current {value:g} A (set-points are '
-                                   'magnitudes; coil 1 pushes positive, coil 2 negative)')
-    if max(currents) <= limit_a:
-        return currents, 0
-    clamped = sum(1 for value in currents if value > limit_a)
-    return [min(value, limit_a) for value in currents], clamped
-
-
-def setpoint_from_command(currents_a: Sequence[float]) -> Setpoint:
-    """SETPOINT of the 10 graph currents (A, COIL_LAYOUT order) with module 6 at 0 A."""
-    values = [float(value) for value in currents_a] + [0.0] * (NUM_COILS - N_COILS)
-    return Setpoint(tuple(values))
-
-
-def wire_current_limit(limit_a: float) -> float:
-    """``limit_a`` rounded *down* to the 1 mA LSB, so clamped set-points never round above
-    the limit the MCU enforces, A."""
-    return math.floor(limit_a / CURRENT_LSB_A + 1e-9) * CURRENT_LSB_A
-
-
-def fault_names(faults: int) -> list[str]:
-    """Names of the :class:`FaultFlags` bits set in ``faults`` (ENABLED is a status, not a
-    fault, and is left out)."""
-    return [flag.name for flag in FaultFlags
-            if flag is not FaultFlags.ENABLED and faults & flag and flag.name]
-
-
-def host_time_us() -> int:
-    """Host steady clock, µs, modulo 2³² (the HEARTBEAT timestamp)."""
-    return (time.monotonic_ns() // 1000) % _U32
-
-
-class VelocityFilter:
-    """First-order low-pass filtered finite difference over the MCU sample times.
-
-    ``v_k = v_{k−1} + α_k·((θ_k − θ_{k−1})/Δt_k − v_{k−1})`` with
-    ``α_k = 1 − exp(−2π·f_c·Δt_k)`` and ``Δt_k = (t_k − t_{k−1}) mod 2³² µs`` (the MCU clock
-    wraps). A repeated timestamp leaves the estimate unchanged; the first sample, and a
-    sample more than :data:`MAX_VELOCITY_GAP_S` after the previous one (a link loss),
-    restart the filter at zero velocity. Plain floats: it runs once per STATE.
-
-    Args:
-        cutoff_hz: cutoff frequency ``f_c``, Hz, > 0.
-        n: channels.
-    """
-
-    def __init__(self, cutoff_hz: float, n: int = N_JOINTS) -> None:
-        self.cutoff_hz = float(cutoff_hz)
-        self._n = n
-        self.reset()
-
-    def reset(self) -> None:
-        """Forget the history: the next sample restarts at zero velocity."""
-        self._time_us: int | None = None
-        self._position = [0.0] * self._n
-        self._velocity = [0.0] * self._n
-
-    def update(self, time_us: int, position: Sequence[float]) -> list[float]:
-        """Account for ``position`` (rad, ``n`` values) sampled at MCU time ``time_us`` (µs);
-        return the velocity estimate, rad/s (a new list)."""
-        position = [float(value) for value in position]
-        if self._time_us is not None:
-            dt = ((time_us - self._time_us) % _U32) * 1e-6
-            if dt == 0.0:
-                return list(self._velocity)
-            if dt <= MAX_VELOCITY_GAP_S:
-                alpha = -math.expm1(-2.0 * math.pi * self.cutoff_hz * dt)
-                self._velocity = [
-                    v + alpha * ((p - p0) / dt - v)
-                    for v, p, p0 in zip(self._velocity, position, self._position, strict=True)]
-            else:
-                self._velocity = [0.0] * self._n
-        self._time_us = time_us
-        self._position = position
-        return list(self._velocity)
-
-
-class McuClock:
-    """The MCU's STATE timestamps (µs modulo 2³²) as one continuous time, µs from 0.
-
-    Unwraps the 32-bit counter (it wraps every 71.6 min). :meth:`restart` (a new link: the
-    MCU may have been reset and restarted its clock at 0) makes the next timestamp continue
-    1 µs after the last time handed out, so the time never runs backwards or repeats; a
-    timestamp that went backwards on the same link (more than half the counter range ahead
-    counts as backwards) also advances by 1 µs only.
-    """
-
-    def __init__(self) -> None:
-        self._last_raw: int | None = None
-        self._time_us = -1
-
-    def restart(self) -> None:
-        """The next timestamp comes from a new link (or a reset MCU)."""
-        self._last_raw = None
-
-    def update(self, raw_us: int) -> int:
-        """Account for the STATE timestamp ``raw_us`` (µs mod 2³²); return its time, µs."""
-        if self._last_raw is None:
-            delta = 1
-        else:
-            delta = (raw_us - self._last_raw) % _U32
-            if delta == 0 or delta >= _U32 // 2:
-                delta = 1
-        self._last_raw = raw_us
-        self._time_us += delta
-        return self._time_us
-
-
-class LoopLatency:
-    """State → application latency of the stamped set-points, as the host can measure it.
-
-    :meth:`sent` remembers the stamp of the state a SETPOINT answers under the SETPOINT's
-    host sequence number; :meth:`applied` takes each STATE's ``last_setpoint_seq``: the
-    first STATE that reports a remembered SETPOINT gives the sample ``state stamp − command
-    stamp``, s, an upper bound on the true latency by at most one STATE period (module
-    docstring, "Latency"). Remembered SETPOINTs older than the reported one were superseded
-    before any STATE reported them and are forgotten; at most :data:`PENDING_SETPOINTS` are
-    remembered (the oldest forgotten first), so memory is bounded and sequence numbers that
-    wrapped (u16) never match a stale entry for long.
-
-    Thread-safe: the executor calls :meth:`sent` (under the link's transmit lock, before the
-    write, so a STATE can never report a SETPOINT not remembered yet), the reader thread
-    :meth:`applied`, the executor the read-outs.
-    """
-
-    def __init__(self) -> None:
-        self._lock = threading.Lock()
-        self._pending: collections.deque[tuple[int, int, int, int]] = collections.deque(
-            maxlen=PENDING_SETPOINTS)
-        self._ages_us: collections.deque[int] = collections.deque(maxlen=AGE_WINDOW)
-        self._samples: collections.deque[float] = collections.deque(maxlen=LATENCY_WINDOW)
-        self._recent: collections.deque[tuple[int, float]] = collections.deque(
-            maxlen=RECENT_LATENCY_CAPACITY)
-        self._newest_stamp_ns = 0
-
-    def clear(self) -> None:
-        """Forget the remembered SETPOINTs (a new link, a new activation); samples stay."""
-        with self._lock:
-            self._pending.clear()
-
-    def sent(self, seq: int, stamp_ns: int, release_us: int = -1, state_mcu_us: int = 0) -> None:
-        """A SETPOINT with host sequence number ``seq`` answering the state stamped
-        ``stamp_ns`` (ns, > 0) is about to be written; for a SETPOINT_AT also its release
-        time and the MCU time of that state (µs, u32)."""
-        with self._lock:
-            self._pending.append((seq, stamp_ns, release_us, state_mcu_us))
-
-    def applied(self, seq: int, stamp_ns: int, slack_us: int = 0) -> float | None:
-        """A STATE published with stamp ``stamp_ns`` (ns) reports SETPOINT ``seq`` as the
-        last one applied (with ``setpoint_slack_us``); returns the new sample, s, or None.
-
-        A SETPOINT_AT's sample is exact, from MCU times: it acted at its release time, or on
-        arrival (release − slack) when it came late; its arrival age (arrival − the state's
-        MCU time) is kept for :meth:`playout_us`."""
-        with self._lock:
-            self._newest_stamp_ns = stamp_ns
-            pending = self._pending
-            while pending:
-                oldest, command_ns, release_us, state_mcu_us = pending[0]
-                behind = (seq - oldest) % SEQ_MODULUS
-                if behind >= SEQ_MODULUS // 2:
-                    return None  # the oldest remembered one is newer: not applied yet
-                pending.popleft()
-                if behind == 0:
-                    if release_us >= 0:
-                        acted_us = (release_us - min(slack_us, 0) - state_mcu_us) % (1 << 32)
-                        self._ages_us.append((release_us - slack_us - state_mcu_us) % (1 << 32))
-                        latency_s = acted_us * 1e-6
-                    else:
-                        latency_s = (stamp_ns - command_ns) / NS_PER_S
-                    self._samples.append(latency_s)
-                    self._recent.append((stamp_ns, latency_s))
-                    return latency_s
-            return None
-
-    def playout_us(self, period_us: int) -> int:
-        """The release delay that makes 90 % of the recent SETPOINT_ATs arrive in time: the
-        90th percentile of their arrival ages, rounded up to whole periods, at most
-        :data:`MAX_PLAYOUT_S`; 0 (act on arrival) before any."""
-        with self._lock:
-            ages = sorted(self._ages_us)
-        if not ages:
-            return 0
-        p90 = ages[min(len(ages) - 1, int(0.9 * len(ages)))]
-        return min(-(-p90 // period_us) * period_us, round(MAX_PLAYOUT_S * 1e6))
-
-    def recent_p90(self) -> float | None:
-        """90th percentile of the samples taken within :data:`RECENT_LATENCY_S` of stamp
-        time before the newest STATE, s (None without one)."""
-        with self._lock:  # copy only: the reader thread waits for this lock
-            since = self._newest_stamp_ns - round(RECENT_LATENCY_S * NS_PER_S)
-            samples = list(self._recent)
-        recent = sorted(value for stamp, value in samples if stamp > since)
-        if not recent:
-            return None
-        return recent[min(len(recent) - 1, int(0.9 * len(recent)))]
-
-    def summary(self) -> dict[str, float | int]:
-        """``latency_p50_ms``, ``latency_p99_ms``, ``latency_max_ms`` over the last
-        :data:`LATENCY_WINDOW` samples (NaN before any) and ``latency_samples``."""
-        with self._lock:
-            samples = list(self._samples)
-        values = np.array(samples, dtype=float) * 1e3
-        if not values.size:
-            nan = math.nan
-            return {'latency_p50_ms': nan, 'latency_p99_ms': nan, 'latency_max_ms': nan,
-                    'latency_samples': 0}
-        p50, p99 = np.percentile(values, (50.0, 99.0))
-        return {'latency_p50_ms': float(p50), 'latency_p99_ms': float(p99),
-                'latency_max_ms': float(values.max()), 'latency_samples': int(values.size)}
-
-
-# ------------------------------------------------------------------------------ serial link
-
-
-@dataclass(frozen=True)
-class LinkSettings:
-    """How :class:`SerialLink` opens and supervises the port.
-
-    Attributes:
-        port: device path, pty path or pyserial URL.
-        baud_rate: UART rate, baud (ignored by ptys and sockets).
-        read_timeout_s: longest blocking read of the reader thread, s; bounds how quickly a
-            timeout or stop is noticed.
-        write_timeout_s: longest blocking write, s; a timed-out write is counted, dropped and
-            the next frame is preceded by a ``0x00`` so the MCU resynchronises at once.
-        link_timeout_s: no valid STATE for this long while up → link down, s.
-        connect_timeout_s: after an open, the first STATE may take this long before the
-            attempt counts as failed (port closed, back-off), s. The loss is already
-            reported, so a longer wait delays no report; it only avoids reopen churn with
-            an MCU that is slow to (re)start.
-        reconnect_min_s: first reopen delay after a loss, s.
-        reconnect_max_s: longest reopen delay (doubling per failed attempt), s.
-    """
-
-    port: str
-    baud_rate: int = 921_600
-    read_timeout_s: float = 0.01
-    write_timeout_s: float = 0.01
-    link_timeout_s: float = 0.05
-    connect_timeout_s: float = 0.5
-    reconnect_min_s: float = 0.05
-    reconnect_max_s: float = 2.0
-
-
-@dataclass(frozen=True)
-class LinkEvent:
-    """A link change reported by the reader thread: ``up`` after the first STATE since an
-    open, ``down`` (with ``reason``) on a loss, ``reopened`` after a successful reopen,
-    ``retry`` after a failed reopen (``reason`` = the error, ``delay_s`` = next wait)."""
-
-    kind: str
-    reason: str = ''
-    delay_s: float = 0.0
-    was_up: bool = False
-
-
-def open_serial(settings: LinkSettings) -> serial.SerialBase:
-    """Open ``settings.port`` with pyserial (paths exclusively; URLs as given).
-
-    Raises:
-        serial.SerialException / OSError / ValueError: the port cannot be opened.
-    """
-    kwargs: dict[str, Any] = {
-        'baudrate': settings.baud_rate,
-        'timeout': settings.read_timeout_s,
-        'write_timeout': settings.write_timeout_s,
-    }
-    if '://' not in settings.port:
-        kwargs['exclusive'] = True
-    return serial.serial_for_url(settings.port, **kwargs)
-
-
-class SerialLink:
-    """The port, its reader thread and its supervision — ROS-free.
-
-    The reader thread reads ``port.read(port.in_waiting or 1)`` with ``read_timeout_s``,
-    feeds a :class:`FrameDecoder` (MCU → host types only), discards stale STATEs through a
-    :class:`SequenceTracker`, and calls ``on_frame(frame, t_monotonic)`` for every new STATE
-    and every ACK / HEARTBEAT_ACK, and ``on_event(LinkEvent)`` on link changes, both from
-    the reader thread (keep them short and thread-safe). After a reopen it calls
-    ``on_reopen()`` (from the reader thread) so the owner can re-enable the MCU.
-
-    Args:
-        settings: port and timing.
-        on_frame: frame sink (reader thread).
-        on_event: link event sink (reader thread).
-        on_reopen: called after each successful *re*open, before any read (reader thread).
-        opener: opens the port (tests inject failures); default :func:`open_serial`.
-    """
-
-    def __init__(
-        self,
-        settings: LinkSettings,
-        on_frame: Callable[[Frame, float], None],
-        on_event: Callable[[LinkEvent], None],
-        on_reopen: Callable[[], None] = lambda: None,
-        opener: Callable[[LinkSettings], serial.SerialBase] = open_serial,
-    ) -> None:
-        self.settings = settings
-        self._on_frame = on_frame
-        self._on_event = on_event
-        self._on_reopen = on_reopen
-        self._opener = opener
-        self._tx_lock = threading.Lock()
-        self._stats_lock = threading.Lock()
-        self._stop = threading.Event()
-        self._thread: threading.Thread | None = None
-        self._port: serial.SerialBase | None = None
-        self._seq = 0
-        self._resync = False
-        self._write_failure = ''
-        self._delay_s = settings.reconnect_min_s
-        self._up = False
-        self._opened_at = 0.0
-        self._last_state_at = 0.0
-        self.decoder = FrameDecoder(accept=MCU_TO_HOST)
-        self.tracker = SequenceTracker()
-        # Counters (read with snapshot()).
-        self.bytes_received = 0
-        self.states = 0
-        self.reconnects = 0
-        self.open_failures = 0
-        self.losses = 0
-        self.frames_sent = 0
-        self.tx_errors = 0
-        self.tx_timeouts = 0
-        self.tx_dropped = 0
-        self.last_error = ''
-
-    # ------------------------------------------------------------------ control
-
-    @property
-    def is_open(self) -> bool:
-        """True while a port is open (reconnecting: False)."""
-        return self._port is not None
-
-    @property
-    def is_up(self) -> bool:
-        """True from the first STATE after an open until the link is lost."""
-        return self._up
-
-    def open(self) -> None:
-        """Open the port in the calling thread (the first open, from configure).
-
-        Raises:
-            serial.SerialException / OSError / ValueError: it cannot be opened.
-        """
-        port = self._opener(self.settings)
-        self._install(port)
-
-    def start(self) -> None:
-        """Start the reader thread (after :meth:`open`)."""
-        self._stop.clear()
-        self._thread = threading.Thread(target=self._run, name=f'hw_bridge reader '
-                                        f'{self.settings.port}', daemon=True)
-        self._thread.start()
-
-    def stop(self) -> None:
-        """Stop the reader thread and close the port (idempotent; returns within about
-        ``read_timeout_s``)."""
-        self._stop.set()
-        thread, self._thread = self._thread, None
-        if thread is not None and thread is not threading.current_thread():
-            thread.join(timeout=self.settings.read_timeout_s + 2.0)
-        self._close()
-        self._up = False
-
-    def send(self, message: Message,
-             on_seq: Callable[[int], None] | None = None) -> int | None:
-        """Encode ``message`` with the next host sequence number and write it.
-
-        Args:
-            message: the frame to send.
-            on_seq: called with the sequence number just before the write (under the
-                transmit lock, so before any reply to it can be read); not called when the
-                port is closed.
-
-        Returns:
-            The sequence number used, or ``None`` when it was not written (port closed,
-            write error or timeout; counted). A write error marks the link lost; the
-            reader thread then closes and reopens the port.
-        """
-        with self._tx_lock:
-            port = self._port
-            if port is None:
-                self.tx_dropped += 1
-                return None
-            seq = self._seq
-            self._seq = next_seq(seq)
-            data = encode_frame(message, seq)
-            if on_seq is not None:
-                on_seq(seq)
-            if self._resync:
-                data = b'\x00' + data
-            try:
-                port.write(data)
-            except serial.SerialTimeoutException:
-                self.tx_timeouts += 1
-                self._resync = True
-                return None
-            except (OSError, ValueError, TypeError, AttributeError) as error:
-                self.tx_errors += 1
-                self._write_failure = f'write failed: {error}'
-                return None
-            self._resync = False
-            self.frames_sent += 1
-            return seq
-
-    def snapshot(self) -> dict[str, Any]:
-        """Counters of the link, the decoder and the sequence tracking."""
-        with self._stats_lock:
-            decoder, tracker = self.decoder, self.tracker
-            return {
-                'bytes_received': self.bytes_received,
-                'states': self.states,
-                'frames_ok': decoder.frames_ok,
-                'crc_errors': decoder.crc_errors,
-                'framing_errors': decoder.framing_errors,
-                'bytes_discarded': decoder.bytes_discarded,
-                'dropped': tracker.dropped,
-                'out_of_order': tracker.out_of_order,
-                'duplicates': tracker.duplicates,
-                'restarts': tracker.restarts,
-                'reconnects': self.reconnects,
-                'open_failures': self.open_failures,
-                'losses': self.losses,
-                'frames_sent': self.frames_sent,
-                'tx_errors': self.tx_errors,
-                'tx_timeouts': self.tx_timeouts,
-                'tx_dropped': self.tx_dropped,
-            }
-
-    # ------------------------------------------------------------------ reader thread
-
-    def _install(self, port: serial.SerialBase) -> None:
-        """Make ``port`` current: fresh decoder state, seq 0, a lone 0x00 to flush the MCU."""
-        now = time.monotonic()
-        with self._tx_lock, self._stats_lock:
-            self.decoder.reset()
-            self.tracker.reset()
-            self._seq = 0
-            self._resync = True  # the first frame written is preceded by a lone 0x00
-            self._write_failure = ''
-            self._opened_at = now
-            self._last_state_at = now
-            self._up = False
-            self._port = port
-
-    def _close(self) -> None:
-        with self._tx_lock:
-            port, self._port = self._port, None
-        if port is not None:
-            with contextlib.suppress(OSError, ValueError, TypeError, AttributeError):
-                port.close()
-
-    def _run(self) -> None:
-        while not self._stop.is_set():
-            if self._port is None:
-                self._reopen()
-                continue
-            self._read_once()
-
-    def _read_once(self) -> None:
-        port = self._port
-        assert port is not None
-        try:
-            data = port.read(port.in_waiting or 1)
-        except (OSError, ValueError, TypeError, AttributeError) as error:
-            self._lose(f'read failed: {error}')
-            return
-        now = time.monotonic()
-        if data:
-            with self._stats_lock:
-                self.bytes_received += len(data)
-                frames = self.decoder.feed(data)
-            for frame in frames:
-                self._dispatch(frame, now)
-        timeout = (self.settings.link_timeout_s if self._up else
-                   max(self.settings.link_timeout_s, self.settings.connect_timeout_s))
-        if self._write_failure:
-            self._lose(self._write_failure)
-        elif now - self._last_state_at > timeout:
-            age_ms = (now - self._last_state_at) * 1e3
-            self._lose(f'no STATE for {age_ms:.0f} ms' + ('' if self._up else ' after opening'))
-
-    def _dispatch(self, frame: Frame, now: float) -> None:
-        # One MCU sequence counter covers every frame type (protocol §5); only a stale STATE
-        # is discarded, ACK and HEARTBEAT_ACK are always delivered.
-        with self._stats_lock:
-            fresh = self.tracker.update(frame.seq).is_new
-            is_state = frame.type is MessageType.STATE
-            if is_state and fresh:
-                self.states += 1
-        if is_state:
-            if not fresh:
-                return
-            self._last_state_at = now
-            if not self._up:
-                self._up = True
-                self._delay_s = self.settings.reconnect_min_s
-                self._emit(LinkEvent('up'))
-        self._on_frame(frame, now)
-
-    def _lose(self, reason: str) -> None:
-        """The link is lost: close, report (once per connection) and wait the back-off."""
-        self._close()
-        with self._stats_lock:
-            self.losses += 1
-            self.last_error = reason
-        was_up, self._up = self._up, False
-        self._emit(LinkEvent('down', reason, self._delay_s, was_up))
-        self._stop.wait(self._delay_s)
-        self._delay_s = min(self._delay_s * 2.0, self.settings.reconnect_max_s)
-
-    def _reopen(self) -> None:
-        try:
-            port = self._opener(self.settings)
-        except (OSError, ValueError) as error:
-            with self._stats_lock:
-                self.open_failures += 1
-                self.last_error = f'cannot open: {error}'
-            self._emit(LinkEvent('retry', str(error), self._delay_s))
-            self._stop.wait(self._delay_s)
-            self._delay_s = min(self._delay_s * 2.0, self.settings.reconnect_max_s)
-            return
-        if self._stop.is_set():
-            port.close()
-            return
-        self._install(port)
-        with self._stats_lock:
-            self.reconnects += 1
-        self._emit(LinkEvent('reopened'))
-        self._on_reopen()
-
-    def _emit(self, event: LinkEvent) -> None:
-        # A failing sink must not kill the reader thread.
-        with contextlib.suppress(Exception):
-            self._on_event(event)
 
 
 # ------------------------------------------------------------------------------ the node
@@ -893,8 +310,7 @@ class HwBridgeNode(LifecycleNode):
         self._latency = LoopLatency()
         self._state_times: collections.deque[tuple[int, int]] = collections.deque(
             maxlen=STAMP_MEMORY)  # (joint_states stamp ns, MCU time µs) of the published states
-        self._playout_us = 0
-        self._playout_lowered_at = 0.0
+        self._playout_step = PlayoutStep()
         self._playout = bool(self._param('command_playout'))
         self._config_seq: int | None = None
         self._config_status = 'not sent'
@@ -1373,7 +789,7 @@ class HwBridgeNode(LifecycleNode):
             elif isinstance(payload, Ack):
                 self._handle_ack(payload)
             elif isinstance(payload, HeartbeatAck):
-                rtt_us = (round(t_mono * 1e6) - payload.host_time_us) % _U32
+                rtt_us = (round(t_mono * 1e6) - payload.host_time_us) % U32_MODULUS
                 self._rtts_ms.append(rtt_us * 1e-3)
 
     def _handle_ack(self, ack: Ack) -> None:
@@ -1450,7 +866,7 @@ class HwBridgeNode(LifecycleNode):
                 sent = self._send(setpoint_from_command(currents),
                                   lambda seq: self._latency.sent(seq, stamp_ns))
             else:
-                release_us = (state_us + self._playout_us) & 0xFFFFFFFF
+                release_us = (state_us + self._playout_step.playout_us) & 0xFFFFFFFF
                 sent = self._send(
                     SetpointAt(release_us, (*currents, 0.0, 0.0)),
                     lambda seq: self._latency.sent(seq, stamp_ns, release_us, state_us))
@@ -1472,37 +888,16 @@ class HwBridgeNode(LifecycleNode):
             pass
         return None
 
-    def _step_playout(self, target_us: int, period_us: int) -> int:
-        """Move the playout toward ``target_us`` by one STATE period: up at every refresh,
-        down at most once per :data:`PLAYOUT_DECREASE_S`. Each change moves the time the
-        commands in flight act at, a disturbance to the prediction; a host stall that
-        pushes the arrival ages up for a moment must not jump the playout by many periods
-        (in real time at 1 kHz a jump from 4 to 13 ms threw the π/3 wave into the stops).
-        The first playout is taken whole: until then every command acted on arrival, too
-        early for the prediction over a long latency (at 20 ms, ramping up one period at a
-        time took 0.2 s of MCU time, into the start of a motion commanded at once; one such
-        π/3 run in thirteen went to the stops and stayed there)."""
-        current = self._playout_us
-        now = time.monotonic()
-        if current == 0:
-            self._playout_lowered_at = now
-            return target_us
-        if target_us > current:
-            return min(target_us, current + period_us)
-        if target_us < current and now - self._playout_lowered_at >= PLAYOUT_DECREASE_S:
-            self._playout_lowered_at = now
-            return max(target_us, current - period_us)
-        return current
-
     def _publish_latency(self) -> None:
         """Refresh the playout and publish ``loop_latency``: with the playout, the playout
         itself (what every on-time command gets, as ``sim_plant`` publishes it: the
         controller then predicts over the latency the MCU applies from now on), else the
         90th percentile of the last second's samples, s (nothing without one)."""
         period_us = round(1e6 / float(self._param('state_rate_hz')))
-        self._playout_us = self._step_playout(self._latency.playout_us(period_us), period_us)
-        if self._playout and self._playout_us:
-            self._latency_msg.data = self._playout_us * 1e-6
+        playout_us = self._playout_step.update(self._latency.playout_us(period_us), period_us,
+                                               time.monotonic())
+        if self._playout and playout_us:
+            self._latency_msg.data = playout_us * 1e-6
             self._latency_pub.publish(self._latency_msg)
             return
         latency_s = self._latency.recent_p90()
@@ -1571,7 +966,7 @@ class HwBridgeNode(LifecycleNode):
             commands_ignored_inactive=self._counts['commands_ignored_inactive'],
             setpoints_sent=self._counts['setpoints_sent'],
             timed_setpoints_sent=self._counts['timed_setpoints_sent'],
-            playout_ms=self._playout_us * 1e-3 if self._playout else math.nan,
+            playout_ms=self._playout_step.playout_us * 1e-3 if self._playout else math.nan,
             setpoints_not_sent=self._counts['setpoints_not_sent'],
             autostart_attempts=self._counts['autostart_attempts'],
             port_error=self._port_error or 'none',

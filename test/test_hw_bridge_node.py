@@ -46,14 +46,8 @@ from std_srvs.srv import SetBool
 
 from spine_control.core.actuator import default_torque_map
 from spine_control.nodes.common import COIL_LABELS, LATENCY_QOS, ParameterError
-from spine_hw_bridge.hw_bridge_node import (
-    PENDING_SETPOINTS,
-    HwBridgeNode,
-    LoopLatency,
-    McuClock,
-    VelocityFilter,
-    parse_current_command,
-)
+from spine_hw_bridge.commands import parse_current_command
+from spine_hw_bridge.hw_bridge_node import HwBridgeNode
 from spine_hw_bridge.protocol import (
     HOST_TO_MCU,
     Ack,
@@ -70,6 +64,13 @@ from spine_hw_bridge.protocol import (
     SetpointAt,
     State,
     encode_frame,
+)
+from spine_hw_bridge.timing import (
+    PENDING_SETPOINTS,
+    LoopLatency,
+    McuClock,
+    PlayoutStep,
+    VelocityFilter,
 )
 
 DOMAIN_ID = domain_id_for(__file__)
@@ -189,6 +190,8 @@ class FakeMcu:
                 self._reply(Ack(frame.seq, int(frame.type), AckStatus.DISABLED))
         elif isinstance(message, SetpointAt):
             ahead = message.release_mcu_time_us - self.time_us  # no wrap in these tests
+            # STATE's i16 saturates, as the firmware's does (a loaded host answers > 33 ms late)
+            ahead = min(0x7FFF, max(-0x8000, ahead))
             if not self.enabled:
                 self._reply(Ack(frame.seq, int(frame.type), AckStatus.DISABLED))
             elif ahead <= 0:
@@ -880,3 +883,18 @@ def test_the_bridge_process_spins_the_events_executor(mcus: list[FakeMcu], tmp_p
     output = log.read_text()
     assert code == 0, output
     assert 'link up' in output and 'SingleThreadedExecutor' not in output, output
+
+
+def test_the_playout_is_taken_whole_first_then_moves_one_period_at_a_time() -> None:
+    """:class:`PlayoutStep`: the first target at once (every command acted on arrival until
+    then); later up by one period per update, down by one period at most once a second."""
+    step = PlayoutStep()
+    assert step.update(0, 1000, 0.0) == 0  # nothing known yet: act on arrival
+    assert step.update(21_000, 1000, 0.1) == 21_000
+    assert step.update(25_000, 1000, 0.2) == 22_000
+    assert step.update(25_000, 1000, 0.3) == 23_000
+    assert step.update(10_000, 1000, 0.4) == 23_000  # lowered 0.2 s ago (the first): wait
+    assert step.update(10_000, 1000, 1.1) == 22_000
+    assert step.update(10_000, 1000, 1.5) == 22_000
+    assert step.update(10_000, 1000, 2.1) == 21_000
+    assert step.playout_us == 21_000

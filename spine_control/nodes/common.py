@@ -35,6 +35,7 @@ from spine_control.core.cdr import (
     Float64MultiArrayCodec,
     JointStateCodec,
 )
+from spine_control.core.errors import MessageError
 from spine_control.core.params import N_JOINTS, ConfigError
 from spine_control.params_file import (
     ParamsFileError,
@@ -92,10 +93,6 @@ CLOCK_QOS = QoSProfile(
 """``/clock`` (sim_plant, hw_bridge with ``clock_source: mcu``): only the newest time matters
 (depth 1); reliable, so that the best-effort TimeSource subscriptions and reliable tools
 (``ros2 topic echo``, bags) all match."""
-
-
-class MessageError(ValueError):
-    """An incoming message is refused; the text names the field and what is wrong."""
 
 
 def finite_vector(values: Iterable[float], length: int, field: str) -> np.ndarray:
