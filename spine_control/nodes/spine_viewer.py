@@ -28,14 +28,15 @@ WARN and ERROR diagnostics also show as the server's status messages (the Foxglo
 "problems" list) until the node is OK again. Stamps (``timestamp``, the messages' log time)
 are the ROS messages' ``header.stamp``.
 
-Cost. The viewer runs in its own process. Its ROS callbacks on the control-rate topics are
-``raw=True`` subscriptions that only keep the newest serialized message
-(:class:`~spine_control.viewer.payloads.LatestSamples`); a steady-clock timer at ``rate_hz``
-(50 Hz) decodes what is new and sends it. The link frames come from the chain model
-(:class:`~spine_control.viewer.frames.LinkFrames` of the ``model_file`` geometry, the one the
-plant and the URDF are built from). The URDF served is the one the graph publishes on
-``robot_description`` (transient local) once received, until then the one built from
-``model_file``.
+Cost. The viewer runs in its own process. The control-rate topics are sampled, not
+received: their subscriptions (best effort, depth 1: only the newest sample) are on a
+second node that no executor spins, so no Python runs per message; a steady-clock timer at
+``rate_hz`` (50 Hz) takes the newest serialized sample of each
+(:class:`~spine_control.viewer.payloads.LatestSamples`), decodes and sends it. The link
+frames come from the chain model (:class:`~spine_control.viewer.frames.LinkFrames` of the
+``model_file`` geometry, the one the plant and the URDF are built from). The URDF served
+is the one the graph publishes on ``robot_description`` (transient local) once received,
+until then the one built from ``model_file``.
 
 Started without a graph it serves anyway and says every ``wait_notice_s`` that it waits
 for ``joint_states``. Clients may come, go, or send garbage: the SDK answers a bad client
@@ -51,6 +52,7 @@ from typing import Any
 from diagnostic_msgs.msg import DiagnosticArray
 from foxglove import ServerListener
 from rclpy.node import Node
+from rclpy.qos import QoSProfile, ReliabilityPolicy
 from sensor_msgs.msg import JointState
 from std_msgs.msg import Float64MultiArray, String
 
@@ -86,6 +88,9 @@ from spine_control.viewer.payloads import (
 )
 
 NODE_NAME = 'spine_viewer'
+SAMPLED_QOS = QoSProfile(depth=1, reliability=ReliabilityPolicy.BEST_EFFORT)
+"""The sampled control-rate topics: only the newest sample is wanted, and a best-effort
+reader (compatible with the graph's reliable writers) sends them no acknowledgements."""
 DEFAULT_HOST = '127.0.0.1'
 DEFAULT_PORT = 8765
 TF_TOPIC = '/tf'
@@ -199,11 +204,18 @@ class SpineViewerNode(Node):
         self._waiting = WaitingNotice(wait_notice_s)
         self.sent = 0
         self.refused = 0
-        for topic, msg_type in ((_STATE, JointState), (_REFERENCE, JointState),
-                                (_TORQUE, JointState), (_COIL_COMMAND, JointState),
-                                (_COIL_CURRENT, Float64MultiArray)):
-            self.create_subscription(msg_type, topic, self._keeper(topic), CONTROL_QOS,
-                                     raw=True)
+        # The control-rate topics are sampled, not received: their subscriptions live on a
+        # node no executor spins, each keeps only the newest sample in its DDS reader, and
+        # the send timer takes it. A callback per message costs ~0.1 ms of Python each
+        # (rclpy's per-message floor): 5,000 messages/s at 1 kHz took 0.29 of a core.
+        self._sampler = Node(f'{NODE_NAME}_sampler', namespace=self.get_namespace(),
+                             context=self.context, start_parameter_services=False)
+        self._sampled = {
+            topic: self._sampler.create_subscription(msg_type, topic, _never_called,
+                                                     SAMPLED_QOS, raw=True)
+            for topic, msg_type in ((_STATE, JointState), (_REFERENCE, JointState),
+                                    (_TORQUE, JointState), (_COIL_COMMAND, JointState),
+                                    (_COIL_CURRENT, Float64MultiArray))}
         self.create_subscription(DiagnosticArray, '/diagnostics', self._on_diagnostics,
                                  CONTROL_QOS)
         self.create_subscription(String, 'robot_description', self._on_description,
@@ -218,13 +230,15 @@ class SpineViewerNode(Node):
 
     # ------------------------------------------------------------------ callbacks
 
-    def _keeper(self, topic: str) -> Any:
+    def _take_samples(self) -> None:
+        """Move the newest sample of every sampled topic (if one came since the last take)
+        into :attr:`_latest`, serialized, without running any callback."""
         put = self._latest.put
-
-        def keep(data: bytes) -> None:
-            put(topic, data)
-
-        return keep
+        for topic, subscription in self._sampled.items():
+            with subscription.handle:  # what rclpy's executors do to take a message
+                taken = subscription.handle.take_message(subscription.msg_type, True)
+            if taken is not None:
+                put(topic, taken[0])
 
     def _on_diagnostics(self, msg: DiagnosticArray) -> None:
         for status in msg.status:
@@ -250,6 +264,7 @@ class SpineViewerNode(Node):
     # ------------------------------------------------------------------ the send timer
 
     def _tick(self) -> None:
+        self._take_samples()
         new = self._latest.take()
         for topic, data in new.items():
             try:
@@ -349,7 +364,15 @@ class SpineViewerNode(Node):
         if server is not None:
             server.stop()
             self._server = None
+        sampler = getattr(self, '_sampler', None)
+        if sampler is not None:
+            sampler.destroy_node()
+            self._sampler = None
         super().destroy_node()
+
+
+def _never_called(_data: bytes) -> None:
+    """Callback of the sampled subscriptions, whose node no executor spins."""
 
 
 class _Listener(ServerListener):
