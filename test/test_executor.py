@@ -260,12 +260,19 @@ def test_a_busy_node_exits_cleanly_on_a_signal(ros: RosHarness, processes: list[
 def test_an_idle_node_burns_no_cpu_and_exits_on_sigint(ros: RosHarness,
                                                        processes: list[NodeProcess],
                                                        tmp_path: Path, executor: str) -> None:
-    """rclpy 7.1's EventsExecutor, spun without a timeout, busy-waits on a whole core."""
+    """rclpy 7.1's EventsExecutor, spun without a timeout, busy-waits on a whole core. The
+    node's start-up may still be running when it is discoverable (0.32 cores over the first
+    2 s once on a slow host), so up to three 2 s windows are measured: an idle node settles
+    within them, a busy-waiting one never does."""
     controller = start_node(processes, tmp_path, 'spine_control.nodes.joint_controller',
                             executor)
     wait_for_node(ros, controller, 'joint_controller')
-    cores = controller.cpu_cores(2.0)
-    assert cores < BURN_CORES, f'{cores:.2f} cores while idle'
+    windows = []
+    for _ in range(3):
+        windows.append(controller.cpu_cores(2.0))
+        if windows[-1] < BURN_CORES:
+            break
+    assert windows[-1] < BURN_CORES, f'cores while idle, per 2 s window: {windows}'
     assert_clean(controller, controller.stop(signal.SIGINT))
 
 
