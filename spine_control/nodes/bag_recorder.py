@@ -19,6 +19,11 @@ profiles of every recorded topic — through :class:`spine_control.recording.Bag
 - Hot path: each subscription callback only appends ``(topic, stamp, bytes)`` to a queue; a
   writer thread drains it into the bag. Received/written counts per topic and the queue's
   high-water mark are on ``/diagnostics``.
+- Gaps (:mod:`spine_control.core.gaps`): a topic that has streamed (10 messages) and then
+  stays silent for more than ``gap_threshold_s`` (0.5 s, steady clock) has a gap — a cut
+  network link, a stopped publisher. A running gap turns ``/diagnostics`` WARN naming the
+  topic; gaps per topic, the longest and their total are on ``/diagnostics``, in the summary
+  and in metadata.yaml ``custom_data``. What was received is kept.
 - Ctrl-C / SIGTERM: the queue is drained, the bag closed (metadata.yaml written) and the
   messages per topic printed. A killed recorder leaves unfinished ``.mcap`` files readable up
   to the last flushed chunk (flushed every ``chunk_interval_s``); repair with
@@ -43,6 +48,7 @@ from rclpy.node import Node
 from rclpy.parameter import Parameter
 from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
 
+from spine_control.core.gaps import GapDetector
 from spine_control.nodes.common import (
     Diagnostics,
     ParameterError,
@@ -173,6 +179,8 @@ class BagRecorderNode(Node):
         self._lost: list[int] = []
         self._last_sequence: list[int] = []
         self._single_publisher: list[bool] = []
+        self._gap_threshold_s = float(value('gap_threshold_s').value)
+        self._gaps: list[GapDetector] = []
         self._warned: set[str] = set()
         self._queue: queue.SimpleQueue[tuple[int, int, bytes]] = queue.SimpleQueue()
         self._high_water = 0
@@ -224,6 +232,9 @@ class BagRecorderNode(Node):
         declare(self, 'chunk_interval_s', 1.0,
                 'Write and flush the pending MCAP chunk at least this often, s (what a crash '
                 'can lose)', value_range=(0.01, 3600.0), read_only=True)
+        declare(self, 'gap_threshold_s', 0.5,
+                'A streaming topic silent for longer than this has a gap (steady clock), s',
+                value_range=(0.001, 3600.0), read_only=True)
 
     # ------------------------------------------------------------------ discovery
 
@@ -272,6 +283,9 @@ class BagRecorderNode(Node):
         self._by_name[name] = topic
         self._lost.append(0)
         self._last_sequence.append(0)
+        gaps = GapDetector(self._gap_threshold_s)
+        self._gaps.append(gaps)
+        note_gap, steady = gaps.note, time.monotonic
         put = self._queue.put
         now = self._clock.now
         received, lost, last_sequence = self._received, self._lost, self._last_sequence
@@ -282,6 +296,7 @@ class BagRecorderNode(Node):
         def accept(data: bytes, info: dict[str, Any]) -> None:
             put((index, now().nanoseconds, data))
             received[index] += 1
+            note_gap(steady())
             # Publication sequence numbers count per publisher: with one publisher, a jump
             # means messages lost before they reached us (the first one is a baseline).
             sequence = info.get('publication_sequence_number') or 0
@@ -411,7 +426,14 @@ class BagRecorderNode(Node):
             'bag_recorder.received': json.dumps(self.received_counts(), sort_keys=True),
             'bag_recorder.lost_by_sequence': json.dumps(self.lost_counts(), sort_keys=True),
             'bag_recorder.queue_high_water': str(self._high_water),
+            'bag_recorder.gaps': json.dumps(self.gap_report(), sort_keys=True),
         }
+
+    def gap_report(self) -> dict[str, dict[str, float]]:
+        """Per topic with gaps: their ``count``, ``longest_s`` and ``total_s`` (steady s)."""
+        return {topic.name: {'count': gaps.count, 'longest_s': round(gaps.longest_s, 3),
+                             'total_s': round(gaps.total_s, 3)}
+                for topic, gaps in zip(self._topics, self._gaps, strict=True) if gaps.count}
 
     def format_summary(self, summary: BagSummary) -> str:
         """Files, then messages written / lost (sequence gaps) per topic."""
@@ -421,8 +443,12 @@ class BagRecorderNode(Node):
                  f'queue high-water mark {self._high_water}']
         for name, info in summary.topics.items():
             gaps = lost.get(name)
+            topic = self._by_name.get(name)
+            detector = self._gaps[topic.index] if topic is not None else None
+            silences = (f'  {detector.count} gap(s), longest {detector.longest_s:.2f} s'
+                        if detector is not None and detector.count else '')
             lines.append(f'  {info.message_count:>9} written  '
-                         f'{"n/a" if gaps is None else gaps:>5} lost  {name}')
+                         f'{"n/a" if gaps is None else gaps:>5} lost  {name}{silences}')
         return '\n'.join(lines)
 
     def destroy_node(self) -> None:
@@ -438,6 +464,14 @@ class BagRecorderNode(Node):
             level, message = Diagnostics.WARN, 'no topic to record yet'
         else:
             level, message = Diagnostics.OK, f'recording {len(self._topics)} topic(s)'
+        now = time.monotonic()
+        silent = [(topic.name, gaps.open_gap_s(now))
+                  for topic, gaps in zip(self._topics, self._gaps, strict=True)
+                  if gaps.open_gap_s(now) > 0]
+        if silent and level == Diagnostics.OK:
+            level = Diagnostics.WARN
+            message = 'gap: no message for ' + ', '.join(
+                f'{seconds:.1f} s on {name}' for name, seconds in silent)
         values: dict[str, Any] = {
             'output': str(self._output),
             'files': self._bag.file_index + (1 if self._bag.current_file else 0),
@@ -445,12 +479,17 @@ class BagRecorderNode(Node):
             'queue_high_water': self._high_water,
             'received_total': sum(self._received),
             'written_total': sum(self._written),
+            'gaps_total': sum(gaps.count for gaps in self._gaps),
+            'open_gaps': len(silent),
         }
         for topic in self._topics:
             values[f'received {topic.name}'] = self._received[topic.index]
             values[f'written {topic.name}'] = self._written[topic.index]
             lost = self._lost[topic.index] if self._single_publisher[topic.index] else '-'
             values[f'lost {topic.name}'] = lost
+            gaps = self._gaps[topic.index]
+            values[f'gaps {topic.name}'] = gaps.count
+            values[f'longest gap s {topic.name}'] = f'{gaps.longest_s:.3f}'
         self._diagnostics.update(level, message, **values)
 
 
