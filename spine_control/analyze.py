@@ -35,28 +35,11 @@ from spine_control.core.dynamics import (
 from spine_control.core.params import ConfigError, SpineParams, load_spine_params
 from spine_control.core.requirement import (
     RequirementReport,
+    capability_curves,
     sinusoidal_motion,
     torque_requirement,
 )
 from spine_control.core.springs import spring_rate_lower_bound, table_i
-
-
-def capability_curves(torque_map: TorqueMap, params: SpineParams):
-    """Signed coil capability at the current limit, capped at the torque limit (N·m).
-
-    The controller never asks for more than ``torque_limit_nm``, so the usable capability
-    is the smaller of the coil's torque at ``current_limit_a`` and that limit.
-    """
-
-    def positive(theta: np.ndarray) -> np.ndarray:
-        torque = torque_map.capability(1, theta, params.current_limit_a)
-        return np.minimum(torque, params.torque_limit_nm)
-
-    def negative(theta: np.ndarray) -> np.ndarray:
-        torque = torque_map.capability(2, theta, params.current_limit_a)
-        return np.maximum(torque, -params.torque_limit_nm)
-
-    return positive, negative
 
 
 def model_summary(params: SpineParams) -> dict[str, Any]:

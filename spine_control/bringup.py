@@ -99,7 +99,7 @@ ParameterValue = bool | int | float | str | Sequence[bool] | Sequence[int] | Seq
 
 def default_params_file() -> Path:
     """``config/spine.yaml`` of the package (installed share/ or the source tree)."""
-    from spine_control.resources import config_path
+    from spine_control.core.resources import config_path
 
     return config_path('spine.yaml')
 

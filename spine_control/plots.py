@@ -19,7 +19,7 @@ from matplotlib.figure import Figure
 
 from spine_control.core.actuator import TorqueMap
 from spine_control.core.params import SpineParams
-from spine_control.core.requirement import RequirementReport
+from spine_control.core.requirement import RequirementReport, capability_curves
 
 JOINT_COLOURS = ('tab:blue', 'tab:orange', 'tab:green', 'tab:red', 'tab:purple')
 
@@ -32,12 +32,9 @@ def capability_curves_deg(
     The curves are capped at the torque limit, like the controller's output.
     """
     angles_deg = np.linspace(-params.joint_range_deg, params.joint_range_deg, samples)
+    positive, negative = capability_curves(torque_map, params)
     theta = np.radians(angles_deg)
-    positive = np.minimum(torque_map.capability(1, theta, params.current_limit_a),
-                          params.torque_limit_nm)
-    negative = np.maximum(torque_map.capability(2, theta, params.current_limit_a),
-                          -params.torque_limit_nm)
-    return angles_deg, positive, negative
+    return angles_deg, positive(theta), negative(theta)
 
 
 def plot_requirement(

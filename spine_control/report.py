@@ -58,6 +58,7 @@ from spine_control.core.dynamics import ExactModel, PaperModel
 from spine_control.core.params import N_JOINTS, SpineParams
 from spine_control.core.requirement import (
     RequirementReport,
+    capability_curves,
     sinusoidal_motion,
     torque_requirement,
 )
@@ -292,8 +293,6 @@ class MultibodyInverseDynamics:
 
 
 def _capabilities(torque_map: TorqueMap, params: SpineParams) -> tuple[Any, Any]:
-    from spine_control.analyze import capability_curves
-
     return capability_curves(torque_map, params)
 
 

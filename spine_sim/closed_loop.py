@@ -34,8 +34,8 @@ from spine_control.core.prediction import (
     DEFAULT_VELOCITY_GAIN,
     DelayCompensator,
 )
+from spine_control.core.resources import config_path
 from spine_control.core.trajectory import Trajectory, WaveMotion
-from spine_control.resources import config_path
 from spine_sim.plant import SpinePlant
 
 LATENCY_REFRESH_S = 0.1

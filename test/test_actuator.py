@@ -21,7 +21,7 @@ from spine_control.core.actuator import (
     write_torque_map_csv,
 )
 from spine_control.core.params import TABLE_I_NM_PER_DEG, ConfigError
-from spine_control.resources import config_path
+from spine_control.core.resources import config_path
 
 REPO = Path(__file__).resolve().parent.parent
 RANGE_RAD = math.radians(4.5)

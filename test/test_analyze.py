@@ -103,7 +103,7 @@ def test_text_output_and_errors(capsys):
 def _model_file(tmp_path, **changes) -> str:
     import yaml
 
-    from spine_control.resources import config_path
+    from spine_control.core.resources import config_path
 
     data = yaml.safe_load(config_path('spine_model.yaml').read_text())
     for key, value in changes.items():

@@ -13,9 +13,9 @@ from pathlib import Path
 import pytest
 from ros_harness import RosHarness, domain_id_for, isolated_environment
 
+from spine_control.core.resources import config_path
 from spine_control.nodes.common import undeclared_parameters
 from spine_control.params_file import ParamsFileError, read_params_file
-from spine_control.resources import config_path
 
 DOMAIN_ID = domain_id_for(__file__)
 NODE_MODULES = {

@@ -11,7 +11,7 @@ from spine_control.core.params import (
     load_spine_params,
     params_from_mapping,
 )
-from spine_control.resources import config_path
+from spine_control.core.resources import config_path
 
 
 def _shipped() -> dict:

@@ -12,8 +12,8 @@ from pathlib import Path
 from ros_harness import RosHarness, domain_id_for, isolated_environment, poll_until
 from std_msgs.msg import String
 
+from spine_control.core.resources import urdf_path
 from spine_control.nodes.robot_description import DESCRIPTION_QOS
-from spine_control.resources import urdf_path
 
 DOMAIN_ID = domain_id_for(__file__)
 MODULE = 'spine_control.nodes.robot_description'

@@ -8,7 +8,7 @@ import xml.etree.ElementTree as ET
 import pytest
 
 from spine_control.core.params import load_spine_params
-from spine_control.resources import urdf_path
+from spine_control.core.resources import urdf_path
 from spine_sim.chain_model import JOINT_AXIS, ChainGeometry
 from spine_sim.urdf import build_urdf, main
 

@@ -52,8 +52,8 @@ from spine_control.core.actuator import TorqueMap, default_torque_map
 from spine_control.core.allocation import allocate, flatten_currents
 from spine_control.core.control import ControlOptions, Gains, JointController, make_dynamics_model
 from spine_control.core.params import SpineParams, load_spine_params
+from spine_control.core.resources import config_path
 from spine_control.core.trajectory import WaveMotion
-from spine_control.resources import config_path
 from spine_sim.plant import PlantConfig, SpinePlant
 
 PERIOD_S = 1e-3

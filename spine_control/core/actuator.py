@@ -31,7 +31,7 @@ import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
 from spine_control.core.params import ConfigError
-from spine_control.resources import config_path
+from spine_control.core.resources import config_path
 
 FloatArray = NDArray[np.float64]
 

@@ -17,7 +17,7 @@ from typing import Any
 import numpy as np
 import yaml
 
-from spine_control.resources import config_path
+from spine_control.core.resources import config_path
 
 N_JOINTS = 5
 """Actuated joints 1..5 (bottom to top). Joint 6 carries the I-core and is held at 0."""

@@ -20,6 +20,7 @@ from typing import Literal
 import numpy as np
 from numpy.typing import ArrayLike
 
+from spine_control.core.actuator import TorqueMap
 from spine_control.core.dynamics import DynamicsModel, ExactModel, PaperModel
 from spine_control.core.params import N_JOINTS, SpineParams
 
@@ -264,3 +265,23 @@ def torque_requirement(
         negative_bound_nm=negative,
         margin_nm=margin,
     )
+
+
+def capability_curves(
+    torque_map: TorqueMap, params: SpineParams,
+) -> tuple[Callable[[np.ndarray], np.ndarray], Callable[[np.ndarray], np.ndarray]]:
+    """Signed coil capability at the current limit, capped at the torque limit (N·m).
+
+    The controller never asks for more than ``torque_limit_nm``, so the usable capability
+    is the smaller of the coil's torque at ``current_limit_a`` and that limit.
+    """
+
+    def positive(theta: np.ndarray) -> np.ndarray:
+        torque = torque_map.capability(1, theta, params.current_limit_a)
+        return np.minimum(torque, params.torque_limit_nm)
+
+    def negative(theta: np.ndarray) -> np.ndarray:
+        torque = torque_map.capability(2, theta, params.current_limit_a)
+        return np.maximum(torque, -params.torque_limit_nm)
+
+    return positive, negative
