@@ -1,4 +1,6 @@
-"""Suite-wide safety net: no process a test started outlives the test session.
+"""Suite-wide safety net: no process a test started outlives the test session; and the
+test tiers (markers ``core``, ``node``, ``system``, by module: ``pytest -m core`` runs the
+fast ROS-free tier alone).
 
 Every child a test starts inherits ``SPINE_TEST_RUN`` (set here, once per pytest process);
 after each test module any process still carrying this run's marker is killed and
@@ -42,3 +44,25 @@ def _no_process_left_behind(request):
     if leftovers:
         print(f'\n[conftest] {request.module.__name__} left {len(leftovers)} process(es) '
               f'running; killed: {leftovers}')
+
+
+SYSTEM_MODULES = frozenset({
+    'test_benchmark_graph', 'test_bringup', 'test_demo_bag', 'test_hw_graph', 'test_package',
+    'test_realtime', 'test_system', 'test_two_hosts', 'test_viewer_graph',
+})
+"""Whole graphs of processes (and the package build): minutes, CPU-hungry."""
+NODE_MODULES = frozenset({
+    'test_bag_recorder', 'test_cdr', 'test_current_allocator_node', 'test_executor',
+    'test_hw_bridge_node', 'test_joint_controller_node', 'test_node_cli', 'test_report',
+    'test_robot_description', 'test_sim_plant_node', 'test_trajectory_generator_node',
+})
+"""One node (or rclpy itself) at a time. Every other module is ``core``: no ROS."""
+
+
+def pytest_collection_modifyitems(items: list[pytest.Item]) -> None:
+    """Mark every test with its tier (module docstring)."""
+    for item in items:
+        module = item.module.__name__.rsplit('.', 1)[-1] if item.module else ''
+        tier = ('system' if module in SYSTEM_MODULES
+                else 'node' if module in NODE_MODULES else 'core')
+        item.add_marker(tier)
