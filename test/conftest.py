@@ -66,3 +66,16 @@ def pytest_collection_modifyitems(items: list[pytest.Item]) -> None:
         tier = ('system' if module in SYSTEM_MODULES
                 else 'node' if module in NODE_MODULES else 'core')
         item.add_marker(tier)
+
+
+@pytest.fixture
+def ros(request: pytest.FixtureRequest):
+    """A :class:`ros_harness.RosHarness` in the test module's own ROS domain
+    (``domain_id_for`` of its file); its probe node is named by the module's
+    ``ROS_PROBE_NAME`` if it has one."""
+    from ros_harness import RosHarness, domain_id_for
+
+    probe = getattr(request.module, 'ROS_PROBE_NAME', None)
+    kwargs = {'probe_name': probe} if probe else {}
+    with RosHarness(domain_id_for(request.module.__file__), **kwargs) as harness:
+        yield harness

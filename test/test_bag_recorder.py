@@ -54,10 +54,8 @@ every message (it adapts to transient local), and a burst never overruns the wri
 history — so any loss is the recorder's."""
 
 
-@pytest.fixture
-def ros() -> Iterator[RosHarness]:
-    with RosHarness(DOMAIN_ID, probe_name='bag_test_probe') as harness:
-        yield harness
+ROS_PROBE_NAME = 'bag_test_probe'
+"""Name of the :class:`RosHarness` probe node of the shared ``ros`` fixture (conftest)."""
 
 
 @pytest.fixture

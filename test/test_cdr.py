@@ -12,7 +12,6 @@ import pytest
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 from rclpy.serialization import deserialize_message, serialize_message
-from ros_harness import RosHarness, domain_id_for
 from sensor_msgs.msg import JointState
 from std_msgs.msg import Float64MultiArray, MultiArrayDimension
 
@@ -439,12 +438,6 @@ def test_the_module_does_not_import_rclpy():
 
 
 # --- over the wire: raw subscriptions and bytes publishers with the DDS middleware ----------------
-
-
-@pytest.fixture
-def ros():
-    with RosHarness(domain_id_for(__file__)) as harness:
-        yield harness
 
 
 def test_raw_publish_and_subscribe_through_the_middleware(ros):

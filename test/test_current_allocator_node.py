@@ -25,12 +25,6 @@ NAME = '/spine/current_allocator'
 DEG = math.pi / 180.0
 
 
-@pytest.fixture
-def ros():
-    with RosHarness(DOMAIN_ID) as harness:
-        yield harness
-
-
 JOINTS = tuple(f'joint_{index}' for index in range(1, 6))
 
 

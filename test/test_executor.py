@@ -117,10 +117,8 @@ if __name__ == '__main__':
 '''
 
 
-@pytest.fixture
-def ros() -> Iterator[RosHarness]:
-    with RosHarness(DOMAIN_ID, probe_name='executor_test') as harness:
-        yield harness
+ROS_PROBE_NAME = 'executor_test'
+"""Name of the :class:`RosHarness` probe node of the shared ``ros`` fixture (conftest)."""
 
 
 class NodeProcess:

@@ -229,12 +229,6 @@ class FakeMcu:
 
 
 @pytest.fixture
-def ros() -> Iterator[RosHarness]:
-    with RosHarness(DOMAIN_ID) as harness:
-        yield harness
-
-
-@pytest.fixture
 def mcus() -> Iterator[list[FakeMcu]]:
     created: list[FakeMcu] = []
     yield created

@@ -41,12 +41,6 @@ def stamp(t: float) -> Time:
     return Time(sec=ns // 10**9, nanosec=ns % 10**9)
 
 
-@pytest.fixture
-def ros():
-    with RosHarness(DOMAIN_ID) as harness:
-        yield harness
-
-
 class Rig:
     """The controller under test plus the probe's publishers and the torque recorder."""
 
