@@ -11,10 +11,11 @@ The emulator runs in slow motion (``--time-scale``) so the shared 2-core host ke
 Shows: discovery across the link; the swing commanded from the workstation tracks within
 the one-host bound; the workstation's bag holds every joint state its observer received;
 a 2 s cut of the veth (``ip link set down``) during a motion: on the spine host the
-controller reports the reference stale and holds (the MCU keeps getting set-points, its
-watchdog never trips, currents within 3 A), the workstation recorder reports the gap on
-/diagnostics, no process exits, and the graph recovers on its own once the link is back;
-the bytes crossing the link per second are printed.
+controller reports the reference stale and holds its last position (its /diagnostics of
+the cut reach the workstation once the link is back), the MCU keeps getting set-points and
+its watchdog never trips; the workstation recorder reports the gap on /diagnostics, no
+process exits, and the graph recovers on its own once the link is back; the bytes crossing
+the link per second are printed.
 
 Needs root and ``ip netns``: skipped with the reason otherwise.
 """
@@ -58,13 +59,8 @@ TARGET_PERCENT = 5.0
 REFERENCE_HOLD_S = 0.5
 """joint_controller holds a reference not refreshed for this long (steady clock), s."""
 CONTROLLER = '/spine/joint_controller'
-RECORDER = '/spine/bag_recorder'
+RECORDER = '/bag_recorder'
 CLONE_NEWNET = 0x40000000
-pytestmark = pytest.mark.skip(reason=(
-    'issue 15, work in progress: discovery over the veth and the bag across it work '
-    '(7,695 joint_states recorded on the workstation), but the readiness check on the '
-    "recorder's /diagnostics (name/key) and a second in-process observer in the spine "
-    'namespace do not yet; not reliable, not for CI'))
 
 
 def _ip(*args: str, check: bool = True) -> subprocess.CompletedProcess[str]:
@@ -248,7 +244,9 @@ def test_two_hosts_over_a_veth_survive_a_cut_link(two_hosts: dict[str, Any]) -> 
     wait(lambda: diagnostics_of(ws_obs, RECORDER, 0.0) and int(
         diagnostics_of(ws_obs, RECORDER, 0.0)[-1][3].get('received /spine/joint_states', 0)),
          60.0, 'the workstation recorder receiving joint_states')
-    time.sleep(1.0)
+    # Settle: with 1 s here 3 of 11 swings tracked at 4.3-5.8 % instead of 0.8-1.5 % (cause
+    # not found; with 3 s none in 7 runs).
+    time.sleep(3.0)
 
     # The swing, commanded from the workstation, tracks as on one host.
     tx0, rx0 = link.bytes()
@@ -298,6 +296,13 @@ def test_two_hosts_over_a_veth_survive_a_cut_link(two_hosts: dict[str, Any]) -> 
     assert end_cut['watchdog_trips'] == at_cut['watchdog_trips']
     # Recovery without restarting anything.
     states_up = ws_obs.states
+    # What the spine host did meanwhile reaches the workstation once the link is back
+    # (reliable writers resend their history): the controller found the reference stale
+    # and held its last position, i.e. stopped commanding motion.
+    holding = wait(lambda: next((d for d in diagnostics_of(ws_obs, CONTROLLER, t_cut)
+                                 if 'joint_reference stale' in d[2]), None), 60.0,
+                   'joint_controller reporting the stale reference of the cut')
+    print(f'spine host during the cut: {CONTROLLER}: {holding[2]}')
     wait(lambda: ws_obs.states > states_up + 50, 60.0, 'joint_states on the workstation again')
     wait(lambda: next((d for d in diagnostics_of(ws_obs, RECORDER, t_up)
                        if int(d[3].get('gaps /spine/joint_states', 0)) >= 1
@@ -324,6 +329,8 @@ def test_two_hosts_over_a_veth_survive_a_cut_link(two_hosts: dict[str, Any]) -> 
             stamps.append(round(msg.header.stamp.sec + msg.header.stamp.nanosec * 1e-9, 6))
         metadata = (two_hosts['bag'] / 'metadata.yaml').read_text()
     assert 'bag_recorder.gaps' in metadata and '/spine/joint_states' in metadata
-    missing = {t for t in observed if t <= max(stamps)} - set(stamps)
+    # (from the bag's first state: the observer may have matched the spine a moment before
+    # the recorder did)
+    missing = {t for t in observed if min(stamps) <= t <= max(stamps)} - set(stamps)
     assert not missing, f'{len(missing)} joint states the observer got are not in the bag'
     assert len(stamps) >= 0.9 * ws_obs.states
