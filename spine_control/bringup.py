@@ -75,6 +75,11 @@ AUX_MODULES: dict[str, str] = {
 URDF, latched; ``--robot-description``) and ``spine_viewer`` (the Foxglove WebSocket view,
 its own process; ``--viewer``, which implies ``robot_description``)."""
 
+DISCOVERY_RANGE_VARIABLE = 'ROS_AUTOMATIC_DISCOVERY_RANGE'
+DEFAULT_DISCOVERY_RANGE = 'LOCALHOST'
+"""The graph's discovery range unless ``ROS_AUTOMATIC_DISCOVERY_RANGE`` is set: this machine
+only (Jazzy's own default is SUBNET); reaching other machines is an explicit choice."""
+
 DEFAULT_VIEWER_HOST = '127.0.0.1'
 DEFAULT_VIEWER_PORT = 8765
 
@@ -363,6 +368,8 @@ class SpineGraph:
     def __init__(self, config: GraphConfig, env: Mapping[str, str] | None = None) -> None:
         self.config = config
         child_env = dict(os.environ if env is None else env)
+        # This machine only unless the user chose otherwise (README, "Running on two machines").
+        child_env.setdefault(DISCOVERY_RANGE_VARIABLE, DEFAULT_DISCOVERY_RANGE)
         if config.domain_id is not None:
             child_env['ROS_DOMAIN_ID'] = str(config.domain_id)
         child_env['PYTHONUNBUFFERED'] = '1'
@@ -1017,6 +1024,9 @@ def banner(graph: SpineGraph) -> str:
     lines += [
         f'  namespace       {config.namespace}',
         f'  ROS_DOMAIN_ID   {graph.domain_id}',
+        f'  discovery       {graph.env[DISCOVERY_RANGE_VARIABLE]}'
+        + (' (this machine only; README, "Running on two machines")'
+           if graph.env[DISCOVERY_RANGE_VARIABLE] == DEFAULT_DISCOVERY_RANGE else ''),
         f'  params files    {", ".join(str(path) for path in config.params_files)}',
     ]
     if not config.hardware:
@@ -1042,6 +1052,7 @@ def banner(graph: SpineGraph) -> str:
 
 def main(args: Sequence[str] | None = None) -> int:
     """Entry point of ``spine_bringup``."""
+    os.environ.setdefault(DISCOVERY_RANGE_VARIABLE, DEFAULT_DISCOVERY_RANGE)
     parser = build_parser()
     options = parser.parse_args(args)
     try:

@@ -43,6 +43,7 @@ import argparse
 import contextlib
 import json
 import math
+import os
 import signal
 import sys
 import threading
@@ -55,6 +56,8 @@ from typing import Any
 import numpy as np
 
 from spine_control.bringup import (
+    DEFAULT_DISCOVERY_RANGE,
+    DISCOVERY_RANGE_VARIABLE,
     GraphConfig,
     GraphProbe,
     ParameterValue,
@@ -1220,6 +1223,7 @@ def graph_config(options: argparse.Namespace) -> GraphConfig:
 
 def main(args: Sequence[str] | None = None) -> int:
     """Entry point of ``spine_demo``."""
+    os.environ.setdefault(DISCOVERY_RANGE_VARIABLE, DEFAULT_DISCOVERY_RANGE)  # and its observer
     parser = build_parser()
     options = parser.parse_args(args)
     try:
