@@ -221,6 +221,30 @@ def two_hosts(tmp_path: Path) -> Iterator[dict[str, Any]]:
             assert not [pid for pid in pids if pid_alive(pid)], 'children left running'
 
 
+CHILD_FLAG = 'SPINE_TWO_HOSTS_CHILD'
+"""Set in the fresh interpreter that runs the test body."""
+IN_CHILD = os.environ.get(CHILD_FLAG) == '1'
+
+
+@pytest.mark.skipif(IN_CHILD, reason='the fresh interpreter runs the body itself')
+def test_two_hosts_in_a_fresh_interpreter() -> None:
+    """Runs :func:`test_two_hosts_over_a_veth_survive_a_cut_link` in its own pytest process:
+    the workstation's observer is an rclpy context in the test process, and after another
+    test's contexts in the same process (LOCALHOST discovery) it discovered nothing across
+    the veth (reproduced after test_cdr.py; alone it passes)."""
+    reason = _namespaces_usable()
+    if reason:
+        pytest.skip(f'two-host test: {reason}')
+    result = subprocess.run(
+        [sys.executable, '-m', 'pytest', '-q', '-s', '-p', 'no:cacheprovider', __file__,
+         '-k', 'test_two_hosts_over_a_veth_survive_a_cut_link'],
+        env={**os.environ, CHILD_FLAG: '1'}, capture_output=True, text=True, timeout=900,
+        cwd=Path(__file__).resolve().parent.parent)
+    print(result.stdout[-6000:])
+    assert result.returncode == 0, result.stdout[-4000:] + result.stderr[-2000:]
+
+
+@pytest.mark.skipif(not IN_CHILD, reason='run by test_two_hosts_in_a_fresh_interpreter')
 def test_two_hosts_over_a_veth_survive_a_cut_link(two_hosts: dict[str, Any]) -> None:
     link: Link = two_hosts['link']
     spine: NetnsGraph = two_hosts['spine']
