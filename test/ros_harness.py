@@ -256,6 +256,20 @@ def poll_until(predicate: Callable[[], Any], timeout_s: float, what: str,
         time.sleep(0.01)
 
 
+def interrupt(process: Any, timeout_s: float = 20.0) -> int:
+    """SIGINT ``process`` (a ``subprocess.Popen``) and return its exit code; killed if it
+    has not exited within ``timeout_s`` (the error then propagates)."""
+    import signal
+
+    process.send_signal(signal.SIGINT)
+    try:
+        return process.wait(timeout=timeout_s)
+    finally:
+        if process.poll() is None:
+            process.kill()
+            process.wait()
+
+
 def pid_alive(pid: int) -> bool:
     """Whether process ``pid`` exists (our children are reaped by Popen, so no zombies)."""
     try:

@@ -3,13 +3,12 @@ receives it (transient local), and it is the shipped ``urdf/spine.urdf``."""
 
 from __future__ import annotations
 
-import signal
 import subprocess
 import sys
 import xml.etree.ElementTree as ET
 from pathlib import Path
 
-from ros_harness import RosHarness, domain_id_for, isolated_environment, poll_until
+from ros_harness import RosHarness, domain_id_for, interrupt, isolated_environment, poll_until
 from std_msgs.msg import String
 
 from spine_control.core.resources import urdf_path
@@ -38,13 +37,7 @@ def test_a_late_subscriber_receives_the_shipped_urdf(tmp_path: Path) -> None:
             ros.spin_until(lambda: len(received) >= 1, 30.0, 'the latched URDF')
             text = received.last.data
     finally:
-        process.send_signal(signal.SIGINT)
-        try:
-            code = process.wait(timeout=20.0)
-        finally:
-            if process.poll() is None:
-                process.kill()
-                process.wait()
+        code = interrupt(process)
     assert code == 0, log.read_text()
     shipped = urdf_path().read_text()
     assert text == shipped  # the same generator and model: the same bytes

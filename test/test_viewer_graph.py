@@ -17,7 +17,6 @@ import contextlib
 import json
 import math
 import re
-import signal
 import struct
 import subprocess
 import sys
@@ -31,7 +30,7 @@ import numpy as np
 import pytest
 from google.protobuf import descriptor_pb2, descriptor_pool, message_factory
 from rclpy.qos import QoSProfile, ReliabilityPolicy
-from ros_harness import RosHarness, domain_id_for, isolated_environment, poll_until
+from ros_harness import RosHarness, domain_id_for, interrupt, isolated_environment, poll_until
 from sensor_msgs.msg import JointState
 from std_msgs.msg import Float64MultiArray
 from websockets.sync.client import ClientConnection, connect
@@ -336,12 +335,6 @@ def test_a_viewer_without_a_graph_waits_and_says_so(tmp_path: Path) -> None:
             client.close()
         running()
     finally:
-        process.send_signal(signal.SIGINT)
-        try:
-            code = process.wait(timeout=20.0)
-        finally:
-            if process.poll() is None:
-                process.kill()
-                process.wait()
+        code = interrupt(process)
     assert code == 0, log.read_text()
     assert client.messages[f'{NS}/robot_description'][0][1]['data'] == urdf_path().read_text()
