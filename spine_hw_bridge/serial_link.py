@@ -1,6 +1,6 @@
 """The serial link to the MCU, ROS-free: opening the port, the reader thread (decoding,
 sequence tracking, supervision, reopening with back-off) and serialised writes
-(``hw_bridge_node``'s module docstring, "Link supervision" and "Threading")."""
+(docs/hw_bridge.md, "Link supervision" and "Threading")."""
 
 from __future__ import annotations
 

@@ -443,7 +443,7 @@ def test_autostart_retries_until_the_port_appears(
 ) -> None:
     link = tmp_path / 'ttySPINE'
     node = bridge(ros, str(link), autostart=True, reconnect_min_s=0.02, reconnect_max_s=0.1)
-    ros.spin_until(lambda: node._counts['autostart_attempts'] >= 3, 5.0, 'three attempts')
+    ros.spin_until(lambda: node.counts['autostart_attempts'] >= 3, 5.0, 'three attempts')
     assert node.lifecycle_state == 'unconfigured'
     mcu = new_mcu(mcus, link)
     ros.spin_until(lambda: node.lifecycle_state == 'active', 5.0, 'autostart activation')
@@ -642,7 +642,7 @@ def test_commands_become_clamped_setpoints(ros: RosHarness, mcus: list[FakeMcu])
                            message=f'refusal {index}')
         assert reason in diagnostic_values(status)['last_refusal']
     assert int(diagnostic_values(status)['currents_clamped']) == 3
-    assert node._counts['commands_refused'] == len(refused)
+    assert node.counts['commands_refused'] == len(refused)
     ros.spin_for(0.1)
     assert len(mcu.messages(Setpoint)) == sent
     # The MCU applied them: STATE confirms through last_setpoint_seq.

@@ -1,0 +1,140 @@
+"""hw_bridge's ROS-free bookkeeping: its status and /diagnostics values, the parameters turned
+into calibrations/CONFIG/link settings, the joint_states conversion helpers, the autostart
+back-off."""
+
+from __future__ import annotations
+
+import math
+
+import pytest
+
+from spine_hw_bridge.backoff import Backoff
+from spine_hw_bridge.bridge_params import (
+    link_settings,
+    mcu_config,
+    parameter_errors,
+    read_calibrations,
+)
+from spine_hw_bridge.bridge_status import ERROR, OK, WARN, BridgeStatus, McuStatus
+from spine_hw_bridge.joint_state import StateTimes, coil_efforts, joint_positions
+from spine_hw_bridge.protocol import (
+    Ack,
+    AckStatus,
+    EncoderCalibration,
+    FaultFlags,
+    HeartbeatAck,
+    MessageType,
+)
+
+DEFAULTS = {
+    'port': '/dev/ttyACM0', 'baud_rate': 921_600, 'read_timeout_s': 0.01,
+    'write_timeout_s': 0.01, 'link_timeout_s': 0.05, 'connect_timeout_s': 0.5,
+    'reconnect_min_s': 0.05, 'reconnect_max_s': 2.0, 'current_limit_a': 3.0,
+    'watchdog_s': 0.05, 'pi_kp_v_per_a': 45.0, 'pi_ki_v_per_a_s': 6000.0,
+    'state_rate_hz': 1000, 'encoder_offset': [2048.0] * 5,
+    'encoder_amplitude': [1800.0] * 5, 'encoder_gain': [10.0] * 5,
+}
+
+
+def lookup(**changes):
+    values = {**DEFAULTS, **changes}
+    return values.__getitem__
+
+
+def test_defaults_make_a_valid_config_and_link():
+    assert parameter_errors(lookup()) is None
+    config = mcu_config(lookup(current_limit_a=2.9999))
+    assert config.current_limit_a == pytest.approx(2.999)
+    assert config.state_rate_hz == 1000
+    settings = link_settings(lookup(port='loop://'))
+    assert settings.port == 'loop://' and settings.reconnect_max_s == 2.0
+    assert read_calibrations(lookup()) == [EncoderCalibration()] * 5
+
+
+@pytest.mark.parametrize(('changes', 'words'), [
+    ({'encoder_amplitude': [1800.0, 1800.0, 2047.0, 1800.0, 1800.0]}, 'joint 3'),
+    ({'watchdog_s': 2.0}, 'watchdog_s'),
+    ({'reconnect_min_s': 3.0}, 'reconnect_min_s: 3.0 s above'),
+    ({'state_rate_hz': 10}, 'two STATE periods'),
+])
+def test_parameters_that_do_not_go_together_are_named(changes, words):
+    reason = parameter_errors(lookup(**changes))
+    assert reason is not None and words in reason
+
+
+def test_status_levels_follow_the_link_and_the_mcu():
+    status = BridgeStatus(0.0)
+    assert status.level('unconfigured', False) == (WARN, 'unconfigured: port closed')
+    status.port_error = 'cannot open'
+    assert status.level('unconfigured', False)[0] == ERROR
+    status.set_link('connecting', 'waiting')
+    assert status.level('inactive', True) == (WARN, 'inactive: link connecting (waiting)')
+    status.set_link('up', 'receiving STATE')
+    assert status.level('active', True)[0] == WARN  # power stage not enabled yet
+    status.mcu = McuStatus(faults=int(FaultFlags.ENABLED))
+    assert status.level('active', True) == (OK, 'active, link up')
+    status.mcu = McuStatus(faults=int(FaultFlags.ENABLED | FaultFlags.WATCHDOG))
+    assert status.level('active', True) == (ERROR, 'active, link up; MCU faults: WATCHDOG')
+
+
+def test_acks_set_the_config_status_and_name_refusals():
+    status = BridgeStatus(0.0)
+    status.config_sent(7)
+    assert status.config_status == 'pending'
+    assert status.ack(Ack(7, MessageType.CONFIG, AckStatus.RANGE)) == 'CONFIG seq 7: RANGE'
+    assert status.config_status == 'refused: RANGE'
+    assert status.level('active', True)[0] == WARN  # link not up yet
+    assert status.ack(Ack(8, MessageType.SETPOINT, AckStatus.OK)) is None
+    assert status.ack(Ack(9, 0x7E, AckStatus.BAD_TYPE)) == 'type 0x7E seq 9: BAD_TYPE'
+    values = status.values(1.0, {}, {}, math.nan)
+    assert values['ack_errors'] == 2 and values['last_ack_error'] == 'type 0x7E seq 9: BAD_TYPE'
+    status.config_sent(None)
+    assert status.config_status == 'not sent'
+
+
+def test_values_count_states_per_second_and_round_trips():
+    status = BridgeStatus(10.0)
+    status.set_link('up', 'receiving STATE')
+    status.values(10.0, {'states': 0}, {}, math.nan)
+    assert status.refused('effort[0] (j1c1): negative') == 1
+    status.heartbeat_ack(HeartbeatAck(host_time_us=1_000, mcu_time_us=0), 0.003)
+    values = status.values(10.5, {'states': 500, 'tx_errors': 1, 'tx_timeouts': 2},
+                           {'latency_samples': 0}, 2.0)
+    assert values['state_fps'] == pytest.approx(1000.0)
+    assert values['tx_errors'] == 3
+    assert values['heartbeat_rtt_p50_ms'] == pytest.approx(2.0)
+    assert values['heartbeat_rtt_samples'] == 1
+    assert values['commands_refused'] == 1 and values['last_refusal'].startswith('effort[0]')
+    assert values['latency_samples'] == 0 and values['playout_ms'] == 2.0
+    assert values['autostart_attempts'] == 0 and values['port_error'] == 'none'
+    assert list(values)[:2] == ['link', 'link_reason']
+
+
+def test_state_times_find_the_mcu_time_of_a_recent_stamp():
+    times = StateTimes(maxlen=3)
+    for k in range(5):
+        times.append(100 * k, 1000 * k)
+    assert times.mcu_time(400) == 4000
+    assert times.mcu_time(200) == 2000
+    assert times.mcu_time(100) is None  # forgotten
+    assert times.mcu_time(250) is None  # never published
+
+
+def test_positions_and_efforts_of_a_state():
+    calibrations = [EncoderCalibration()] * 5
+    assert joint_positions(calibrations, [2048] * 6) == [0.0] * 5
+    theta = joint_positions(calibrations, [2048 + 900, 2048, 2048, 2048, 2048, 0])[0]
+    assert theta == pytest.approx(math.asin(0.5) / 10.0)
+    torques = (lambda theta, i: 2.0 * i, lambda theta, i: -3.0 * i)
+    currents = [1.0, 0.0, 0.0, 1.0, -0.5, -0.5, 0.0, 0.0, 0.0, 0.0]
+    assert coil_efforts(torques, [0.0] * 5, currents) == [2.0, -3.0, 0.0, 0.0, 0.0]
+
+
+def test_backoff_doubles_up_to_its_maximum():
+    backoff = Backoff(0.05, now_s=1.0)
+    assert backoff.due(1.0)
+    assert backoff.failed(1.0, max_s=0.15) == 0.05
+    assert not backoff.due(1.04) and backoff.due(1.05)
+    assert backoff.failed(1.05, max_s=0.15) == 0.1
+    assert backoff.failed(1.2, max_s=0.15) == 0.15
+    assert backoff.delay_s == 0.15
