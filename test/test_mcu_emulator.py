@@ -35,6 +35,7 @@ from spine_hw_bridge.mcu_emulator import (
     frame_type,
     split_frames,
 )
+from spine_hw_bridge.mcu_emulator.fast_wire import state_frame
 from spine_hw_bridge.protocol import (
     MCU_TO_HOST,
     Ack,
@@ -499,7 +500,7 @@ def test_state_frames_are_the_protocol_encoding_of_their_values() -> None:
             states += 1
             assert frame == encode_frame(decoded[0].message, decoded[0].seq)
     assert states == 300
-    saturated = McuFirmware._state_frame(
+    saturated = state_frame(
         (7, 0, 4095, 1, 2, 3, 4, 0x7FFF, -0x8000, *[0] * 10, 0xFFFF, 0xFFFF, 0xFFFF, 0), 9)
     message = FrameDecoder().feed(saturated)[0].message
     assert message.coil_currents_a[:2] == (32.767, -32.768) and message.bus_voltage_v == 655.35
@@ -512,8 +513,8 @@ def test_fast_setpoint_receive_path_behaves_as_the_frame_decoder() -> None:
     import random
 
     rng = random.Random(11)
-    fast, plain = McuFirmware(), McuFirmware()
-    plain._receive_setpoint = lambda data: False  # the generic decoder for every input
+    fast = McuFirmware()
+    plain = McuFirmware(options=FirmwareOptions(fast_receive=False))  # the decoder for all
     chunks = [encode_frame(Enable(True), 0)]
     for k in range(1, 400):
         frame = encode_frame(Setpoint(currents(c0=rng.uniform(0, 3.2), c5=rng.uniform(0, 1))),

@@ -64,9 +64,9 @@ Approximations (documented so nobody mistakes them for firmware requirements):
 CPU cost. Every sample steps the plant (2 kHz at the default 0.5 ms physics step, whatever
 the STATE rate), so the hot path is kept lean: the plant steps with a cached set-point array
 (rebuilt only when the set-points, ENABLED or UNDER_VOLTAGE change); a due STATE keeps its raw
-wire fields and is packed with one struct call when sent (:meth:`McuFirmware._state_frame`,
+wire fields and is packed with one struct call when sent (:func:`~.fast_wire.state_frame`,
 byte-equal to ``protocol.encode_frame``, tested); a lone whole SETPOINT frame is decoded by
-:meth:`McuFirmware._receive_setpoint` (anything else goes through the protocol's
+:func:`~.fast_wire.decode_setpoint_frame` (anything else goes through the protocol's
 ``FrameDecoder``, with identical results, tested); the runner reads the port only when
 ``select`` saw input and counts frame types without COBS decoding. Measured at a 1 kHz STATE
 rate with a host answering every STATE: 24-30 % of one core on this 2-vCPU VM (before: 44-53
@@ -92,7 +92,7 @@ calibration files).
 from __future__ import annotations
 
 from spine_hw_bridge.mcu_emulator.cli import build_parser, load_calibrations, main, raise_priority
-from spine_hw_bridge.mcu_emulator.firmware import FirmwareCounters, FirmwareOptions, McuFirmware
+from spine_hw_bridge.mcu_emulator.firmware import McuFirmware
 from spine_hw_bridge.mcu_emulator.link_faults import (
     FaultInjector,
     UartWire,
@@ -100,6 +100,7 @@ from spine_hw_bridge.mcu_emulator.link_faults import (
     frame_type,
     split_frames,
 )
+from spine_hw_bridge.mcu_emulator.options import FirmwareCounters, FirmwareOptions
 from spine_hw_bridge.mcu_emulator.plant_access import PlantDriver, make_default_plant
 from spine_hw_bridge.mcu_emulator.runner import EmulatorRunner
 from spine_hw_bridge.mcu_emulator.settings import (

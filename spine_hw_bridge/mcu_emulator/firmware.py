@@ -6,41 +6,26 @@ Part of :mod:`spine_hw_bridge.mcu_emulator` (its docstring describes the whole e
 from __future__ import annotations
 
 import math
-import zlib
-from collections import Counter, deque
+from collections import deque
 from collections.abc import Sequence
-from dataclasses import dataclass, field
 from typing import Any
 
 import numpy as np
-from cobs import cobs
 from numpy.typing import NDArray
 
+from spine_hw_bridge.mcu_emulator.fast_wire import decode_setpoint_frame, state_frame
+from spine_hw_bridge.mcu_emulator.options import FirmwareCounters, FirmwareOptions
 from spine_hw_bridge.mcu_emulator.plant_access import PlantDriver, make_default_plant
 from spine_hw_bridge.mcu_emulator.settings import (
-    _CRC,
     _ENABLED_BIT,
     _OVER_CURRENT_BIT,
-    _SETPOINT_AT_PAYLOAD,
-    _SETPOINT_AT_WIRE_SIZE,
-    _SETPOINT_PAYLOAD,
-    _SETPOINT_WIRE_SIZE,
-    _STATE_PAYLOAD,
     _UNDER_VOLTAGE_BIT,
     _WATCHDOG_BIT,
-    DEFAULT_BUS_VOLTAGE_V,
-    DEFAULT_ENCODER_NOISE_COUNTS,
-    MAX_CATCH_UP_S,
     PLANT_COILS,
     TIMED_QUEUE_CAPACITY,
 )
 from spine_hw_bridge.protocol import (
     ADC_MAX,
-    DEFAULT_CURRENT_LIMIT_A,
-    DEFAULT_PI_KI_V_PER_A_S,
-    DEFAULT_PI_KP_V_PER_A,
-    DEFAULT_STATE_RATE_HZ,
-    DEFAULT_WATCHDOG_S,
     ENCODER_FROZEN_TIME_S,
     ENCODER_RAIL_TIME_S,
     HOST_TO_MCU,
@@ -48,14 +33,12 @@ from spine_hw_bridge.protocol import (
     NUM_JOINTS,
     OVER_CURRENT_FILTER_S,
     OVER_CURRENT_MARGIN_A,
-    PROTOCOL_VERSION,
     UNDER_VOLTAGE_CLEAR_V,
     UNDER_VOLTAGE_V,
     Ack,
     AckStatus,
     Config,
     Enable,
-    EncoderCalibration,
     EncoderFaultDetector,
     FaultFlags,
     Frame,
@@ -69,83 +52,6 @@ from spine_hw_bridge.protocol import (
     SetpointAt,
     encode_frame,
 )
-
-
-@dataclass
-class FirmwareOptions:
-    """Emulation options of :class:`McuFirmware` (not part of the protocol).
-
-    Attributes:
-        calibrations: per-joint encoder calibration, joints 1..6 (``None`` = defaults).
-        encoder_noise_counts: Gaussian ADC noise, counts rms, ≥ 0 (0 disables the frozen rule).
-        current_noise_a: Gaussian current-sensor noise per STATE value, A rms, ≥ 0.
-        bus_voltage_v: bus supply at power-up, V.
-        freeze_encoder: joint (1..6) whose count stops changing at ``freeze_at_s``, or None.
-        freeze_at_s: MCU time of the freeze, s.
-        over_current_at_s: force an over-current trip at the first sample at or after this
-            MCU time while ENABLED (once), s, or None.
-        max_catch_up_s: longest interval replayed by one call, s.
-        seed: seed of the noise generators.
-    """
-
-    calibrations: Sequence[EncoderCalibration] | None = None
-    encoder_noise_counts: float = DEFAULT_ENCODER_NOISE_COUNTS
-    current_noise_a: float = 0.0
-    bus_voltage_v: float = DEFAULT_BUS_VOLTAGE_V
-    freeze_encoder: int | None = None
-    freeze_at_s: float = 0.0
-    over_current_at_s: float | None = None
-    max_catch_up_s: float = MAX_CATCH_UP_S
-    seed: int = 0
-
-    def __post_init__(self) -> None:
-        if self.calibrations is None:
-            self.calibrations = [EncoderCalibration()] * NUM_JOINTS
-        if len(self.calibrations) != NUM_JOINTS:
-            raise ValueError(f'calibrations: expected {NUM_JOINTS}, got {len(self.calibrations)}')
-        if self.freeze_encoder is not None and not 1 <= self.freeze_encoder <= NUM_JOINTS:
-            raise ValueError(f'freeze_encoder: joint {self.freeze_encoder} outside 1..6')
-        if self.encoder_noise_counts < 0 or self.current_noise_a < 0:
-            raise ValueError('encoder_noise_counts and current_noise_a must be >= 0')
-
-
-@dataclass
-class _Config:
-    """The applied CONFIG (SI units)."""
-
-    current_limit_a: float = DEFAULT_CURRENT_LIMIT_A
-    pi_kp_v_per_a: float = DEFAULT_PI_KP_V_PER_A
-    pi_ki_v_per_a_s: float = DEFAULT_PI_KI_V_PER_A_S
-    watchdog_s: float = DEFAULT_WATCHDOG_S
-    state_rate_hz: int = DEFAULT_STATE_RATE_HZ
-
-
-@dataclass
-class FirmwareCounters:
-    """Cumulative firmware event counters (survive :meth:`McuFirmware.power_cycle`)."""
-
-    states_sent: int = 0
-    states_replaced: int = 0
-    acks: Counter[str] = field(default_factory=Counter)
-    heartbeat_acks: int = 0
-    setpoints_applied: int = 0
-    both_coils_refused: int = 0
-    """SETPOINTs refused because both coils of a module were non-zero (ACK BOTH_COILS)."""
-    setpoints_stale: int = 0
-    timed_setpoints: int = 0
-    """SETPOINT_ATs accepted (queued, or applied at once when already due)."""
-    late_setpoints: int = 0
-    """SETPOINT_ATs that arrived at or after their release time (applied on arrival)."""
-    timed_dropped: int = 0
-    """Queued SETPOINT_ATs dropped: superseded by a newer one due no later, by a plain
-    SETPOINT, or by a full queue (:data:`TIMED_QUEUE_CAPACITY`)."""
-    watchdog_trips: int = 0
-    last_watchdog_gap_ms: float | None = None
-    """MCU time from the last valid SETPOINT to the last watchdog trip, ms."""
-    over_current_trips: int = 0
-    stalls: int = 0
-    stalled_s: float = 0.0
-    power_cycles: int = 0
 
 
 class McuFirmware:
@@ -183,7 +89,7 @@ class McuFirmware:
 
     def _power_up(self) -> None:
         """Reset-state of §7.1 (the plant itself is not reset)."""
-        self.config = _Config()
+        self.config = Config()
         self.enabled = False
         self.over_current = False
         self.watchdog_tripped = False
@@ -287,7 +193,7 @@ class McuFirmware:
     def receive(self, data: bytes, now: float) -> None:
         """Advance to ``now`` (s), then process the bytes received from the host."""
         self._advance(now)
-        if self._receive_setpoint(data):
+        if self.options.fast_receive and self._receive_setpoint(data):
             return
         for frame in self.decoder.feed(data):
             self._handle(frame)
@@ -307,19 +213,11 @@ class McuFirmware:
                 self._tx_seq = (self._tx_seq + 1) & 0xFFFF
             self._replies.clear()
         if self._pending_state is not None:
-            out += self._state_frame(self._pending_state, self._tx_seq)
+            out += state_frame(self._pending_state, self._tx_seq)
             self._tx_seq = (self._tx_seq + 1) & 0xFFFF
             self._pending_state = None
             self.counters.states_sent += 1
         return out
-
-    @staticmethod
-    def _state_frame(fields: tuple[int, ...], seq: int) -> bytes:
-        """The wire frame of a STATE whose raw fields (in range by construction) are
-        ``fields``: what ``encode_frame(State(...), seq)`` gives, without its per-field
-        validation (one pack, one CRC, one COBS encode)."""
-        head = _STATE_PAYLOAD.pack(PROTOCOL_VERSION, MessageType.STATE, seq, *fields)
-        return cobs.encode(head + _CRC.pack(zlib.crc32(head))) + b'\x00'
 
     def force_over_current(self) -> None:
         """Trip the over-current latch now (as the firmware's comparator would)."""
@@ -373,33 +271,17 @@ class McuFirmware:
 
     def _receive_setpoint(self, data: bytes) -> bool:
         """Fast path of :meth:`receive` for the common input, exactly one whole valid
-        SETPOINT or SETPOINT_AT frame with nothing buffered: decoded and checked here (COBS,
-        length, CRC, version, type; what :func:`~spine_hw_bridge.protocol.decode_payload`
-        checks) and counted in the decoder's ``frames_ok`` as the decoder would. Anything
-        else returns False with the decoder untouched, for :meth:`FrameDecoder.feed`."""
-        size = len(data) if type(data) is bytes else 0
-        if size == _SETPOINT_WIRE_SIZE:
-            layout, expected = _SETPOINT_PAYLOAD, MessageType.SETPOINT
-        elif size == _SETPOINT_AT_WIRE_SIZE:
-            layout, expected = _SETPOINT_AT_PAYLOAD, MessageType.SETPOINT_AT
-        else:
+        SETPOINT or SETPOINT_AT frame with nothing buffered (:func:`decode_setpoint_frame`),
+        counted in the decoder's ``frames_ok`` as the decoder would. Anything else returns
+        False with the decoder untouched, for :meth:`FrameDecoder.feed`."""
+        decoded = None if self.decoder.buffered else decode_setpoint_frame(data)
+        if decoded is None:
             return False
-        if data.find(0) != size - 1 or self.decoder.buffered:
-            return False
-        try:
-            payload = cobs.decode(data[:-1])
-        except cobs.DecodeError:
-            return False
-        if len(payload) != layout.size:
-            return False
-        version, kind, seq, *raw, crc = layout.unpack(payload)
-        if (version != PROTOCOL_VERSION or kind != expected
-                or zlib.crc32(payload[:-_CRC.size]) != crc):
-            return False
+        kind, seq, raw = decoded
         self.decoder.frames_ok += 1
         if not self._rx_seq.update(seq).is_new:
             self.counters.setpoints_stale += 1
-        elif expected == MessageType.SETPOINT:
+        elif kind == MessageType.SETPOINT:
             self._on_setpoint(seq, tuple([value / 1000 for value in raw]))
         else:
             self._on_setpoint_at(seq, raw[0], tuple([value / 1000 for value in raw[1:]]))
@@ -492,9 +374,9 @@ class McuFirmware:
         if message.mcu_range_errors():
             self._reply(Ack(seq, MessageType.CONFIG, AckStatus.RANGE))
             return
-        self.config = _Config(message.current_limit_a, message.pi_kp_v_per_a,
-                              message.pi_ki_v_per_a_s, message.watchdog_s,
-                              int(message.state_rate_hz))
+        self.config = Config(message.current_limit_a, message.pi_kp_v_per_a,
+                             message.pi_ki_v_per_a_s, message.watchdog_s,
+                             int(message.state_rate_hz))
         self.driver.set_gains(message.pi_kp_v_per_a, message.pi_ki_v_per_a_s)
         limit = self.config.current_limit_a
         self.setpoints_a = [min(v, limit) for v in self.setpoints_a]

@@ -1,19 +1,10 @@
-"""Constants shared by the emulator's parts: plant size, defaults, timing, wire layouts.
+"""Constants shared by the emulator's parts: plant size, defaults, timing, fault bits.
 
 Part of :mod:`spine_hw_bridge.mcu_emulator` (its docstring describes the whole emulator)."""
 
 from __future__ import annotations
 
-import struct
-
-from spine_hw_bridge.protocol import (
-    FaultFlags,
-    MessageType,
-    Setpoint,
-    SetpointAt,
-    State,
-    wire_size,
-)
+from spine_hw_bridge.protocol import FaultFlags
 
 PLANT_COILS = 10
 """Coils the plant models (modules 1..5); wire channels 10 and 11 (module 6) have none."""
@@ -46,23 +37,6 @@ TX_BUFFER_LIMIT = 65536
 
 LISTEN_PREFIX = 'mcu_emulator: listening on '
 """First line on stdout, followed by the pty path or ``tcp://127.0.0.1:PORT``."""
-
-_STATE_PAYLOAD = struct.Struct('<BBH' + State.STRUCT.format.lstrip('<'))
-"""Header + body of a STATE payload (CRC excluded), packed in one call by the firmware's fast
-STATE path (:meth:`McuFirmware._state_frame`); the test compares its frames with
-``protocol.encode_frame``."""
-
-_CRC = struct.Struct('<I')
-
-_SETPOINT_PAYLOAD = struct.Struct('<BBH' + Setpoint.STRUCT.format.lstrip('<') + 'I')
-"""A whole SETPOINT payload (header, body, CRC): the firmware's fast receive path."""
-
-_SETPOINT_WIRE_SIZE = wire_size(MessageType.SETPOINT)
-
-_SETPOINT_AT_PAYLOAD = struct.Struct('<BBH' + SetpointAt.STRUCT.format.lstrip('<') + 'I')
-"""A whole SETPOINT_AT payload: the fast receive path, as for SETPOINT."""
-
-_SETPOINT_AT_WIRE_SIZE = wire_size(MessageType.SETPOINT_AT)
 
 TIMED_QUEUE_CAPACITY = 64
 """SETPOINT_ATs the firmware holds until their release time (the oldest dropped beyond)."""
