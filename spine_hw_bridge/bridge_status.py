@@ -22,6 +22,22 @@ OK, WARN, ERROR = 0, 1, 2
 HEARTBEAT_WINDOW = 100
 """HEARTBEAT round trips kept for the p50/max round trip on /diagnostics (10 s at 10 Hz)."""
 
+LINK_COUNTERS = {
+    'states_received': 'states',
+    'crc_errors': 'crc_errors',
+    'framing_errors': 'framing_errors',
+    'bytes_discarded': 'bytes_discarded',
+    'dropped_frames': 'dropped',
+    'out_of_order_frames': 'out_of_order',
+    'duplicate_frames': 'duplicates',
+    'mcu_restarts': 'restarts',
+    'link_losses': 'losses',
+    'reconnects': 'reconnects',
+    'reopen_failures': 'open_failures',
+    'frames_sent': 'frames_sent',
+}
+"""/diagnostics key of each :meth:`SerialLink.snapshot` counter reported as it is."""
+
 
 @dataclass
 class McuStatus:
@@ -145,18 +161,7 @@ class BridgeStatus:
             link=self.link_state,
             link_reason=self.link_reason,
             state_fps=self._fps if self.link_state == 'up' else 0.0,
-            states_received=stats.get('states', 0),
-            crc_errors=stats.get('crc_errors', 0),
-            framing_errors=stats.get('framing_errors', 0),
-            bytes_discarded=stats.get('bytes_discarded', 0),
-            dropped_frames=stats.get('dropped', 0),
-            out_of_order_frames=stats.get('out_of_order', 0),
-            duplicate_frames=stats.get('duplicates', 0),
-            mcu_restarts=stats.get('restarts', 0),
-            link_losses=stats.get('losses', 0),
-            reconnects=stats.get('reconnects', 0),
-            reopen_failures=stats.get('open_failures', 0),
-            frames_sent=stats.get('frames_sent', 0),
+            **{key: stats.get(name, 0) for key, name in LINK_COUNTERS.items()},
             tx_errors=stats.get('tx_errors', 0) + stats.get('tx_timeouts', 0),
             rx_queue_overflows=self.rx_overflows,
             mcu_faults=', '.join(fault_names(self.mcu.faults)) or 'none',

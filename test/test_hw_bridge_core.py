@@ -138,3 +138,18 @@ def test_backoff_doubles_up_to_its_maximum():
     assert backoff.failed(1.05, max_s=0.15) == 0.1
     assert backoff.failed(1.2, max_s=0.15) == 0.15
     assert backoff.delay_s == 0.15
+
+
+def test_diagnostic_keys_keep_their_order():
+    keys = list(BridgeStatus(0.0).values(0.0, {}, {'latency_p50_ms': 0.0}, math.nan))
+    assert keys == [
+        'link', 'link_reason', 'state_fps', 'states_received', 'crc_errors', 'framing_errors',
+        'bytes_discarded', 'dropped_frames', 'out_of_order_frames', 'duplicate_frames',
+        'mcu_restarts', 'link_losses', 'reconnects', 'reopen_failures', 'frames_sent',
+        'tx_errors', 'rx_queue_overflows', 'mcu_faults', 'mcu_enabled', 'bus_voltage_v',
+        'mcu_time_us', 'last_setpoint_seq_applied', 'latency_p50_ms', 'heartbeat_rtt_p50_ms',
+        'heartbeat_rtt_max_ms', 'heartbeat_rtt_samples', 'config', 'ack_errors',
+        'last_ack_error', 'commands_received', 'commands_refused', 'both_coils_commands',
+        'unstamped_commands', 'last_refusal', 'currents_clamped', 'commands_ignored_inactive',
+        'setpoints_sent', 'timed_setpoints_sent', 'playout_ms', 'setpoints_not_sent',
+        'autostart_attempts', 'port_error']
