@@ -40,7 +40,6 @@ from spine_control.core.actuator import (
     TorqueMap,
     scalar_coil_torques,
 )
-from spine_control.core.allocation import both_coils_text
 from spine_control.core.cdr import Float64MultiArrayCodec, JointStateCodec, encode_clock
 from spine_control.core.params import N_COILS, N_JOINTS
 from spine_control.nodes.common import (
@@ -75,10 +74,10 @@ from spine_hw_bridge.bridge_params import (
 from spine_hw_bridge.bridge_status import BridgeStatus, McuStatus
 from spine_hw_bridge.commands import (
     fault_names,
-    parse_current_command,
     setpoint_from_command,
     wire_current_limit,
 )
+from spine_hw_bridge.forwarding import CommandForwarder
 from spine_hw_bridge.joint_state import StateTimes, coil_efforts, joint_positions
 from spine_hw_bridge.protocol import (
     MCU_MAX_CURRENT_LIMIT_A,
@@ -89,7 +88,6 @@ from spine_hw_bridge.protocol import (
     HeartbeatAck,
     Message,
     MessageType,
-    SetpointAt,
     State,
 )
 from spine_hw_bridge.serial_link import LinkEvent, SerialLink
@@ -168,6 +166,8 @@ class HwBridgeNode(LifecycleNode):
         self._state_times = StateTimes()
         self._playout_step = PlayoutStep()
         self._playout = bool(self._param('command_playout'))
+        self._forwarder = CommandForwarder(self._status, self._latency, self._state_times,
+                                           self._playout_step, self._send)
 
         # Control-rate messages as serialized bytes, the command subscription raw
         # (nodes.common, "raw messages"). The joint_states layout (with or without effort) is
@@ -615,37 +615,14 @@ class HwBridgeNode(LifecycleNode):
         self._status.counts['commands_received'] += 1
         try:
             command = self._command_reader.read(data)
-            currents, clamped = parse_current_command(command.effort, self._limit_a)
-            reason = both_coils_text(currents)
-            if reason is not None:
-                self._status.counts['both_coils_commands'] += 1
-                raise MessageError(reason)
+            currents = self._forwarder.check(command.effort, self._limit_a)
         except MessageError as error:
             refused = self._status.refused(str(error))
             self.get_logger().warning(
                 f'coil_current_command refused ({refused} so far): '
                 f'{error}', throttle_duration_sec=_LOG_THROTTLE_S)
             return
-        self._status.counts['currents_clamped'] += clamped
-        if not self._active:
-            self._status.counts['commands_ignored_inactive'] += 1
-            return
-        stamp_ns = command.stamp_ns
-        if not stamp_ns:
-            self._status.counts['unstamped_commands'] += 1
-            sent = self._send(setpoint_from_command(currents))  # acts now (a stop, zeros)
-        else:
-            state_us = self._state_times.mcu_time(stamp_ns) if self._playout else None
-            if state_us is None:
-                sent = self._send(setpoint_from_command(currents),
-                                  lambda seq: self._latency.sent(seq, stamp_ns))
-            else:
-                release_us = (state_us + self._playout_step.playout_us) & 0xFFFFFFFF
-                sent = self._send(
-                    SetpointAt(release_us, (*currents, 0.0, 0.0)),
-                    lambda seq: self._latency.sent(seq, stamp_ns, release_us, state_us))
-                self._status.counts['timed_setpoints_sent'] += sent is not None
-        self._status.counts['setpoints_not_sent' if sent is None else 'setpoints_sent'] += 1
+        self._forwarder.forward(currents, command.stamp_ns, self._active, self._playout)
 
     def _publish_latency(self) -> None:
         """Refresh the playout and publish ``loop_latency``: with the playout, the playout

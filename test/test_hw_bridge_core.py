@@ -8,6 +8,7 @@ import math
 
 import pytest
 
+from spine_control.core.errors import MessageError
 from spine_hw_bridge.backoff import Backoff
 from spine_hw_bridge.bridge_params import (
     link_settings,
@@ -16,6 +17,7 @@ from spine_hw_bridge.bridge_params import (
     read_calibrations,
 )
 from spine_hw_bridge.bridge_status import ERROR, OK, WARN, BridgeStatus, McuStatus
+from spine_hw_bridge.forwarding import CommandForwarder
 from spine_hw_bridge.joint_state import StateTimes, coil_efforts, joint_positions
 from spine_hw_bridge.protocol import (
     Ack,
@@ -24,7 +26,10 @@ from spine_hw_bridge.protocol import (
     FaultFlags,
     HeartbeatAck,
     MessageType,
+    Setpoint,
+    SetpointAt,
 )
+from spine_hw_bridge.timing import LoopLatency, PlayoutStep
 
 DEFAULTS = {
     'port': '/dev/ttyACM0', 'baud_rate': 921_600, 'read_timeout_s': 0.01,
@@ -153,3 +158,54 @@ def test_diagnostic_keys_keep_their_order():
         'unstamped_commands', 'last_refusal', 'currents_clamped', 'commands_ignored_inactive',
         'setpoints_sent', 'timed_setpoints_sent', 'playout_ms', 'setpoints_not_sent',
         'autostart_attempts', 'port_error']
+
+
+class Recorder:
+    """A link that records what it is asked to send and numbers it (None when 'closed')."""
+
+    def __init__(self) -> None:
+        self.sent: list[object] = []
+        self.closed = False
+
+    def __call__(self, message, on_seq):
+        if self.closed:
+            return None
+        seq = len(self.sent)
+        if on_seq is not None:
+            on_seq(seq)
+        self.sent.append(message)
+        return seq
+
+
+def forwarder() -> tuple[CommandForwarder, BridgeStatus, StateTimes, Recorder]:
+    status, times, link = BridgeStatus(0.0), StateTimes(), Recorder()
+    return CommandForwarder(status, LoopLatency(), times, PlayoutStep(), link), status, times, link
+
+
+def test_commands_are_checked_clamped_and_counted():
+    fwd, status, _, _ = forwarder()
+    assert fwd.check([4.0] + [0.0] * 9, 3.0) == [3.0] + [0.0] * 9
+    assert status.counts['currents_clamped'] == 1
+    with pytest.raises(MessageError, match='both'):
+        fwd.check([1.0, 1.0] + [0.0] * 8, 3.0)
+    assert status.counts['both_coils_commands'] == 1
+    with pytest.raises(MessageError, match=r'effort\[2\]'):
+        fwd.check([0.0, 0.0, -1.0] + [0.0] * 7, 3.0)
+
+
+def test_commands_go_as_setpoints_or_timed_setpoints_while_active():
+    fwd, status, times, link = forwarder()
+    currents = [1.0] + [0.0] * 9
+    fwd.forward(currents, 5, active=False, playout=False)
+    assert link.sent == [] and status.counts['commands_ignored_inactive'] == 1
+    fwd.forward(currents, 0, active=True, playout=True)  # unstamped: acts now
+    fwd.forward(currents, 5, active=True, playout=True)  # state not remembered
+    times.append(7, 0xFFFFFFF0)
+    fwd.forward(currents, 7, active=True, playout=True)
+    assert [type(m) for m in link.sent] == [Setpoint, Setpoint, SetpointAt]
+    assert link.sent[0].currents_a == (1.0, *[0.0] * 11)
+    assert link.sent[2].release_mcu_time_us == 0xFFFFFFF0  # playout 0 before any sample
+    link.closed = True
+    fwd.forward(currents, 7, active=True, playout=False)
+    assert (status.counts['unstamped_commands'], status.counts['timed_setpoints_sent'],
+            status.counts['setpoints_sent'], status.counts['setpoints_not_sent']) == (1, 1, 3, 1)
