@@ -12,8 +12,17 @@ from typing import Any
 
 import numpy as np
 
+from spine_control.core.params import N_JOINTS
 from spine_hw_bridge.commands import fault_names
-from spine_hw_bridge.protocol import Ack, AckStatus, FaultFlags, HeartbeatAck, MessageType
+from spine_hw_bridge.protocol import (
+    Ack,
+    AckStatus,
+    FaultFlags,
+    HeartbeatAck,
+    MessageType,
+    State,
+)
+from spine_hw_bridge.serial_link import LinkEvent
 from spine_hw_bridge.timing import U32_MODULUS
 
 OK, WARN, ERROR = 0, 1, 2
@@ -83,6 +92,37 @@ class BridgeStatus:
         """Note the link state and its reason."""
         self.link_state = state
         self.link_reason = reason
+
+    def link_event(self, event: LinkEvent, active: bool) -> tuple[str, str] | None:
+        """Note a link change; returns how to log it, ``(severity, text)`` with severity
+        ``'info'``, ``'error'`` (a loss of a link that was up) or ``'warning'`` (to
+        throttle), None for an unknown kind. ``active``: whether a reopen re-sent CONFIG +
+        ENABLE."""
+        if event.kind == 'up':
+            self.set_link('up', 'receiving STATE')
+            return 'info', 'link up'
+        if event.kind == 'down':
+            self.set_link('down', event.reason)
+            text = f'link down: {event.reason}; reopening in {event.delay_s:g} s'
+            return ('error' if event.was_up else 'warning'), text
+        if event.kind == 'reopened':
+            self.set_link('connecting', 'port reopened, waiting for STATE')
+            return 'info', 'port reopened' + (', CONFIG + ENABLE re-sent' if active else '')
+        if event.kind == 'retry':
+            self.link_reason = f'cannot reopen: {event.reason}'
+            return 'warning', (f'cannot reopen the port ({event.reason}); retrying in '
+                               f'{event.delay_s:g} s')
+        return None
+
+    def mcu_state(self, state: State) -> list[str] | None:
+        """Note the MCU status of ``state``. Returns None while the fault word is unchanged,
+        else the names of the faults newly set (sorted; empty when faults only cleared)."""
+        previous = self.mcu.faults
+        self.mcu = McuStatus(int(state.faults), state.bus_voltage_v, state.mcu_time_us,
+                             state.last_setpoint_seq, state.encoder_counts[N_JOINTS])
+        if state.faults == previous:
+            return None
+        return sorted(set(fault_names(state.faults)) - set(fault_names(previous)))
 
     def config_sent(self, seq: int | None) -> None:
         """A CONFIG went out as ``seq`` (None: it was not written)."""

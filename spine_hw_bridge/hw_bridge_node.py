@@ -71,9 +71,8 @@ from spine_hw_bridge.bridge_params import (
     parameter_errors,
     read_calibrations,
 )
-from spine_hw_bridge.bridge_status import BridgeStatus, McuStatus
+from spine_hw_bridge.bridge_status import BridgeStatus
 from spine_hw_bridge.commands import (
-    fault_names,
     setpoint_from_command,
     wire_current_limit,
 )
@@ -517,8 +516,7 @@ class HwBridgeNode(LifecycleNode):
         """Reader thread: publish joint_states and coil_currents of ``state``, take its
         latency sample, note the MCU status (a fault change is reported at once)."""
         stamp_ns = self._stamp_ns(state)
-        counts = state.encoder_counts
-        position = joint_positions(self._calibrations, counts)
+        position = joint_positions(self._calibrations, state.encoder_counts)
         velocity = self._velocity.update(state.mcu_time_us, position)
         currents = state.coil_currents_a[:N_COILS]
         effort = ([] if self._coil_torques is None
@@ -529,13 +527,10 @@ class HwBridgeNode(LifecycleNode):
         self._currents_pub.publish(self._currents_codec.encode(currents))
         self._state_times.append(stamp_ns, state.mcu_time_us)
         self._latency.applied(state.last_setpoint_seq, stamp_ns, state.setpoint_slack_us)
-        previous = self._status.mcu.faults
-        self._status.mcu = McuStatus(int(state.faults), state.bus_voltage_v, state.mcu_time_us,
-                              state.last_setpoint_seq, counts[N_JOINTS])
-        if state.faults != previous:
-            new_faults = set(fault_names(state.faults)) - set(fault_names(previous))
+        new_faults = self._status.mcu_state(state)
+        if new_faults is not None:
             if new_faults:
-                self.get_logger().warning(f'MCU faults: {", ".join(sorted(new_faults))}',
+                self.get_logger().warning(f'MCU faults: {", ".join(new_faults)}',
                                           throttle_duration_sec=_LOG_THROTTLE_S)
             self._post(('faults', None, 0.0))  # reported at once, by the executor
 
@@ -589,25 +584,17 @@ class HwBridgeNode(LifecycleNode):
 
     def _handle_event(self, event: LinkEvent) -> None:
         log = self.get_logger()
-        if event.kind == 'up':
-            self._status.set_link('up', 'receiving STATE')
-            log.info('link up')
-        elif event.kind == 'down':
-            self._status.set_link('down', event.reason)
-            text = f'link down: {event.reason}; reopening in {event.delay_s:g} s'
-            if event.was_up:
+        logged = self._status.link_event(event, self._active)
+        if logged is not None:
+            severity, text = logged
+            if severity == 'info':
+                log.info(text)
+            elif severity == 'error':
                 log.error(text)
             else:
                 log.warning(text, throttle_duration_sec=_LOG_THROTTLE_S)
-        elif event.kind == 'reopened':
-            self._status.set_link('connecting', 'port reopened, waiting for STATE')
-            log.info('port reopened' + (', CONFIG + ENABLE re-sent' if self._active else ''))
-        elif event.kind == 'retry':
-            self._status.link_reason = f'cannot reopen: {event.reason}'
-            log.warning(f'cannot reopen the port ({event.reason}); retrying in '
-                        f'{event.delay_s:g} s', throttle_duration_sec=_LOG_THROTTLE_S)
-            return
-        self._diagnostics.publish()
+        if event.kind != 'retry':
+            self._diagnostics.publish()
 
     def _on_command(self, data: bytes) -> None:
         """A serialized ``coil_current_command``: validated, clamped and, while active, sent

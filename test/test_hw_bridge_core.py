@@ -28,7 +28,9 @@ from spine_hw_bridge.protocol import (
     MessageType,
     Setpoint,
     SetpointAt,
+    State,
 )
+from spine_hw_bridge.serial_link import LinkEvent
 from spine_hw_bridge.timing import LoopLatency, PlayoutStep
 
 DEFAULTS = {
@@ -209,3 +211,34 @@ def test_commands_go_as_setpoints_or_timed_setpoints_while_active():
     fwd.forward(currents, 7, active=True, playout=False)
     assert (status.counts['unstamped_commands'], status.counts['timed_setpoints_sent'],
             status.counts['setpoints_sent'], status.counts['setpoints_not_sent']) == (1, 1, 3, 1)
+
+
+def test_link_events_set_the_link_state_and_say_how_to_log_them():
+    status = BridgeStatus(0.0)
+    assert status.link_event(LinkEvent('up'), active=True) == ('info', 'link up')
+    assert status.link_state == 'up'
+    assert status.link_event(LinkEvent('down', 'no STATE for 60 ms', 0.05, was_up=True),
+                             active=True) == (
+        'error', 'link down: no STATE for 60 ms; reopening in 0.05 s')
+    assert status.link_event(LinkEvent('down', 'x', 0.1), active=True)[0] == 'warning'
+    assert status.link_event(LinkEvent('reopened'), active=True) == (
+        'info', 'port reopened, CONFIG + ENABLE re-sent')
+    assert status.link_state == 'connecting'
+    assert status.link_event(LinkEvent('retry', 'gone', 0.2), active=False) == (
+        'warning', 'cannot reopen the port (gone); retrying in 0.2 s')
+    assert (status.link_state, status.link_reason) == ('connecting', 'cannot reopen: gone')
+    assert status.link_event(LinkEvent('other'), active=False) is None
+
+
+def test_mcu_states_report_new_faults_once():
+    status = BridgeStatus(0.0)
+
+    def state(faults: int) -> State:
+        return State(5, (2048,) * 5 + (99,), (0.0,) * 12, 48.0, faults, 3)
+
+    assert status.mcu_state(state(0)) is None
+    assert status.mcu == McuStatus(0, 48.0, 5, 3, 99)
+    both = int(FaultFlags.WATCHDOG | FaultFlags.UNDER_VOLTAGE)
+    assert status.mcu_state(state(both)) == ['UNDER_VOLTAGE', 'WATCHDOG']
+    assert status.mcu_state(state(both)) is None
+    assert status.mcu_state(state(int(FaultFlags.WATCHDOG))) == []
