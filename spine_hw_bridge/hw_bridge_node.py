@@ -22,7 +22,6 @@ import collections
 import contextlib
 import math
 import sys
-import threading
 import time
 from collections.abc import Callable
 from typing import Any
@@ -73,19 +72,17 @@ from spine_hw_bridge.bridge_params import (
 )
 from spine_hw_bridge.bridge_status import BridgeStatus
 from spine_hw_bridge.commands import (
-    setpoint_from_command,
     wire_current_limit,
 )
 from spine_hw_bridge.forwarding import CommandForwarder
 from spine_hw_bridge.joint_state import StateTimes, coil_efforts, joint_positions
+from spine_hw_bridge.mcu_session import McuSession
 from spine_hw_bridge.protocol import (
     MCU_MAX_CURRENT_LIMIT_A,
     Ack,
-    Enable,
     Frame,
     Heartbeat,
     HeartbeatAck,
-    Message,
     MessageType,
     State,
 )
@@ -144,9 +141,6 @@ class HwBridgeNode(LifecycleNode):
         # 5 ms switch interval of a busy executor thread (5 frames at 1 kHz). Process-wide, so
         # it is set here: the node may run inside spine_bringup --single-process too.
         sys.setswitchinterval(min(sys.getswitchinterval(), 0.0005))
-        self._state_lock = threading.Lock()  # active flag + the frames that go with it
-        self._active = False
-        self._link: SerialLink | None = None
         self._rx: collections.deque[tuple[str, Any, float]] = collections.deque(
             maxlen=RX_QUEUE_LEN)
         # The reader thread's wake-up of the executor: a one-shot timer, cancelled until the
@@ -162,11 +156,12 @@ class HwBridgeNode(LifecycleNode):
         self._limit_a = wire_current_limit(self._param('current_limit_a'))
         self._status = BridgeStatus(time.monotonic())
         self._latency = LoopLatency()
+        self._session = McuSession(self._status, self._latency, lambda: mcu_config(self._param))
         self._state_times = StateTimes()
         self._playout_step = PlayoutStep()
         self._playout = bool(self._param('command_playout'))
         self._forwarder = CommandForwarder(self._status, self._latency, self._state_times,
-                                           self._playout_step, self._send)
+                                           self._playout_step, self._session.send)
 
         # Control-rate messages as serialized bytes, the command subscription raw
         # (nodes.common, "raw messages"). The joint_states layout (with or without effort) is
@@ -281,9 +276,7 @@ class HwBridgeNode(LifecycleNode):
         self._limit_a = wire_current_limit(self._param('current_limit_a'))
         self._playout = bool(self._param('command_playout'))
         if names & set(CONFIG_PARAMETERS):
-            with self._state_lock:
-                if self._active:
-                    self._send_config()
+            self._session.config_changed()
         later = sorted(names - RUNTIME_PARAMETERS)
         changed = ', '.join(f'{parameter.name}={parameter.value}' for parameter in parameters)
         note = f' ({", ".join(later)}: at the next configure)' if later else ''
@@ -310,7 +303,7 @@ class HwBridgeNode(LifecycleNode):
     @property
     def link(self) -> SerialLink | None:
         """The serial link while configured."""
-        return self._link
+        return self._session.link
 
     def on_configure(self, state: LifecycleState) -> TransitionCallbackReturn:
         try:
@@ -325,7 +318,7 @@ class HwBridgeNode(LifecycleNode):
             return TransitionCallbackReturn.FAILURE
         settings = link_settings(self._param)
         link = SerialLink(settings, self._on_link_frame, self._on_link_event,
-                          self._on_link_reopen)
+                          self._session.reopened)
         try:
             link.open()
         except (OSError, ValueError) as error:
@@ -338,7 +331,7 @@ class HwBridgeNode(LifecycleNode):
                 '(a device path or a pyserial URL such as socket://host:port).')
             return TransitionCallbackReturn.FAILURE
         self._status.port_error = ''
-        self._link = link
+        self._session.link = link
         self._velocity.reset()
         self._status.set_link('connecting', f'opened {settings.port}, waiting for STATE')
         link.start()
@@ -350,17 +343,12 @@ class HwBridgeNode(LifecycleNode):
         return TransitionCallbackReturn.SUCCESS
 
     def on_activate(self, state: LifecycleState) -> TransitionCallbackReturn:
-        with self._state_lock:
-            self._active = True
-            self._latency.clear()  # set-points of an earlier activation: no samples
-            self._enable_mcu()
+        self._session.activate()
         self.get_logger().info('activated: CONFIG + ENABLE sent, set-points forwarded')
         return super().on_activate(state)
 
     def on_deactivate(self, state: LifecycleState) -> TransitionCallbackReturn:
-        with self._state_lock:
-            self._active = False
-            self._disable_mcu(zero_setpoint=True)
+        self._session.deactivate()
         self.get_logger().info('deactivated: zero SETPOINT + ENABLE 0 sent')
         return super().on_deactivate(state)
 
@@ -387,14 +375,11 @@ class HwBridgeNode(LifecycleNode):
 
     def _safe_stop(self) -> None:
         """Zero SETPOINT (if active) + ENABLE 0, then close the port (idempotent)."""
-        with self._state_lock:
-            was_active, self._active = self._active, False
-            if self._link is not None:
-                self._disable_mcu(zero_setpoint=was_active)
+        self._session.stop()
         self._close_link()
 
     def _close_link(self) -> None:
-        link, self._link = self._link, None
+        link, self._session.link = self._session.link, None
         if link is not None:
             link.stop()
         self._rx.clear()  # the reader thread has stopped: drop what it left behind
@@ -402,26 +387,6 @@ class HwBridgeNode(LifecycleNode):
             self.destroy_timer(self._heartbeat_timer)
             self._heartbeat_timer = None
         self._status.set_link('closed', 'port closed')
-
-    def _enable_mcu(self) -> None:
-        """CONFIG + ENABLE 1 (call with ``_state_lock`` held)."""
-        self._send_config()
-        self._send(Enable(True))
-
-    def _disable_mcu(self, zero_setpoint: bool) -> None:
-        """Zero SETPOINT (optional) + ENABLE 0 (call with ``_state_lock`` held)."""
-        if zero_setpoint:
-            self._send(setpoint_from_command([0.0] * N_COILS))
-        self._send(Enable(False))
-
-    def _send_config(self) -> None:
-        self._status.config_sent(self._send(mcu_config(self._param)))
-
-    def _send(self, message: Message,
-              on_seq: Callable[[int], None] | None = None) -> int | None:
-        """:meth:`SerialLink.send` on the current link; None without one."""
-        link = self._link
-        return None if link is None else link.send(message, on_seq)
 
     # ------------------------------------------------------------------ autostart, enable
 
@@ -544,11 +509,6 @@ class HwBridgeNode(LifecycleNode):
                 self._mcu_clock.restart()
         self._post(('event', event, time.monotonic()))
 
-    def _on_link_reopen(self) -> None:
-        with self._state_lock:
-            if self._active:
-                self._enable_mcu()
-
     # ------------------------------------------------------------------ executor side
 
     def _on_wake(self) -> None:
@@ -584,7 +544,7 @@ class HwBridgeNode(LifecycleNode):
 
     def _handle_event(self, event: LinkEvent) -> None:
         log = self.get_logger()
-        logged = self._status.link_event(event, self._active)
+        logged = self._status.link_event(event, self._session.active)
         if logged is not None:
             severity, text = logged
             if severity == 'info':
@@ -609,7 +569,8 @@ class HwBridgeNode(LifecycleNode):
                 f'coil_current_command refused ({refused} so far): '
                 f'{error}', throttle_duration_sec=_LOG_THROTTLE_S)
             return
-        self._forwarder.forward(currents, command.stamp_ns, self._active, self._playout)
+        self._forwarder.forward(currents, command.stamp_ns, self._session.active,
+                                self._playout)
 
     def _publish_latency(self) -> None:
         """Refresh the playout and publish ``loop_latency``: with the playout, the playout
@@ -629,7 +590,7 @@ class HwBridgeNode(LifecycleNode):
             self._latency_pub.publish(self._latency_msg)
 
     def _on_heartbeat(self) -> None:
-        link = self._link
+        link = self._session.link
         if link is not None and link.is_open:
             link.send(Heartbeat(host_time_us()))
             self._status.counts['heartbeats_sent'] += 1
@@ -637,7 +598,7 @@ class HwBridgeNode(LifecycleNode):
     # ------------------------------------------------------------------ diagnostics
 
     def _refresh_diagnostics(self) -> None:
-        link = self._link
+        link = self._session.link
         level, message = self._status.level(self.lifecycle_state, link is not None)
         self._diagnostics.update(
             level, message,

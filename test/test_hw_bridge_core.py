@@ -19,9 +19,12 @@ from spine_hw_bridge.bridge_params import (
 from spine_hw_bridge.bridge_status import ERROR, OK, WARN, BridgeStatus, McuStatus
 from spine_hw_bridge.forwarding import CommandForwarder
 from spine_hw_bridge.joint_state import StateTimes, coil_efforts, joint_positions
+from spine_hw_bridge.mcu_session import McuSession
 from spine_hw_bridge.protocol import (
     Ack,
     AckStatus,
+    Config,
+    Enable,
     EncoderCalibration,
     FaultFlags,
     HeartbeatAck,
@@ -242,3 +245,41 @@ def test_mcu_states_report_new_faults_once():
     assert status.mcu_state(state(both)) == ['UNDER_VOLTAGE', 'WATCHDOG']
     assert status.mcu_state(state(both)) is None
     assert status.mcu_state(state(int(FaultFlags.WATCHDOG))) == []
+
+
+class FakeLink:
+    """Records what the session writes, numbering it like SerialLink.send."""
+
+    def __init__(self) -> None:
+        self.sent: list[object] = []
+
+    def send(self, message, on_seq=None):
+        self.sent.append(message)
+        return len(self.sent) - 1
+
+
+def test_session_sends_the_frames_of_each_lifecycle_change():
+    status = BridgeStatus(0.0)
+    session = McuSession(status, LoopLatency(), lambda: mcu_config(lookup()))
+    assert session.send(Enable(True)) is None  # no link yet
+    session.stop()  # nothing to send without a link
+    link = FakeLink()
+    session.link = link
+    session.config_changed()  # inactive: nothing
+    session.reopened()
+    assert link.sent == []
+    session.activate()
+    assert session.active and [type(m) for m in link.sent] == [Config, Enable]
+    assert link.sent[1] == Enable(True) and status.config_status == 'pending'
+    session.config_changed()
+    session.reopened()
+    assert [type(m) for m in link.sent[2:]] == [Config, Config, Enable]
+    session.deactivate()
+    assert not session.active
+    assert link.sent[-2:] == [Setpoint((0.0,) * 12), Enable(False)]
+    session.activate()
+    del link.sent[:]
+    session.stop()
+    assert link.sent == [Setpoint((0.0,) * 12), Enable(False)]
+    session.stop()  # inactive: ENABLE 0 only
+    assert link.sent[-1] == Enable(False) and len(link.sent) == 3
