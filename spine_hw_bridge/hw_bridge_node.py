@@ -39,8 +39,8 @@ from spine_control.core.actuator import (
     TorqueMap,
     scalar_coil_torques,
 )
-from spine_control.core.cdr import Float64MultiArrayCodec, JointStateCodec, encode_clock
-from spine_control.core.params import N_COILS, N_JOINTS
+from spine_control.core.cdr import encode_clock
+from spine_control.core.params import N_JOINTS
 from spine_control.nodes.common import (
     CLOCK_QOS,
     COIL_LABELS,
@@ -75,7 +75,7 @@ from spine_hw_bridge.commands import (
     wire_current_limit,
 )
 from spine_hw_bridge.forwarding import CommandForwarder
-from spine_hw_bridge.joint_state import StateTimes, coil_efforts, joint_positions
+from spine_hw_bridge.joint_state import StateOutput, StateTimes
 from spine_hw_bridge.mcu_session import McuSession
 from spine_hw_bridge.protocol import (
     MCU_MAX_CURRENT_LIMIT_A,
@@ -148,11 +148,8 @@ class HwBridgeNode(LifecycleNode):
         self._wake = self.create_timer(WAKE_DELAY_S, self._on_wake, clock=steady_clock())
         self._wake.cancel()
 
-        self._calibrations = read_calibrations(self._param)
         self._velocity = VelocityFilter(self._param('velocity_cutoff_hz'))
         self._torque_map: TorqueMap | None = None
-        self._coil_torques: tuple[Callable[[float, float], float],
-                                  Callable[[float, float], float]] | None = None
         self._limit_a = wire_current_limit(self._param('current_limit_a'))
         self._status = BridgeStatus(time.monotonic())
         self._latency = LoopLatency()
@@ -166,8 +163,6 @@ class HwBridgeNode(LifecycleNode):
         # Control-rate messages as serialized bytes, the command subscription raw
         # (nodes.common, "raw messages"). The joint_states layout (with or without effort) is
         # fixed at configure, with the torque map.
-        self._state_codec = JointStateCodec(JOINT_NAMES, velocity=True, effort=True)
-        self._currents_codec = Float64MultiArrayCodec.labelled(COIL_LABELS)
         self._command_reader = JointStateReader(COIL_LABELS, layout=('effort',),
                                                 require_position=False, require_effort=True)
         self._state_pub = self.create_publisher(JointState, 'joint_states', STREAM_QOS)
@@ -178,6 +173,11 @@ class HwBridgeNode(LifecycleNode):
             self._clock_pub = self.create_publisher(ClockMsg, '/clock', CLOCK_QOS)
         self._currents_pub = self.create_publisher(Float64MultiArray, 'coil_currents',
                                                    STREAM_QOS)
+        self._output = StateOutput(  # the velocity filter looked up per STATE, as before
+            self._status, self._latency, self._state_times,
+            lambda time_us, position: self._velocity.update(time_us, position),
+            self._state_pub.publish, self._currents_pub.publish, JOINT_NAMES, COIL_LABELS,
+            read_calibrations(self._param))
         self._latency_pub = self.create_publisher(Float64, 'loop_latency', LATENCY_QOS)
         self._latency_msg = Float64()
         self.create_subscription(JointState, 'coil_current_command', self._on_command,
@@ -271,7 +271,7 @@ class HwBridgeNode(LifecycleNode):
 
     def _apply_parameters(self, parameters: list[Parameter]) -> None:
         names = {parameter.name for parameter in parameters}
-        self._calibrations = read_calibrations(self._param)
+        self._output.calibrations = read_calibrations(self._param)
         self._velocity.cutoff_hz = float(self._param('velocity_cutoff_hz'))
         self._limit_a = wire_current_limit(self._param('current_limit_a'))
         self._playout = bool(self._param('command_playout'))
@@ -308,10 +308,8 @@ class HwBridgeNode(LifecycleNode):
     def on_configure(self, state: LifecycleState) -> TransitionCallbackReturn:
         try:
             self._torque_map = self._load_torque_map() if self._param('publish_effort') else None
-            self._coil_torques = (None if self._torque_map is None
-                                  else scalar_coil_torques(self._torque_map))
-            self._state_codec = JointStateCodec(JOINT_NAMES, velocity=True,
-                                                effort=self._coil_torques is not None)
+            self._output.set_coil_torques(None if self._torque_map is None
+                                          else scalar_coil_torques(self._torque_map))
         except Exception as error:  # any file problem fails the transition
             self._status.port_error = f'torque map: {error}'
             self.get_logger().error(f'configure failed: {self._status.port_error}')
@@ -480,19 +478,7 @@ class HwBridgeNode(LifecycleNode):
     def _handle_state(self, state: State) -> None:
         """Reader thread: publish joint_states and coil_currents of ``state``, take its
         latency sample, note the MCU status (a fault change is reported at once)."""
-        stamp_ns = self._stamp_ns(state)
-        position = joint_positions(self._calibrations, state.encoder_counts)
-        velocity = self._velocity.update(state.mcu_time_us, position)
-        currents = state.coil_currents_a[:N_COILS]
-        effort = ([] if self._coil_torques is None
-                  else coil_efforts(self._coil_torques, position, currents))
-        sec, nanosec = divmod(stamp_ns, NS_PER_S)
-        self._state_pub.publish(self._state_codec.encode(sec, nanosec, position, velocity,
-                                                         effort))
-        self._currents_pub.publish(self._currents_codec.encode(currents))
-        self._state_times.append(stamp_ns, state.mcu_time_us)
-        self._latency.applied(state.last_setpoint_seq, stamp_ns, state.setpoint_slack_us)
-        new_faults = self._status.mcu_state(state)
+        new_faults = self._output.publish(state, self._stamp_ns(state))
         if new_faults is not None:
             if new_faults:
                 self.get_logger().warning(f'MCU faults: {", ".join(new_faults)}',

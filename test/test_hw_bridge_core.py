@@ -8,6 +8,7 @@ import math
 
 import pytest
 
+from spine_control.core.cdr import decode_joint_state
 from spine_control.core.errors import MessageError
 from spine_hw_bridge.backoff import Backoff
 from spine_hw_bridge.bridge_params import (
@@ -18,7 +19,7 @@ from spine_hw_bridge.bridge_params import (
 )
 from spine_hw_bridge.bridge_status import ERROR, OK, WARN, BridgeStatus, McuStatus
 from spine_hw_bridge.forwarding import CommandForwarder
-from spine_hw_bridge.joint_state import StateTimes, coil_efforts, joint_positions
+from spine_hw_bridge.joint_state import StateOutput, StateTimes, coil_efforts, joint_positions
 from spine_hw_bridge.mcu_session import McuSession
 from spine_hw_bridge.protocol import (
     Ack,
@@ -283,3 +284,22 @@ def test_session_sends_the_frames_of_each_lifecycle_change():
     assert link.sent == [Setpoint((0.0,) * 12), Enable(False)]
     session.stop()  # inactive: ENABLE 0 only
     assert link.sent[-1] == Enable(False) and len(link.sent) == 3
+
+
+def test_state_output_publishes_joint_states_and_currents():
+    status, latency, times = BridgeStatus(0.0), LoopLatency(), StateTimes()
+    states: list[bytes] = []
+    currents: list[bytes] = []
+    output = StateOutput(status, latency, times, lambda t, p: [0.5] * 5, states.append,
+                         currents.append, [f'joint_{j}' for j in range(1, 6)],
+                         [f'c{k}' for k in range(10)], [EncoderCalibration()] * 5)
+    state = State(1000, (2048,) * 6, (1.0,) + (0.0,) * 11, 48.0, 0, 0)
+    output.set_coil_torques((lambda theta, i: 2.0 * i, lambda theta, i: -i))
+    assert output.publish(state, 3_000_000_001) is None
+    message = decode_joint_state(states[-1])
+    assert (message.sec, message.nanosec) == (3, 1)
+    assert list(message.velocity) == [0.5] * 5 and list(message.effort) == [2.0, 0, 0, 0, 0]
+    assert len(currents) == 1 and times.mcu_time(3_000_000_001) == 1000
+    output.set_coil_torques(None)
+    output.publish(state, 4)
+    assert list(decode_joint_state(states[-1]).effort) == []
