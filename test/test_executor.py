@@ -34,7 +34,8 @@ from std_srvs.srv import Trigger
 
 from spine_control.bringup import EXECUTORS as BRINGUP_EXECUTORS
 from spine_control.bringup import GraphConfig, SpineGraph
-from spine_control.nodes.common import DEFAULT_EXECUTOR, EXECUTORS, make_joint_state
+from spine_control.nodes.common import make_joint_state
+from spine_control.nodes.executors import DEFAULT_EXECUTOR, EXECUTORS
 
 ROOT = Path(__file__).resolve().parent.parent
 DOMAIN_ID = domain_id_for(__file__)
@@ -56,7 +57,8 @@ from rclpy.lifecycle import LifecycleNode, TransitionCallbackReturn
 from rclpy.node import Node
 from std_msgs.msg import String
 
-from spine_control.nodes.common import run_node, steady_clock
+from spine_control.nodes.executors import run_node
+from spine_control.nodes.health import steady_clock
 
 
 class Managed(LifecycleNode):
@@ -380,7 +382,7 @@ def test_a_node_with_a_guard_condition_falls_back_to_the_single_threaded_executo
     node the SingleThreadedExecutor (and says so); without one, the EventsExecutor."""
     from rclpy.node import Node
 
-    from spine_control.nodes.common import create_executor
+    from spine_control.nodes.executors import create_executor
 
     plain = Node('plain_node', context=ros.context)
     guarded = Node('guarded_node', context=ros.context)

@@ -14,7 +14,7 @@ import pytest
 from ros_harness import RosHarness, domain_id_for, isolated_environment
 
 from spine_control.core.resources import config_path
-from spine_control.nodes.common import undeclared_parameters
+from spine_control.nodes.parameters import undeclared_parameters
 from spine_control.params_file import ParamsFileError, read_params_file
 
 DOMAIN_ID = domain_id_for(__file__)

@@ -49,16 +49,14 @@ from rclpy.parameter import Parameter
 from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
 
 from spine_control.core.gaps import GapDetector
-from spine_control.nodes.common import (
-    Diagnostics,
-    ParameterError,
+from spine_control.nodes.executors import (
     ShutdownRequest,
     create_executor,
-    declare,
     shutdown_executor,
     spin_until_shutdown,
-    steady_clock,
 )
+from spine_control.nodes.health import Diagnostics, steady_clock
+from spine_control.nodes.parameters import ParameterError, declare
 from spine_control.recording import (
     COMPRESSION_MODES,
     BagSummary,

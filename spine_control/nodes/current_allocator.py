@@ -45,16 +45,12 @@ from spine_control.nodes.common import (
     COIL_LABELS,
     CONTROL_QOS,
     STREAM_QOS,
-    Diagnostics,
     JointStateReader,
     MessageError,
-    StaleInput,
-    ZeroOutputSince,
-    declare,
-    load_torque_map,
-    run_node,
-    steady_clock,
 )
+from spine_control.nodes.executors import run_node
+from spine_control.nodes.health import Diagnostics, StaleInput, ZeroOutputSince, steady_clock
+from spine_control.nodes.parameters import declare, load_torque_map
 
 NODE_NAME = 'current_allocator'
 WATCHDOG_PERIOD_S = 0.01

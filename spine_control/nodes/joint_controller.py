@@ -92,18 +92,17 @@ from spine_control.nodes.common import (
     LATENCY_QOS,
     NEWEST_QOS,
     STREAM_QOS,
-    Diagnostics,
     JointSample,
     JointStateReader,
     MessageError,
+)
+from spine_control.nodes.executors import run_node
+from spine_control.nodes.health import Diagnostics, StaleInput, ZeroOutputSince, steady_clock
+from spine_control.nodes.parameters import (
     ParameterError,
-    StaleInput,
-    ZeroOutputSince,
     check_ranges,
     declare,
     load_torque_map,
-    run_node,
-    steady_clock,
 )
 
 NODE_NAME = 'joint_controller'

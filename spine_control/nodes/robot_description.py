@@ -19,7 +19,8 @@ from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPo
 from std_msgs.msg import String
 
 from spine_control.core.params import ConfigError, SpineParams, load_spine_params
-from spine_control.nodes.common import ParameterError, declare, run_node
+from spine_control.nodes.executors import run_node
+from spine_control.nodes.parameters import ParameterError, declare
 
 NODE_NAME = 'robot_description'
 

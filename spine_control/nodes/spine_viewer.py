@@ -64,11 +64,10 @@ from spine_control.nodes.common import (
     JointSample,
     JointStateReader,
     MessageError,
-    ParameterError,
-    declare,
-    run_node,
-    steady_clock,
 )
+from spine_control.nodes.executors import run_node
+from spine_control.nodes.health import steady_clock
+from spine_control.nodes.parameters import ParameterError, declare
 from spine_control.nodes.robot_description import DESCRIPTION_QOS, load_model
 from spine_control.viewer.frames import FrameTransform, LinkFrames
 from spine_control.viewer.payloads import (

@@ -72,17 +72,16 @@ from spine_control.nodes.common import (
     CONTROL_QOS,
     JOINT_NAMES,
     STREAM_QOS,
-    Diagnostics,
     JointSample,
     JointStateReader,
     MessageError,
-    ParameterError,
-    declare,
     finite_vector,
     joint_state_to_arrays,
-    run_node,
     stamp_to_seconds,
 )
+from spine_control.nodes.executors import run_node
+from spine_control.nodes.health import Diagnostics
+from spine_control.nodes.parameters import ParameterError, declare
 
 NODE_NAME = 'trajectory_generator'
 MOTION_FIELDS = ('amplitude_rad', 'frequency_hz', 'phase_shift_rad', 'cycles')
