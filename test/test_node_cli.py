@@ -4,16 +4,25 @@ and warn about parameter-file keys that match no parameter of theirs."""
 
 from __future__ import annotations
 
+import re
 import signal
 import subprocess
 import sys
 import time
 from pathlib import Path
+from typing import Any
 
 import pytest
 from ros_harness import RosHarness, domain_id_for, isolated_environment
 
+from spine_control.core.parameter_spec import (
+    RCLPY_PARAMETERS,
+    ParameterSpec,
+    find,
+    value_problem,
+)
 from spine_control.core.resources import config_path
+from spine_control.nodes.parameter_tables import TABLES
 from spine_control.nodes.parameters import undeclared_parameters
 from spine_control.params_file import ParamsFileError, read_params_file
 
@@ -30,6 +39,13 @@ EXTRA_MODULES = {
     'spine_viewer': 'spine_control.nodes.spine_viewer',
 }
 """Nodes outside the params file (no section in config/spine.yaml)."""
+TABLE_MODULES = {
+    **{name: NODE_MODULES[name] for name in
+       ('joint_controller', 'trajectory_generator', 'current_allocator')},
+    **EXTRA_MODULES,
+    'bag_recorder': 'spine_control.nodes.bag_recorder',
+}
+"""The nodes whose parameters are a table (spine_control.nodes.parameter_tables)."""
 SHIPPED = str(config_path('spine.yaml'))
 
 
@@ -110,8 +126,22 @@ def test_a_params_file_key_no_parameter_matches_is_warned_about(tmp_path: Path) 
     assert process.returncode == 0, output
 
 
-def test_the_shipped_params_file_names_only_declared_parameters() -> None:
-    """Every key of config/spine.yaml is a parameter its node declares (no warning at start)."""
+def declared_spec(node: Any, name: str) -> ParameterSpec:
+    """The spec of a parameter as ``node`` declared it (type, default, scalar range), for
+    the nodes that have no table yet."""
+    descriptor = node.describe_parameter(name)
+    value = node.get_parameter(name).value
+    ranges = list(descriptor.floating_point_range) + list(descriptor.integer_range)
+    value_range = (ranges[0].from_value, ranges[0].to_value) if ranges else None
+    if value is not None and not isinstance(value, bool | int | float | str):
+        value = list(value)
+    return ParameterSpec(name, value, descriptor.description, value_range=value_range)
+
+
+def test_the_shipped_params_file_names_only_declared_parameters_with_valid_values() -> None:
+    """Every key of config/spine.yaml is a parameter its node declares (no warning at start),
+    and its value is valid for the parameter's spec (type, range, list length): the node's
+    table, or (sim_plant, hw_bridge) the type and range the node declares."""
     from spine_control.nodes.current_allocator import CurrentAllocatorNode
     from spine_control.nodes.joint_controller import JointControllerNode
     from spine_control.nodes.trajectory_generator import TrajectoryGeneratorNode
@@ -127,8 +157,51 @@ def test_the_shipped_params_file_names_only_declared_parameters() -> None:
             node = node_class(**ros.node_kwargs())
             try:
                 assert undeclared_parameters(node, sections) == [], node.get_name()
+                table = TABLES.get(node.get_name())
+                for pattern, values in sections.items():
+                    if pattern.rsplit('/', 1)[-1] != node.get_name():
+                        continue
+                    for key, value in values.items():
+                        spec = find(table, key) if table else declared_spec(node, key)
+                        assert value_problem(spec, value) == '', (pattern, key)
             finally:
                 node.destroy_node()
+
+
+def test_help_lists_every_declared_parameter(tmp_path: Path) -> None:
+    """Each table node's ``--help`` names every parameter the node declares."""
+    from spine_control.nodes.bag_recorder import BagRecorderNode
+    from spine_control.nodes.current_allocator import CurrentAllocatorNode
+    from spine_control.nodes.joint_controller import JointControllerNode
+    from spine_control.nodes.robot_description import RobotDescriptionNode
+    from spine_control.nodes.spine_viewer import SpineViewerNode
+    from spine_control.nodes.trajectory_generator import TrajectoryGeneratorNode
+
+    nodes = {
+        'joint_controller': (JointControllerNode, {}),
+        'trajectory_generator': (TrajectoryGeneratorNode, {}),
+        'current_allocator': (CurrentAllocatorNode, {}),
+        'bag_recorder': (BagRecorderNode, {'output': str(tmp_path / 'bag')}),
+        'robot_description': (RobotDescriptionNode, {}),
+        'spine_viewer': (SpineViewerNode, {'port': 0}),
+    }
+    assert set(nodes) == set(TABLES)
+    declared: dict[str, list[str]] = {}
+    with RosHarness(DOMAIN_ID) as ros:
+        for name, (node_class, overrides) in nodes.items():
+            node = node_class(**ros.node_kwargs(**overrides))
+            try:
+                declared[name] = list(node.list_parameters([], 0).names)
+            finally:
+                node.destroy_node()
+    for name, names in declared.items():
+        rclpy_names = {rclpy_name for rclpy_name, _ in RCLPY_PARAMETERS}
+        assert {spec.name for spec in TABLES[name]} | rclpy_names == set(names), name
+        result = run(TABLE_MODULES[name], '--help')
+        assert result.returncode == 0, result
+        listed = set(re.findall(r'^  (\w+)[ =]', result.stdout.split('\nparameters', 1)[1],
+                                re.MULTILINE))
+        assert set(names) <= listed, (name, set(names) - listed)
 
 
 def test_params_file_reader_flattens_nesting_and_names_bad_sections(tmp_path: Path) -> None:

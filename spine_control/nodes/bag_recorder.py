@@ -49,6 +49,7 @@ from rclpy.parameter import Parameter
 from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
 
 from spine_control.core.gaps import GapDetector
+from spine_control.core.parameter_spec import RCLPY_PARAMETERS, render_help
 from spine_control.nodes.executors import (
     ShutdownRequest,
     create_executor,
@@ -56,7 +57,8 @@ from spine_control.nodes.executors import (
     spin_until_shutdown,
 )
 from spine_control.nodes.health import Diagnostics, steady_clock
-from spine_control.nodes.parameters import ParameterError, declare
+from spine_control.nodes.parameter_tables import BAG_RECORDER
+from spine_control.nodes.parameters import ParameterError, declare_table
 from spine_control.recording import (
     COMPRESSION_MODES,
     BagSummary,
@@ -131,20 +133,14 @@ def default_output() -> str:
 class BagRecorderNode(Node):
     """Records topics into a rosbag2 (MCAP) bag; see the module docstring.
 
-    Parameters (read at start): ``output`` ('' = ``rosbag2_<date>-<time>``), ``topics``
-    (string list; empty = ``/spine/*`` + ``/diagnostics``), ``all_topics``,
-    ``max_bag_duration_s`` (0 = no split), ``max_bag_size`` (bytes, 0 = no split),
-    ``compression_mode`` ('none' | 'file' | 'message'), ``compression_format`` ('zstd'),
-    ``storage_preset_profile`` ('none' | 'fastwrite' | 'zstd_fast' | 'zstd_small'),
-    ``queue_depth``, ``discovery_period_s``, ``chunk_interval_s``, ``use_sim_time``.
+    Parameters (read at start): :data:`~spine_control.nodes.parameter_tables.BAG_RECORDER`.
     """
 
     def __init__(self, **kwargs: Any) -> None:
         super().__init__(NODE_NAME, **kwargs)
-        self._declare_parameters()
+        topics = declare_table(self, BAG_RECORDER)['topics']
         value = self.get_parameter
         self._output = Path(value('output').value or default_output())
-        topics = self._topics_parameter
         self._wanted = [self.resolve_topic_name(name) for name in (topics or []) if name]
         self._all = bool(value('all_topics').value)
         self._depth = int(value('queue_depth').value)
@@ -198,41 +194,6 @@ class BagRecorderNode(Node):
                else f'{DEFAULT_NAMESPACE_PREFIX}* and /diagnostics') + ')')
 
     # ------------------------------------------------------------------ parameters
-
-    def _declare_parameters(self) -> None:
-        from rcl_interfaces.msg import ParameterDescriptor
-
-        declare(self, 'output', '', "Bag directory to create ('' = rosbag2_<date>-<time>)",
-                read_only=True)
-        # Typed but without a default (an empty list literal would be a byte array).
-        self._topics_parameter: list[str] | None = self.declare_parameter(
-            'topics', Parameter.Type.STRING_ARRAY, ParameterDescriptor(
-                description='Topics to record (unset = /spine/* and /diagnostics)',
-                read_only=True)).value
-        declare(self, 'all_topics', False, 'Record every (non-hidden) topic', read_only=True)
-        declare(self, 'max_bag_duration_s', 0.0,
-                'Split: start a new file after this many seconds (0 = never)',
-                value_range=(0.0, 1e7), read_only=True)
-        declare(self, 'max_bag_size', 0,
-                'Split: start a new file at this many bytes (0 = never)',
-                value_range=(0, 2**62), read_only=True)
-        declare(self, 'compression_mode', 'none',
-                "rosbag2 compression mode: 'none', 'file' or 'message'", read_only=True)
-        declare(self, 'compression_format', 'zstd', "Compression format: 'zstd'",
-                read_only=True)
-        declare(self, 'storage_preset_profile', 'none',
-                "MCAP preset: 'none', 'fastwrite', 'zstd_fast' or 'zstd_small' (the zstd "
-                'ones compress the MCAP chunks)', read_only=True)
-        declare(self, 'queue_depth', 10000, 'Subscription queue depth (keep-last)',
-                value_range=(1, 1_000_000), read_only=True)
-        declare(self, 'discovery_period_s', 1.0, 'Period of the topic discovery poll, s',
-                value_range=(0.01, 60.0), read_only=True)
-        declare(self, 'chunk_interval_s', 1.0,
-                'Write and flush the pending MCAP chunk at least this often, s (what a crash '
-                'can lose)', value_range=(0.01, 3600.0), read_only=True)
-        declare(self, 'gap_threshold_s', 0.5,
-                'A streaming topic silent for longer than this has a gap (steady clock), s',
-                value_range=(0.001, 3600.0), read_only=True)
 
     # ------------------------------------------------------------------ discovery
 
@@ -504,11 +465,9 @@ stop: Ctrl-C or SIGTERM closes the bag and prints the messages per topic.
 crash: a killed recorder leaves files readable up to the last flushed chunk (every
   chunk_interval_s); repair with `bag_recorder --recover OUTPUT`.
 publishes /diagnostics (received/written per topic, queue high-water mark).
-parameters (also settable with --ros-args -p, read at start): output, topics, all_topics,
-  max_bag_duration_s, max_bag_size, compression_mode, compression_format,
-  storage_preset_profile, queue_depth (10000), discovery_period_s (1.0),
-  chunk_interval_s (1.0), use_sim_time.
-"""
+""" + render_help(BAG_RECORDER, 'parameters (also settable with --ros-args -p, read at start)',
+                  [('use_sim_time', 'stamp messages with /clock time (--use-sim-time)'),
+                   *RCLPY_PARAMETERS[1:]])
 
 
 def build_parser(prog: str | None = None) -> argparse.ArgumentParser:

@@ -40,6 +40,7 @@ from sensor_msgs.msg import JointState
 from spine_control.core.actuator import TorqueMap, scalar_unit_current_torques
 from spine_control.core.allocation import allocate_currents
 from spine_control.core.cdr import JointStateCodec
+from spine_control.core.parameter_spec import render_help
 from spine_control.core.params import N_JOINTS
 from spine_control.nodes.common import (
     COIL_LABELS,
@@ -50,13 +51,16 @@ from spine_control.nodes.common import (
 )
 from spine_control.nodes.executors import run_node
 from spine_control.nodes.health import Diagnostics, StaleInput, ZeroOutputSince, steady_clock
-from spine_control.nodes.parameters import declare, load_torque_map
+from spine_control.nodes.parameter_tables import (  # noqa: F401 - the limits stay public here
+    CURRENT_ALLOCATOR,
+    MAX_CURRENT_A,
+    MAX_TORQUE_NM,
+)
+from spine_control.nodes.parameters import declare_table, load_torque_map
 
 NODE_NAME = 'current_allocator'
 WATCHDOG_PERIOD_S = 0.01
 """Watchdog timer period on the steady clock, s (100 Hz)."""
-MAX_CURRENT_A = 3.0
-MAX_TORQUE_NM = 1.5
 ANGLE_RUN = 100
 """Consecutive commands with their own angles after which joint_states is unsubscribed."""
 _LOG_THROTTLE_S = 1.0
@@ -83,26 +87,12 @@ def enforce_output(currents: list[float], current_limit_a: float) -> int:
 class CurrentAllocatorNode(Node):
     """Thin ROS wrapper of :func:`~spine_control.core.allocation.allocate`.
 
-    Parameters: ``current_limit_a`` ([0.01, 3] A), ``torque_limit_nm`` ([0.001, 1.5] N·m),
-    ``input_timeout_s`` ([0.001, 1] s), ``torque_map_file`` ('' = shipped
-    config/torque_map_coil1.csv, coil 2 mirrored; read at start).
+    Parameters: :data:`~spine_control.nodes.parameter_tables.CURRENT_ALLOCATOR`.
     """
 
     def __init__(self, **kwargs: Any) -> None:
         super().__init__(NODE_NAME, **kwargs)
-        declare(self, 'current_limit_a', MAX_CURRENT_A, 'Coil current limit, A (never above 3)',
-                value_range=(0.01, MAX_CURRENT_A))
-        declare(self, 'torque_limit_nm', MAX_TORQUE_NM,
-                'Actuator torque limit, N·m (never above 1.5)', value_range=(0.001, MAX_TORQUE_NM))
-        declare(self, 'input_timeout_s', 0.05,
-                'Torque command or joint_states older than this (steady clock) → zero current, s',
-                value_range=(0.001, 1.0))
-        declare(self, 'torque_map_file', '',
-                "Coil-1 torque map CSV ('' = shipped config/torque_map_coil1.csv), read at start",
-                read_only=True)
-        declare(self, 'torque_map_coil2_file', '',
-                "Coil-2 torque map CSV, signed torque ('' = mirror of coil 1), read at start",
-                read_only=True)
+        declare_table(self, CURRENT_ALLOCATOR)
         self._torque_map: TorqueMap = load_torque_map(
             self.get_parameter('torque_map_file').value,
             self.get_parameter('torque_map_coil2_file').value)
@@ -317,12 +307,7 @@ topics (relative; start with --ros-args -r __ns:=/spine):
   publishes   coil_current_command  sensor_msgs/JointState  name j1c1..j5c2, effort = 10
                                     currents A, stamp copied from the torque command
   diagnostics /diagnostics
-parameters:
-  current_limit_a 3.0 [0.01, 3], torque_limit_nm 1.5 [0.001, 1.5],
-  input_timeout_s 0.05 [0.001, 1] (steady clock),
-  torque_map_file '' (shipped config/torque_map_coil1.csv; read at start),
-  torque_map_coil2_file '' (mirror of coil 1; read at start), use_sim_time
-"""
+""" + render_help(CURRENT_ALLOCATOR)
 
 
 def main(args: list[str] | None = None) -> int:

@@ -76,14 +76,13 @@ from std_msgs.msg import Float64
 
 from spine_control.core.cdr import JointStateCodec, JointStateData, encode_joint_state
 from spine_control.core.control import (
-    DEFAULT_GAINS,
-    DEFAULT_TORQUE_LIMIT_NM,
     DYNAMICS_MODELS,
     ControlOptions,
     Gains,
     JointController,
     make_dynamics_model,
 )
+from spine_control.core.parameter_spec import list_lengths, list_ranges, render_help
 from spine_control.core.params import N_JOINTS, ConfigError, load_spine_params
 from spine_control.core.prediction import MAX_HORIZON_S, DelayCompensator
 from spine_control.nodes.common import (
@@ -98,10 +97,11 @@ from spine_control.nodes.common import (
 )
 from spine_control.nodes.executors import run_node
 from spine_control.nodes.health import Diagnostics, StaleInput, ZeroOutputSince, steady_clock
+from spine_control.nodes.parameter_tables import JOINT_CONTROLLER
 from spine_control.nodes.parameters import (
     ParameterError,
     check_ranges,
-    declare,
+    declare_table,
     load_torque_map,
 )
 
@@ -130,10 +130,8 @@ CLOCK_AHEAD_S = 1.0
 CLOCK_BEHIND_S = 10.0
 """... or this far behind it: far beyond any lateness of a starved machine, s."""
 
-KP_RANGE = (0.0, 200.0)
-KD_RANGE = (0.0, 10.0)
-LIST_RANGES = {'kp': KP_RANGE, 'kd': KD_RANGE}
-LIST_LENGTHS = {'kp': N_JOINTS, 'kd': N_JOINTS}
+LIST_RANGES = list_ranges(JOINT_CONTROLLER)
+LIST_LENGTHS = list_lengths(JOINT_CONTROLLER)
 _LOG_THROTTLE_S = 1.0
 _ZEROS = (0.0,) * N_JOINTS
 
@@ -150,7 +148,7 @@ class JointControllerNode(Node):
 
     def __init__(self, **kwargs: Any) -> None:
         super().__init__(NODE_NAME, **kwargs)
-        self._declare_parameters()
+        declare_table(self, JOINT_CONTROLLER)
         model_file = self.get_parameter('model_file').value
         try:
             params = load_spine_params(model_file or None)
@@ -228,61 +226,6 @@ class JointControllerNode(Node):
         self._diagnostics = Diagnostics(self, refresh=self._refresh_diagnostics)
 
     # ------------------------------------------------------------------ parameters
-
-    def _declare_parameters(self) -> None:
-        declare(self, 'kp', [float(value) for value in DEFAULT_GAINS.kp],
-                'Proportional gains of joints 1..5, N·m/rad', value_range=KP_RANGE)
-        declare(self, 'kd', [float(value) for value in DEFAULT_GAINS.kd],
-                'Derivative gains of joints 1..5, N·m·s/rad', value_range=KD_RANGE)
-        declare(self, 'gravity_compensation', True, 'Add g(θ) (Eq. 5) at the measured θ')
-        declare(self, 'spring_compensation', True, 'Add K·θ (Table I springs) at the measured θ')
-        declare(self, 'inertial_feedforward', False,
-                'Add M·θ̈_ref (Eq. 3; not in the paper, off by default)')
-        declare(self, 'dynamics_model', 'paper',
-                "Controller model: 'paper' (Eq. 5 gravity, constant Eq. 3 M, the paper's) or "
-                "'exact' (exact chain with the top I-core: exact g(θ), feed-forward "
-                'M(θ)·θ̈_ref + c(θ, θ̇))')
-        declare(self, 'swing_damping_ratio', 0.0,
-                'Damping ratio added to the slowest closed-loop mode (the in-phase swing) by '
-                'modal damping; 0 = none (the paper). The PD gains leave it almost undamped',
-                value_range=(0.0, 2.0))
-        declare(self, 'torque_limit_nm', DEFAULT_TORQUE_LIMIT_NM,
-                'Symmetric torque limit, N·m (never above 1.5)', value_range=(0.001, 1.5))
-        declare(self, 'input_timeout_s', 0.05,
-                'joint_states older than this (steady clock) → zero torque, s',
-                value_range=(0.001, 1.0))
-        declare(self, 'wait_for_reference', False,
-                "Hold each joint_states until the generator's reference for its stamp "
-                'arrives (at most half of input_timeout_s of steady time, then extrapolate): '
-                'for a lockstep simulation, where the plant waits for this node and a '
-                'generator slowed by a busy machine would otherwise leave it extrapolating '
-                'stale references (read only; spine_bringup --mode lockstep sets it)',
-                read_only=True)
-        declare(self, 'model_file', '',
-                "Spine model YAML ('' = shipped config/spine_model.yaml), read at start",
-                read_only=True)
-        declare(self, 'delay_compensation', False,
-                'Control the state predicted for when the command acts (model-based observer '
-                'and prediction over the loop latency, docs/control.md) and send the predicted '
-                'angle for the coil look-up; false = the law on the measured state (the paper)',
-                read_only=True)
-        declare(self, 'latency_s', -1.0,
-                'State → application latency to compensate, s; -1 = as measured by the plant '
-                '(loop_latency topic), 0 until the first measurement', value_range=(-1.0,
-                                                                                   MAX_HORIZON_S))
-        declare(self, 'observer_position_gain', 0.5,
-                'Delay compensation observer: share of the position innovation per millisecond '
-                '(per sample of period T: 1 - (1 - gain)^(T / 1 ms))',
-                value_range=(0.01, 1.0), read_only=True)
-        declare(self, 'observer_velocity_gain', 0.03,
-                'Delay compensation observer: velocity correction per sample, '
-                '× innovation / period', value_range=(0.0, 1.0), read_only=True)
-        declare(self, 'torque_map_file', '',
-                "Coil-1 torque map CSV of the allocator ('' = shipped), for the prediction; "
-                'read at start', read_only=True)
-        declare(self, 'torque_map_coil2_file', '',
-                "Coil-2 torque map CSV of the allocator ('' = mirror of coil 1), for the "
-                'prediction; read at start', read_only=True)
 
     def _build_controller(self, changes: dict[str, Any]) -> JointController:
         """A controller from the current parameters overlaid with ``changes`` (validated)."""
@@ -535,7 +478,7 @@ class JointControllerNode(Node):
         )
 
 
-HELP = f"""\
+HELP = """\
 topics (relative; start with --ros-args -r __ns:=/spine):
   subscribes  joint_states          sensor_msgs/JointState   (one control step per message)
               joint_reference       sensor_msgs/JointState   position rad, velocity rad/s
@@ -543,24 +486,9 @@ topics (relative; start with --ros-args -r __ns:=/spine):
   publishes   joint_torque_command  sensor_msgs/JointState   effort = torques N·m after
                                     limits, position = look-up angle rad, stamp = the state's
   diagnostics /diagnostics
-parameters (run-time changeable unless noted; config/spine.yaml sets the shipped law):
-  kp {list(DEFAULT_GAINS.kp)} N·m/rad, each in [0, 200]
-  kd {list(DEFAULT_GAINS.kd)} N·m·s/rad, each in [0, 10]
-  gravity_compensation true, spring_compensation true, inertial_feedforward false
-  dynamics_model 'paper' ('paper' = Eq. 5 g and constant Eq. 3 M; 'exact' = exact chain
-    with the top I-core: exact g(θ), feed-forward M(θ)·θ̈_ref + c(θ, θ̇))
-  swing_damping_ratio 0.0 [0, 2]: modal damping of the slowest (swing) mode
-  delay_compensation false (read only): control the state predicted over the latency
-  latency_s -1.0 [-1, 0.1]: latency to compensate, s; -1 = the plant's loop_latency
-  observer_position_gain 0.5 (0, 1] (share per ms), observer_velocity_gain 0.03 [0, 1]
-    (read only)
-  torque_map_file '', torque_map_coil2_file '' (the allocator's maps, for the prediction;
-    read only)
-  torque_limit_nm 1.5 [0.001, 1.5], input_timeout_s 0.05 [0.001, 1] (steady clock)
-  model_file '' (shipped config/spine_model.yaml; read at start), use_sim_time
-  wait_for_reference false (read only): hold each joint_states until the reference for its
-    stamp arrives, at most input_timeout_s / 2 (lockstep; spine_bringup --mode lockstep sets it)
 """
+HELP += render_help(JOINT_CONTROLLER, 'parameters (run-time changeable unless read only; '
+                    'config/spine.yaml sets the shipped law)')
 
 
 def main(args: list[str] | None = None) -> int:

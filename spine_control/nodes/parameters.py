@@ -1,5 +1,22 @@
-"""The nodes' ROS parameters: declaring them with descriptors and ranges, validating list
-parameters on set, the parameter-file key check and the torque-map files they name.
+"""Declaring and validating a node's ROS parameters from its table.
+
+A node's parameters are written once, as a tuple of
+:class:`~spine_control.core.parameter_spec.ParameterSpec` (ROS-free; the spine_control
+nodes' tables are in :mod:`spine_control.nodes.parameter_tables`). To put a node on its
+table:
+
+1. write the table: one ``ParameterSpec(name, default, description, value_range=...,
+   read_only=..., length=...)`` per ``declare(...)`` call, with the same arguments (a
+   parameter declared typed without a default: ``default=None, kind='double_array'``);
+2. in the node's ``__init__``: ``declare_table(self, TABLE)`` in place of the ``declare``
+   calls (it returns the values by name);
+3. in its set-parameters callback: ``check_table(parameters, TABLE)`` in place of
+   ``check_ranges(parameters, LIST_RANGES, LIST_LENGTHS)`` (the list ranges and lengths
+   come from the table);
+4. in its ``--help`` epilog: the hand-written topics, then
+   :func:`~spine_control.core.parameter_spec.render_help` of the table;
+5. add the table to the test of config/spine.yaml (test/test_node_cli.py), which then also
+   checks the shipped values against it.
 """
 
 from __future__ import annotations
@@ -20,6 +37,7 @@ from rclpy.node import Node
 from rclpy.parameter import Parameter
 
 from spine_control.core.actuator import TorqueMap, default_torque_map, load_torque_map_csv
+from spine_control.core.parameter_spec import ParameterSpec, list_lengths, list_ranges
 from spine_control.core.params import ConfigError
 from spine_control.params_file import node_pattern_matches
 
@@ -64,6 +82,23 @@ def declare(
     return node.declare_parameter(name, default, descriptor).value
 
 
+def declare_spec(node: Node, spec: ParameterSpec) -> Any:
+    """Declare one parameter of a table (as :func:`declare` does); return its value
+    (``None`` for a typed parameter without a default that is not set)."""
+    if spec.default is not None and not spec.constraints:
+        return declare(node, spec.name, spec.default, spec.description,
+                       value_range=spec.value_range, read_only=spec.read_only)
+    descriptor = ParameterDescriptor(description=spec.description, read_only=spec.read_only,
+                                     additional_constraints=spec.additional_constraints)
+    value = spec.default if spec.default is not None else Parameter.Type[spec.type_name.upper()]
+    return node.declare_parameter(spec.name, value, descriptor).value
+
+
+def declare_table(node: Node, table: Sequence[ParameterSpec]) -> dict[str, Any]:
+    """Declare every parameter of ``table`` on ``node``, in order; their values by name."""
+    return {spec.name: declare_spec(node, spec) for spec in table}
+
+
 def check_ranges(
     parameters: Sequence[Parameter],
     ranges: dict[str, tuple[float, float]],
@@ -103,6 +138,12 @@ def check_ranges(
                     reason=f'{parameter.name}[{index}]: {item} outside [{low}, {high}]',
                 )
     return SetParametersResult(successful=True)
+
+
+def check_table(parameters: Sequence[Parameter],
+                table: Sequence[ParameterSpec]) -> SetParametersResult:
+    """:func:`check_ranges` with the list ranges and lengths of ``table``."""
+    return check_ranges(parameters, list_ranges(table), list_lengths(table))
 
 
 def undeclared_parameters(node: Node, sections: dict[str, dict[str, Any]]) -> list[str]:

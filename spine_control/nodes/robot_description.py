@@ -18,9 +18,11 @@ from rclpy.node import Node
 from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
 from std_msgs.msg import String
 
+from spine_control.core.parameter_spec import render_help
 from spine_control.core.params import ConfigError, SpineParams, load_spine_params
 from spine_control.nodes.executors import run_node
-from spine_control.nodes.parameters import ParameterError, declare
+from spine_control.nodes.parameter_tables import ROBOT_DESCRIPTION
+from spine_control.nodes.parameters import ParameterError, declare_table
 
 NODE_NAME = 'robot_description'
 
@@ -49,16 +51,14 @@ def load_model(path: str) -> SpineParams:
 class RobotDescriptionNode(Node):
     """Publishes the URDF of the spine model once, latched (transient local).
 
-    Parameters: ``model_file`` (spine model YAML, '' = the shipped
-    ``config/spine_model.yaml``; read at start).
+    Parameters: :data:`~spine_control.nodes.parameter_tables.ROBOT_DESCRIPTION`.
     """
 
     def __init__(self, **kwargs: Any) -> None:
         super().__init__(NODE_NAME, **kwargs)
         from spine_sim.urdf import build_urdf
 
-        declare(self, 'model_file', '', "spine model YAML ('' = shipped "
-                'config/spine_model.yaml; read at start)', read_only=True)
+        declare_table(self, ROBOT_DESCRIPTION)
         params = load_model(str(self.get_parameter('model_file').value))
         self.urdf = build_urdf(params)
         self._publisher = self.create_publisher(String, 'robot_description', DESCRIPTION_QOS)
@@ -72,9 +72,7 @@ HELP = """\
 topics (relative; start with --ros-args -r __ns:=/spine):
   publishes   robot_description  std_msgs/String  the URDF (spine_sim.urdf of model_file),
                                  once, reliable + transient local (late subscribers get it)
-parameters:
-  model_file '' (shipped config/spine_model.yaml; read at start)
-"""
+""" + render_help(ROBOT_DESCRIPTION, 'parameters (read at start)')
 
 
 def main(args: list[str] | None = None) -> int:

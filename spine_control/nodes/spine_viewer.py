@@ -56,6 +56,7 @@ from rclpy.qos import QoSProfile, ReliabilityPolicy
 from sensor_msgs.msg import JointState
 from std_msgs.msg import Float64MultiArray, String
 
+from spine_control.core.parameter_spec import render_help
 from spine_control.nodes.common import (
     COIL_LABELS,
     CONTROL_QOS,
@@ -67,13 +68,15 @@ from spine_control.nodes.common import (
 )
 from spine_control.nodes.executors import run_node
 from spine_control.nodes.health import steady_clock
-from spine_control.nodes.parameters import ParameterError, declare
+from spine_control.nodes.parameter_tables import (  # noqa: F401 - the defaults stay public here
+    DEFAULT_HOST,
+    DEFAULT_PORT,
+    SPINE_VIEWER,
+)
+from spine_control.nodes.parameters import ParameterError, declare_table
 from spine_control.nodes.robot_description import DESCRIPTION_QOS, load_model
 from spine_control.viewer.frames import FrameTransform, LinkFrames
 from spine_control.viewer.payloads import (
-    DEFAULT_RATE_HZ,
-    MAX_RATE_HZ,
-    MIN_RATE_HZ,
     STRING_SCHEMA,
     TRACKING_SCHEMA,
     DiagnosticsLog,
@@ -90,8 +93,6 @@ NODE_NAME = 'spine_viewer'
 SAMPLED_QOS = QoSProfile(depth=1, reliability=ReliabilityPolicy.BEST_EFFORT)
 """The sampled control-rate topics: only the newest sample is wanted, and a best-effort
 reader (compatible with the graph's reliable writers) sends them no acknowledgements."""
-DEFAULT_HOST = '127.0.0.1'
-DEFAULT_PORT = 8765
 TF_TOPIC = '/tf'
 
 _STATE, _REFERENCE, _TORQUE, _COIL_COMMAND, _COIL_CURRENT = (
@@ -102,10 +103,8 @@ _STATE, _REFERENCE, _TORQUE, _COIL_COMMAND, _COIL_CURRENT = (
 class SpineViewerNode(Node):
     """Serves the graph on a Foxglove WebSocket server (see the module docstring).
 
-    Parameters: ``rate_hz`` (send rate, [1, 500] Hz, default 50), ``host`` (bind address,
-    default 127.0.0.1), ``port`` (TCP port, [0, 65535], 0 = any free one, default 8765),
-    ``model_file`` (spine model YAML of the link frames, '' = shipped), ``wait_notice_s``
-    ([0.5, 60] s), ``urdf_period_s`` ([0.1, 60] s). All read at start.
+    Parameters (all read at start):
+    :data:`~spine_control.nodes.parameter_tables.SPINE_VIEWER`.
 
     Raises:
         ParameterError: the model file is refused, or the server cannot listen on
@@ -124,24 +123,11 @@ class SpineViewerNode(Node):
         from spine_sim.chain_model import ChainGeometry
         from spine_sim.urdf import build_urdf
 
-        self._rate_hz = float(declare(
-            self, 'rate_hz', DEFAULT_RATE_HZ, 'Rate of everything sent to Foxglove clients, Hz '
-            '(newest sample per topic; read at start)', value_range=(MIN_RATE_HZ, MAX_RATE_HZ),
-            read_only=True))
-        host = str(declare(self, 'host', DEFAULT_HOST, 'Address the WebSocket server binds '
-                           '(127.0.0.1: this machine only; 0.0.0.0: every interface)',
-                           read_only=True))
-        port = int(declare(self, 'port', DEFAULT_PORT, 'TCP port of the WebSocket server '
-                           '(0 = any free port, logged)', value_range=(0, 65535),
-                           read_only=True))
-        declare(self, 'model_file', '', "spine model YAML of the link frames ('' = shipped "
-                'config/spine_model.yaml; read at start)', read_only=True)
-        wait_notice_s = float(declare(
-            self, 'wait_notice_s', 5.0, 'Period of the "waiting for the graph" message, s',
-            value_range=(0.5, 60.0), read_only=True))
-        urdf_period_s = float(declare(
-            self, 'urdf_period_s', 1.0, 'Period at which the URDF is re-sent (for clients '
-            'that subscribe later), s', value_range=(0.1, 60.0), read_only=True))
+        values = declare_table(self, SPINE_VIEWER)
+        self._rate_hz = float(values['rate_hz'])
+        host, port = str(values['host']), int(values['port'])
+        wait_notice_s = float(values['wait_notice_s'])
+        urdf_period_s = float(values['urdf_period_s'])
         try:
             period = period_s(self._rate_hz)
         except ValueError as error:
@@ -396,10 +382,7 @@ topics (relative; start with --ros-args -r __ns:=/spine):
               <ns>/joint_torque_command, <ns>/coil_current_command, <ns>/coil_currents
               (JSON), /tf (foxglove.FrameTransforms of the URDF links),
               <ns>/robot_description (the URDF), <ns>/diagnostics (foxglove.Log)
-parameters (read at start):
-  rate_hz 50.0 [1, 500] (newest sample per topic at this rate), host '127.0.0.1',
-  port 8765 [0, 65535] (0 = any free port), model_file '' (shipped spine_model.yaml),
-  wait_notice_s 5.0 [0.5, 60], urdf_period_s 1.0 [0.1, 60]
+""" + render_help(SPINE_VIEWER, 'parameters (read at start)') + """\
 example:
   spine_viewer --ros-args -r __ns:=/spine -p port:=8765
   then in Foxglove: Open connection -> Foxglove WebSocket -> ws://localhost:8765, and

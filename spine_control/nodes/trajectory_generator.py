@@ -45,7 +45,7 @@ from collections.abc import Sequence
 from typing import Any
 
 import numpy as np
-from rcl_interfaces.msg import ParameterDescriptor, SetParametersResult
+from rcl_interfaces.msg import SetParametersResult
 from rclpy.exceptions import ParameterUninitializedException
 from rclpy.node import Node
 from rclpy.parameter import Parameter
@@ -56,6 +56,7 @@ from std_srvs.srv import Trigger
 from trajectory_msgs.msg import JointTrajectory
 
 from spine_control.core.cdr import JointStateCodec
+from spine_control.core.parameter_spec import render_help
 from spine_control.core.params import N_JOINTS
 from spine_control.core.trajectory import (
     Hold,
@@ -81,7 +82,8 @@ from spine_control.nodes.common import (
 )
 from spine_control.nodes.executors import run_node
 from spine_control.nodes.health import Diagnostics
-from spine_control.nodes.parameters import ParameterError, declare
+from spine_control.nodes.parameter_tables import TRAJECTORY_GENERATOR
+from spine_control.nodes.parameters import ParameterError, declare_table
 
 NODE_NAME = 'trajectory_generator'
 MOTION_FIELDS = ('amplitude_rad', 'frequency_hz', 'phase_shift_rad', 'cycles')
@@ -118,16 +120,12 @@ class ChainedTrajectory(Trajectory):
 class TrajectoryGeneratorNode(Node):
     """Samples the active core trajectory at ``publish_rate_hz`` onto ``joint_reference``.
 
-    Parameters (see :meth:`_declare_parameters` for ranges): ``publish_rate_hz`` (Hz, read
-    only), ``joint_range_deg`` (deg, read only), ``max_frequency_hz`` (Hz), ``ramp_cycles``
-    (periods), ``setpoint_max_velocity_rad_s`` (rad/s), ``stop_deceleration_rad_s2``
-    (rad/s²), ``start_motion`` (``[]`` or a motion_command started with the first
-    joint_states).
+    Parameters: :data:`~spine_control.nodes.parameter_tables.TRAJECTORY_GENERATOR`.
     """
 
     def __init__(self, **kwargs: Any) -> None:
         super().__init__(NODE_NAME, **kwargs)
-        self._declare_parameters()
+        declare_table(self, TRAJECTORY_GENERATOR)
         self._limit_rad = math.radians(self.get_parameter('joint_range_deg').value)
         try:
             start_motion = self.get_parameter('start_motion').value or []
@@ -180,35 +178,6 @@ class TrajectoryGeneratorNode(Node):
         )
 
     # ------------------------------------------------------------------ parameters
-
-    def _declare_parameters(self) -> None:
-        declare(self, 'publish_rate_hz', 500.0, 'Rate of joint_reference, Hz (restart to change)',
-                value_range=(10.0, 2000.0), read_only=True)
-        declare(self, 'follow_joint_states', False,
-                'Publish joint_reference at the stamps of joint_states (every 1/publish_rate_hz '
-                'of their time) instead of on a timer: exact and deterministic in a lockstep '
-                'simulation, whose /clock a timer can only sample irregularly (read only)',
-                read_only=True)
-        declare(self, 'joint_range_deg', 4.5, 'Accepted joint range ±deg (mechanical ±4.5 deg)',
-                value_range=(0.1, 4.5), read_only=True)
-        declare(self, 'max_frequency_hz', 2.0, 'Highest accepted motion frequency, Hz',
-                value_range=(0.01, 5.0))
-        declare(self, 'ramp_cycles', 1.0,
-                'Envelope ramp-up/-down of a wave, in periods of the wave',
-                value_range=(0.1, 10.0))
-        declare(self, 'setpoint_max_velocity_rad_s', 0.2,
-                'Peak joint speed of a setpoint move, rad/s', value_range=(0.001, 2.0))
-        declare(self, 'stop_deceleration_rad_s2', 2.0,
-                'Peak deceleration of a stop, rad/s²', value_range=(0.01, 100.0))
-        self.declare_parameter(
-            'start_motion',
-            Parameter.Type.DOUBLE_ARRAY,
-            ParameterDescriptor(
-                description='[] or [amplitude_rad, frequency_hz, phase_shift_rad, cycles]: a '
-                'motion_command started once the first joint_states arrives',
-                additional_constraints='empty or 4 values, validated like motion_command',
-            ),
-        )
 
     def _check_start_motion(self, value: Sequence[float] | None) -> str:
         if not value:
@@ -583,11 +552,7 @@ topics (relative; start with --ros-args -r __ns:=/spine):
               joint_states      sensor_msgs/JointState (first message = initial reference)
   service     ~/stop            std_srvs/Trigger: decelerate and hold
   diagnostics /diagnostics
-parameters:
-  publish_rate_hz 500 [10, 2000] (read only), joint_range_deg 4.5 [0.1, 4.5] (read only),
-  max_frequency_hz 2.0 [0.01, 5], ramp_cycles 1.0 [0.1, 10],
-  setpoint_max_velocity_rad_s 0.2 [0.001, 2], stop_deceleration_rad_s2 2.0 [0.01, 100],
-  start_motion [] (or 4 values, started with the first joint_states), use_sim_time
+""" + render_help(TRAJECTORY_GENERATOR) + """\
 example:
   ros2 topic pub --once /spine/motion_command std_msgs/msg/Float64MultiArray \\
     "{data: [0.05236, 1.0, 0.0, 0.0]}"
