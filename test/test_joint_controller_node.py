@@ -58,16 +58,16 @@ class Rig:
         ros.wait_for_publishers('/spine/joint_torque_command')
 
     def reference(self, t: float, position=REF, velocity=REF_V) -> None:
-        count = self.node._reference_age._last
+        count = self.node.references_received
         self.references.publish(make_joint_state(stamp(t), position, velocity))
-        self.ros.spin_until(lambda: self.node._reference_age._last != count, message='ref')
+        self.ros.spin_until(lambda: self.node.references_received > count, message='ref')
 
     def step(self, t: float, theta=THETA, dtheta=DTHETA) -> np.ndarray:
         """Publish one state and return the torque command it produced."""
-        loops = self.node._loops
+        loops = self.node.loops
         self.torques.clear()
         self.states.publish(make_joint_state(stamp(t), theta, dtheta))
-        self.ros.spin_until(lambda: self.node._loops > loops, message='control step')
+        self.ros.spin_until(lambda: self.node.loops > loops, message='control step')
         return self.answer()
 
     def answer(self) -> np.ndarray:
@@ -196,7 +196,7 @@ def test_torque_is_limited(ros):
     rig.reference(10.0, np.full(5, 4.0 * DEG), np.zeros(5))
     torque = rig.step(10.0, np.full(5, -4.0 * DEG), np.zeros(5))
     assert np.max(np.abs(torque)) == pytest.approx(0.2)
-    assert rig.node._limit_hits[0] == 1
+    assert rig.node.limit_hits[0] == 1
 
 
 def test_bad_messages_are_refused_and_counted(ros):
@@ -210,10 +210,10 @@ def test_bad_messages_are_refused_and_counted(ros):
     # One at a time: the controller keeps only the newest joint_states (NEWEST_QOS).
     for count, msg in enumerate(bad, start=1):
         rig.states.publish(msg)
-        ros.spin_until(lambda count=count: rig.node._refused_states == count,
+        ros.spin_until(lambda count=count: rig.node.refused_states == count,
                        message=f'{count} refusals')
-    assert 'velocity' in rig.node._last_refusal
-    assert rig.node._loops == 1
+    assert 'velocity' in rig.node.last_refusal
+    assert rig.node.loops == 1
 
 
 def test_stale_joint_states_give_zeros_within_100_ms_and_error_then_recover(ros):
@@ -314,24 +314,24 @@ def test_wait_for_reference_pairs_each_state_with_the_reference_for_its_stamp(ro
     expected = core().compute(THETA, DTHETA, REF + REF_V * 0.001, REF_V).torque
     np.testing.assert_allclose(torque, expected, rtol=0, atol=1e-12)
     # A state at the next reference's stamp waits for that reference.
-    loops = rig.node._loops
+    loops = rig.node.loops
     rig.torques.clear()
     rig.states.publish(make_joint_state(stamp(10.004), THETA, DTHETA))
-    ros.spin_until(lambda: rig.node._pending_state is not None, message='the state to wait')
+    ros.spin_until(lambda: rig.node.holding_state, message='the state to wait')
     ros.spin_for(0.03)
-    assert rig.node._loops == loops  # still waiting (< 0.1 s)
+    assert rig.node.loops == loops  # still waiting (< 0.1 s)
     later = REF + 0.001
     rig.references.publish(make_joint_state(stamp(10.004), later, REF_V))
-    ros.spin_until(lambda: rig.node._loops > loops, message='the answer after the reference')
+    ros.spin_until(lambda: rig.node.loops > loops, message='the answer after the reference')
     expected = core().compute(THETA, DTHETA, later, REF_V).torque
     np.testing.assert_allclose(rig.answer(), expected, rtol=0, atol=1e-12)
     # No reference comes: after 0.1 s of steady time the state is answered anyway.
-    loops = rig.node._loops
+    loops = rig.node.loops
     waited = time.monotonic()
     rig.states.publish(make_joint_state(stamp(10.006), THETA, DTHETA))
-    ros.spin_until(lambda: rig.node._loops > loops, timeout=2.0, message='the timed-out answer')
+    ros.spin_until(lambda: rig.node.loops > loops, timeout=2.0, message='the timed-out answer')
     assert time.monotonic() - waited >= 0.1
-    assert rig.node._reference_timeouts == 1
+    assert rig.node.reference_wait_timeouts == 1
 
 
 def test_without_wait_for_reference_a_state_is_answered_at_once(ros):
@@ -350,11 +350,11 @@ def test_a_held_state_is_answered_inside_the_stale_input_stop(ros):
     rig.reference(10.000)
     rig.reference(10.002)
     rig.step(10.003)
-    loops = rig.node._loops
+    loops = rig.node.loops
     rig.torques.clear()
     sent = time.monotonic()
     rig.states.publish(make_joint_state(stamp(10.004), THETA, DTHETA))
-    ros.spin_until(lambda: rig.node._loops > loops, timeout=2.0, message='the held answer')
+    ros.spin_until(lambda: rig.node.loops > loops, timeout=2.0, message='the held answer')
     answered = time.monotonic()
     ros.spin_until(lambda: any(not any(item.msg.effort) for item in rig.torques.items),
                    timeout=2.0, message='the stale-input zeros')

@@ -61,11 +61,8 @@ another clock (WARN on /diagnostics and in the log, naming the fix).
 
 from __future__ import annotations
 
-import collections
 import math
-import statistics
 import time
-from collections.abc import Sequence
 from typing import Any
 
 from rcl_interfaces.msg import SetParametersResult
@@ -85,6 +82,21 @@ from spine_control.core.control import (
 from spine_control.core.parameter_spec import list_lengths, list_ranges, render_help
 from spine_control.core.params import N_JOINTS, ConfigError, load_spine_params
 from spine_control.core.prediction import MAX_HORIZON_S, DelayCompensator
+from spine_control.core.reference import (  # noqa: F401 - the constants stay public here
+    CLOCK_AHEAD_S,
+    CLOCK_BEHIND_S,
+    DEFAULT_PERIOD_S,
+    MAX_ACCELERATION_DT_S,
+    MAX_EXTRAPOLATION_S,
+    REFERENCE_GAPS,
+    REFERENCE_WAIT_S,
+    STAMP_TOLERANCE_S,
+    STATE_GAPS,
+    LoopPeriod,
+    ReferenceTrack,
+    ReferenceWait,
+    clock_mismatch,
+)
 from spine_control.nodes.common import (
     CONTROL_QOS,
     JOINT_NAMES,
@@ -108,27 +120,8 @@ from spine_control.nodes.parameters import (
 NODE_NAME = 'joint_controller'
 WATCHDOG_PERIOD_S = 0.01
 """Watchdog timer period on the steady clock, s (100 Hz)."""
-MAX_EXTRAPOLATION_S = 0.05
-"""Upper clamp of the reference extrapolation interval, s."""
 REFERENCE_STALE_S = 0.5
 """A reference older than this (steady clock) is held at its last position, s."""
-MAX_ACCELERATION_DT_S = 0.1
-"""Consecutive references further apart than this give no acceleration estimate, s."""
-REFERENCE_WAIT_S = 0.1
-"""``wait_for_reference``: longest wait (steady clock) for a state's reference, s (and at most
-half of ``input_timeout_s``)."""
-REFERENCE_GAPS = 8
-"""Recent reference-stamp gaps whose minimum is taken as the generator's period."""
-STATE_GAPS = 15
-"""Recent state-stamp gaps whose median is taken as the loop period."""
-STAMP_TOLERANCE_S = 1e-6
-"""Stamps closer than this count as equal, s."""
-DEFAULT_PERIOD_S = 0.001
-"""Loop period assumed until two joint_states have given it, s."""
-CLOCK_AHEAD_S = 1.0
-"""joint_states stamped this far ahead of the node's own clock are on another clock, s."""
-CLOCK_BEHIND_S = 10.0
-"""... or this far behind it: far beyond any lateness of a starved machine, s."""
 
 LIST_RANGES = list_ranges(JOINT_CONTROLLER)
 LIST_LENGTHS = list_lengths(JOINT_CONTROLLER)
@@ -181,17 +174,12 @@ class JointControllerNode(Node):
         timeout = self.get_parameter('input_timeout_s').value
         self._states_age = StaleInput(timeout)
         self._reference_age = StaleInput(REFERENCE_STALE_S)
-        self._ref_position: tuple[float, ...] | None = None
-        self._ref_velocity: tuple[float, ...] = _ZEROS
-        self._ref_acceleration: tuple[float, ...] = _ZEROS
-        self._ref_stamp = 0.0
-        self._ref_from_generator = False
-        self._ref_gaps: collections.deque[float] = collections.deque(maxlen=REFERENCE_GAPS)
+        self._reference = ReferenceTrack(N_JOINTS)
         self._wait_for_reference = bool(self.get_parameter('wait_for_reference').value)
-        self._pending_state: tuple[JointSample, float] | None = None
-        self._reference_timeouts = 0
+        self._reference_wait: ReferenceWait[JointSample] = ReferenceWait()
 
         self._loops = 0
+        self._references = 0
         self._limit_hits = [0] * N_JOINTS
         self._refused_states = 0
         self._refused_references = 0
@@ -205,11 +193,8 @@ class JointControllerNode(Node):
         # Stale-input zeros answer no state: stamp 0, no look-up angle.
         self._zero_msg = encode_joint_state(
             JointStateData(0, 0, '', JOINT_NAMES, (), (), _ZEROS))
-        self._period_s = DEFAULT_PERIOD_S
-        self._state_gaps: collections.deque[float] = collections.deque(maxlen=STATE_GAPS)
-        self._last_state_stamp = -math.inf
+        self._loop_period = LoopPeriod()
         self._last_state_steady = 0.0
-        self._clock_offset_s = 0.0  # this node's clock minus the states' stamps, s
 
         # Raw subscriptions and bytes publishing: see nodes.common, "raw messages".
         self._publisher = self.create_publisher(
@@ -269,6 +254,43 @@ class JointControllerNode(Node):
         """The core controller in use (rebuilt on every accepted parameter change)."""
         return self._controller
 
+    # ------------------------------------------------------------------ counters (read only)
+
+    @property
+    def loops(self) -> int:
+        """Control steps taken (torque commands that answered a state)."""
+        return self._loops
+
+    @property
+    def references_received(self) -> int:
+        """joint_reference messages accepted."""
+        return self._references
+
+    @property
+    def limit_hits(self) -> tuple[int, ...]:
+        """Control steps whose torque was limited, per joint."""
+        return tuple(self._limit_hits)
+
+    @property
+    def refused_states(self) -> int:
+        """joint_states messages refused (malformed, missing joint, NaN, no velocity)."""
+        return self._refused_states
+
+    @property
+    def last_refusal(self) -> str:
+        """'topic: reason' of the last refused message ('' if none)."""
+        return self._last_refusal
+
+    @property
+    def holding_state(self) -> bool:
+        """``wait_for_reference``: whether a state is waiting for its reference."""
+        return self._reference_wait.pending is not None
+
+    @property
+    def reference_wait_timeouts(self) -> int:
+        """``wait_for_reference``: states answered without their reference."""
+        return self._reference_wait.timeouts
+
     # ------------------------------------------------------------------ inputs
 
     def _refuse(self, topic: str, error: Exception) -> None:
@@ -284,34 +306,16 @@ class JointControllerNode(Node):
             self._refused_references += 1
             self._refuse('joint_reference', error)
             return
-        velocity = reference.velocity or _ZEROS
-        stamp = reference.stamp_s
-        if self._ref_from_generator:
-            dt = stamp - self._ref_stamp
-            if 0.0 < dt <= MAX_ACCELERATION_DT_S:
-                self._ref_acceleration = tuple(
-                    (new - old) / dt for new, old in zip(velocity, self._ref_velocity, strict=True))
-            elif dt != 0.0:
-                self._ref_acceleration = _ZEROS
-            if dt > 0.0:
-                self._ref_gaps.append(dt)
-        self._ref_position = reference.position
-        self._ref_velocity = velocity
-        self._ref_stamp = stamp
-        self._ref_from_generator = True
+        self._reference.update(reference.position, reference.velocity, reference.stamp_s)
         self._reference_age.mark()
-        pending = self._pending_state
-        if pending is not None and not self._reference_behind(pending[0].stamp_s):
-            self._pending_state = None
-            self._control(pending[0])
+        self._references += 1
+        pending = self._reference_wait.pending
+        if pending is not None and not self._reference_behind(pending.stamp_s):
+            self._control(self._reference_wait.release())
 
     def _reference_behind(self, stamp: float) -> bool:
-        """Whether the generator has not yet published the reference for a state at ``stamp``
-        (s): the newest reference is a whole reference period (the shortest recent gap
-        between reference stamps) or more before it. Never while the reference is stale."""
-        if not (self._ref_from_generator and self._ref_gaps) or self._reference_age.is_stale:
-            return False
-        return self._ref_stamp + min(self._ref_gaps) - STAMP_TOLERANCE_S < stamp
+        """Whether the reference for a state at ``stamp`` (s) has not been published yet."""
+        return self._reference.is_behind(stamp, self._reference_age.is_stale)
 
     def _on_joint_states(self, data: bytes) -> None:
         try:
@@ -321,23 +325,11 @@ class JointControllerNode(Node):
             self._refuse('joint_states', error)
             return
         self._states_age.mark()
-        if self._pending_state is not None:  # a newer state: answer the waiting one as is
-            self._answer_pending()
+        if self._reference_wait.pending is not None:  # a newer state: answer the waiting one
+            self._control(self._reference_wait.give_up())
         if self._wait_for_reference and self._reference_behind(state.stamp_s):
-            self._pending_state = (state, time.monotonic())
+            self._reference_wait.hold(state, time.monotonic())
             return
-        self._control(state)
-
-    def _reference_wait_s(self) -> float:
-        """Longest hold of a state for its reference (steady clock), s: well inside the
-        stale-input stop, so a held state is never answered after its zeros began."""
-        return min(REFERENCE_WAIT_S, 0.5 * self._states_age.timeout_s)
-
-    def _answer_pending(self) -> None:
-        """Control with the waiting state now, on the reference extrapolated to its stamp."""
-        state, _ = self._pending_state
-        self._pending_state = None
-        self._reference_timeouts += 1
         self._control(state)
 
     def _on_loop_latency(self, msg: Float64) -> None:
@@ -348,46 +340,20 @@ class JointControllerNode(Node):
         """The latency to compensate, s: the parameter, or the plant's measurement."""
         return self._latency_s if self._latency_s >= 0.0 else self._measured_latency_s
 
-    def _note_stamp(self, stamp: float) -> None:
-        """Track the loop period (the median of recent gaps between state stamps: a host
-        stamps a serial STATE when it reads it, with jitter) and when the state arrived, for
-        the clock check of the diagnostics."""
-        gap = stamp - self._last_state_stamp
-        if 0.0 < gap <= MAX_EXTRAPOLATION_S:
-            self._state_gaps.append(gap)
-            self._period_s = statistics.median(self._state_gaps)
-        self._last_state_stamp = stamp
-        self._last_state_steady = time.monotonic()
-
-    def _reference_at(self, t: float) -> tuple[Sequence[float], ...]:
-        """Reference position, velocity and acceleration at ``t`` (s), extrapolated from
-        the newest joint_reference, forward or back by at most MAX_EXTRAPOLATION_S: a
-        plant's stamps trail the wall clock by its step and scheduling lag, so the newest
-        reference can be newer than the time wanted, and using it as is would lead the
-        motion (measured: a uniform 8 % RMS error in the real-time swing)."""
-        if self._ref_from_generator and self._reference_age.is_stale:
-            return self._ref_position, _ZEROS, _ZEROS
-        dt = min(max(t - self._ref_stamp, -MAX_EXTRAPOLATION_S), MAX_EXTRAPOLATION_S)
-        velocity, acceleration = self._ref_velocity, self._ref_acceleration
-        position = [p + (v + 0.5 * a * dt) * dt
-                    for p, v, a in zip(self._ref_position, velocity, acceleration, strict=True)]
-        velocity = [v + a * dt for v, a in zip(velocity, acceleration, strict=True)]
-        return position, velocity, acceleration
-
     def _control(self, state: JointSample) -> None:
         """One control step for the measured ``state``."""
         stamp = state.stamp_s
-        self._note_stamp(stamp)
-        if self._ref_position is None:
-            # No reference yet: hold the first measured position.
-            self._ref_position = state.position
-            self._ref_stamp = stamp
+        self._loop_period.note(stamp)
+        self._last_state_steady = time.monotonic()  # for the clock check of the diagnostics
+        self._reference.hold(state.position, stamp)
         if self._compensate:
             theta, dtheta, horizon = self._compensator.predict(
-                stamp, state.position, state.velocity, self._period_s, self._latency())
+                stamp, state.position, state.velocity, self._loop_period.period_s,
+                self._latency())
         else:
             theta, dtheta, horizon = state.position, state.velocity, 0.0
-        theta_ref, dtheta_ref, ddtheta_ref = self._reference_at(stamp + horizon)
+        theta_ref, dtheta_ref, ddtheta_ref = self._reference.at(
+            stamp + horizon, self._reference_age.is_stale)
         torque = self._torque
         limited = self._controller.torque_into(
             theta, dtheta, theta_ref, dtheta_ref, ddtheta_ref, torque)
@@ -402,9 +368,8 @@ class JointControllerNode(Node):
                 self._limit_hits[k] += limited >> k & 1
 
     def _on_watchdog(self) -> None:
-        pending = self._pending_state
-        if pending is not None and time.monotonic() - pending[1] >= self._reference_wait_s():
-            self._answer_pending()
+        if self._reference_wait.overdue(time.monotonic(), self._states_age.timeout_s):
+            self._control(self._reference_wait.give_up())
         if self._states_age.is_stale:
             self._publisher.publish(self._zero_msg)
             self._stale_zeros += 1
@@ -416,19 +381,12 @@ class JointControllerNode(Node):
     def _clock_mismatch(self) -> str:
         """A warning when the joint_states are stamped on another clock than this node's
         ('' when they agree or none arrived): references and latency need one clock."""
-        if not math.isfinite(self._last_state_stamp):
+        stamp = self._loop_period.last_stamp_s
+        if not math.isfinite(stamp):
             return ''
         now = self.get_clock().now().nanoseconds * 1e-9
         arrival = now - (time.monotonic() - self._last_state_steady)
-        offset = arrival - self._last_state_stamp
-        if -CLOCK_AHEAD_S <= offset <= CLOCK_BEHIND_S:
-            return ''
-        on_sim_time = self.get_parameter('use_sim_time').value
-        fix = ('run the plant on the same clock (sim_plant paced, or its /clock)' if on_sim_time
-               else 'start this node with use_sim_time:=true')
-        return (f'joint_states stamped {self._last_state_stamp:.3f} s but this node\'s clock '
-                f'reads {arrival:.3f} s at their arrival ({offset:+.1f} s): another clock; '
-                f'{fix}')
+        return clock_mismatch(stamp, arrival, bool(self.get_parameter('use_sim_time').value))
 
     def _refresh_diagnostics(self) -> None:
         age = self._states_age.age_s()
@@ -443,7 +401,7 @@ class JointControllerNode(Node):
                 f'joint_states stale for {age * 1e3:.0f} ms: zero torque')
         elif mismatch:
             level, message = Diagnostics.WARN, mismatch
-        elif not self._ref_from_generator:
+        elif not self._reference.from_generator:
             level, message = Diagnostics.OK, 'no joint_reference yet: holding the first position'
         elif self._reference_age.is_stale:
             level, message = Diagnostics.WARN, (
@@ -469,11 +427,11 @@ class JointControllerNode(Node):
             inertial_feedforward=options.inertial_feedforward,
             dynamics_model=self.get_parameter('dynamics_model').value,
             wait_for_reference=self._wait_for_reference,
-            reference_wait_timeouts=self._reference_timeouts,
+            reference_wait_timeouts=self._reference_wait.timeouts,
             delay_compensation=self._compensate,
             latency_compensated_ms=self._latency() * 1e3 if self._compensate else 0.0,
             latency_measured_ms=self._measured_latency_s * 1e3,
-            loop_period_ms=self._period_s * 1e3,
+            loop_period_ms=self._loop_period.period_s * 1e3,
             observer_restarts=self._compensator.restarts,
         )
 
