@@ -9,6 +9,7 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
+from spine_control.core.joint_trajectory import Waypoint, WaypointTrajectory
 from spine_control.core.trajectory import (
     DEFAULT_POSITION_LIMIT_RAD,
     MIN_MOVE_DURATION_S,
@@ -18,8 +19,6 @@ from spine_control.core.trajectory import (
     TrajectoryError,
     TrajectoryPoint,
     WaveMotion,
-    Waypoint,
-    WaypointTrajectory,
     stop_from,
 )
 

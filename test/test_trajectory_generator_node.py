@@ -24,9 +24,11 @@ from std_msgs.msg import Float64MultiArray
 from std_srvs.srv import Trigger
 from trajectory_msgs.msg import JointTrajectory, JointTrajectoryPoint
 
+from spine_control.core.joint_trajectory import ChainedTrajectory
 from spine_control.core.trajectory import SetpointMove, WaveMotion, stop_from
-from spine_control.nodes.common import JOINT_NAMES, ParameterError, make_joint_state
-from spine_control.nodes.trajectory_generator import ChainedTrajectory, TrajectoryGeneratorNode
+from spine_control.nodes.common import JOINT_NAMES, make_joint_state
+from spine_control.nodes.parameters import ParameterError
+from spine_control.nodes.trajectory_generator import TrajectoryGeneratorNode
 
 DOMAIN_ID = domain_id_for(__file__)
 NAME = '/spine/trajectory_generator'

@@ -31,7 +31,6 @@ from __future__ import annotations
 
 import math
 from abc import ABC, abstractmethod
-from collections.abc import Sequence
 from dataclasses import dataclass
 
 import numpy as np
@@ -191,21 +190,6 @@ def _quintic_coefficients(
     c4 = (-15.0 * d_p + 7.0 * d_v * t - d_a * t * t) / t**4
     c5 = (6.0 * d_p - 3.0 * d_v * t + 0.5 * d_a * t * t) / t**5
     return np.vstack([c0, c1, c2, c3, c4, c5])
-
-
-def _cubic_coefficients(
-    p0: FloatArray, v0: FloatArray, p1: FloatArray, v1: FloatArray, duration: float
-) -> FloatArray:
-    t = duration
-    c2 = (3.0 * (p1 - p0) - (2.0 * v0 + v1) * t) / t**2
-    c3 = (2.0 * (p0 - p1) + (v0 + v1) * t) / t**3
-    zero = np.zeros_like(p0)
-    return np.vstack([p0, v0, c2, c3, zero, zero])
-
-
-def _linear_coefficients(p0: FloatArray, p1: FloatArray, duration: float) -> FloatArray:
-    zero = np.zeros_like(p0)
-    return np.vstack([p0, (p1 - p0) / duration, zero, zero, zero, zero])
 
 
 def _evaluate(coefficients: FloatArray, tau: float) -> TrajectoryPoint:
@@ -494,133 +478,6 @@ class Hold(Trajectory):
 
     def sample(self, t: float) -> TrajectoryPoint:
         return self._point
-
-
-@dataclass(frozen=True)
-class Waypoint:
-    """One point of a :class:`WaypointTrajectory` (like trajectory_msgs/JointTrajectoryPoint).
-
-    Attributes:
-        time_from_start: s after the trajectory's start time, >= 0.
-        positions: rad, (5,).
-        velocities: rad/s, (5,) or None.
-        accelerations: rad/s², (5,) or None (requires velocities).
-    """
-
-    time_from_start: float
-    positions: ArrayLike
-    velocities: ArrayLike | None = None
-    accelerations: ArrayLike | None = None
-
-
-class WaypointTrajectory(Trajectory):
-    """Waypoints interpolated with joint_trajectory_controller semantics.
-
-    The first segment runs from ``start_state`` at ``start_time`` to the first point. The
-    fields given decide the spline, the same for every segment (all points must give the same
-    fields): positions only → linear (velocity = the segment's slope, zero acceleration);
-    positions + velocities → cubic Hermite; + accelerations → quintic. ``start_state``
-    supplies the start velocity/acceleration. A first point at ``time_from_start == 0``
-    replaces the start state (no first segment). Before ``start_time`` the start positions
-    are held at rest; at and after the last point its positions are held at rest.
-
-    Args:
-        points: at least one :class:`Waypoint`; strictly increasing ``time_from_start``.
-        start_time: s.
-        start_state: the current reference state; positions within range.
-        position_limit_rad: joint range, rad, > 0.
-
-    Raises:
-        TrajectoryError: naming ``points[i].<field>`` (or ``start_state``) for NaN/inf, wrong
-            lengths, inconsistent fields, non-increasing times, positions beyond the range,
-            or splines that overshoot the range between points.
-    """
-
-    def __init__(
-        self,
-        points: Sequence[Waypoint],
-        start_time: float,
-        start_state: TrajectoryPoint,
-        *,
-        position_limit_rad: float = DEFAULT_POSITION_LIMIT_RAD,
-    ) -> None:
-        limit = _limit(position_limit_rad)
-        self._t0 = _scalar('start_time', start_time)
-        if not isinstance(start_state, TrajectoryPoint):
-            raise TrajectoryError(f'start_state: expected a TrajectoryPoint, got {start_state!r}')
-        _check_range('start_state.positions', start_state.positions, limit)
-        if len(points) == 0:
-            raise TrajectoryError('points: at least one point is required')
-        has_velocities = points[0].velocities is not None
-        has_accelerations = points[0].accelerations is not None
-
-        times: list[float] = []
-        states: list[TrajectoryPoint] = []
-        zero = np.zeros(N_JOINTS)
-        for i, point in enumerate(points):
-            name = f'points[{i}]'
-            t = _scalar(f'{name}.time_from_start', point.time_from_start, minimum=0.0)
-            if times and t <= times[-1]:
-                raise TrajectoryError(
-                    f'{name}.time_from_start: must be > the previous point\'s {times[-1]}, got {t}'
-                )
-            if (point.velocities is not None) != has_velocities:
-                raise TrajectoryError(
-                    f'{name}.velocities: every point must give velocities or none'
-                )
-            if (point.accelerations is not None) != has_accelerations:
-                raise TrajectoryError(
-                    f'{name}.accelerations: every point must give accelerations or none'
-                )
-            if has_accelerations and not has_velocities:
-                raise TrajectoryError(f'{name}.accelerations: given without velocities')
-            p = _vector(f'{name}.positions', point.positions)
-            _check_range(f'{name}.positions', p, limit)
-            v = _vector(f'{name}.velocities', point.velocities) if has_velocities else zero
-            a = _vector(f'{name}.accelerations', point.accelerations) if has_accelerations else zero
-            times.append(t)
-            states.append(TrajectoryPoint(p, v, a))
-
-        if times[0] > 0.0:
-            times.insert(0, 0.0)
-            states.insert(0, start_state)
-        self._times = np.array(times)
-        self._states = states
-        self._segments: list[FloatArray] = []
-        for i in range(len(times) - 1):
-            a, b, dt = states[i], states[i + 1], times[i + 1] - times[i]
-            if has_accelerations:
-                c = _quintic_coefficients(
-                    a.positions, a.velocities, a.accelerations,
-                    b.positions, b.velocities, b.accelerations, dt,
-                )
-            elif has_velocities:
-                c = _cubic_coefficients(a.positions, a.velocities, b.positions, b.velocities, dt)
-            else:
-                c = _linear_coefficients(a.positions, b.positions, dt)
-            point_index = i + len(points) - (len(times) - 1)
-            _check_polynomial_range(f'points[{point_index}].positions', c, dt, limit)
-            self._segments.append(c)
-        self._before = TrajectoryPoint.at_rest(start_state.positions)
-        self._after = TrajectoryPoint.at_rest(states[-1].positions)
-
-    @property
-    def start_time(self) -> float:
-        """s."""
-        return self._t0
-
-    @property
-    def end_time(self) -> float:
-        return self._t0 + float(self._times[-1])
-
-    def sample(self, t: float) -> TrajectoryPoint:
-        tau = t - self._t0
-        if tau < 0.0:
-            return self._before
-        if tau >= self._times[-1]:
-            return self._after
-        i = int(np.searchsorted(self._times, tau, side='right')) - 1
-        return _evaluate(self._segments[i], tau - float(self._times[i]))
 
 
 _STOP_PEAK_DECEL_FACTOR = 1.5

@@ -56,17 +56,15 @@ from std_srvs.srv import Trigger
 from trajectory_msgs.msg import JointTrajectory
 
 from spine_control.core.cdr import JointStateCodec
+from spine_control.core.joint_trajectory import ChainedTrajectory, Waypoint, schedule_waypoints
 from spine_control.core.parameter_spec import render_help
 from spine_control.core.params import N_JOINTS
 from spine_control.core.trajectory import (
-    Hold,
     SetpointMove,
     Trajectory,
     TrajectoryError,
     TrajectoryPoint,
     WaveMotion,
-    Waypoint,
-    WaypointTrajectory,
     stop_from,
 )
 from spine_control.nodes.common import (
@@ -90,31 +88,11 @@ MOTION_FIELDS = ('amplitude_rad', 'frequency_hz', 'phase_shift_rad', 'cycles')
 """Elements of a ``motion_command``."""
 
 _AT_REST_RAD_S = 1e-9
-_SAME_POSITION_RAD = 1e-6
 _LOG_THROTTLE_S = 0.5
 BACKWARD_RUN = 5
 """In ``follow_joint_states`` mode, joint_states stamped behind the reference time are refused
 (a foreign or hand-made message, e.g. stamp 0) unless this many come in a row, each later than
 the one before: that is a restarted plant, whose time starts again."""
-
-
-class ChainedTrajectory(Trajectory):
-    """``first`` before ``switch_time`` (s), ``second`` from then on.
-
-    The caller builds ``second`` from ``first.sample(switch_time)`` so the join is continuous.
-    """
-
-    def __init__(self, first: Trajectory, second: Trajectory, switch_time: float) -> None:
-        self.first = first
-        self.second = second
-        self.switch_time = float(switch_time)
-
-    @property
-    def end_time(self) -> float | None:
-        return self.second.end_time
-
-    def sample(self, t: float) -> TrajectoryPoint:
-        return self.first.sample(t) if t < self.switch_time else self.second.sample(t)
 
 
 class TrajectoryGeneratorNode(Node):
@@ -461,7 +439,7 @@ class TrajectoryGeneratorNode(Node):
         start = now if stamp == 0.0 else stamp
         # JTC: a future trajectory waits while the current motion goes on.
         current = self._reference_at(max(start, now))
-        raw: list[tuple[float, np.ndarray, np.ndarray | None, np.ndarray | None]] = []
+        waypoints: list[Waypoint] = []
         for i, point in enumerate(msg.points):
             field = f'points[{i}]'
             tfs = point.time_from_start.sec + point.time_from_start.nanosec * 1e-9
@@ -479,31 +457,11 @@ class TrajectoryGeneratorNode(Node):
                 accelerations[index] = finite_vector(
                     point.accelerations, len(names), f'{field}.accelerations'
                 )
-            raw.append((tfs, positions, velocities, accelerations))
-        if start < now:
-            raw = [(start + tfs - now, *rest) for tfs, *rest in raw if start + tfs > now]
-            if not raw:
-                raise MessageError('header.stamp: the whole trajectory lies in the past')
-            start = now
-        first_tfs, first_positions = raw[0][0], raw[0][1]
-        if first_tfs <= 0.0 and np.max(np.abs(first_positions - current.positions)) > (
-            _SAME_POSITION_RAD
-        ):
-            raise MessageError(
-                'points[0].time_from_start: 0 with positions away from the current reference '
-                'would make the reference jump'
-            )
-        waypoints = [Waypoint(tfs, p, v, a) for tfs, p, v, a in raw]
-        trajectory: Trajectory = WaypointTrajectory(
-            waypoints, start, current, position_limit_rad=self._limit_rad
-        )
-        if start > now:
-            first = self._trajectory if self._trajectory is not None else Hold(
-                current.positions, position_limit_rad=self._limit_rad
-            )
-            trajectory = ChainedTrajectory(first, trajectory, start)
+            waypoints.append(Waypoint(tfs, positions, velocities, accelerations))
+        trajectory, count, start = schedule_waypoints(
+            waypoints, start, now, current, self._trajectory, position_limit_rad=self._limit_rad)
         self._set_trajectory(
-            trajectory, f'joint_trajectory of {len(waypoints)} points from t = {start:.3f} s'
+            trajectory, f'joint_trajectory of {count} points from t = {start:.3f} s'
         )
 
     def _on_stop(self, request: Trigger.Request, response: Trigger.Response) -> Trigger.Response:
