@@ -54,7 +54,7 @@ class Rig:
         # then on match answers by count (one publisher: in-order, reliable delivery).
         self.state(np.zeros(5))
         self.torques.publish(torque_command([0.0] * 5))
-        ros.spin_until(lambda: self.node._commands == 1, message='priming command')
+        ros.spin_until(lambda: self.node.commands == 1, message='priming command')
         self._wait_quiet()
         self.base = self.published() - len(self.currents)
 
@@ -66,12 +66,12 @@ class Rig:
         self.ros.spin_until(quiet, timeout=10.0, message='quiet output')
 
     def published(self) -> int:
-        return self.node._commands + self.node._stale_zeros
+        return self.node.commands + self.node.stale_zero_commands
 
     def state(self, theta) -> None:
-        before = self.node._states_age._last
+        before = self.node.states_received
         self.states.publish(make_joint_state(Time(), theta, np.zeros(5)))
-        self.ros.spin_until(lambda: self.node._states_age._last != before, message='state')
+        self.ros.spin_until(lambda: self.node.states_received > before, message='state')
 
     def command(self, torque, **fields) -> np.ndarray:
         """Publish a torque command and return the currents published in answer to it."""
@@ -98,8 +98,8 @@ def test_output_equals_core_allocate_and_respects_the_limits(ros):
         assert np.all(pairs >= 0.0) and np.all(pairs <= 3.0)
         assert not np.any((pairs[:, 0] > 0) & (pairs[:, 1] > 0))
     assert list(rig.currents.last.name) == list(COIL_LAYOUT)
-    assert sum(rig.node._current_limit_hits) > 0
-    assert sum(rig.node._torque_limit_hits) > 0
+    assert sum(rig.node.current_limit_hits) > 0
+    assert sum(rig.node.torque_limit_hits) > 0
 
 
 def test_a_coil2_map_of_its_own_is_allocated_with(ros, tmp_path):
@@ -156,13 +156,13 @@ def test_bad_torque_commands_are_refused_naming_the_field(ros):
     rig = Rig(ros)
     rig.state(np.zeros(5))
     rig.torques.publish(torque_command([0.1, 0.1, 0.1, 0.1], names=JOINTS[:4]))
-    ros.spin_until(lambda: rig.node._refused_commands == 1, message='refusal')
-    commands = rig.node._commands
-    assert "missing 'joint_5'" in rig.node._last_refusal
+    ros.spin_until(lambda: rig.node.refused_commands == 1, message='refusal')
+    commands = rig.node.commands
+    assert "missing 'joint_5'" in rig.node.last_refusal
     rig.torques.publish(torque_command([0.1, math.nan, 0.1, 0.1, 0.1]))
-    ros.spin_until(lambda: rig.node._refused_commands == 2, message='refusal')
-    assert 'effort[1]' in rig.node._last_refusal
-    assert rig.node._commands == commands
+    ros.spin_until(lambda: rig.node.refused_commands == 2, message='refusal')
+    assert 'effort[1]' in rig.node.last_refusal
+    assert rig.node.commands == commands
 
 
 def test_stale_inputs_give_zeros_within_100_ms_and_error(ros):
@@ -205,7 +205,7 @@ def test_messages_as_ros2_topic_pub_sends_them_are_accepted(ros):
     ros.wait_for_subscribers(publisher)
     rig.state(np.zeros(5))
     publisher.publish(torque_command([0.2, 0.0, -0.2, 0.0, 0.0]))
-    ros.spin_until(lambda: rig.node._commands == 2
+    ros.spin_until(lambda: rig.node.commands == 2
                    and len(rig.currents) + rig.base >= rig.published(), message='accepted')
     currents = np.array(rig.currents.last.effort).reshape(5, 2)
     assert currents[0, 0] > 0 and currents[2, 1] > 0 and currents[0, 1] == 0
@@ -236,7 +236,7 @@ def test_allocates_at_the_commands_angle_and_copies_its_stamp(ros):
     np.testing.assert_allclose(currents, flatten_currents(expected), rtol=0, atol=1e-12)
     stamp = rig.currents.last.header.stamp
     assert (stamp.sec, stamp.nanosec) == (12, 3_000_000)
-    assert rig.node._commands_with_angle >= 1
+    assert rig.node.commands_with_angle >= 1
 
 
 def test_joint_states_are_dropped_while_commands_carry_angles_and_taken_back_after(ros):
@@ -247,15 +247,17 @@ def test_joint_states_are_dropped_while_commands_carry_angles_and_taken_back_aft
     angle = np.full(5, 1.0 * DEG)
     for _ in range(ANGLE_RUN):
         rig.command([0.1] * 5, position=angle)
-    assert not rig.node._needs_states()
+    assert not rig.node.joint_states_subscribed
     assert all(sub.topic_name != '/spine/joint_states' for sub in rig.node.subscriptions)
+    diagnostics = ros.record(DiagnosticArray, '/diagnostics')
     assert np.max(rig.command([0.1] * 5)) == 0.0  # no measured angle yet
-    assert rig.node._needs_states()
+    assert rig.node.joint_states_subscribed
     # It had states before it dropped them: stale, not "none yet" (a dead plant, found by
     # the controller's zeros, which come without angles).
-    rig.node._refresh_diagnostics()
-    assert rig.node._diagnostics._message == (
-        'joint_states stale: none since it was subscribed again: zero current')
+    ros.spin_until(lambda: any(
+        'joint_states stale: none since it was subscribed again' in status.message
+        for status in diagnostic_status(diagnostics, '/spine/current_allocator')),
+        timeout=5.0, message='the diagnostics of the states subscribed again')
     rig.state(np.zeros(5))
     currents = rig.command([0.1] * 5)
     expected = allocate([0.1] * 5, np.zeros(5), default_torque_map()).currents

@@ -47,10 +47,15 @@ from spine_control.nodes.common import (
     CONTROL_QOS,
     STREAM_QOS,
     JointStateReader,
-    MessageError,
 )
 from spine_control.nodes.executors import run_node
-from spine_control.nodes.health import Diagnostics, StaleInput, ZeroOutputSince, steady_clock
+from spine_control.nodes.health import (
+    Diagnostics,
+    RefusalLog,
+    StaleInput,
+    ZeroOutputSince,
+    steady_clock,
+)
 from spine_control.nodes.parameter_tables import (  # noqa: F401 - the limits stay public here
     CURRENT_ALLOCATOR,
     MAX_CURRENT_A,
@@ -108,14 +113,13 @@ class CurrentAllocatorNode(Node):
         self._theta: tuple[float, ...] | None = None
 
         self._commands = 0
+        self._states_received = 0
         self._current_limit_hits = [0] * N_JOINTS
         self._torque_limit_hits = [0] * N_JOINTS
         self._violations = 0
-        self._refused_commands = 0
-        self._refused_states = 0
         self._stale_zeros = 0
         self._zero_output = ZeroOutputSince()
-        self._last_refusal = ''
+        self._refusals = RefusalLog(self, _LOG_THROTTLE_S)
         self._states_reader = JointStateReader()
         self._torque_reader = JointStateReader(layout=('position', 'effort'),
                                                require_position=False, require_effort=True)
@@ -145,6 +149,53 @@ class CurrentAllocatorNode(Node):
         """The map whose 1 A curve the allocation uses."""
         return self._torque_map
 
+    # ------------------------------------------------------------------ counters (read only)
+
+    @property
+    def commands(self) -> int:
+        """Torque commands answered with currents."""
+        return self._commands
+
+    @property
+    def stale_zero_commands(self) -> int:
+        """All-zero current commands published for a stale or missing input."""
+        return self._stale_zeros
+
+    @property
+    def states_received(self) -> int:
+        """joint_states messages accepted."""
+        return self._states_received
+
+    @property
+    def current_limit_hits(self) -> tuple[int, ...]:
+        """Commands whose currents were limited, per joint."""
+        return tuple(self._current_limit_hits)
+
+    @property
+    def torque_limit_hits(self) -> tuple[int, ...]:
+        """Commands whose torque was limited, per joint."""
+        return tuple(self._torque_limit_hits)
+
+    @property
+    def refused_commands(self) -> int:
+        """joint_torque_command messages refused."""
+        return self._refusals.count('joint_torque_command')
+
+    @property
+    def last_refusal(self) -> str:
+        """'topic: reason' of the last refused message ('' if none)."""
+        return self._refusals.last
+
+    @property
+    def commands_with_angle(self) -> int:
+        """Torque commands that carried their own look-up angles."""
+        return self._commands_with_angle
+
+    @property
+    def joint_states_subscribed(self) -> bool:
+        """Whether joint_states is subscribed (commands come without their own angles)."""
+        return self._needs_states()
+
     def _apply_parameters(self, parameters: list[Parameter]) -> None:
         del parameters
         self._current_limit = float(self.get_parameter('current_limit_a').value)
@@ -153,12 +204,6 @@ class CurrentAllocatorNode(Node):
         self._torque_age.timeout_s = timeout
         self._states_age.timeout_s = timeout
 
-    def _refuse(self, topic: str, error: Exception) -> None:
-        self._last_refusal = f'{topic}: {error}'
-        count = self._refused_states + self._refused_commands
-        self.get_logger().warning(f'{topic} refused ({count} refused so far): {error}',
-                                  throttle_duration_sec=_LOG_THROTTLE_S)
-
     def _subscribe_states(self) -> None:
         self._states_age = StaleInput(self._torque_age.timeout_s)
         self._theta = None
@@ -166,13 +211,11 @@ class CurrentAllocatorNode(Node):
             JointState, 'joint_states', self._on_joint_states, CONTROL_QOS, raw=True)
 
     def _on_joint_states(self, data: bytes) -> None:
-        try:
-            state = self._states_reader.read(data)
-        except MessageError as error:
-            self._refused_states += 1
-            self._refuse('joint_states', error)
+        state = self._refusals.read(self._states_reader, data, 'joint_states')
+        if state is None:
             return
         self._states_age.mark()
+        self._states_received += 1
         self._theta = state.position
         self._theta_stamp_ns = state.stamp_ns
 
@@ -194,11 +237,8 @@ class CurrentAllocatorNode(Node):
         return sim_age_s > self._states_age.timeout_s
 
     def _on_torque_command(self, data: bytes) -> None:
-        try:
-            command = self._torque_reader.read(data)
-        except MessageError as error:
-            self._refused_commands += 1
-            self._refuse('joint_torque_command', error)
+        command = self._refusals.read(self._torque_reader, data, 'joint_torque_command')
+        if command is None:
             return
         self._torque_age.mark()
         # The controller sends the angle it expects when the command acts; a command without
@@ -281,9 +321,9 @@ class CurrentAllocatorNode(Node):
             current_limit_hits=self._current_limit_hits,
             torque_limit_hits=self._torque_limit_hits,
             output_violations=self._violations,
-            refused_torque_commands=self._refused_commands,
-            refused_joint_states=self._refused_states,
-            last_refusal=self._last_refusal or '-',
+            refused_torque_commands=self._refusals.count('joint_torque_command'),
+            refused_joint_states=self._refusals.count('joint_states'),
+            last_refusal=self._refusals.last or '-',
             torque_command_stale=self._torque_age.is_stale,
             joint_states_stale=self._needs_states() and self._states_age.is_stale,
             joint_states_subscribed=self._needs_states(),

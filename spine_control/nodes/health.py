@@ -1,20 +1,25 @@
 """Health of the spine nodes: input staleness, the safety stop's start, ``/diagnostics``.
 
 :class:`StaleInput` and :class:`ZeroOutputSince` run on the steady (monotonic) clock, also
-under ``use_sim_time``; :class:`Diagnostics` publishes one DiagnosticStatus per node.
+under ``use_sim_time``; :class:`Diagnostics` publishes one DiagnosticStatus per node;
+:class:`RefusalLog` counts and logs the input messages a node refuses.
 """
 
 from __future__ import annotations
 
 import math
 import time
-from collections.abc import Callable
-from typing import Any
+from collections.abc import Callable, Mapping
+from typing import Any, Protocol, TypeVar
 
 import numpy as np
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
 from rclpy.clock import Clock, ClockType
 from rclpy.node import Node
+
+from spine_control.core.errors import MessageError
+
+T = TypeVar('T')
 
 
 class StaleInput:
@@ -130,3 +135,67 @@ def _format_value(value: Any) -> str:
 def steady_clock() -> Clock:
     """A steady (monotonic) clock for watchdog timers: it runs on also under ``use_sim_time``."""
     return Clock(clock_type=ClockType.STEADY_TIME)
+
+
+class _Reader(Protocol[T]):
+    def read(self, data: bytes) -> T: ...
+
+
+REFUSAL_TEXT = '{topic} refused ({count} refused so far): {error}'
+"""The log line of a refused message (fields ``topic``, ``count``, ``error``)."""
+
+
+class RefusalLog:
+    """The input messages a node refuses (malformed, NaN, a missing field): counted per
+    topic, the last reason kept (``'topic: reason'``), each logged as a throttled warning.
+
+    Args:
+        node: whose logger warns.
+        throttle_s: least time between two warnings, s.
+        text: the warning, formatted with ``topic``, ``error`` and ``count``: the messages
+            refused so far on the topics of the same group.
+        groups: topic → group for ``count`` (topics not named share one group; ``None``:
+            every topic is counted together).
+    """
+
+    def __init__(self, node: Node, throttle_s: float, text: str = REFUSAL_TEXT,
+                 groups: Mapping[str, str] | None = None) -> None:
+        self._logger = node.get_logger()
+        self._throttle_s = throttle_s
+        self._text = text
+        self._groups = dict(groups or {})
+        self._counts: dict[str, int] = {}
+        self.last = ''
+        """``'topic: reason'`` of the last refused message, '' before the first."""
+
+    def count(self, *topics: str) -> int:
+        """Messages refused on ``topics`` (all topics when none is named)."""
+        if not topics:
+            return sum(self._counts.values())
+        return sum(self._counts.get(topic, 0) for topic in topics)
+
+    def refuse(self, topic: str, error: Exception) -> None:
+        """Count, keep and log one refused message on ``topic``."""
+        self._counts[topic] = self._counts.get(topic, 0) + 1
+        self.last = f'{topic}: {error}'
+        group = self._groups.get(topic, '')
+        count = sum(value for name, value in self._counts.items()
+                    if self._groups.get(name, '') == group)
+        self._logger.warning(self._text.format(topic=topic, count=count, error=error),
+                             throttle_duration_sec=self._throttle_s)
+
+    def read(self, reader: _Reader[T], data: bytes, topic: str) -> T | None:
+        """``reader.read(data)``, or ``None`` with the message refused (MessageError)."""
+        try:
+            return reader.read(data)
+        except MessageError as error:
+            self.refuse(topic, error)
+            return None
+
+    def attempt(self, topic: str, action: Callable[..., object], *args: Any,
+                errors: tuple[type[Exception], ...] = (MessageError,)) -> None:
+        """Run ``action(*args)``; the message is refused if it raises one of ``errors``."""
+        try:
+            action(*args)
+        except errors as error:
+            self.refuse(topic, error)

@@ -105,10 +105,15 @@ from spine_control.nodes.common import (
     STREAM_QOS,
     JointSample,
     JointStateReader,
-    MessageError,
 )
 from spine_control.nodes.executors import run_node
-from spine_control.nodes.health import Diagnostics, StaleInput, ZeroOutputSince, steady_clock
+from spine_control.nodes.health import (
+    Diagnostics,
+    RefusalLog,
+    StaleInput,
+    ZeroOutputSince,
+    steady_clock,
+)
 from spine_control.nodes.parameter_tables import JOINT_CONTROLLER
 from spine_control.nodes.parameters import (
     ParameterError,
@@ -181,11 +186,9 @@ class JointControllerNode(Node):
         self._loops = 0
         self._references = 0
         self._limit_hits = [0] * N_JOINTS
-        self._refused_states = 0
-        self._refused_references = 0
         self._stale_zeros = 0
         self._zero_output = ZeroOutputSince()
-        self._last_refusal = ''
+        self._refusals = RefusalLog(self, _LOG_THROTTLE_S)
         self._states_reader = JointStateReader(require_velocity=True)
         self._reference_reader = JointStateReader(layout=('position', 'velocity'))
         self._torque_codec = JointStateCodec(JOINT_NAMES, velocity=False, effort=True)
@@ -274,12 +277,12 @@ class JointControllerNode(Node):
     @property
     def refused_states(self) -> int:
         """joint_states messages refused (malformed, missing joint, NaN, no velocity)."""
-        return self._refused_states
+        return self._refusals.count('joint_states')
 
     @property
     def last_refusal(self) -> str:
         """'topic: reason' of the last refused message ('' if none)."""
-        return self._last_refusal
+        return self._refusals.last
 
     @property
     def holding_state(self) -> bool:
@@ -293,18 +296,9 @@ class JointControllerNode(Node):
 
     # ------------------------------------------------------------------ inputs
 
-    def _refuse(self, topic: str, error: Exception) -> None:
-        self._last_refusal = f'{topic}: {error}'
-        count = self._refused_states + self._refused_references
-        self.get_logger().warning(f'{topic} refused ({count} refused so far): {error}',
-                                  throttle_duration_sec=_LOG_THROTTLE_S)
-
     def _on_joint_reference(self, data: bytes) -> None:
-        try:
-            reference = self._reference_reader.read(data)
-        except MessageError as error:
-            self._refused_references += 1
-            self._refuse('joint_reference', error)
+        reference = self._refusals.read(self._reference_reader, data, 'joint_reference')
+        if reference is None:
             return
         self._reference.update(reference.position, reference.velocity, reference.stamp_s)
         self._reference_age.mark()
@@ -318,11 +312,8 @@ class JointControllerNode(Node):
         return self._reference.is_behind(stamp, self._reference_age.is_stale)
 
     def _on_joint_states(self, data: bytes) -> None:
-        try:
-            state = self._states_reader.read(data)
-        except MessageError as error:
-            self._refused_states += 1
-            self._refuse('joint_states', error)
+        state = self._refusals.read(self._states_reader, data, 'joint_states')
+        if state is None:
             return
         self._states_age.mark()
         if self._reference_wait.pending is not None:  # a newer state: answer the waiting one
@@ -415,9 +406,9 @@ class JointControllerNode(Node):
             message,
             loops=self._loops,
             torque_limit_hits=self._limit_hits,
-            refused_joint_states=self._refused_states,
-            refused_joint_references=self._refused_references,
-            last_refusal=self._last_refusal or '-',
+            refused_joint_states=self._refusals.count('joint_states'),
+            refused_joint_references=self._refusals.count('joint_reference'),
+            last_refusal=self._refusals.last or '-',
             stale_zero_commands=self._stale_zeros,
             zero_output_since_s=self._zero_output.report(),
             joint_states_age_ms=age * 1e3,

@@ -79,7 +79,7 @@ from spine_control.nodes.common import (
     stamp_to_seconds,
 )
 from spine_control.nodes.executors import run_node
-from spine_control.nodes.health import Diagnostics
+from spine_control.nodes.health import Diagnostics, RefusalLog
 from spine_control.nodes.parameter_tables import TRAJECTORY_GENERATOR
 from spine_control.nodes.parameters import ParameterError, declare_table
 
@@ -89,6 +89,10 @@ MOTION_FIELDS = ('amplitude_rad', 'frequency_hz', 'phase_shift_rad', 'cycles')
 
 _AT_REST_RAD_S = 1e-9
 _LOG_THROTTLE_S = 0.5
+_REFUSED = (MessageError, TrajectoryError)
+"""What refuses a command: the message, or the motion it asks for."""
+COMMAND_TOPICS = ('motion_command', 'setpoint', 'joint_trajectory')
+"""The inputs that command a motion (refusals counted as ``refused_commands``)."""
 BACKWARD_RUN = 5
 """In ``follow_joint_states`` mode, joint_states stamped behind the reference time are refused
 (a foreign or hand-made message, e.g. stamp 0) unless this many come in a row, each later than
@@ -121,9 +125,9 @@ class TrajectoryGeneratorNode(Node):
         self._motion = 'none'
         self._published = 0
         self._accepted = 0
-        self._refused = 0
-        self._refused_states = 0
-        self._last_refusal = ''
+        self._refusals = RefusalLog(
+            self, _LOG_THROTTLE_S, '{topic} refused ({count} so far), keeping the current '
+            'motion: {error}', groups={'joint_states': 'states'})
         self._backward_run = 0
         self._backward_last_ns = -1
         self._clock_jumps = 0
@@ -206,18 +210,10 @@ class TrajectoryGeneratorNode(Node):
         self._accepted += 1
         self.get_logger().info(f'new motion: {motion}')
 
-    def _refuse(self, topic: str, error: Exception) -> None:
-        if topic == 'joint_states':
-            self._refused_states += 1
-            count = self._refused_states
-        else:
-            self._refused += 1
-            count = self._refused
-        self._last_refusal = f'{topic}: {error}'
-        self.get_logger().warning(
-            f'{topic} refused ({count} so far), keeping the current motion: {error}',
-            throttle_duration_sec=_LOG_THROTTLE_S,
-        )
+    @property
+    def last_refusal(self) -> str:
+        """'topic: reason' of the last refused message ('' if none)."""
+        return self._refusals.last
 
     # ------------------------------------------------------------------ timer
 
@@ -255,10 +251,8 @@ class TrajectoryGeneratorNode(Node):
     # ------------------------------------------------------------------ inputs
 
     def _on_joint_states(self, data: bytes) -> None:
-        try:
-            state = self._states_reader.read(data)
-        except MessageError as error:
-            self._refuse('joint_states', error)
+        state = self._refusals.read(self._states_reader, data, 'joint_states')
+        if state is None:
             return
         if self._state is not None:
             if self._follow_states:
@@ -283,7 +277,7 @@ class TrajectoryGeneratorNode(Node):
             run = self._backward_run + 1 if stamp_ns > self._backward_last_ns else 1
             self._backward_run, self._backward_last_ns = run, stamp_ns
             if run < BACKWARD_RUN:
-                self._refuse('joint_states', MessageError(
+                self._refusals.refuse('joint_states', MessageError(
                     f'header.stamp {stamp_ns * 1e-9:.3f} s is {-elapsed_ns * 1e-9:.3f} s behind '
                     f'the reference time (another publisher on joint_states?); {BACKWARD_RUN} '
                     'in a row are taken as a restarted plant'))
@@ -295,11 +289,10 @@ class TrajectoryGeneratorNode(Node):
                                   clock_type=self.get_clock().clock_type))
 
     def _on_motion_command(self, msg: Float64MultiArray) -> None:
-        try:
-            values = finite_vector(msg.data, len(MOTION_FIELDS), 'data')
-            self._start_wave(values, 'motion_command')
-        except (MessageError, TrajectoryError) as error:
-            self._refuse('motion_command', error)
+        self._refusals.attempt('motion_command', self._start_motion_command, msg, errors=_REFUSED)
+
+    def _start_motion_command(self, msg: Float64MultiArray) -> None:
+        self._start_wave(finite_vector(msg.data, len(MOTION_FIELDS), 'data'), 'motion_command')
 
     def _check_motion(self, values: np.ndarray) -> None:
         """Raise MessageError naming the element of an invalid motion command."""
@@ -375,10 +368,7 @@ class TrajectoryGeneratorNode(Node):
         return move
 
     def _on_setpoint(self, msg: JointState) -> None:
-        try:
-            self._move_to(msg)
-        except (MessageError, TrajectoryError) as error:
-            self._refuse('setpoint', error)
+        self._refusals.attempt('setpoint', self._move_to, msg, errors=_REFUSED)
 
     def _move_to(self, msg: JointState) -> None:
         if not msg.name:
@@ -414,10 +404,7 @@ class TrajectoryGeneratorNode(Node):
                 )
 
     def _on_joint_trajectory(self, msg: JointTrajectory) -> None:
-        try:
-            self._follow(msg)
-        except (MessageError, TrajectoryError) as error:
-            self._refuse('joint_trajectory', error)
+        self._refusals.attempt('joint_trajectory', self._follow, msg, errors=_REFUSED)
 
     def _follow(self, msg: JointTrajectory) -> None:
         names = list(msg.joint_names)
@@ -481,10 +468,11 @@ class TrajectoryGeneratorNode(Node):
     # ------------------------------------------------------------------ diagnostics
 
     def _refresh_diagnostics(self) -> None:
+        refused_commands = self._refusals.count(*COMMAND_TOPICS)
         if self._state is None:
             level, message = Diagnostics.OK, 'waiting for the first joint_states'
-        elif self._refused and self._last_refusal:
-            level, message = Diagnostics.OK, f'{self._motion}; last refused: {self._last_refusal}'
+        elif refused_commands and self._refusals.last:
+            level, message = Diagnostics.OK, f'{self._motion}; last refused: {self._refusals.last}'
         else:
             level, message = Diagnostics.OK, self._motion
         self._diagnostics.update(
@@ -492,10 +480,10 @@ class TrajectoryGeneratorNode(Node):
             message,
             published=self._published,
             accepted_commands=self._accepted,
-            refused_commands=self._refused,
-            refused_states=self._refused_states,
+            refused_commands=refused_commands,
+            refused_states=self._refusals.count('joint_states'),
             clock_jumps=self._clock_jumps,
-            last_refusal=self._last_refusal or '-',
+            last_refusal=self._refusals.last or '-',
             motion=self._motion,
         )
 
