@@ -156,12 +156,12 @@ def test_bad_torque_commands_are_refused_naming_the_field(ros):
     rig = Rig(ros)
     rig.state(np.zeros(5))
     rig.torques.publish(torque_command([0.1, 0.1, 0.1, 0.1], names=JOINTS[:4]))
-    ros.spin_until(lambda: rig.node.refused_commands == 1, message='refusal')
+    ros.spin_until(lambda: rig.node.refusals.count('joint_torque_command') == 1, message='refusal')
     commands = rig.node.commands
-    assert "missing 'joint_5'" in rig.node.last_refusal
+    assert "missing 'joint_5'" in rig.node.refusals.last
     rig.torques.publish(torque_command([0.1, math.nan, 0.1, 0.1, 0.1]))
-    ros.spin_until(lambda: rig.node.refused_commands == 2, message='refusal')
-    assert 'effort[1]' in rig.node.last_refusal
+    ros.spin_until(lambda: rig.node.refusals.count('joint_torque_command') == 2, message='refusal')
+    assert 'effort[1]' in rig.node.refusals.last
     assert rig.node.commands == commands
 
 

@@ -210,9 +210,9 @@ def test_bad_messages_are_refused_and_counted(ros):
     # One at a time: the controller keeps only the newest joint_states (NEWEST_QOS).
     for count, msg in enumerate(bad, start=1):
         rig.states.publish(msg)
-        ros.spin_until(lambda count=count: rig.node.refused_states == count,
+        ros.spin_until(lambda count=count: rig.node.refusals.count('joint_states') == count,
                        message=f'{count} refusals')
-    assert 'velocity' in rig.node.last_refusal
+    assert 'velocity' in rig.node.refusals.last
     assert rig.node.loops == 1
 
 

@@ -247,14 +247,14 @@ def test_refusal_reasons_name_the_field(ros):
     }
     for values, field in cases.items():
         command(ros, values)
-        ros.spin_until(lambda field=field: field in node.last_refusal,
+        ros.spin_until(lambda field=field: field in node.refusals.last,
                        message=f'refusal naming {field}')
     trajectory = ros.publisher(JointTrajectory, '/spine/joint_trajectory')
     ros.wait_for_subscribers(trajectory)
     trajectory.publish(JointTrajectory(joint_names=['joint_1', 'elbow'], points=[
         JointTrajectoryPoint(positions=[0.0, 0.0], time_from_start=Duration(sec=1))]))
-    ros.spin_until(lambda: 'elbow' in node.last_refusal, message='refusal naming elbow')
-    assert node.last_refusal.startswith('joint_trajectory: joint_names')
+    ros.spin_until(lambda: 'elbow' in node.refusals.last, message='refusal naming elbow')
+    assert node.refusals.last.startswith('joint_trajectory: joint_names')
     assert node.active_trajectory is None
 
 

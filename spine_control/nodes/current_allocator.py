@@ -119,7 +119,8 @@ class CurrentAllocatorNode(Node):
         self._violations = 0
         self._stale_zeros = 0
         self._zero_output = ZeroOutputSince()
-        self._refusals = RefusalLog(self, _LOG_THROTTLE_S)
+        self.refusals = RefusalLog(self, _LOG_THROTTLE_S)
+        """The refused input messages: counts per topic, the last reason (read only)."""
         self._states_reader = JointStateReader()
         self._torque_reader = JointStateReader(layout=('position', 'effort'),
                                                require_position=False, require_effort=True)
@@ -177,16 +178,6 @@ class CurrentAllocatorNode(Node):
         return tuple(self._torque_limit_hits)
 
     @property
-    def refused_commands(self) -> int:
-        """joint_torque_command messages refused."""
-        return self._refusals.count('joint_torque_command')
-
-    @property
-    def last_refusal(self) -> str:
-        """'topic: reason' of the last refused message ('' if none)."""
-        return self._refusals.last
-
-    @property
     def commands_with_angle(self) -> int:
         """Torque commands that carried their own look-up angles."""
         return self._commands_with_angle
@@ -211,7 +202,7 @@ class CurrentAllocatorNode(Node):
             JointState, 'joint_states', self._on_joint_states, CONTROL_QOS, raw=True)
 
     def _on_joint_states(self, data: bytes) -> None:
-        state = self._refusals.read(self._states_reader, data, 'joint_states')
+        state = self.refusals.read(self._states_reader, data, 'joint_states')
         if state is None:
             return
         self._states_age.mark()
@@ -237,7 +228,7 @@ class CurrentAllocatorNode(Node):
         return sim_age_s > self._states_age.timeout_s
 
     def _on_torque_command(self, data: bytes) -> None:
-        command = self._refusals.read(self._torque_reader, data, 'joint_torque_command')
+        command = self.refusals.read(self._torque_reader, data, 'joint_torque_command')
         if command is None:
             return
         self._torque_age.mark()
@@ -321,9 +312,9 @@ class CurrentAllocatorNode(Node):
             current_limit_hits=self._current_limit_hits,
             torque_limit_hits=self._torque_limit_hits,
             output_violations=self._violations,
-            refused_torque_commands=self._refusals.count('joint_torque_command'),
-            refused_joint_states=self._refusals.count('joint_states'),
-            last_refusal=self._refusals.last or '-',
+            refused_torque_commands=self.refusals.count('joint_torque_command'),
+            refused_joint_states=self.refusals.count('joint_states'),
+            last_refusal=self.refusals.last or '-',
             torque_command_stale=self._torque_age.is_stale,
             joint_states_stale=self._needs_states() and self._states_age.is_stale,
             joint_states_subscribed=self._needs_states(),

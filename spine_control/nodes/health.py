@@ -165,8 +165,12 @@ class RefusalLog:
         self._text = text
         self._groups = dict(groups or {})
         self._counts: dict[str, int] = {}
-        self.last = ''
+        self._last = ''
+
+    @property
+    def last(self) -> str:
         """``'topic: reason'`` of the last refused message, '' before the first."""
+        return self._last
 
     def count(self, *topics: str) -> int:
         """Messages refused on ``topics`` (all topics when none is named)."""
@@ -177,7 +181,7 @@ class RefusalLog:
     def refuse(self, topic: str, error: Exception) -> None:
         """Count, keep and log one refused message on ``topic``."""
         self._counts[topic] = self._counts.get(topic, 0) + 1
-        self.last = f'{topic}: {error}'
+        self._last = f'{topic}: {error}'
         group = self._groups.get(topic, '')
         count = sum(value for name, value in self._counts.items()
                     if self._groups.get(name, '') == group)

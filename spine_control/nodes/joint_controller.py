@@ -188,7 +188,8 @@ class JointControllerNode(Node):
         self._limit_hits = [0] * N_JOINTS
         self._stale_zeros = 0
         self._zero_output = ZeroOutputSince()
-        self._refusals = RefusalLog(self, _LOG_THROTTLE_S)
+        self.refusals = RefusalLog(self, _LOG_THROTTLE_S)
+        """The refused input messages: counts per topic, the last reason (read only)."""
         self._states_reader = JointStateReader(require_velocity=True)
         self._reference_reader = JointStateReader(layout=('position', 'velocity'))
         self._torque_codec = JointStateCodec(JOINT_NAMES, velocity=False, effort=True)
@@ -275,16 +276,6 @@ class JointControllerNode(Node):
         return tuple(self._limit_hits)
 
     @property
-    def refused_states(self) -> int:
-        """joint_states messages refused (malformed, missing joint, NaN, no velocity)."""
-        return self._refusals.count('joint_states')
-
-    @property
-    def last_refusal(self) -> str:
-        """'topic: reason' of the last refused message ('' if none)."""
-        return self._refusals.last
-
-    @property
     def holding_state(self) -> bool:
         """``wait_for_reference``: whether a state is waiting for its reference."""
         return self._reference_wait.pending is not None
@@ -297,7 +288,7 @@ class JointControllerNode(Node):
     # ------------------------------------------------------------------ inputs
 
     def _on_joint_reference(self, data: bytes) -> None:
-        reference = self._refusals.read(self._reference_reader, data, 'joint_reference')
+        reference = self.refusals.read(self._reference_reader, data, 'joint_reference')
         if reference is None:
             return
         self._reference.update(reference.position, reference.velocity, reference.stamp_s)
@@ -312,7 +303,7 @@ class JointControllerNode(Node):
         return self._reference.is_behind(stamp, self._reference_age.is_stale)
 
     def _on_joint_states(self, data: bytes) -> None:
-        state = self._refusals.read(self._states_reader, data, 'joint_states')
+        state = self.refusals.read(self._states_reader, data, 'joint_states')
         if state is None:
             return
         self._states_age.mark()
@@ -406,9 +397,9 @@ class JointControllerNode(Node):
             message,
             loops=self._loops,
             torque_limit_hits=self._limit_hits,
-            refused_joint_states=self._refusals.count('joint_states'),
-            refused_joint_references=self._refusals.count('joint_reference'),
-            last_refusal=self._refusals.last or '-',
+            refused_joint_states=self.refusals.count('joint_states'),
+            refused_joint_references=self.refusals.count('joint_reference'),
+            last_refusal=self.refusals.last or '-',
             stale_zero_commands=self._stale_zeros,
             zero_output_since_s=self._zero_output.report(),
             joint_states_age_ms=age * 1e3,

@@ -125,9 +125,10 @@ class TrajectoryGeneratorNode(Node):
         self._motion = 'none'
         self._published = 0
         self._accepted = 0
-        self._refusals = RefusalLog(
+        self.refusals = RefusalLog(
             self, _LOG_THROTTLE_S, '{topic} refused ({count} so far), keeping the current '
             'motion: {error}', groups={'joint_states': 'states'})
+        """The refused input messages: counts per topic, the last reason (read only)."""
         self._backward_run = 0
         self._backward_last_ns = -1
         self._clock_jumps = 0
@@ -210,11 +211,6 @@ class TrajectoryGeneratorNode(Node):
         self._accepted += 1
         self.get_logger().info(f'new motion: {motion}')
 
-    @property
-    def last_refusal(self) -> str:
-        """'topic: reason' of the last refused message ('' if none)."""
-        return self._refusals.last
-
     # ------------------------------------------------------------------ timer
 
     def _on_timer(self) -> None:
@@ -251,7 +247,7 @@ class TrajectoryGeneratorNode(Node):
     # ------------------------------------------------------------------ inputs
 
     def _on_joint_states(self, data: bytes) -> None:
-        state = self._refusals.read(self._states_reader, data, 'joint_states')
+        state = self.refusals.read(self._states_reader, data, 'joint_states')
         if state is None:
             return
         if self._state is not None:
@@ -277,7 +273,7 @@ class TrajectoryGeneratorNode(Node):
             run = self._backward_run + 1 if stamp_ns > self._backward_last_ns else 1
             self._backward_run, self._backward_last_ns = run, stamp_ns
             if run < BACKWARD_RUN:
-                self._refusals.refuse('joint_states', MessageError(
+                self.refusals.refuse('joint_states', MessageError(
                     f'header.stamp {stamp_ns * 1e-9:.3f} s is {-elapsed_ns * 1e-9:.3f} s behind '
                     f'the reference time (another publisher on joint_states?); {BACKWARD_RUN} '
                     'in a row are taken as a restarted plant'))
@@ -289,7 +285,7 @@ class TrajectoryGeneratorNode(Node):
                                   clock_type=self.get_clock().clock_type))
 
     def _on_motion_command(self, msg: Float64MultiArray) -> None:
-        self._refusals.attempt('motion_command', self._start_motion_command, msg, errors=_REFUSED)
+        self.refusals.attempt('motion_command', self._start_motion_command, msg, errors=_REFUSED)
 
     def _start_motion_command(self, msg: Float64MultiArray) -> None:
         self._start_wave(finite_vector(msg.data, len(MOTION_FIELDS), 'data'), 'motion_command')
@@ -368,7 +364,7 @@ class TrajectoryGeneratorNode(Node):
         return move
 
     def _on_setpoint(self, msg: JointState) -> None:
-        self._refusals.attempt('setpoint', self._move_to, msg, errors=_REFUSED)
+        self.refusals.attempt('setpoint', self._move_to, msg, errors=_REFUSED)
 
     def _move_to(self, msg: JointState) -> None:
         if not msg.name:
@@ -404,7 +400,7 @@ class TrajectoryGeneratorNode(Node):
                 )
 
     def _on_joint_trajectory(self, msg: JointTrajectory) -> None:
-        self._refusals.attempt('joint_trajectory', self._follow, msg, errors=_REFUSED)
+        self.refusals.attempt('joint_trajectory', self._follow, msg, errors=_REFUSED)
 
     def _follow(self, msg: JointTrajectory) -> None:
         names = list(msg.joint_names)
@@ -468,11 +464,11 @@ class TrajectoryGeneratorNode(Node):
     # ------------------------------------------------------------------ diagnostics
 
     def _refresh_diagnostics(self) -> None:
-        refused_commands = self._refusals.count(*COMMAND_TOPICS)
+        refused_commands = self.refusals.count(*COMMAND_TOPICS)
         if self._state is None:
             level, message = Diagnostics.OK, 'waiting for the first joint_states'
-        elif refused_commands and self._refusals.last:
-            level, message = Diagnostics.OK, f'{self._motion}; last refused: {self._refusals.last}'
+        elif refused_commands and self.refusals.last:
+            level, message = Diagnostics.OK, f'{self._motion}; last refused: {self.refusals.last}'
         else:
             level, message = Diagnostics.OK, self._motion
         self._diagnostics.update(
@@ -481,9 +477,9 @@ class TrajectoryGeneratorNode(Node):
             published=self._published,
             accepted_commands=self._accepted,
             refused_commands=refused_commands,
-            refused_states=self._refusals.count('joint_states'),
+            refused_states=self.refusals.count('joint_states'),
             clock_jumps=self._clock_jumps,
-            last_refusal=self._refusals.last or '-',
+            last_refusal=self.refusals.last or '-',
             motion=self._motion,
         )
 
