@@ -57,6 +57,12 @@ from trajectory_msgs.msg import JointTrajectory
 
 from spine_control.core.cdr import JointStateCodec
 from spine_control.core.joint_trajectory import ChainedTrajectory, Waypoint, schedule_waypoints
+from spine_control.core.motion_commands import (  # noqa: F401 - BACKWARD_RUN stays public here
+    BACKWARD_RUN,
+    StateStampFilter,
+    check_joint_positions,
+    check_motion_command,
+)
 from spine_control.core.parameter_spec import render_help
 from spine_control.core.params import N_JOINTS
 from spine_control.core.trajectory import (
@@ -93,10 +99,6 @@ _REFUSED = (MessageError, TrajectoryError)
 """What refuses a command: the message, or the motion it asks for."""
 COMMAND_TOPICS = ('motion_command', 'setpoint', 'joint_trajectory')
 """The inputs that command a motion (refusals counted as ``refused_commands``)."""
-BACKWARD_RUN = 5
-"""In ``follow_joint_states`` mode, joint_states stamped behind the reference time are refused
-(a foreign or hand-made message, e.g. stamp 0) unless this many come in a row, each later than
-the one before: that is a restarted plant, whose time starts again."""
 
 
 class TrajectoryGeneratorNode(Node):
@@ -129,8 +131,6 @@ class TrajectoryGeneratorNode(Node):
             self, _LOG_THROTTLE_S, '{topic} refused ({count} so far), keeping the current '
             'motion: {error}', groups={'joint_states': 'states'})
         """The refused input messages: counts per topic, the last reason (read only)."""
-        self._backward_run = 0
-        self._backward_last_ns = -1
         self._clock_jumps = 0
 
         self._publisher = self.create_publisher(JointState, 'joint_reference', STREAM_QOS)
@@ -150,7 +150,7 @@ class TrajectoryGeneratorNode(Node):
         )
         self.create_service(Trigger, '~/stop', self._on_stop)
         rate = self.get_parameter('publish_rate_hz').value
-        self._period_ns = round(1e9 / rate)
+        self._stamps = StateStampFilter(round(1e9 / rate))
         self._follow_states = bool(self.get_parameter('follow_joint_states').value)
         self._timer = None if self._follow_states else self.create_timer(1.0 / rate, self._on_timer)
         self._diagnostics = Diagnostics(self, refresh=self._refresh_diagnostics)
@@ -266,21 +266,12 @@ class TrajectoryGeneratorNode(Node):
     def _publish_on_state(self, state: JointSample) -> None:
         stamp_ns = state.stamp_ns
         last_ns = None if self._last_t is None else round(self._last_t * 1e9)
-        elapsed_ns = None if last_ns is None else stamp_ns - last_ns
-        if elapsed_ns is not None and elapsed_ns < 0:
-            # A restarted plant starts its time again (publish, and hold); one state behind
-            # among the plant's own is a foreign one and must not abort the motion.
-            run = self._backward_run + 1 if stamp_ns > self._backward_last_ns else 1
-            self._backward_run, self._backward_last_ns = run, stamp_ns
-            if run < BACKWARD_RUN:
-                self.refusals.refuse('joint_states', MessageError(
-                    f'header.stamp {stamp_ns * 1e-9:.3f} s is {-elapsed_ns * 1e-9:.3f} s behind '
-                    f'the reference time (another publisher on joint_states?); {BACKWARD_RUN} '
-                    'in a row are taken as a restarted plant'))
-                return
-        else:
-            self._backward_run, self._backward_last_ns = 0, -1
-        if elapsed_ns is None or elapsed_ns < 0 or elapsed_ns >= self._period_ns - 1000:
+        try:
+            publish = self._stamps.publish_at(stamp_ns, last_ns)
+        except MessageError as error:
+            self.refusals.refuse('joint_states', error)
+            return
+        if publish:
             self._publish_at(Time(nanoseconds=stamp_ns,
                                   clock_type=self.get_clock().clock_type))
 
@@ -291,23 +282,7 @@ class TrajectoryGeneratorNode(Node):
         self._start_wave(finite_vector(msg.data, len(MOTION_FIELDS), 'data'), 'motion_command')
 
     def _check_motion(self, values: np.ndarray) -> None:
-        """Raise MessageError naming the element of an invalid motion command."""
-        amplitude, frequency, _, cycles = (float(value) for value in values)
-        limit_deg = math.degrees(self._limit_rad)
-        if amplitude < 0.0:
-            raise MessageError(f'data[0] (amplitude_rad): must be >= 0, got {amplitude!r}')
-        if amplitude > self._limit_rad + 1e-12:
-            raise MessageError(
-                f'data[0] (amplitude_rad): {math.degrees(amplitude):.3f} deg is beyond the '
-                f'joint range ±{limit_deg:g} deg'
-            )
-        if cycles < 0.0:
-            raise MessageError(f'data[3] (cycles): must be >= 0, got {cycles!r}')
-        max_f = self._param('max_frequency_hz')
-        if amplitude > 0.0 and not 0.0 < frequency <= max_f:
-            raise MessageError(
-                f'data[1] (frequency_hz): must be in (0, {max_f:g}] Hz, got {frequency!r}'
-            )
+        check_motion_command(values, self._limit_rad, self._param('max_frequency_hz'))
 
     def _start_wave(self, values: np.ndarray, source: str) -> None:
         self._check_motion(values)
@@ -390,14 +365,7 @@ class TrajectoryGeneratorNode(Node):
         self._set_trajectory(move, description)
 
     def _check_positions(self, positions: np.ndarray, field: str, names: Sequence[str]) -> None:
-        """Raise MessageError for a named joint beyond the range (NaN = not named)."""
-        for index, name in enumerate(names):
-            value = positions[JOINT_NAMES.index(name)]
-            if abs(value) > self._limit_rad + 1e-12:
-                raise MessageError(
-                    f'{field}[{index}] ({name}): {math.degrees(value):.3f} deg is beyond the '
-                    f'joint range ±{math.degrees(self._limit_rad):g} deg'
-                )
+        check_joint_positions(positions, field, names, JOINT_NAMES, self._limit_rad)
 
     def _on_joint_trajectory(self, msg: JointTrajectory) -> None:
         self.refusals.attempt('joint_trajectory', self._follow, msg, errors=_REFUSED)
