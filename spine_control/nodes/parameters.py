@@ -15,8 +15,14 @@ table:
    come from the table);
 4. in its ``--help`` epilog: the hand-written topics, then
    :func:`~spine_control.core.parameter_spec.render_help` of the table;
-5. add the table to the test of config/spine.yaml (test/test_node_cli.py), which then also
-   checks the shipped values against it.
+5. register it in :data:`spine_control.nodes.parameter_tables.TABLES` under the node's
+   name (the table itself may live in a ROS-free module of the node's own package): the
+   test of config/spine.yaml (test/test_node_cli.py) then checks the shipped values against
+   it; add the node's class and module to that file's ``--help`` test, which requires every
+   registered table to be covered.
+
+A parameter whose value rclpy cannot range-check (a list, a string) is validated by the
+node's set-parameters callback; a cross-parameter rule stays in that callback too.
 """
 
 from __future__ import annotations
