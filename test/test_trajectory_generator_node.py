@@ -24,9 +24,11 @@ from std_msgs.msg import Float64MultiArray
 from std_srvs.srv import Trigger
 from trajectory_msgs.msg import JointTrajectory, JointTrajectoryPoint
 
+from spine_control.core.joint_trajectory import ChainedTrajectory
 from spine_control.core.trajectory import SetpointMove, WaveMotion, stop_from
-from spine_control.nodes.common import JOINT_NAMES, ParameterError, make_joint_state
-from spine_control.nodes.trajectory_generator import ChainedTrajectory, TrajectoryGeneratorNode
+from spine_control.nodes.common import JOINT_NAMES, make_joint_state
+from spine_control.nodes.parameters import ParameterError
+from spine_control.nodes.trajectory_generator import TrajectoryGeneratorNode
 
 DOMAIN_ID = domain_id_for(__file__)
 NAME = '/spine/trajectory_generator'
@@ -245,14 +247,14 @@ def test_refusal_reasons_name_the_field(ros):
     }
     for values, field in cases.items():
         command(ros, values)
-        ros.spin_until(lambda field=field: field in node._last_refusal,
+        ros.spin_until(lambda field=field: field in node.refusals.last,
                        message=f'refusal naming {field}')
     trajectory = ros.publisher(JointTrajectory, '/spine/joint_trajectory')
     ros.wait_for_subscribers(trajectory)
     trajectory.publish(JointTrajectory(joint_names=['joint_1', 'elbow'], points=[
         JointTrajectoryPoint(positions=[0.0, 0.0], time_from_start=Duration(sec=1))]))
-    ros.spin_until(lambda: 'elbow' in node._last_refusal, message='refusal naming elbow')
-    assert node._last_refusal.startswith('joint_trajectory: joint_names')
+    ros.spin_until(lambda: 'elbow' in node.refusals.last, message='refusal naming elbow')
+    assert node.refusals.last.startswith('joint_trajectory: joint_names')
     assert node.active_trajectory is None
 
 

@@ -40,27 +40,32 @@ from sensor_msgs.msg import JointState
 from spine_control.core.actuator import TorqueMap, scalar_unit_current_torques
 from spine_control.core.allocation import allocate_currents
 from spine_control.core.cdr import JointStateCodec
+from spine_control.core.parameter_spec import render_help
 from spine_control.core.params import N_JOINTS
 from spine_control.nodes.common import (
     COIL_LABELS,
     CONTROL_QOS,
     STREAM_QOS,
-    Diagnostics,
     JointStateReader,
-    MessageError,
+)
+from spine_control.nodes.executors import run_node
+from spine_control.nodes.health import (
+    Diagnostics,
+    RefusalLog,
     StaleInput,
     ZeroOutputSince,
-    declare,
-    load_torque_map,
-    run_node,
     steady_clock,
 )
+from spine_control.nodes.parameter_tables import (  # noqa: F401 - the limits stay public here
+    CURRENT_ALLOCATOR,
+    MAX_CURRENT_A,
+    MAX_TORQUE_NM,
+)
+from spine_control.nodes.parameters import declare_table, load_torque_map
 
 NODE_NAME = 'current_allocator'
 WATCHDOG_PERIOD_S = 0.01
 """Watchdog timer period on the steady clock, s (100 Hz)."""
-MAX_CURRENT_A = 3.0
-MAX_TORQUE_NM = 1.5
 ANGLE_RUN = 100
 """Consecutive commands with their own angles after which joint_states is unsubscribed."""
 _LOG_THROTTLE_S = 1.0
@@ -87,26 +92,12 @@ def enforce_output(currents: list[float], current_limit_a: float) -> int:
 class CurrentAllocatorNode(Node):
     """Thin ROS wrapper of :func:`~spine_control.core.allocation.allocate`.
 
-    Parameters: ``current_limit_a`` ([0.01, 3] A), ``torque_limit_nm`` ([0.001, 1.5] N·m),
-    ``input_timeout_s`` ([0.001, 1] s), ``torque_map_file`` ('' = shipped
-    config/torque_map_coil1.csv, coil 2 mirrored; read at start).
+    Parameters: :data:`~spine_control.nodes.parameter_tables.CURRENT_ALLOCATOR`.
     """
 
     def __init__(self, **kwargs: Any) -> None:
         super().__init__(NODE_NAME, **kwargs)
-        declare(self, 'current_limit_a', MAX_CURRENT_A, 'Coil current limit, A (never above 3)',
-                value_range=(0.01, MAX_CURRENT_A))
-        declare(self, 'torque_limit_nm', MAX_TORQUE_NM,
-                'Actuator torque limit, N·m (never above 1.5)', value_range=(0.001, MAX_TORQUE_NM))
-        declare(self, 'input_timeout_s', 0.05,
-                'Torque command or joint_states older than this (steady clock) → zero current, s',
-                value_range=(0.001, 1.0))
-        declare(self, 'torque_map_file', '',
-                "Coil-1 torque map CSV ('' = shipped config/torque_map_coil1.csv), read at start",
-                read_only=True)
-        declare(self, 'torque_map_coil2_file', '',
-                "Coil-2 torque map CSV, signed torque ('' = mirror of coil 1), read at start",
-                read_only=True)
+        declare_table(self, CURRENT_ALLOCATOR)
         self._torque_map: TorqueMap = load_torque_map(
             self.get_parameter('torque_map_file').value,
             self.get_parameter('torque_map_coil2_file').value)
@@ -122,14 +113,14 @@ class CurrentAllocatorNode(Node):
         self._theta: tuple[float, ...] | None = None
 
         self._commands = 0
+        self._states_received = 0
         self._current_limit_hits = [0] * N_JOINTS
         self._torque_limit_hits = [0] * N_JOINTS
         self._violations = 0
-        self._refused_commands = 0
-        self._refused_states = 0
         self._stale_zeros = 0
         self._zero_output = ZeroOutputSince()
-        self._last_refusal = ''
+        self.refusals = RefusalLog(self, _LOG_THROTTLE_S)
+        """The refused input messages: counts per topic, the last reason (read only)."""
         self._states_reader = JointStateReader()
         self._torque_reader = JointStateReader(layout=('position', 'effort'),
                                                require_position=False, require_effort=True)
@@ -159,6 +150,43 @@ class CurrentAllocatorNode(Node):
         """The map whose 1 A curve the allocation uses."""
         return self._torque_map
 
+    # ------------------------------------------------------------------ counters (read only)
+
+    @property
+    def commands(self) -> int:
+        """Torque commands answered with currents."""
+        return self._commands
+
+    @property
+    def stale_zero_commands(self) -> int:
+        """All-zero current commands published for a stale or missing input."""
+        return self._stale_zeros
+
+    @property
+    def states_received(self) -> int:
+        """joint_states messages accepted."""
+        return self._states_received
+
+    @property
+    def current_limit_hits(self) -> tuple[int, ...]:
+        """Commands whose currents were limited, per joint."""
+        return tuple(self._current_limit_hits)
+
+    @property
+    def torque_limit_hits(self) -> tuple[int, ...]:
+        """Commands whose torque was limited, per joint."""
+        return tuple(self._torque_limit_hits)
+
+    @property
+    def commands_with_angle(self) -> int:
+        """Torque commands that carried their own look-up angles."""
+        return self._commands_with_angle
+
+    @property
+    def joint_states_subscribed(self) -> bool:
+        """Whether joint_states is subscribed (commands come without their own angles)."""
+        return self._needs_states()
+
     def _apply_parameters(self, parameters: list[Parameter]) -> None:
         del parameters
         self._current_limit = float(self.get_parameter('current_limit_a').value)
@@ -167,12 +195,6 @@ class CurrentAllocatorNode(Node):
         self._torque_age.timeout_s = timeout
         self._states_age.timeout_s = timeout
 
-    def _refuse(self, topic: str, error: Exception) -> None:
-        self._last_refusal = f'{topic}: {error}'
-        count = self._refused_states + self._refused_commands
-        self.get_logger().warning(f'{topic} refused ({count} refused so far): {error}',
-                                  throttle_duration_sec=_LOG_THROTTLE_S)
-
     def _subscribe_states(self) -> None:
         self._states_age = StaleInput(self._torque_age.timeout_s)
         self._theta = None
@@ -180,13 +202,11 @@ class CurrentAllocatorNode(Node):
             JointState, 'joint_states', self._on_joint_states, CONTROL_QOS, raw=True)
 
     def _on_joint_states(self, data: bytes) -> None:
-        try:
-            state = self._states_reader.read(data)
-        except MessageError as error:
-            self._refused_states += 1
-            self._refuse('joint_states', error)
+        state = self.refusals.read(self._states_reader, data, 'joint_states')
+        if state is None:
             return
         self._states_age.mark()
+        self._states_received += 1
         self._theta = state.position
         self._theta_stamp_ns = state.stamp_ns
 
@@ -208,11 +228,8 @@ class CurrentAllocatorNode(Node):
         return sim_age_s > self._states_age.timeout_s
 
     def _on_torque_command(self, data: bytes) -> None:
-        try:
-            command = self._torque_reader.read(data)
-        except MessageError as error:
-            self._refused_commands += 1
-            self._refuse('joint_torque_command', error)
+        command = self.refusals.read(self._torque_reader, data, 'joint_torque_command')
+        if command is None:
             return
         self._torque_age.mark()
         # The controller sends the angle it expects when the command acts; a command without
@@ -295,9 +312,9 @@ class CurrentAllocatorNode(Node):
             current_limit_hits=self._current_limit_hits,
             torque_limit_hits=self._torque_limit_hits,
             output_violations=self._violations,
-            refused_torque_commands=self._refused_commands,
-            refused_joint_states=self._refused_states,
-            last_refusal=self._last_refusal or '-',
+            refused_torque_commands=self.refusals.count('joint_torque_command'),
+            refused_joint_states=self.refusals.count('joint_states'),
+            last_refusal=self.refusals.last or '-',
             torque_command_stale=self._torque_age.is_stale,
             joint_states_stale=self._needs_states() and self._states_age.is_stale,
             joint_states_subscribed=self._needs_states(),
@@ -321,12 +338,7 @@ topics (relative; start with --ros-args -r __ns:=/spine):
   publishes   coil_current_command  sensor_msgs/JointState  name j1c1..j5c2, effort = 10
                                     currents A, stamp copied from the torque command
   diagnostics /diagnostics
-parameters:
-  current_limit_a 3.0 [0.01, 3], torque_limit_nm 1.5 [0.001, 1.5],
-  input_timeout_s 0.05 [0.001, 1] (steady clock),
-  torque_map_file '' (shipped config/torque_map_coil1.csv; read at start),
-  torque_map_coil2_file '' (mirror of coil 1; read at start), use_sim_time
-"""
+""" + render_help(CURRENT_ALLOCATOR)
 
 
 def main(args: list[str] | None = None) -> int:

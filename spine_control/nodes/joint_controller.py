@@ -61,11 +61,8 @@ another clock (WARN on /diagnostics and in the log, naming the fix).
 
 from __future__ import annotations
 
-import collections
 import math
-import statistics
 import time
-from collections.abc import Sequence
 from typing import Any
 
 from rcl_interfaces.msg import SetParametersResult
@@ -76,65 +73,63 @@ from std_msgs.msg import Float64
 
 from spine_control.core.cdr import JointStateCodec, JointStateData, encode_joint_state
 from spine_control.core.control import (
-    DEFAULT_GAINS,
-    DEFAULT_TORQUE_LIMIT_NM,
     DYNAMICS_MODELS,
     ControlOptions,
     Gains,
     JointController,
     make_dynamics_model,
 )
+from spine_control.core.parameter_spec import list_lengths, list_ranges, render_help
 from spine_control.core.params import N_JOINTS, ConfigError, load_spine_params
 from spine_control.core.prediction import MAX_HORIZON_S, DelayCompensator
+from spine_control.core.reference import (  # noqa: F401 - the constants stay public here
+    CLOCK_AHEAD_S,
+    CLOCK_BEHIND_S,
+    DEFAULT_PERIOD_S,
+    MAX_ACCELERATION_DT_S,
+    MAX_EXTRAPOLATION_S,
+    REFERENCE_GAPS,
+    REFERENCE_WAIT_S,
+    STAMP_TOLERANCE_S,
+    STATE_GAPS,
+    LoopPeriod,
+    ReferenceTrack,
+    ReferenceWait,
+    clock_mismatch,
+)
 from spine_control.nodes.common import (
     CONTROL_QOS,
     JOINT_NAMES,
     LATENCY_QOS,
     NEWEST_QOS,
     STREAM_QOS,
-    Diagnostics,
     JointSample,
     JointStateReader,
-    MessageError,
-    ParameterError,
+)
+from spine_control.nodes.executors import run_node
+from spine_control.nodes.health import (
+    Diagnostics,
+    RefusalLog,
     StaleInput,
     ZeroOutputSince,
-    check_ranges,
-    declare,
-    load_torque_map,
-    run_node,
     steady_clock,
+)
+from spine_control.nodes.parameter_tables import JOINT_CONTROLLER
+from spine_control.nodes.parameters import (
+    ParameterError,
+    check_ranges,
+    declare_table,
+    load_torque_map,
 )
 
 NODE_NAME = 'joint_controller'
 WATCHDOG_PERIOD_S = 0.01
 """Watchdog timer period on the steady clock, s (100 Hz)."""
-MAX_EXTRAPOLATION_S = 0.05
-"""Upper clamp of the reference extrapolation interval, s."""
 REFERENCE_STALE_S = 0.5
 """A reference older than this (steady clock) is held at its last position, s."""
-MAX_ACCELERATION_DT_S = 0.1
-"""Consecutive references further apart than this give no acceleration estimate, s."""
-REFERENCE_WAIT_S = 0.1
-"""``wait_for_reference``: longest wait (steady clock) for a state's reference, s (and at most
-half of ``input_timeout_s``)."""
-REFERENCE_GAPS = 8
-"""Recent reference-stamp gaps whose minimum is taken as the generator's period."""
-STATE_GAPS = 15
-"""Recent state-stamp gaps whose median is taken as the loop period."""
-STAMP_TOLERANCE_S = 1e-6
-"""Stamps closer than this count as equal, s."""
-DEFAULT_PERIOD_S = 0.001
-"""Loop period assumed until two joint_states have given it, s."""
-CLOCK_AHEAD_S = 1.0
-"""joint_states stamped this far ahead of the node's own clock are on another clock, s."""
-CLOCK_BEHIND_S = 10.0
-"""... or this far behind it: far beyond any lateness of a starved machine, s."""
 
-KP_RANGE = (0.0, 200.0)
-KD_RANGE = (0.0, 10.0)
-LIST_RANGES = {'kp': KP_RANGE, 'kd': KD_RANGE}
-LIST_LENGTHS = {'kp': N_JOINTS, 'kd': N_JOINTS}
+LIST_RANGES = list_ranges(JOINT_CONTROLLER)
+LIST_LENGTHS = list_lengths(JOINT_CONTROLLER)
 _LOG_THROTTLE_S = 1.0
 _ZEROS = (0.0,) * N_JOINTS
 
@@ -151,7 +146,7 @@ class JointControllerNode(Node):
 
     def __init__(self, **kwargs: Any) -> None:
         super().__init__(NODE_NAME, **kwargs)
-        self._declare_parameters()
+        declare_table(self, JOINT_CONTROLLER)
         model_file = self.get_parameter('model_file').value
         try:
             params = load_spine_params(model_file or None)
@@ -184,23 +179,17 @@ class JointControllerNode(Node):
         timeout = self.get_parameter('input_timeout_s').value
         self._states_age = StaleInput(timeout)
         self._reference_age = StaleInput(REFERENCE_STALE_S)
-        self._ref_position: tuple[float, ...] | None = None
-        self._ref_velocity: tuple[float, ...] = _ZEROS
-        self._ref_acceleration: tuple[float, ...] = _ZEROS
-        self._ref_stamp = 0.0
-        self._ref_from_generator = False
-        self._ref_gaps: collections.deque[float] = collections.deque(maxlen=REFERENCE_GAPS)
+        self._reference = ReferenceTrack(N_JOINTS)
         self._wait_for_reference = bool(self.get_parameter('wait_for_reference').value)
-        self._pending_state: tuple[JointSample, float] | None = None
-        self._reference_timeouts = 0
+        self._reference_wait: ReferenceWait[JointSample] = ReferenceWait()
 
         self._loops = 0
+        self._references = 0
         self._limit_hits = [0] * N_JOINTS
-        self._refused_states = 0
-        self._refused_references = 0
         self._stale_zeros = 0
         self._zero_output = ZeroOutputSince()
-        self._last_refusal = ''
+        self.refusals = RefusalLog(self, _LOG_THROTTLE_S)
+        """The refused input messages: counts per topic, the last reason (read only)."""
         self._states_reader = JointStateReader(require_velocity=True)
         self._reference_reader = JointStateReader(layout=('position', 'velocity'))
         self._torque_codec = JointStateCodec(JOINT_NAMES, velocity=False, effort=True)
@@ -208,11 +197,8 @@ class JointControllerNode(Node):
         # Stale-input zeros answer no state: stamp 0, no look-up angle.
         self._zero_msg = encode_joint_state(
             JointStateData(0, 0, '', JOINT_NAMES, (), (), _ZEROS))
-        self._period_s = DEFAULT_PERIOD_S
-        self._state_gaps: collections.deque[float] = collections.deque(maxlen=STATE_GAPS)
-        self._last_state_stamp = -math.inf
+        self._loop_period = LoopPeriod()
         self._last_state_steady = 0.0
-        self._clock_offset_s = 0.0  # this node's clock minus the states' stamps, s
 
         # Raw subscriptions and bytes publishing: see nodes.common, "raw messages".
         self._publisher = self.create_publisher(
@@ -229,61 +215,6 @@ class JointControllerNode(Node):
         self._diagnostics = Diagnostics(self, refresh=self._refresh_diagnostics)
 
     # ------------------------------------------------------------------ parameters
-
-    def _declare_parameters(self) -> None:
-        declare(self, 'kp', [float(value) for value in DEFAULT_GAINS.kp],
-                'Proportional gains of joints 1..5, N·m/rad', value_range=KP_RANGE)
-        declare(self, 'kd', [float(value) for value in DEFAULT_GAINS.kd],
-                'Derivative gains of joints 1..5, N·m·s/rad', value_range=KD_RANGE)
-        declare(self, 'gravity_compensation', True, 'Add g(θ) (Eq. 5) at the measured θ')
-        declare(self, 'spring_compensation', True, 'Add K·θ (Table I springs) at the measured θ')
-        declare(self, 'inertial_feedforward', False,
-                'Add M·θ̈_ref (Eq. 3; not in the paper, off by default)')
-        declare(self, 'dynamics_model', 'paper',
-                "Controller model: 'paper' (Eq. 5 gravity, constant Eq. 3 M, the paper's) or "
-                "'exact' (exact chain with the top I-core: exact g(θ), feed-forward "
-                'M(θ)·θ̈_ref + c(θ, θ̇))')
-        declare(self, 'swing_damping_ratio', 0.0,
-                'Damping ratio added to the slowest closed-loop mode (the in-phase swing) by '
-                'modal damping; 0 = none (the paper). The PD gains leave it almost undamped',
-                value_range=(0.0, 2.0))
-        declare(self, 'torque_limit_nm', DEFAULT_TORQUE_LIMIT_NM,
-                'Symmetric torque limit, N·m (never above 1.5)', value_range=(0.001, 1.5))
-        declare(self, 'input_timeout_s', 0.05,
-                'joint_states older than this (steady clock) → zero torque, s',
-                value_range=(0.001, 1.0))
-        declare(self, 'wait_for_reference', False,
-                "Hold each joint_states until the generator's reference for its stamp "
-                'arrives (at most half of input_timeout_s of steady time, then extrapolate): '
-                'for a lockstep simulation, where the plant waits for this node and a '
-                'generator slowed by a busy machine would otherwise leave it extrapolating '
-                'stale references (read only; spine_bringup --mode lockstep sets it)',
-                read_only=True)
-        declare(self, 'model_file', '',
-                "Spine model YAML ('' = shipped config/spine_model.yaml), read at start",
-                read_only=True)
-        declare(self, 'delay_compensation', False,
-                'Control the state predicted for when the command acts (model-based observer '
-                'and prediction over the loop latency, docs/control.md) and send the predicted '
-                'angle for the coil look-up; false = the law on the measured state (the paper)',
-                read_only=True)
-        declare(self, 'latency_s', -1.0,
-                'State → application latency to compensate, s; -1 = as measured by the plant '
-                '(loop_latency topic), 0 until the first measurement', value_range=(-1.0,
-                                                                                   MAX_HORIZON_S))
-        declare(self, 'observer_position_gain', 0.5,
-                'Delay compensation observer: share of the position innovation per millisecond '
-                '(per sample of period T: 1 - (1 - gain)^(T / 1 ms))',
-                value_range=(0.01, 1.0), read_only=True)
-        declare(self, 'observer_velocity_gain', 0.03,
-                'Delay compensation observer: velocity correction per sample, '
-                '× innovation / period', value_range=(0.0, 1.0), read_only=True)
-        declare(self, 'torque_map_file', '',
-                "Coil-1 torque map CSV of the allocator ('' = shipped), for the prediction; "
-                'read at start', read_only=True)
-        declare(self, 'torque_map_coil2_file', '',
-                "Coil-2 torque map CSV of the allocator ('' = mirror of coil 1), for the "
-                'prediction; read at start', read_only=True)
 
     def _build_controller(self, changes: dict[str, Any]) -> JointController:
         """A controller from the current parameters overlaid with ``changes`` (validated)."""
@@ -327,75 +258,60 @@ class JointControllerNode(Node):
         """The core controller in use (rebuilt on every accepted parameter change)."""
         return self._controller
 
+    # ------------------------------------------------------------------ counters (read only)
+
+    @property
+    def loops(self) -> int:
+        """Control steps taken (torque commands that answered a state)."""
+        return self._loops
+
+    @property
+    def references_received(self) -> int:
+        """joint_reference messages accepted."""
+        return self._references
+
+    @property
+    def limit_hits(self) -> tuple[int, ...]:
+        """Control steps whose torque was limited, per joint."""
+        return tuple(self._limit_hits)
+
+    @property
+    def holding_state(self) -> bool:
+        """``wait_for_reference``: whether a state is waiting for its reference."""
+        return self._reference_wait.pending is not None
+
+    @property
+    def reference_wait_timeouts(self) -> int:
+        """``wait_for_reference``: states answered without their reference."""
+        return self._reference_wait.timeouts
+
     # ------------------------------------------------------------------ inputs
 
-    def _refuse(self, topic: str, error: Exception) -> None:
-        self._last_refusal = f'{topic}: {error}'
-        count = self._refused_states + self._refused_references
-        self.get_logger().warning(f'{topic} refused ({count} refused so far): {error}',
-                                  throttle_duration_sec=_LOG_THROTTLE_S)
-
     def _on_joint_reference(self, data: bytes) -> None:
-        try:
-            reference = self._reference_reader.read(data)
-        except MessageError as error:
-            self._refused_references += 1
-            self._refuse('joint_reference', error)
+        reference = self.refusals.read(self._reference_reader, data, 'joint_reference')
+        if reference is None:
             return
-        velocity = reference.velocity or _ZEROS
-        stamp = reference.stamp_s
-        if self._ref_from_generator:
-            dt = stamp - self._ref_stamp
-            if 0.0 < dt <= MAX_ACCELERATION_DT_S:
-                self._ref_acceleration = tuple(
-                    (new - old) / dt for new, old in zip(velocity, self._ref_velocity, strict=True))
-            elif dt != 0.0:
-                self._ref_acceleration = _ZEROS
-            if dt > 0.0:
-                self._ref_gaps.append(dt)
-        self._ref_position = reference.position
-        self._ref_velocity = velocity
-        self._ref_stamp = stamp
-        self._ref_from_generator = True
+        self._reference.update(reference.position, reference.velocity, reference.stamp_s)
         self._reference_age.mark()
-        pending = self._pending_state
-        if pending is not None and not self._reference_behind(pending[0].stamp_s):
-            self._pending_state = None
-            self._control(pending[0])
+        self._references += 1
+        pending = self._reference_wait.pending
+        if pending is not None and not self._reference_behind(pending.stamp_s):
+            self._control(self._reference_wait.release())
 
     def _reference_behind(self, stamp: float) -> bool:
-        """Whether the generator has not yet published the reference for a state at ``stamp``
-        (s): the newest reference is a whole reference period (the shortest recent gap
-        between reference stamps) or more before it. Never while the reference is stale."""
-        if not (self._ref_from_generator and self._ref_gaps) or self._reference_age.is_stale:
-            return False
-        return self._ref_stamp + min(self._ref_gaps) - STAMP_TOLERANCE_S < stamp
+        """Whether the reference for a state at ``stamp`` (s) has not been published yet."""
+        return self._reference.is_behind(stamp, self._reference_age.is_stale)
 
     def _on_joint_states(self, data: bytes) -> None:
-        try:
-            state = self._states_reader.read(data)
-        except MessageError as error:
-            self._refused_states += 1
-            self._refuse('joint_states', error)
+        state = self.refusals.read(self._states_reader, data, 'joint_states')
+        if state is None:
             return
         self._states_age.mark()
-        if self._pending_state is not None:  # a newer state: answer the waiting one as is
-            self._answer_pending()
+        if self._reference_wait.pending is not None:  # a newer state: answer the waiting one
+            self._control(self._reference_wait.give_up())
         if self._wait_for_reference and self._reference_behind(state.stamp_s):
-            self._pending_state = (state, time.monotonic())
+            self._reference_wait.hold(state, time.monotonic())
             return
-        self._control(state)
-
-    def _reference_wait_s(self) -> float:
-        """Longest hold of a state for its reference (steady clock), s: well inside the
-        stale-input stop, so a held state is never answered after its zeros began."""
-        return min(REFERENCE_WAIT_S, 0.5 * self._states_age.timeout_s)
-
-    def _answer_pending(self) -> None:
-        """Control with the waiting state now, on the reference extrapolated to its stamp."""
-        state, _ = self._pending_state
-        self._pending_state = None
-        self._reference_timeouts += 1
         self._control(state)
 
     def _on_loop_latency(self, msg: Float64) -> None:
@@ -406,46 +322,20 @@ class JointControllerNode(Node):
         """The latency to compensate, s: the parameter, or the plant's measurement."""
         return self._latency_s if self._latency_s >= 0.0 else self._measured_latency_s
 
-    def _note_stamp(self, stamp: float) -> None:
-        """Track the loop period (the median of recent gaps between state stamps: a host
-        stamps a serial STATE when it reads it, with jitter) and when the state arrived, for
-        the clock check of the diagnostics."""
-        gap = stamp - self._last_state_stamp
-        if 0.0 < gap <= MAX_EXTRAPOLATION_S:
-            self._state_gaps.append(gap)
-            self._period_s = statistics.median(self._state_gaps)
-        self._last_state_stamp = stamp
-        self._last_state_steady = time.monotonic()
-
-    def _reference_at(self, t: float) -> tuple[Sequence[float], ...]:
-        """Reference position, velocity and acceleration at ``t`` (s), extrapolated from
-        the newest joint_reference, forward or back by at most MAX_EXTRAPOLATION_S: a
-        plant's stamps trail the wall clock by its step and scheduling lag, so the newest
-        reference can be newer than the time wanted, and using it as is would lead the
-        motion (measured: a uniform 8 % RMS error in the real-time swing)."""
-        if self._ref_from_generator and self._reference_age.is_stale:
-            return self._ref_position, _ZEROS, _ZEROS
-        dt = min(max(t - self._ref_stamp, -MAX_EXTRAPOLATION_S), MAX_EXTRAPOLATION_S)
-        velocity, acceleration = self._ref_velocity, self._ref_acceleration
-        position = [p + (v + 0.5 * a * dt) * dt
-                    for p, v, a in zip(self._ref_position, velocity, acceleration, strict=True)]
-        velocity = [v + a * dt for v, a in zip(velocity, acceleration, strict=True)]
-        return position, velocity, acceleration
-
     def _control(self, state: JointSample) -> None:
         """One control step for the measured ``state``."""
         stamp = state.stamp_s
-        self._note_stamp(stamp)
-        if self._ref_position is None:
-            # No reference yet: hold the first measured position.
-            self._ref_position = state.position
-            self._ref_stamp = stamp
+        self._loop_period.note(stamp)
+        self._last_state_steady = time.monotonic()  # for the clock check of the diagnostics
+        self._reference.hold(state.position, stamp)
         if self._compensate:
             theta, dtheta, horizon = self._compensator.predict(
-                stamp, state.position, state.velocity, self._period_s, self._latency())
+                stamp, state.position, state.velocity, self._loop_period.period_s,
+                self._latency())
         else:
             theta, dtheta, horizon = state.position, state.velocity, 0.0
-        theta_ref, dtheta_ref, ddtheta_ref = self._reference_at(stamp + horizon)
+        theta_ref, dtheta_ref, ddtheta_ref = self._reference.at(
+            stamp + horizon, self._reference_age.is_stale)
         torque = self._torque
         limited = self._controller.torque_into(
             theta, dtheta, theta_ref, dtheta_ref, ddtheta_ref, torque)
@@ -460,9 +350,8 @@ class JointControllerNode(Node):
                 self._limit_hits[k] += limited >> k & 1
 
     def _on_watchdog(self) -> None:
-        pending = self._pending_state
-        if pending is not None and time.monotonic() - pending[1] >= self._reference_wait_s():
-            self._answer_pending()
+        if self._reference_wait.overdue(time.monotonic(), self._states_age.timeout_s):
+            self._control(self._reference_wait.give_up())
         if self._states_age.is_stale:
             self._publisher.publish(self._zero_msg)
             self._stale_zeros += 1
@@ -474,19 +363,12 @@ class JointControllerNode(Node):
     def _clock_mismatch(self) -> str:
         """A warning when the joint_states are stamped on another clock than this node's
         ('' when they agree or none arrived): references and latency need one clock."""
-        if not math.isfinite(self._last_state_stamp):
+        stamp = self._loop_period.last_stamp_s
+        if not math.isfinite(stamp):
             return ''
         now = self.get_clock().now().nanoseconds * 1e-9
         arrival = now - (time.monotonic() - self._last_state_steady)
-        offset = arrival - self._last_state_stamp
-        if -CLOCK_AHEAD_S <= offset <= CLOCK_BEHIND_S:
-            return ''
-        on_sim_time = self.get_parameter('use_sim_time').value
-        fix = ('run the plant on the same clock (sim_plant paced, or its /clock)' if on_sim_time
-               else 'start this node with use_sim_time:=true')
-        return (f'joint_states stamped {self._last_state_stamp:.3f} s but this node\'s clock '
-                f'reads {arrival:.3f} s at their arrival ({offset:+.1f} s): another clock; '
-                f'{fix}')
+        return clock_mismatch(stamp, arrival, bool(self.get_parameter('use_sim_time').value))
 
     def _refresh_diagnostics(self) -> None:
         age = self._states_age.age_s()
@@ -501,7 +383,7 @@ class JointControllerNode(Node):
                 f'joint_states stale for {age * 1e3:.0f} ms: zero torque')
         elif mismatch:
             level, message = Diagnostics.WARN, mismatch
-        elif not self._ref_from_generator:
+        elif not self._reference.from_generator:
             level, message = Diagnostics.OK, 'no joint_reference yet: holding the first position'
         elif self._reference_age.is_stale:
             level, message = Diagnostics.WARN, (
@@ -515,9 +397,9 @@ class JointControllerNode(Node):
             message,
             loops=self._loops,
             torque_limit_hits=self._limit_hits,
-            refused_joint_states=self._refused_states,
-            refused_joint_references=self._refused_references,
-            last_refusal=self._last_refusal or '-',
+            refused_joint_states=self.refusals.count('joint_states'),
+            refused_joint_references=self.refusals.count('joint_reference'),
+            last_refusal=self.refusals.last or '-',
             stale_zero_commands=self._stale_zeros,
             zero_output_since_s=self._zero_output.report(),
             joint_states_age_ms=age * 1e3,
@@ -527,16 +409,16 @@ class JointControllerNode(Node):
             inertial_feedforward=options.inertial_feedforward,
             dynamics_model=self.get_parameter('dynamics_model').value,
             wait_for_reference=self._wait_for_reference,
-            reference_wait_timeouts=self._reference_timeouts,
+            reference_wait_timeouts=self._reference_wait.timeouts,
             delay_compensation=self._compensate,
             latency_compensated_ms=self._latency() * 1e3 if self._compensate else 0.0,
             latency_measured_ms=self._measured_latency_s * 1e3,
-            loop_period_ms=self._period_s * 1e3,
+            loop_period_ms=self._loop_period.period_s * 1e3,
             observer_restarts=self._compensator.restarts,
         )
 
 
-HELP = f"""\
+HELP = """\
 topics (relative; start with --ros-args -r __ns:=/spine):
   subscribes  joint_states          sensor_msgs/JointState   (one control step per message)
               joint_reference       sensor_msgs/JointState   position rad, velocity rad/s
@@ -544,24 +426,9 @@ topics (relative; start with --ros-args -r __ns:=/spine):
   publishes   joint_torque_command  sensor_msgs/JointState   effort = torques N·m after
                                     limits, position = look-up angle rad, stamp = the state's
   diagnostics /diagnostics
-parameters (run-time changeable unless noted; config/spine.yaml sets the shipped law):
-  kp {list(DEFAULT_GAINS.kp)} N·m/rad, each in [0, 200]
-  kd {list(DEFAULT_GAINS.kd)} N·m·s/rad, each in [0, 10]
-  gravity_compensation true, spring_compensation true, inertial_feedforward false
-  dynamics_model 'paper' ('paper' = Eq. 5 g and constant Eq. 3 M; 'exact' = exact chain
-    with the top I-core: exact g(θ), feed-forward M(θ)·θ̈_ref + c(θ, θ̇))
-  swing_damping_ratio 0.0 [0, 2]: modal damping of the slowest (swing) mode
-  delay_compensation false (read only): control the state predicted over the latency
-  latency_s -1.0 [-1, 0.1]: latency to compensate, s; -1 = the plant's loop_latency
-  observer_position_gain 0.5 (0, 1] (share per ms), observer_velocity_gain 0.03 [0, 1]
-    (read only)
-  torque_map_file '', torque_map_coil2_file '' (the allocator's maps, for the prediction;
-    read only)
-  torque_limit_nm 1.5 [0.001, 1.5], input_timeout_s 0.05 [0.001, 1] (steady clock)
-  model_file '' (shipped config/spine_model.yaml; read at start), use_sim_time
-  wait_for_reference false (read only): hold each joint_states until the reference for its
-    stamp arrives, at most input_timeout_s / 2 (lockstep; spine_bringup --mode lockstep sets it)
 """
+HELP += render_help(JOINT_CONTROLLER, 'parameters (run-time changeable unless read only; '
+                    'config/spine.yaml sets the shipped law)')
 
 
 def main(args: list[str] | None = None) -> int:

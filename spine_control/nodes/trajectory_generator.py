@@ -45,7 +45,7 @@ from collections.abc import Sequence
 from typing import Any
 
 import numpy as np
-from rcl_interfaces.msg import ParameterDescriptor, SetParametersResult
+from rcl_interfaces.msg import SetParametersResult
 from rclpy.exceptions import ParameterUninitializedException
 from rclpy.node import Node
 from rclpy.parameter import Parameter
@@ -56,79 +56,60 @@ from std_srvs.srv import Trigger
 from trajectory_msgs.msg import JointTrajectory
 
 from spine_control.core.cdr import JointStateCodec
+from spine_control.core.joint_trajectory import ChainedTrajectory, Waypoint, schedule_waypoints
+from spine_control.core.motion_commands import (  # noqa: F401 - BACKWARD_RUN stays public here
+    BACKWARD_RUN,
+    StateStampFilter,
+    check_joint_positions,
+    check_motion_command,
+)
+from spine_control.core.parameter_spec import render_help
 from spine_control.core.params import N_JOINTS
 from spine_control.core.trajectory import (
-    Hold,
     SetpointMove,
     Trajectory,
     TrajectoryError,
     TrajectoryPoint,
     WaveMotion,
-    Waypoint,
-    WaypointTrajectory,
     stop_from,
 )
 from spine_control.nodes.common import (
     CONTROL_QOS,
     JOINT_NAMES,
     STREAM_QOS,
-    Diagnostics,
     JointSample,
     JointStateReader,
     MessageError,
-    ParameterError,
-    declare,
     finite_vector,
     joint_state_to_arrays,
-    run_node,
     stamp_to_seconds,
 )
+from spine_control.nodes.executors import run_node
+from spine_control.nodes.health import Diagnostics, RefusalLog
+from spine_control.nodes.parameter_tables import TRAJECTORY_GENERATOR
+from spine_control.nodes.parameters import ParameterError, declare_table
 
 NODE_NAME = 'trajectory_generator'
 MOTION_FIELDS = ('amplitude_rad', 'frequency_hz', 'phase_shift_rad', 'cycles')
 """Elements of a ``motion_command``."""
 
 _AT_REST_RAD_S = 1e-9
-_SAME_POSITION_RAD = 1e-6
 _LOG_THROTTLE_S = 0.5
-BACKWARD_RUN = 5
-"""In ``follow_joint_states`` mode, joint_states stamped behind the reference time are refused
-(a foreign or hand-made message, e.g. stamp 0) unless this many come in a row, each later than
-the one before: that is a restarted plant, whose time starts again."""
-
-
-class ChainedTrajectory(Trajectory):
-    """``first`` before ``switch_time`` (s), ``second`` from then on.
-
-    The caller builds ``second`` from ``first.sample(switch_time)`` so the join is continuous.
-    """
-
-    def __init__(self, first: Trajectory, second: Trajectory, switch_time: float) -> None:
-        self.first = first
-        self.second = second
-        self.switch_time = float(switch_time)
-
-    @property
-    def end_time(self) -> float | None:
-        return self.second.end_time
-
-    def sample(self, t: float) -> TrajectoryPoint:
-        return self.first.sample(t) if t < self.switch_time else self.second.sample(t)
+_REFUSED = (MessageError, TrajectoryError)
+"""What refuses a command: the message, or the motion it asks for."""
+COMMAND_TOPICS = ('motion_command', 'setpoint', 'joint_trajectory')
+"""The inputs that command a motion (refusals counted as ``refused_commands``)."""
 
 
 class TrajectoryGeneratorNode(Node):
     """Samples the active core trajectory at ``publish_rate_hz`` onto ``joint_reference``.
 
-    Parameters (see :meth:`_declare_parameters` for ranges): ``publish_rate_hz`` (Hz, read
-    only), ``joint_range_deg`` (deg, read only), ``max_frequency_hz`` (Hz), ``ramp_cycles``
-    (periods), ``setpoint_max_velocity_rad_s`` (rad/s), ``stop_deceleration_rad_s2``
-    (rad/s²), ``start_motion`` (``[]`` or a motion_command started with the first
-    joint_states).
+    Parameters: :data:`~spine_control.nodes.parameter_tables.TRAJECTORY_GENERATOR`.
     """
 
     def __init__(self, **kwargs: Any) -> None:
         super().__init__(NODE_NAME, **kwargs)
-        self._declare_parameters()
+        declare_table(self, TRAJECTORY_GENERATOR)
         self._limit_rad = math.radians(self.get_parameter('joint_range_deg').value)
         try:
             start_motion = self.get_parameter('start_motion').value or []
@@ -146,11 +127,10 @@ class TrajectoryGeneratorNode(Node):
         self._motion = 'none'
         self._published = 0
         self._accepted = 0
-        self._refused = 0
-        self._refused_states = 0
-        self._last_refusal = ''
-        self._backward_run = 0
-        self._backward_last_ns = -1
+        self.refusals = RefusalLog(
+            self, _LOG_THROTTLE_S, '{topic} refused ({count} so far), keeping the current '
+            'motion: {error}', groups={'joint_states': 'states'})
+        """The refused input messages: counts per topic, the last reason (read only)."""
         self._clock_jumps = 0
 
         self._publisher = self.create_publisher(JointState, 'joint_reference', STREAM_QOS)
@@ -170,7 +150,7 @@ class TrajectoryGeneratorNode(Node):
         )
         self.create_service(Trigger, '~/stop', self._on_stop)
         rate = self.get_parameter('publish_rate_hz').value
-        self._period_ns = round(1e9 / rate)
+        self._stamps = StateStampFilter(round(1e9 / rate))
         self._follow_states = bool(self.get_parameter('follow_joint_states').value)
         self._timer = None if self._follow_states else self.create_timer(1.0 / rate, self._on_timer)
         self._diagnostics = Diagnostics(self, refresh=self._refresh_diagnostics)
@@ -181,35 +161,6 @@ class TrajectoryGeneratorNode(Node):
         )
 
     # ------------------------------------------------------------------ parameters
-
-    def _declare_parameters(self) -> None:
-        declare(self, 'publish_rate_hz', 500.0, 'Rate of joint_reference, Hz (restart to change)',
-                value_range=(10.0, 2000.0), read_only=True)
-        declare(self, 'follow_joint_states', False,
-                'Publish joint_reference at the stamps of joint_states (every 1/publish_rate_hz '
-                'of their time) instead of on a timer: exact and deterministic in a lockstep '
-                'simulation, whose /clock a timer can only sample irregularly (read only)',
-                read_only=True)
-        declare(self, 'joint_range_deg', 4.5, 'Accepted joint range ±deg (mechanical ±4.5 deg)',
-                value_range=(0.1, 4.5), read_only=True)
-        declare(self, 'max_frequency_hz', 2.0, 'Highest accepted motion frequency, Hz',
-                value_range=(0.01, 5.0))
-        declare(self, 'ramp_cycles', 1.0,
-                'Envelope ramp-up/-down of a wave, in periods of the wave',
-                value_range=(0.1, 10.0))
-        declare(self, 'setpoint_max_velocity_rad_s', 0.2,
-                'Peak joint speed of a setpoint move, rad/s', value_range=(0.001, 2.0))
-        declare(self, 'stop_deceleration_rad_s2', 2.0,
-                'Peak deceleration of a stop, rad/s²', value_range=(0.01, 100.0))
-        self.declare_parameter(
-            'start_motion',
-            Parameter.Type.DOUBLE_ARRAY,
-            ParameterDescriptor(
-                description='[] or [amplitude_rad, frequency_hz, phase_shift_rad, cycles]: a '
-                'motion_command started once the first joint_states arrives',
-                additional_constraints='empty or 4 values, validated like motion_command',
-            ),
-        )
 
     def _check_start_motion(self, value: Sequence[float] | None) -> str:
         if not value:
@@ -260,19 +211,6 @@ class TrajectoryGeneratorNode(Node):
         self._accepted += 1
         self.get_logger().info(f'new motion: {motion}')
 
-    def _refuse(self, topic: str, error: Exception) -> None:
-        if topic == 'joint_states':
-            self._refused_states += 1
-            count = self._refused_states
-        else:
-            self._refused += 1
-            count = self._refused
-        self._last_refusal = f'{topic}: {error}'
-        self.get_logger().warning(
-            f'{topic} refused ({count} so far), keeping the current motion: {error}',
-            throttle_duration_sec=_LOG_THROTTLE_S,
-        )
-
     # ------------------------------------------------------------------ timer
 
     def _on_timer(self) -> None:
@@ -309,10 +247,8 @@ class TrajectoryGeneratorNode(Node):
     # ------------------------------------------------------------------ inputs
 
     def _on_joint_states(self, data: bytes) -> None:
-        try:
-            state = self._states_reader.read(data)
-        except MessageError as error:
-            self._refuse('joint_states', error)
+        state = self.refusals.read(self._states_reader, data, 'joint_states')
+        if state is None:
             return
         if self._state is not None:
             if self._follow_states:
@@ -330,49 +266,23 @@ class TrajectoryGeneratorNode(Node):
     def _publish_on_state(self, state: JointSample) -> None:
         stamp_ns = state.stamp_ns
         last_ns = None if self._last_t is None else round(self._last_t * 1e9)
-        elapsed_ns = None if last_ns is None else stamp_ns - last_ns
-        if elapsed_ns is not None and elapsed_ns < 0:
-            # A restarted plant starts its time again (publish, and hold); one state behind
-            # among the plant's own is a foreign one and must not abort the motion.
-            run = self._backward_run + 1 if stamp_ns > self._backward_last_ns else 1
-            self._backward_run, self._backward_last_ns = run, stamp_ns
-            if run < BACKWARD_RUN:
-                self._refuse('joint_states', MessageError(
-                    f'header.stamp {stamp_ns * 1e-9:.3f} s is {-elapsed_ns * 1e-9:.3f} s behind '
-                    f'the reference time (another publisher on joint_states?); {BACKWARD_RUN} '
-                    'in a row are taken as a restarted plant'))
-                return
-        else:
-            self._backward_run, self._backward_last_ns = 0, -1
-        if elapsed_ns is None or elapsed_ns < 0 or elapsed_ns >= self._period_ns - 1000:
+        try:
+            publish = self._stamps.publish_at(stamp_ns, last_ns)
+        except MessageError as error:
+            self.refusals.refuse('joint_states', error)
+            return
+        if publish:
             self._publish_at(Time(nanoseconds=stamp_ns,
                                   clock_type=self.get_clock().clock_type))
 
     def _on_motion_command(self, msg: Float64MultiArray) -> None:
-        try:
-            values = finite_vector(msg.data, len(MOTION_FIELDS), 'data')
-            self._start_wave(values, 'motion_command')
-        except (MessageError, TrajectoryError) as error:
-            self._refuse('motion_command', error)
+        self.refusals.attempt('motion_command', self._start_motion_command, msg, errors=_REFUSED)
+
+    def _start_motion_command(self, msg: Float64MultiArray) -> None:
+        self._start_wave(finite_vector(msg.data, len(MOTION_FIELDS), 'data'), 'motion_command')
 
     def _check_motion(self, values: np.ndarray) -> None:
-        """Raise MessageError naming the element of an invalid motion command."""
-        amplitude, frequency, _, cycles = (float(value) for value in values)
-        limit_deg = math.degrees(self._limit_rad)
-        if amplitude < 0.0:
-            raise MessageError(f'data[0] (amplitude_rad): must be >= 0, got {amplitude!r}')
-        if amplitude > self._limit_rad + 1e-12:
-            raise MessageError(
-                f'data[0] (amplitude_rad): {math.degrees(amplitude):.3f} deg is beyond the '
-                f'joint range ±{limit_deg:g} deg'
-            )
-        if cycles < 0.0:
-            raise MessageError(f'data[3] (cycles): must be >= 0, got {cycles!r}')
-        max_f = self._param('max_frequency_hz')
-        if amplitude > 0.0 and not 0.0 < frequency <= max_f:
-            raise MessageError(
-                f'data[1] (frequency_hz): must be in (0, {max_f:g}] Hz, got {frequency!r}'
-            )
+        check_motion_command(values, self._limit_rad, self._param('max_frequency_hz'))
 
     def _start_wave(self, values: np.ndarray, source: str) -> None:
         self._check_motion(values)
@@ -429,10 +339,7 @@ class TrajectoryGeneratorNode(Node):
         return move
 
     def _on_setpoint(self, msg: JointState) -> None:
-        try:
-            self._move_to(msg)
-        except (MessageError, TrajectoryError) as error:
-            self._refuse('setpoint', error)
+        self.refusals.attempt('setpoint', self._move_to, msg, errors=_REFUSED)
 
     def _move_to(self, msg: JointState) -> None:
         if not msg.name:
@@ -458,20 +365,10 @@ class TrajectoryGeneratorNode(Node):
         self._set_trajectory(move, description)
 
     def _check_positions(self, positions: np.ndarray, field: str, names: Sequence[str]) -> None:
-        """Raise MessageError for a named joint beyond the range (NaN = not named)."""
-        for index, name in enumerate(names):
-            value = positions[JOINT_NAMES.index(name)]
-            if abs(value) > self._limit_rad + 1e-12:
-                raise MessageError(
-                    f'{field}[{index}] ({name}): {math.degrees(value):.3f} deg is beyond the '
-                    f'joint range ±{math.degrees(self._limit_rad):g} deg'
-                )
+        check_joint_positions(positions, field, names, JOINT_NAMES, self._limit_rad)
 
     def _on_joint_trajectory(self, msg: JointTrajectory) -> None:
-        try:
-            self._follow(msg)
-        except (MessageError, TrajectoryError) as error:
-            self._refuse('joint_trajectory', error)
+        self.refusals.attempt('joint_trajectory', self._follow, msg, errors=_REFUSED)
 
     def _follow(self, msg: JointTrajectory) -> None:
         names = list(msg.joint_names)
@@ -493,7 +390,7 @@ class TrajectoryGeneratorNode(Node):
         start = now if stamp == 0.0 else stamp
         # JTC: a future trajectory waits while the current motion goes on.
         current = self._reference_at(max(start, now))
-        raw: list[tuple[float, np.ndarray, np.ndarray | None, np.ndarray | None]] = []
+        waypoints: list[Waypoint] = []
         for i, point in enumerate(msg.points):
             field = f'points[{i}]'
             tfs = point.time_from_start.sec + point.time_from_start.nanosec * 1e-9
@@ -511,31 +408,11 @@ class TrajectoryGeneratorNode(Node):
                 accelerations[index] = finite_vector(
                     point.accelerations, len(names), f'{field}.accelerations'
                 )
-            raw.append((tfs, positions, velocities, accelerations))
-        if start < now:
-            raw = [(start + tfs - now, *rest) for tfs, *rest in raw if start + tfs > now]
-            if not raw:
-                raise MessageError('header.stamp: the whole trajectory lies in the past')
-            start = now
-        first_tfs, first_positions = raw[0][0], raw[0][1]
-        if first_tfs <= 0.0 and np.max(np.abs(first_positions - current.positions)) > (
-            _SAME_POSITION_RAD
-        ):
-            raise MessageError(
-                'points[0].time_from_start: 0 with positions away from the current reference '
-                'would make the reference jump'
-            )
-        waypoints = [Waypoint(tfs, p, v, a) for tfs, p, v, a in raw]
-        trajectory: Trajectory = WaypointTrajectory(
-            waypoints, start, current, position_limit_rad=self._limit_rad
-        )
-        if start > now:
-            first = self._trajectory if self._trajectory is not None else Hold(
-                current.positions, position_limit_rad=self._limit_rad
-            )
-            trajectory = ChainedTrajectory(first, trajectory, start)
+            waypoints.append(Waypoint(tfs, positions, velocities, accelerations))
+        trajectory, count, start = schedule_waypoints(
+            waypoints, start, now, current, self._trajectory, position_limit_rad=self._limit_rad)
         self._set_trajectory(
-            trajectory, f'joint_trajectory of {len(waypoints)} points from t = {start:.3f} s'
+            trajectory, f'joint_trajectory of {count} points from t = {start:.3f} s'
         )
 
     def _on_stop(self, request: Trigger.Request, response: Trigger.Response) -> Trigger.Response:
@@ -555,10 +432,11 @@ class TrajectoryGeneratorNode(Node):
     # ------------------------------------------------------------------ diagnostics
 
     def _refresh_diagnostics(self) -> None:
+        refused_commands = self.refusals.count(*COMMAND_TOPICS)
         if self._state is None:
             level, message = Diagnostics.OK, 'waiting for the first joint_states'
-        elif self._refused and self._last_refusal:
-            level, message = Diagnostics.OK, f'{self._motion}; last refused: {self._last_refusal}'
+        elif refused_commands and self.refusals.last:
+            level, message = Diagnostics.OK, f'{self._motion}; last refused: {self.refusals.last}'
         else:
             level, message = Diagnostics.OK, self._motion
         self._diagnostics.update(
@@ -566,10 +444,10 @@ class TrajectoryGeneratorNode(Node):
             message,
             published=self._published,
             accepted_commands=self._accepted,
-            refused_commands=self._refused,
-            refused_states=self._refused_states,
+            refused_commands=refused_commands,
+            refused_states=self.refusals.count('joint_states'),
             clock_jumps=self._clock_jumps,
-            last_refusal=self._last_refusal or '-',
+            last_refusal=self.refusals.last or '-',
             motion=self._motion,
         )
 
@@ -584,11 +462,7 @@ topics (relative; start with --ros-args -r __ns:=/spine):
               joint_states      sensor_msgs/JointState (first message = initial reference)
   service     ~/stop            std_srvs/Trigger: decelerate and hold
   diagnostics /diagnostics
-parameters:
-  publish_rate_hz 500 [10, 2000] (read only), joint_range_deg 4.5 [0.1, 4.5] (read only),
-  max_frequency_hz 2.0 [0.01, 5], ramp_cycles 1.0 [0.1, 10],
-  setpoint_max_velocity_rad_s 0.2 [0.001, 2], stop_deceleration_rad_s2 2.0 [0.01, 100],
-  start_motion [] (or 4 values, started with the first joint_states), use_sim_time
+""" + render_help(TRAJECTORY_GENERATOR) + """\
 example:
   ros2 topic pub --once /spine/motion_command std_msgs/msg/Float64MultiArray \\
     "{data: [0.05236, 1.0, 0.0, 0.0]}"
