@@ -40,7 +40,7 @@ from spine_control.core.actuator import (
     scalar_coil_torques,
 )
 from spine_control.core.cdr import encode_clock
-from spine_control.core.params import N_JOINTS
+from spine_control.core.parameter_spec import render_help
 from spine_control.nodes.common import (
     CLOCK_QOS,
     COIL_LABELS,
@@ -52,18 +52,16 @@ from spine_control.nodes.common import (
     JointStateReader,
     MessageError,
     ParameterError,
-    check_ranges,
-    declare,
     load_torque_map,
     run_node,
     steady_clock,
 )
+from spine_control.nodes.parameters import check_table, declare_table
 from spine_hw_bridge.backoff import Backoff
 from spine_hw_bridge.bridge_params import (
     CALIBRATION_PARAMETERS,
     CONFIG_PARAMETERS,
-    LIST_LENGTHS,
-    LIST_RANGES,
+    HW_BRIDGE,
     RUNTIME_PARAMETERS,
     link_settings,
     mcu_config,
@@ -78,7 +76,6 @@ from spine_hw_bridge.forwarding import CommandForwarder
 from spine_hw_bridge.joint_state import StateOutput, StateTimes
 from spine_hw_bridge.mcu_session import McuSession
 from spine_hw_bridge.protocol import (
-    MCU_MAX_CURRENT_LIMIT_A,
     Ack,
     Frame,
     Heartbeat,
@@ -126,7 +123,7 @@ class HwBridgeNode(LifecycleNode):
 
     def __init__(self, **kwargs: Any) -> None:
         super().__init__(NODE_NAME, **kwargs)
-        self._declare_parameters()
+        declare_table(self, HW_BRIDGE)
         checked = self._validate_parameters(
             [self.get_parameter(name) for name in CALIBRATION_PARAMETERS])
         if not checked.successful:
@@ -203,64 +200,9 @@ class HwBridgeNode(LifecycleNode):
     def _param(self, name: str) -> Any:
         return self.get_parameter(name).value
 
-    def _declare_parameters(self) -> None:
-        declare(self, 'port', '/dev/ttyACM0', 'serial device path, pty path or pyserial URL '
-                '(socket://host:port, loop://); read at configure')
-        declare(self, 'baud_rate', 921_600, 'UART rate, baud (8N1); read at configure',
-                value_range=(1200, 12_500_000))
-        declare(self, 'read_timeout_s', 0.01, 'longest blocking read of the reader thread, s; '
-                'read at configure', value_range=(0.001, 0.1))
-        declare(self, 'write_timeout_s', 0.01, 'longest blocking write, s; read at configure',
-                value_range=(0.0005, 1.0))
-        declare(self, 'link_timeout_s', 0.05, 'no valid STATE for this long = link down, s '
-                '(>= 2/state_rate_hz); read at configure', value_range=(0.005, 5.0))
-        declare(self, 'connect_timeout_s', 0.5, 'after an open, wait this long for the first '
-                'STATE before closing and backing off, s; read at configure',
-                value_range=(0.005, 10.0))
-        declare(self, 'reconnect_min_s', 0.05, 'first reopen/retry delay after a loss, s; '
-                'read at configure', value_range=(0.01, 10.0))
-        declare(self, 'reconnect_max_s', 2.0, 'longest reopen/retry delay (doubling back-off), '
-                's; read at configure', value_range=(0.01, 60.0))
-        declare(self, 'current_limit_a', MCU_MAX_CURRENT_LIMIT_A, 'set-point clamp and MCU '
-                'CONFIG current limit, A (<= 3)', value_range=(0.0, MCU_MAX_CURRENT_LIMIT_A))
-        declare(self, 'watchdog_s', 0.05, 'MCU set-point watchdog period (CONFIG), s',
-                value_range=(0.001, 1.0))
-        declare(self, 'pi_kp_v_per_a', 45.0, 'MCU current-loop proportional gain (CONFIG), V/A',
-                value_range=(0.0, 65.535))
-        declare(self, 'pi_ki_v_per_a_s', 6000.0, 'MCU current-loop integral gain (CONFIG), '
-                'V/(A·s)', value_range=(0.0, 4_294_967.0))
-        declare(self, 'state_rate_hz', 1000, 'MCU STATE streaming rate (CONFIG), Hz',
-                value_range=(1, 2000))
-        declare(self, 'heartbeat_rate_hz', 10.0, 'HEARTBEAT rate for the round-trip latency, '
-                'Hz (0 = off); read at configure', value_range=(0.0, 1000.0))
-        declare(self, 'encoder_offset', [2048.0] * N_JOINTS, 'joint 1..5 encoder counts at '
-                'θ = 0, ADC counts', value_range=LIST_RANGES['encoder_offset'])
-        declare(self, 'encoder_amplitude', [1800.0] * N_JOINTS, 'joint 1..5 encoder peak '
-                'deviation from offset, ADC counts', value_range=LIST_RANGES['encoder_amplitude'])
-        declare(self, 'encoder_gain', [10.0] * N_JOINTS, 'joint 1..5 electrical rad per joint '
-                'rad (counts = offset + amplitude·sin(gain·θ))',
-                value_range=LIST_RANGES['encoder_gain'])
-        declare(self, 'velocity_cutoff_hz', 100.0, 'cutoff of the low-pass filtered finite-'
-                'difference velocity, Hz', value_range=(0.1, 10_000.0))
-        declare(self, 'publish_effort', True, 'joint_states effort = net coil torque estimated '
-                'from the measured currents through the torque map, N·m (false: empty)')
-        declare(self, 'command_playout', False, 'send stamped commands as SETPOINT_AT, to act '
-                'at the MCU time of the state they answer + the 90th percentile of their '
-                'arrival ages (a jitter buffer on the MCU; for links with >= 10 ms of latency); '
-                'false: SETPOINT, acting on arrival')
-        declare(self, 'torque_map_file', '', "coil-1 torque map CSV ('' = shipped); read at "
-                'configure')
-        declare(self, 'torque_map_coil2_file', '', "coil-2 torque map CSV ('' = mirror of coil "
-                '1); read at configure')
-        declare(self, 'autostart', True, 'configure + activate at start, retrying a failed '
-                'configure with back-off', read_only=True)
-        declare(self, 'clock_source', 'host', "joint_states stamps: 'host' (ROS time at "
-                "read) or 'mcu' (the MCU's STATE time, also published on /clock)",
-                read_only=True)
-
     def _validate_parameters(self, parameters: list[Parameter]) -> SetParametersResult:
         """Check ``parameters`` together with the current values of the others."""
-        result = check_ranges(parameters, LIST_RANGES, LIST_LENGTHS)
+        result = check_table(parameters, HW_BRIDGE)
         if not result.successful:
             return result
         new = {parameter.name: parameter.value for parameter in parameters}
@@ -623,32 +565,8 @@ lifecycle: ros2 lifecycle set /spine/hw_bridge configure|activate|deactivate|cle
   shutdown / SIGINT / SIGTERM: zero SETPOINT + ENABLE 0, close
   autostart:=true (default) configures + activates at start, retrying with back-off.
 
-parameters (-p name:=value or --params-file config/spine.yaml):
-  port                '/dev/ttyACM0'  device path, pty path or URL (socket://h:p, loop://)
-  baud_rate           921600          UART rate, baud
-  read_timeout_s      0.01            reader-thread read timeout, s
-  write_timeout_s     0.01            write timeout, s
-  link_timeout_s      0.05            no STATE for this long = link down, s
-  connect_timeout_s   0.5             first STATE after an open may take this long, s
-  reconnect_min_s     0.05            first reopen delay, s (doubles per failure)
-  reconnect_max_s     2.0             longest reopen delay, s
-  current_limit_a     3.0             clamp + MCU current limit, A (<= 3)
-  watchdog_s          0.05            MCU set-point watchdog, s
-  pi_kp_v_per_a       45.0            MCU current-loop Kp, V/A
-  pi_ki_v_per_a_s     6000.0          MCU current-loop Ki, V/(A s)
-  state_rate_hz       1000            MCU STATE rate, Hz
-  heartbeat_rate_hz   10.0            latency HEARTBEAT rate, Hz (0 = off)
-  encoder_offset      [2048.0]*5      counts = offset + amplitude*sin(gain*theta)
-  encoder_amplitude   [1800.0]*5
-  encoder_gain        [10.0]*5
-  velocity_cutoff_hz  100.0           velocity low-pass cutoff, Hz
-  publish_effort      true            effort from measured currents via the torque map
-  command_playout     false           stamped commands as SETPOINT_AT (MCU jitter buffer)
-  torque_map_file     ''              coil-1 torque map CSV ('' = shipped)
-  torque_map_coil2_file ''            coil-2 torque map CSV ('' = mirror)
-  autostart           true            configure + activate at start
-  clock_source        'host'          stamps: 'host' ROS time, or 'mcu' time (+ /clock)
-
+""" + render_help(HW_BRIDGE, 'parameters (-p name:=value or --params-file config/spine.yaml; '
+    'run-time changeable unless read only)') + """
 examples:
   hw_bridge --ros-args -r __ns:=/spine -p port:=/dev/ttyACM0
   hw_bridge --ros-args -r __ns:=/spine -p port:=socket://localhost:5760

@@ -25,6 +25,7 @@ from spine_control.core.resources import config_path
 from spine_control.nodes.parameter_tables import TABLES
 from spine_control.nodes.parameters import undeclared_parameters
 from spine_control.params_file import ParamsFileError, read_params_file
+from spine_hw_bridge.bridge_params import HW_BRIDGE
 
 DOMAIN_ID = domain_id_for(__file__)
 NODE_MODULES = {
@@ -44,8 +45,11 @@ TABLE_MODULES = {
        ('joint_controller', 'trajectory_generator', 'current_allocator')},
     **EXTRA_MODULES,
     'bag_recorder': 'spine_control.nodes.bag_recorder',
+    'hw_bridge': NODE_MODULES['hw_bridge'],
 }
-"""The nodes whose parameters are a table (spine_control.nodes.parameter_tables)."""
+"""The nodes whose parameters are a table."""
+ALL_TABLES = {**TABLES, 'hw_bridge': HW_BRIDGE}
+"""Every node's table: spine_control's (nodes.parameter_tables) and the bridge's."""
 SHIPPED = str(config_path('spine.yaml'))
 
 
@@ -141,7 +145,7 @@ def declared_spec(node: Any, name: str) -> ParameterSpec:
 def test_the_shipped_params_file_names_only_declared_parameters_with_valid_values() -> None:
     """Every key of config/spine.yaml is a parameter its node declares (no warning at start),
     and its value is valid for the parameter's spec (type, range, list length): the node's
-    table, or (sim_plant, hw_bridge) the type and range the node declares."""
+    table, or (sim_plant) the type and range the node declares."""
     from spine_control.nodes.current_allocator import CurrentAllocatorNode
     from spine_control.nodes.joint_controller import JointControllerNode
     from spine_control.nodes.trajectory_generator import TrajectoryGeneratorNode
@@ -157,7 +161,7 @@ def test_the_shipped_params_file_names_only_declared_parameters_with_valid_value
             node = node_class(**ros.node_kwargs())
             try:
                 assert undeclared_parameters(node, sections) == [], node.get_name()
-                table = TABLES.get(node.get_name())
+                table = ALL_TABLES.get(node.get_name())
                 for pattern, values in sections.items():
                     if pattern.rsplit('/', 1)[-1] != node.get_name():
                         continue
@@ -176,6 +180,7 @@ def test_help_lists_every_declared_parameter(tmp_path: Path) -> None:
     from spine_control.nodes.robot_description import RobotDescriptionNode
     from spine_control.nodes.spine_viewer import SpineViewerNode
     from spine_control.nodes.trajectory_generator import TrajectoryGeneratorNode
+    from spine_hw_bridge.hw_bridge_node import HwBridgeNode
 
     nodes = {
         'joint_controller': (JointControllerNode, {}),
@@ -184,8 +189,9 @@ def test_help_lists_every_declared_parameter(tmp_path: Path) -> None:
         'bag_recorder': (BagRecorderNode, {'output': str(tmp_path / 'bag')}),
         'robot_description': (RobotDescriptionNode, {}),
         'spine_viewer': (SpineViewerNode, {'port': 0}),
+        'hw_bridge': (HwBridgeNode, {'autostart': False}),
     }
-    assert set(nodes) == set(TABLES)
+    assert set(nodes) == set(ALL_TABLES)
     declared: dict[str, list[str]] = {}
     with RosHarness(DOMAIN_ID) as ros:
         for name, (node_class, overrides) in nodes.items():
@@ -196,7 +202,7 @@ def test_help_lists_every_declared_parameter(tmp_path: Path) -> None:
                 node.destroy_node()
     for name, names in declared.items():
         rclpy_names = {rclpy_name for rclpy_name, _ in RCLPY_PARAMETERS}
-        assert {spec.name for spec in TABLES[name]} | rclpy_names == set(names), name
+        assert {spec.name for spec in ALL_TABLES[name]} | rclpy_names == set(names), name
         result = run(TABLE_MODULES[name], '--help')
         assert result.returncode == 0, result
         listed = set(re.findall(r'^  (\w+)[ =]', result.stdout.split('\nparameters', 1)[1],

@@ -179,7 +179,7 @@ def format_value(value: Any) -> str:
 
 
 def _format_bound(value: float) -> str:
-    return str(value) if isinstance(value, int) else f'{value:g}'
+    return str(value) if isinstance(value, int) else f'{value:.10g}'
 
 
 def render_help(table: Sequence[ParameterSpec],
