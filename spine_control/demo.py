@@ -1,6 +1,6 @@
 """The main job (executable ``spine_demo``): the paper's experiment on the simulated spine.
 
-Brings the simulated graph up (:class:`~spine_control.bringup.SpineGraph`; lockstep by
+Brings the simulated graph up (:class:`~spine_control.launch.bringup.SpineGraph`; lockstep by
 default, so the run is deterministic in simulated time and as fast as the graph runs), then
 an in-process observer node performs Ku & Banerjee's Sec. IV experiment by publishing
 ``motion_command``: the 3 deg / 1 Hz in-phase swing, rest, then the π/3 phase-shifted
@@ -55,7 +55,10 @@ from typing import Any
 
 import numpy as np
 
-from spine_control.bringup import (
+from spine_control.core import metrics
+from spine_control.core.allocation import COIL_LAYOUT
+from spine_control.core.params import N_JOINTS
+from spine_control.launch.bringup import (
     DEFAULT_DISCOVERY_RANGE,
     DISCOVERY_RANGE_VARIABLE,
     GraphConfig,
@@ -65,10 +68,7 @@ from spine_control.bringup import (
     add_viewer_arguments,
     viewer_config,
 )
-from spine_control.core import metrics
-from spine_control.core.allocation import COIL_LAYOUT
-from spine_control.core.params import N_JOINTS
-from spine_control.process_group import ChildExited
+from spine_control.launch.process_group import ChildExited
 
 TARGET_RMS_PERCENT = 5.0
 """Issue target: per-joint RMS tracking error after the start ramp, % of the amplitude."""

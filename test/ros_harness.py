@@ -282,7 +282,7 @@ def pid_alive(pid: int) -> bool:
 def cpu_cores(pid: int, seconds: float) -> float:
     """CPU (user + system) process ``pid`` uses over the next ``seconds`` of wall time, in
     cores."""
-    from spine_control.process_group import cpu_seconds
+    from spine_control.launch.process_group import cpu_seconds
 
     start_cpu, start = cpu_seconds(pid), time.monotonic()
     time.sleep(seconds)
@@ -293,7 +293,7 @@ def start_graph(
     config: Any, node_name: str = 'system_test', ready_timeout_s: float = 60.0,
     topics: Any = None,
 ) -> tuple[Any, Any]:
-    """Start a :class:`~spine_control.bringup.SpineGraph` in its own domain and an observer.
+    """Start a :class:`~spine_control.launch.bringup.SpineGraph` in its own domain and an observer.
 
     Returns ``(graph, recorder)`` once every node is up and the observer sees the loop
     closed (joint_states and coil_current_command flowing). On any failure everything
@@ -301,8 +301,8 @@ def start_graph(
     """
     import math
 
-    from spine_control.bringup import GraphProbe, SpineGraph
     from spine_control.demo import GraphRecorder
+    from spine_control.launch.bringup import GraphProbe, SpineGraph
 
     assert config.domain_id is not None, 'give the graph its own domain_id'
     graph = SpineGraph(config, env=isolated_environment(config.domain_id))

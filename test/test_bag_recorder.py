@@ -33,8 +33,8 @@ from rosgraph_msgs.msg import Clock
 from sensor_msgs.msg import JointState
 from std_msgs.msg import Float64MultiArray
 
+from spine_control.launch.process_group import ProcessGroup
 from spine_control.nodes.bag_recorder import adapted_qos, to_bag_qos
-from spine_control.process_group import ProcessGroup
 from spine_control.recording import BagWriter, make_qos, qos_time, read_metadata, recover_bag
 
 DOMAIN_ID = domain_id_for(__file__)

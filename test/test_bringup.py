@@ -18,9 +18,9 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from spine_control.bringup import GraphConfig, default_params_file
 from spine_control.demo import Motion
-from spine_control.process_group import ChildExited, ProcessGroup
+from spine_control.launch.bringup import GraphConfig, default_params_file
+from spine_control.launch.process_group import ChildExited, ProcessGroup
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 from ros_harness import (
@@ -57,7 +57,8 @@ def _span_deg(values: np.ndarray) -> np.ndarray:
 
 def _bringup(args: list[str], domain_id: int) -> subprocess.Popen[str]:
     return subprocess.Popen(
-        [sys.executable, '-m', 'spine_control.bringup', '--domain-id', str(domain_id), *args],
+        [sys.executable, '-m', 'spine_control.launch.bringup', '--domain-id', str(domain_id),
+         *args],
         env=isolated_environment(domain_id),
         stdout=subprocess.PIPE,
         stderr=subprocess.STDOUT,
@@ -266,7 +267,7 @@ def test_process_group_reports_an_unexpected_exit(tmp_path: Path) -> None:
 
 
 def test_slowed_emulator_puts_the_graph_on_mcu_time_and_stretches_its_timeouts() -> None:
-    from spine_control.bringup import MIN_TIME_SCALE, SpineGraph
+    from spine_control.launch.bringup import MIN_TIME_SCALE, SpineGraph
     from spine_hw_bridge import mcu_emulator
 
     assert MIN_TIME_SCALE == mcu_emulator.MIN_TIME_SCALE
@@ -340,7 +341,7 @@ def test_time_scale_stretches_the_params_file_timeouts_not_the_defaults(tmp_path
 ])
 def test_params_file_node_keys_match_as_ros2_matches_them(key: str, fqn: str,
                                                           matches: bool) -> None:
-    from spine_control.params_file import node_pattern_matches
+    from spine_control.core.params_file import node_pattern_matches
 
     assert node_pattern_matches(key, fqn) is matches
 

@@ -50,8 +50,8 @@ import numpy as np
 import pytest
 from std_srvs.srv import SetBool
 
-from spine_control.bringup import GraphConfig, SpineGraph
 from spine_control.demo import GraphRecorder, Motion, MotionResult, analyse_motion
+from spine_control.launch.bringup import GraphConfig, SpineGraph
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 from ros_harness import domain_id_for, poll_until, start_graph, stop_graph

@@ -13,9 +13,9 @@ from pathlib import Path
 import pytest
 from ros_harness import RosHarness, domain_id_for, isolated_environment
 
+from spine_control.core.params_file import ParamsFileError, read_params_file
 from spine_control.core.resources import config_path
 from spine_control.nodes.common import undeclared_parameters
-from spine_control.params_file import ParamsFileError, read_params_file
 
 DOMAIN_ID = domain_id_for(__file__)
 NODE_MODULES = {
@@ -144,7 +144,7 @@ def test_params_file_reader_flattens_nesting_and_names_bad_sections(tmp_path: Pa
 
 def test_spine_bringup_refuses_a_malformed_params_file_before_starting_anything(
         tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
-    from spine_control.bringup import main
+    from spine_control.launch.bringup import main
 
     broken = tmp_path / 'broken.yaml'
     broken.write_text('/**/joint_controller:\n  ros__parameters:\n    kp: [1.0,\n')

@@ -26,8 +26,8 @@ from typing import Any
 import numpy as np
 import pytest
 
-from spine_control.bringup import GraphConfig, default_params_file
 from spine_control.demo import GraphRecorder, Motion, MotionResult, analyse_motion
+from spine_control.launch.bringup import GraphConfig, default_params_file
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 from ros_harness import domain_id_for, isolated_environment, poll_until, start_graph, stop_graph

@@ -38,8 +38,8 @@ from typing import Any
 import numpy as np
 import pytest
 
-from spine_control.bringup import GraphConfig, SpineGraph
 from spine_control.demo import GraphRecorder, Motion, analyse_motion, recorder_argv
+from spine_control.launch.bringup import GraphConfig, SpineGraph
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 from ros_harness import domain_id_for, pid_alive, poll_until

@@ -35,9 +35,9 @@ from sensor_msgs.msg import JointState
 from std_msgs.msg import Float64MultiArray
 from websockets.sync.client import ClientConnection, connect
 
-from spine_control.bringup import GraphConfig, GraphProbe, SpineGraph
 from spine_control.core.params import load_spine_params
 from spine_control.core.resources import urdf_path
+from spine_control.launch.bringup import GraphConfig, GraphProbe, SpineGraph
 from spine_sim.chain_model import build_mjcf
 
 DOMAIN_ID = domain_id_for(__file__)

@@ -65,8 +65,8 @@ import numpy as np
 ROOT = Path(__file__).resolve().parent.parent
 sys.path.insert(0, str(ROOT))
 
+from spine_control.launch.process_group import cpu_seconds  # noqa: E402
 from spine_control.nodes.common import EXECUTORS  # noqa: E402
-from spine_control.process_group import cpu_seconds  # noqa: E402
 
 SWING = [math.radians(3.0), 1.0, 0.0, 0.0]
 """motion_command of the load: the 3 deg / 1 Hz in-phase swing until stopped."""
@@ -300,7 +300,7 @@ class Bringup:
                  log_dir: Path, env: dict[str, str], viewer: bool = False) -> None:
         log_dir.mkdir(parents=True, exist_ok=True)
         self.log = log_dir / 'spine_bringup.log'
-        argv = [sys.executable, '-m', 'spine_control.bringup', '--domain-id', str(domain_id),
+        argv = [sys.executable, '-m', 'spine_control.launch.bringup', '--domain-id', str(domain_id),
                 '--executor', executor, '--mode', mode, '--rate-hz', str(rate_hz)]
         argv += ['--single-process'] if layout == 'single' else ['--log-dir', str(log_dir)]
         if viewer:  # spine_viewer (and robot_description) beside the graph, any free port

@@ -56,8 +56,8 @@ import numpy as np
 ROOT = Path(__file__).resolve().parent.parent
 sys.path.insert(0, str(ROOT))
 
-from spine_control.bringup import GraphConfig, GraphProbe, SpineGraph  # noqa: E402
-from spine_control.process_group import ProcessGroup  # noqa: E402
+from spine_control.launch.bringup import GraphConfig, GraphProbe, SpineGraph  # noqa: E402
+from spine_control.launch.process_group import ProcessGroup  # noqa: E402
 
 SWING = [math.radians(3.0), 1.0, 0.0, 0.0]
 """motion_command of the load: the 3 deg / 1 Hz in-phase swing until stopped."""

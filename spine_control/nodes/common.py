@@ -37,7 +37,7 @@ from spine_control.core.cdr import (
 )
 from spine_control.core.errors import MessageError
 from spine_control.core.params import N_JOINTS, ConfigError
-from spine_control.params_file import (
+from spine_control.core.params_file import (
     ParamsFileError,
     node_pattern_matches,
     params_files,

@@ -11,7 +11,7 @@ Every node process, and the one process of ``--single-process``, spins rclpy's E
 unless ``--executor`` says otherwise (:func:`spine_control.nodes.common.create_executor`).
 
 :class:`SpineGraph` is the reusable part (the demo, the system tests and the benchmark start
-the graph through it); :class:`~spine_control.process_group.ProcessGroup` does the process
+the graph through it); :class:`~spine_control.launch.process_group.ProcessGroup` does the process
 management.
 
 Lockstep mode (``--mode lockstep``) advances the plant by one control period per received
@@ -50,8 +50,8 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, Literal
 
-from spine_control.params_file import node_pattern_matches, read_params_file
-from spine_control.process_group import ChildExited, ProcessGroup, describe_returncode
+from spine_control.core.params_file import node_pattern_matches, read_params_file
+from spine_control.launch.process_group import ChildExited, ProcessGroup, describe_returncode
 
 NODE_MODULES: dict[str, str] = {
     'trajectory_generator': 'spine_control.nodes.trajectory_generator',
@@ -112,7 +112,7 @@ def default_params_file() -> Path:
 def yaml_parameter(params_files: Sequence[Path], namespace: str, node: str,
                    name: str) -> Any:
     """The value of parameter ``name`` that node ``namespace/node`` gets from ``params_files``
-    (ROS 2 rules, :mod:`spine_control.params_file`: later keys and later files win), or
+    (ROS 2 rules, :mod:`spine_control.core.params_file`: later keys and later files win), or
     ``None`` when none sets it.
 
     Raises:
@@ -441,7 +441,7 @@ class SpineGraph:
 
     def single_process_argv(self) -> list[str]:
         """Command line of the one child that runs every node (``--single-process``)."""
-        argv = [sys.executable, '-m', 'spine_control.bringup', '--single-process', '--quiet']
+        argv = [sys.executable, '-m', 'spine_control.launch.bringup', '--single-process', '--quiet']
         argv += ['--namespace', self.config.namespace, '--mode', self.config.mode]
         argv += ['--executor', self.config.executor]
         for path in self.config.params_files:
