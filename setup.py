@@ -18,7 +18,7 @@ CONSOLE_SCRIPTS = [
     'robot_description = spine_control.nodes.robot_description:main',
     'spine_viewer = spine_control.nodes.spine_viewer:main',
     'spine_bringup = spine_control.launch.bringup:main',
-    'spine_demo = spine_control.demo:main',
+    'spine_demo = spine_control.experiment.cli:main',
     'spine_analyze = spine_control.analyze:main',
 ]
 

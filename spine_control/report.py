@@ -62,7 +62,7 @@ from spine_control.core.requirement import (
     sinusoidal_motion,
     torque_requirement,
 )
-from spine_control.demo import analysis_ramp_cycles
+from spine_control.experiment.evaluation import analysis_ramp_cycles
 from spine_control.plots import capability_curves_deg, plot_requirement
 
 FloatArray = NDArray[np.float64]
@@ -512,8 +512,9 @@ def motion_tracking(data: RunData,
     first reference sample moving after the command (as ``spine_demo`` finds it; the
     command's time as :func:`command_time` corrects it), the window its full-amplitude part
     (:func:`~spine_control.core.metrics.wave_tracking` with ``ramp_cycles`` periods of ramp,
-    or the whole motion when it is all ramp: :func:`spine_control.demo.analysis_ramp_cycles`;
-    a motion ``until stopped`` or cut short by the next command ends there), the percentages
+    or the whole motion when it is all ramp:
+    :func:`spine_control.experiment.evaluation.analysis_ramp_cycles`; a motion ``until
+    stopped`` or cut short by the next command ends there), the percentages
     refer to the commanded amplitude. Commands the reference never followed (refused, or a
     stop) and windows without samples are left out.
     """

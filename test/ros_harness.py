@@ -301,7 +301,7 @@ def start_graph(
     """
     import math
 
-    from spine_control.demo import GraphRecorder
+    from spine_control.experiment.observer import GraphRecorder
     from spine_control.launch.bringup import GraphProbe, SpineGraph
 
     assert config.domain_id is not None, 'give the graph its own domain_id'

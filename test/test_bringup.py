@@ -18,7 +18,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from spine_control.demo import Motion
+from spine_control.experiment.motions import Motion
 from spine_control.launch.bringup import GraphConfig, default_params_file
 from spine_control.launch.process_group import ChildExited, ProcessGroup
 

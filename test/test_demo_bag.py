@@ -26,11 +26,12 @@ from ros_harness import domain_id_for, isolated_environment
 from rosbags.rosbag2 import Reader
 from rosbags.typesys import Stores, get_typestore
 
-from spine_control import analyze, demo, report
+from spine_control import analyze, report
 from spine_control.bag_data import load_run
 from spine_control.core.actuator import default_torque_map
 from spine_control.core.allocation import COIL_LAYOUT
 from spine_control.core.params import load_spine_params
+from spine_control.experiment import bag_check, cli, evaluation, motions
 from spine_control.recording import read_metadata
 from spine_control.report_plots import find_line
 
@@ -43,7 +44,7 @@ MOTION = '/spine/motion_command'
 TORQUES = '/spine/joint_torque_command'
 COMMANDS = '/spine/coil_current_command'
 LATENCY = '/spine/loop_latency'
-STREAMS = [f'/spine/{name}' for name in demo.RECORDED_STREAMS]
+STREAMS = [f'/spine/{name}' for name in bag_check.RECORDED_STREAMS]
 FREQUENCY_HZ = 2.0
 CYCLES = 3
 DEMO_ARGS = ('--only', 'swing', '--frequency-hz', str(FREQUENCY_HZ), '--cycles', str(CYCLES),
@@ -67,7 +68,7 @@ class DemoRun:
 def run_demo(tmp: Path) -> DemoRun:
     """Run ``spine_demo`` once; SIGTERM (it stops its graph), then SIGKILL on a timeout."""
     bag, npz, logs = tmp / 'bag', tmp / 'run.npz', tmp / 'logs'
-    argv = [sys.executable, '-m', 'spine_control.demo', *DEMO_ARGS, '--domain-id',
+    argv = [sys.executable, '-m', 'spine_control.experiment.cli', *DEMO_ARGS, '--domain-id',
             str(DOMAIN_ID), '--output', str(npz), '--bag', str(bag), '--log-dir', str(logs)]
     process = subprocess.Popen(argv, env=isolated_environment(DOMAIN_ID), text=True,
                                stdout=subprocess.PIPE, stderr=subprocess.STDOUT,
@@ -139,7 +140,7 @@ def test_an_existing_bag_directory_you_name_is_refused(tmp_path: Path,
     bag.mkdir()
     (bag / 'metadata.yaml').write_text('not read\n')
     argv = ['--bag', str(bag), '--output', str(tmp_path / 'run.npz'), '--domain-id', '1']
-    assert demo.main(argv) == 2  # before any graph is started
+    assert cli.main(argv) == 2  # before any graph is started
     error = capsys.readouterr().err
     assert f'{bag} exists already' in error and '--replace-bag' in error
     assert (bag / 'metadata.yaml').exists()
@@ -149,38 +150,38 @@ def test_only_a_bag_is_ever_replaced(tmp_path: Path) -> None:
     bag = tmp_path / 'old_bag'
     bag.mkdir()
     (bag / 'old_bag_0.mcap').write_bytes(b'')  # a killed recorder's bag: no metadata yet
-    demo.prepare_bag_dir(bag, replace=True)
+    bag_check.prepare_bag_dir(bag, replace=True)
     assert not bag.exists()
     other = tmp_path / 'notes'
     other.mkdir()
     (other / 'keep.txt').write_text('mine')
-    with pytest.raises(demo.BagDirectoryError, match='not a bag'):
-        demo.prepare_bag_dir(other, replace=True)
+    with pytest.raises(bag_check.BagDirectoryError, match='not a bag'):
+        bag_check.prepare_bag_dir(other, replace=True)
     assert (other / 'keep.txt').read_text() == 'mine'
     fresh = tmp_path / 'deeper' / 'bag'
-    demo.prepare_bag_dir(fresh, replace=False)
+    bag_check.prepare_bag_dir(fresh, replace=False)
     assert fresh.parent.is_dir() and not fresh.exists()  # the recorder creates it
 
 
 def test_recorder_command_line_records_the_namespace_with_sim_time() -> None:
-    argv = demo.recorder_argv(Path('b'), '/spine', sim_time=True)
+    argv = bag_check.recorder_argv(Path('b'), '/spine', sim_time=True)
     assert argv[1:] == ['-m', 'spine_control.nodes.bag_recorder', '-o', 'b', '--use-sim-time']
-    other = demo.recorder_argv(Path('b'), '/robot', sim_time=False)
+    other = bag_check.recorder_argv(Path('b'), '/robot', sim_time=False)
     assert '/robot/motion_command' in other and '/diagnostics' in other
     assert '/robot/loop_latency' in other and '/robot/coil_current_command' in other
     assert '--use-sim-time' not in other
 
 
 def test_demo_command_line_picks_the_graph(capsys: pytest.CaptureFixture) -> None:
-    parser = demo.build_parser()
-    default = demo.graph_config(parser.parse_args([]))
+    parser = cli.build_parser()
+    default = cli.graph_config(parser.parse_args([]))
     assert default.mode == 'lockstep' and not default.emulator
-    serial = demo.graph_config(parser.parse_args(['--emulator', '--rate-hz', '1000',
+    serial = cli.graph_config(parser.parse_args(['--emulator', '--rate-hz', '1000',
                                                   '--time-scale', '0.1']))
     assert serial.mode == 'paced' and serial.emulator and serial.plant_node == 'hw_bridge'
     assert serial.time_scale == 0.1 and serial.sim_time  # the nodes on the MCU's /clock
     with pytest.raises(SystemExit):
-        demo.main(['--time-scale', '0.1'])  # slow motion is for the emulated MCU only
+        cli.main(['--time-scale', '0.1'])  # slow motion is for the emulated MCU only
     assert 'only with --emulator' in capsys.readouterr().err
 
 
@@ -189,14 +190,14 @@ PACED_ORIGIN_S = 1_797_539_987.314
 
 
 def observed(origin_s: float, cycles: float, *, reference_shift_s: float = 0.0,
-             error_fraction: float = 0.02) -> tuple[dict[str, np.ndarray], demo.Motion, float]:
+             error_fraction: float = 0.02) -> tuple[dict[str, np.ndarray], motions.Motion, float]:
     """What the observer records of one swing: 1 kHz states from ``origin_s`` tracking a
     500 Hz reference (its stamps ``reference_shift_s`` off the states' grid, as a paced
     generator's own timer) with a constant error; commands stamped with the state they
     answer. Returns the arrays, the motion and the command's time."""
     from spine_control.core.trajectory import WaveMotion
 
-    motion = demo.paper_motions(cycles=cycles)[0]
+    motion = motions.paper_motions(cycles=cycles)[0]
     commanded = origin_s + 0.5
     wave = WaveMotion(motion.amplitude_rad, motion.frequency_hz, motion.phase_shift_rad,
                       cycles=cycles, start_time=commanded + 0.0105)
@@ -228,7 +229,7 @@ def test_paced_wall_clock_stamps_give_the_lockstep_analysis() -> None:
     results = []
     for origin in (0.0, PACED_ORIGIN_S):
         data, motion, commanded = observed(origin, 5.0, reference_shift_s=0.0003)
-        result = demo.analyse_motion(data, motion, commanded)
+        result = evaluation.analyse_motion(data, motion, commanded)
         results.append((origin, result))
     (_, lockstep), (origin, paced) = results
     assert paced.start_s - origin == pytest.approx(lockstep.start_s, abs=1e-6)
@@ -239,7 +240,7 @@ def test_paced_wall_clock_stamps_give_the_lockstep_analysis() -> None:
     np.testing.assert_allclose(paced.tracking.rms_error_percent,
                                lockstep.tracking.rms_error_percent, rtol=1e-6)
     assert paced.loop_latency_ms == pytest.approx((3.0, 3.0))
-    assert 'loop latency (state -> application' in demo.format_result(paced)
+    assert 'loop latency (state -> application' in evaluation.format_result(paced)
 
 
 @pytest.mark.parametrize('origin', [0.0, PACED_ORIGIN_S], ids=['lockstep', 'paced'])
@@ -247,9 +248,10 @@ def test_a_motion_that_is_all_ramp_is_measured_as_a_whole(origin: float) -> None
     """``--cycles 2`` with one-period ramps has no full-amplitude part (an instant, which a
     paced reference off the states' grid never hits): the whole motion is measured."""
     data, motion, commanded = observed(origin, 2.0, reference_shift_s=0.0003)
-    assert demo.analysis_ramp_cycles(2.0, 1.0) == 0.0
-    assert demo.analysis_ramp_cycles(3.0, 1.0) == demo.analysis_ramp_cycles(0.0, 1.0) == 1.0
-    result = demo.analyse_motion(data, motion, commanded)
+    assert evaluation.analysis_ramp_cycles(2.0, 1.0) == 0.0
+    assert evaluation.analysis_ramp_cycles(3.0, 1.0) == 1.0
+    assert evaluation.analysis_ramp_cycles(0.0, 1.0) == 1.0
+    result = evaluation.analyse_motion(data, motion, commanded)
     begin, end = result.tracking.window_s
     assert (begin - result.start_s, end - result.start_s) == pytest.approx((0.0, 2.0))
     assert result.tracking.samples == 2000
@@ -264,12 +266,12 @@ def test_states_and_references_on_two_clocks_are_refused() -> None:
     behind = {key: data[key] - 4.0 for key in ('state_t', 'ref_state_t')}
     with pytest.raises(ValueError, match=r'joint_reference is stamped \+4\.00\d s from the '
                                          r'joint_states received with it.*two clocks'):
-        demo.analyse_motion(data | behind, motion, commanded - 4.0)
+        evaluation.analyse_motion(data | behind, motion, commanded - 4.0)
     late = data['ref_state_t'].copy()
     late[late.size // 2:] -= 0.7  # the second half of the run: states 0.7 s behind
-    result = demo.analyse_motion(data | {'ref_state_t': late}, motion, commanded)
+    result = evaluation.analyse_motion(data | {'ref_state_t': late}, motion, commanded)
     np.testing.assert_allclose(result.tracking.rms_error_percent, 2.0, rtol=1e-3)
-    assert demo.reference_lead_s(data, commanded) == pytest.approx(0.0, abs=1e-3)
+    assert evaluation.reference_lead_s(data, commanded) == pytest.approx(0.0, abs=1e-3)
 
 
 # --------------------------------------------------------------------------- tests: the run

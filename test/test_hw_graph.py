@@ -50,7 +50,9 @@ import numpy as np
 import pytest
 from std_srvs.srv import SetBool
 
-from spine_control.demo import GraphRecorder, Motion, MotionResult, analyse_motion
+from spine_control.experiment.evaluation import MotionResult, analyse_motion
+from spine_control.experiment.motions import Motion
+from spine_control.experiment.observer import GraphRecorder
 from spine_control.launch.bringup import GraphConfig, SpineGraph
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))

@@ -26,7 +26,9 @@ from typing import Any
 import numpy as np
 import pytest
 
-from spine_control.demo import GraphRecorder, Motion, MotionResult, analyse_motion
+from spine_control.experiment.evaluation import MotionResult, analyse_motion
+from spine_control.experiment.motions import Motion
+from spine_control.experiment.observer import GraphRecorder
 from spine_control.launch.bringup import GraphConfig, default_params_file
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))

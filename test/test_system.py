@@ -30,7 +30,9 @@ from rclpy.qos import DurabilityPolicy, QoSProfile, ReliabilityPolicy
 from std_msgs.msg import Float64MultiArray
 from std_srvs.srv import Trigger
 
-from spine_control.demo import GraphRecorder, Motion, MotionResult, analyse_motion
+from spine_control.experiment.evaluation import MotionResult, analyse_motion
+from spine_control.experiment.motions import Motion
+from spine_control.experiment.observer import GraphRecorder
 from spine_control.launch.bringup import GraphConfig, SpineGraph
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))

@@ -38,7 +38,10 @@ from typing import Any
 import numpy as np
 import pytest
 
-from spine_control.demo import GraphRecorder, Motion, analyse_motion, recorder_argv
+from spine_control.experiment.bag_check import recorder_argv
+from spine_control.experiment.evaluation import analyse_motion
+from spine_control.experiment.motions import Motion
+from spine_control.experiment.observer import GraphRecorder
 from spine_control.launch.bringup import GraphConfig, SpineGraph
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))

@@ -377,7 +377,7 @@ def run_graph(layout: str, executor: str, mode: str, rate_hz: int, condition: st
               seconds: float, warmup_s: float, domain_id: int, log_root: Path,
               env: dict[str, str], viewer: bool = False) -> GraphResult:
     """Bring one graph up with ``spine_bringup``, warm up, measure a window, stop it."""
-    from spine_control.demo import GraphRecorder
+    from spine_control.experiment.observer import GraphRecorder
 
     name = f'{layout}_{executor}_{mode}_{rate_hz}_{condition}' + ('_viewer' if viewer else '')
     bringup = Bringup(layout, executor, mode, rate_hz, domain_id, log_root / name, env, viewer)
