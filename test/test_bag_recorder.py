@@ -35,7 +35,9 @@ from std_msgs.msg import Float64MultiArray
 
 from spine_control.launch.process_group import ProcessGroup
 from spine_control.nodes.bag_recorder import adapted_qos, to_bag_qos
-from spine_control.recording import BagWriter, make_qos, qos_time, read_metadata, recover_bag
+from spine_control.recording.metadata import make_qos, qos_time, read_metadata
+from spine_control.recording.recovery import recover_bag
+from spine_control.recording.writer import BagWriter
 
 DOMAIN_ID = domain_id_for(__file__)
 ROOT = Path(__file__).resolve().parent.parent

@@ -32,7 +32,7 @@ from spine_control.core.actuator import default_torque_map
 from spine_control.core.allocation import COIL_LAYOUT
 from spine_control.core.params import load_spine_params
 from spine_control.experiment import bag_check, cli, evaluation, motions
-from spine_control.recording import read_metadata
+from spine_control.recording.metadata import read_metadata
 from spine_control.report_plots import find_line
 
 DOMAIN_ID = domain_id_for(__file__)

@@ -99,7 +99,7 @@ def analyse_bag(bag: Path, rate_hz: int, namespace: str = '/spine') -> tuple[lis
     from rosbags.rosbag2 import Reader
     from rosbags.typesys import Stores, get_typestore
 
-    from spine_control.recording import read_metadata
+    from spine_control.recording.metadata import read_metadata
 
     metadata = read_metadata(bag)
     custom = metadata.get('custom_data') or {}

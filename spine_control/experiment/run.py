@@ -80,7 +80,7 @@ def stop_bag_recorder(
     """
     import subprocess
 
-    from spine_control.recording import read_metadata
+    from spine_control.recording.metadata import read_metadata
 
     group = graph.group
     group.signal(BAG_RECORDER, signal.SIGINT, expected=True)

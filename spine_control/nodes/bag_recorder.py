@@ -59,13 +59,8 @@ from spine_control.nodes.common import (
     spin_until_shutdown,
     steady_clock,
 )
-from spine_control.recording import (
-    COMPRESSION_MODES,
-    BagSummary,
-    BagWriter,
-    RecordingError,
-    make_qos,
-)
+from spine_control.recording.metadata import COMPRESSION_MODES, BagSummary, RecordingError, make_qos
+from spine_control.recording.writer import BagWriter
 
 NODE_NAME = 'bag_recorder'
 DEFAULT_NAMESPACE_PREFIX = '/spine/'
@@ -581,9 +576,9 @@ def main(args: list[str] | None = None) -> int:
     parser = build_parser(Path(argv[0]).name if argv else None)
     options = parser.parse_args(argv[1:ros_start])
     if options.recover is not None:
-        from spine_control import recording
+        from spine_control.recording import recovery
 
-        return recording.main(['recover', str(options.recover)])
+        return recovery.main(['recover', str(options.recover)])
     node: BagRecorderNode | None = None
     executor: Any = None
     code = 0

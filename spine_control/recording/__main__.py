@@ -1,0 +1,5 @@
+"""``python -m spine_control.recording recover BAG``: :func:`.recovery.main`."""
+
+from spine_control.recording.recovery import main
+
+raise SystemExit(main())
