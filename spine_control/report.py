@@ -2,7 +2,7 @@
 or, without a bag, from the model and the multibody engine.
 
 **From a bag** (a rosbag2 directory from ``bag_recorder`` / ``ros2 bag record``, or a
-``spine_demo`` ``.npz``), read by :func:`spine_control.bag_data.load_run`; PNG files in
+``spine_demo`` ``.npz``), read by :func:`spine_control.recording.reader.load_run`; PNG files in
 ``--out`` (default ``<bag>/report``):
 
 * ``joint_positions.png`` — joint positions with their references (paper Fig. 15);
@@ -50,7 +50,6 @@ from matplotlib.figure import Figure
 from numpy.typing import ArrayLike, NDArray
 
 from spine_control import report_plots
-from spine_control.bag_data import BagError, RunData, load_run
 from spine_control.core import metrics
 from spine_control.core.actuator import TorqueMap, default_torque_map, load_torque_map_csv
 from spine_control.core.allocation import COIL_LAYOUT
@@ -64,6 +63,8 @@ from spine_control.core.requirement import (
 )
 from spine_control.experiment.evaluation import analysis_ramp_cycles
 from spine_control.plots import capability_curves_deg, plot_requirement
+from spine_control.recording.reader import load_run
+from spine_control.recording.run_data import BagError, RunData
 
 FloatArray = NDArray[np.float64]
 
@@ -486,7 +487,7 @@ def command_time(data: RunData, commanded_s: float, floor_s: float = -math.inf) 
     """When a recorded ``motion_command`` reached the generator at the latest, s.
 
     A message without a header is timed by the latest joint state the recorder had received
-    (:mod:`spine_control.bag_data`): a busy recorder can receive the command after the
+    (:mod:`spine_control.recording.reader`): a busy recorder can receive the command after the
     generator has already started the motion, which the start detection would then miss by
     a sample or more. So when the reference is moving at ``commanded_s`` and was at rest less
     than :data:`RECEIVE_LAG_S` before (and not before ``floor_s``: the previous command or

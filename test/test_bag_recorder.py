@@ -392,8 +392,8 @@ def test_command_topics_and_the_latched_latency_are_recorded_as_published(
     of them) is recorded with its publisher's type."""
     from std_msgs.msg import Float64
 
-    from spine_control.bag_data import deserialize
     from spine_control.nodes.common import CONTROL_QOS, JOINT_NAMES, LATENCY_QOS
+    from spine_control.recording.reader import deserialize
 
     latency = ros.publisher(Float64, LATENCY, LATENCY_QOS)
     latency.publish(Float64(data=0.003))  # before the recorder exists

@@ -19,12 +19,13 @@ import pytest
 from rosbags.rosbag2 import Reader
 
 from spine_control import analyze, report
-from spine_control.bag_data import BagError, RunData, load_npz, load_run
 from spine_control.core.actuator import default_torque_map
 from spine_control.core.allocation import COIL_LAYOUT
 from spine_control.core.dynamics import ExactModel, PaperModel
 from spine_control.core.params import load_spine_params
 from spine_control.core.trajectory import WaveMotion
+from spine_control.recording.reader import load_run
+from spine_control.recording.run_data import BagError, RunData, load_npz
 from spine_control.report_plots import find_line
 
 PARAMS = load_spine_params()
@@ -313,7 +314,7 @@ def test_commands_of_the_wrong_width_are_skipped_and_counted(tmp_path, run_data)
 
 
 def test_reference_is_interpolated_to_state_times_and_not_extrapolated():
-    from spine_control.bag_data import align_reference
+    from spine_control.recording.run_data import align_reference
 
     times = np.array([-0.5, 0.0, 0.25, 1.0, 1.5])
     ref_t = np.array([0.0, 0.5, 1.0])
@@ -640,11 +641,11 @@ def test_fast_cdr_end_padding_is_accepted_and_junk_is_not():
     from rosbags.typesys import Stores, get_typestore
     from sensor_msgs.msg import JointState
 
-    from spine_control.bag_data import deserialize
+    from spine_control.recording.reader import deserialize
 
     typestore = get_typestore(Stores.ROS2_JAZZY)
     raw = serialize_message(JointState(name=['a'], position=[0.25], velocity=[0.5], effort=[]))
-    with pytest.raises(Exception, match='size mismatch'):  # why bag_data has its own decoder
+    with pytest.raises(Exception, match='size mismatch'):  # why the reader has its own decoder
         typestore.deserialize_cdr(raw, 'sensor_msgs/msg/JointState')
     message = deserialize(typestore, raw, 'sensor_msgs/msg/JointState')
     assert list(message.name) == ['a'] and message.position.tolist() == [0.25]

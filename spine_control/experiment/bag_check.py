@@ -159,7 +159,7 @@ def read_state_stamps(bag: Path, topic: str) -> np.ndarray:
     from rosbags.rosbag2 import Reader
     from rosbags.typesys import Stores, get_typestore
 
-    from spine_control.bag_data import deserialize
+    from spine_control.recording.reader import deserialize
 
     typestore = get_typestore(Stores.ROS2_JAZZY)
     with Reader(bag) as reader:
