@@ -19,7 +19,7 @@ CONSOLE_SCRIPTS = [
     'spine_viewer = spine_control.nodes.spine_viewer:main',
     'spine_bringup = spine_control.launch.bringup:main',
     'spine_demo = spine_control.experiment.cli:main',
-    'spine_analyze = spine_control.analyze:main',
+    'spine_analyze = spine_control.analysis.analyze:main',
 ]
 
 setup(

@@ -6,7 +6,7 @@ import math
 import numpy as np
 import pytest
 
-from spine_control.analyze import main
+from spine_control.analysis.analyze import main
 from spine_control.core.actuator import default_torque_map
 from spine_control.core.dynamics import PAPER_MASS_MATRIX, PaperModel
 from spine_control.core.params import load_spine_params

@@ -26,14 +26,14 @@ from ros_harness import domain_id_for, isolated_environment
 from rosbags.rosbag2 import Reader
 from rosbags.typesys import Stores, get_typestore
 
-from spine_control import analyze, report
+from spine_control.analysis import analyze, report
+from spine_control.analysis.report_plots import find_line
 from spine_control.core.actuator import default_torque_map
 from spine_control.core.allocation import COIL_LAYOUT
 from spine_control.core.params import load_spine_params
 from spine_control.experiment import bag_check, cli, evaluation, motions
 from spine_control.recording.metadata import read_metadata
 from spine_control.recording.reader import load_run
-from spine_control.report_plots import find_line
 
 DOMAIN_ID = domain_id_for(__file__)
 TYPESTORE = get_typestore(Stores.ROS2_JAZZY)

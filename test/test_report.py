@@ -18,7 +18,8 @@ import numpy as np
 import pytest
 from rosbags.rosbag2 import Reader
 
-from spine_control import analyze, report
+from spine_control.analysis import analyze, report
+from spine_control.analysis.report_plots import find_line
 from spine_control.core.actuator import default_torque_map
 from spine_control.core.allocation import COIL_LAYOUT
 from spine_control.core.dynamics import ExactModel, PaperModel
@@ -26,7 +27,6 @@ from spine_control.core.params import load_spine_params
 from spine_control.core.trajectory import WaveMotion
 from spine_control.recording.reader import load_run
 from spine_control.recording.run_data import BagError, RunData, load_npz
-from spine_control.report_plots import find_line
 
 PARAMS = load_spine_params()
 TORQUE_MAP = default_torque_map()

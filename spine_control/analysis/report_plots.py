@@ -23,15 +23,15 @@ from matplotlib.figure import Figure
 from matplotlib.lines import Line2D
 from numpy.typing import NDArray
 
+from spine_control.analysis.plots import JOINT_COLOURS
 from spine_control.core.allocation import COIL_LAYOUT
 from spine_control.core.params import N_JOINTS
-from spine_control.plots import JOINT_COLOURS
 
 FloatArray = NDArray[np.float64]
 
 CapabilityCurves = tuple[FloatArray, FloatArray, FloatArray]
 """``(angles_deg, coil-1 bound ≥ 0, coil-2 bound ≤ 0)`` in deg and N·m, as
-:func:`spine_control.plots.capability_curves_deg` returns them."""
+:func:`spine_control.analysis.plots.capability_curves_deg` returns them."""
 
 
 def _save(figure: Figure, path: Path | str) -> Figure:

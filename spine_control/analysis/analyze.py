@@ -239,9 +239,9 @@ def build_parser() -> argparse.ArgumentParser:
 
 
 def _add_report_command(commands: Any) -> None:
-    """Hook for the bag report sub-command (spine_control.report), when present."""
+    """Hook for the bag report sub-command (spine_control.analysis.report), when present."""
     try:
-        from spine_control import report
+        from spine_control.analysis import report
     except ImportError:
         return
     report.add_subcommand(commands)
@@ -252,7 +252,7 @@ def main(args: Sequence[str] | None = None) -> int:
     try:
         params = load_spine_params(options.model_file)
         if options.command == 'report':
-            from spine_control import report
+            from spine_control.analysis import report
 
             return report.run(options, params)
         torque_map = (load_torque_map_csv(options.torque_map) if options.torque_map
@@ -269,7 +269,7 @@ def main(args: Sequence[str] | None = None) -> int:
                 'phase_deg': options.phase_deg,
             }, params)
             if options.plot is not None:
-                from spine_control.plots import plot_requirement
+                from spine_control.analysis.plots import plot_requirement
 
                 plot_requirement(report_data, torque_map, params, options.plot)
                 summary['plot'] = str(options.plot)

@@ -10,7 +10,7 @@ or, without a bag, from the model and the multibody engine.
 * ``torque_vs_position.png`` — the Fig. 10 / Fig. 11 views of the recorded motion: the
   required torque τ = M θ̈ + g by the paper model (and the exact chain with the top core)
   against the recorded position, and the actuator torque τ + Kθ against the 3 A capability
-  curves (:func:`spine_control.plots.capability_curves_deg`), with the recorded torque
+  curves (:func:`spine_control.analysis.plots.capability_curves_deg`), with the recorded torque
   commands as dots at the angle each was computed for (the command's ``position``, where the
   allocator evaluates the torque map; the measured angle at the command's time for commands
   without one). θ̈ is estimated from the recorded velocity by :func:`estimate_acceleration`;
@@ -32,7 +32,7 @@ with the inverse dynamics of the MuJoCo multibody chain (:class:`MultibodyInvers
 the same MJCF the simulated plant uses, top I-core included), the independent engine that
 plays Simscape's part: ``fig4_torque_traces.png``, ``fig10_model_vs_multibody.png``,
 ``fig11_capability.png`` and one four-panel ``requirement_<motion>.png`` per motion
-(:func:`spine_control.plots.plot_requirement`, its dashed curves the MuJoCo torque).
+(:func:`spine_control.analysis.plots.plot_requirement`, its dashed curves the MuJoCo torque).
 """
 
 from __future__ import annotations
@@ -49,7 +49,8 @@ import numpy as np
 from matplotlib.figure import Figure
 from numpy.typing import ArrayLike, NDArray
 
-from spine_control import report_plots
+from spine_control.analysis import report_plots
+from spine_control.analysis.plots import capability_curves_deg, plot_requirement
 from spine_control.core import metrics
 from spine_control.core.actuator import TorqueMap, default_torque_map, load_torque_map_csv
 from spine_control.core.allocation import COIL_LAYOUT
@@ -62,7 +63,6 @@ from spine_control.core.requirement import (
     torque_requirement,
 )
 from spine_control.experiment.evaluation import analysis_ramp_cycles
-from spine_control.plots import capability_curves_deg, plot_requirement
 from spine_control.recording.reader import load_run
 from spine_control.recording.run_data import BagError, RunData
 
@@ -123,7 +123,8 @@ def add_subcommand(commands: Any) -> argparse.ArgumentParser:
 
 
 def run(options: argparse.Namespace, params: SpineParams) -> int:
-    """Entry point of ``spine_analyze report`` (called by :func:`spine_control.analyze.main`)."""
+    """Entry point of ``spine_analyze report`` (called by
+    :func:`spine_control.analysis.analyze.main`)."""
     try:
         torque_map = (load_torque_map_csv(options.torque_map)
                       if getattr(options, 'torque_map', None) else default_torque_map())
