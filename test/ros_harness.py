@@ -302,7 +302,8 @@ def start_graph(
     import math
 
     from spine_control.experiment.observer import GraphRecorder
-    from spine_control.launch.bringup import GraphProbe, SpineGraph
+    from spine_control.launch.graph import SpineGraph
+    from spine_control.launch.probe import GraphProbe
 
     assert config.domain_id is not None, 'give the graph its own domain_id'
     graph = SpineGraph(config, env=isolated_environment(config.domain_id))

@@ -19,7 +19,7 @@ import numpy as np
 import pytest
 
 from spine_control.experiment.motions import Motion
-from spine_control.launch.bringup import GraphConfig, default_params_file
+from spine_control.launch.config import GraphConfig, default_params_file
 from spine_control.launch.process_group import ChildExited, ProcessGroup
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
@@ -267,7 +267,8 @@ def test_process_group_reports_an_unexpected_exit(tmp_path: Path) -> None:
 
 
 def test_slowed_emulator_puts_the_graph_on_mcu_time_and_stretches_its_timeouts() -> None:
-    from spine_control.launch.bringup import MIN_TIME_SCALE, SpineGraph
+    from spine_control.launch.config import MIN_TIME_SCALE
+    from spine_control.launch.graph import SpineGraph
     from spine_hw_bridge import mcu_emulator
 
     assert MIN_TIME_SCALE == mcu_emulator.MIN_TIME_SCALE

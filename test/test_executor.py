@@ -32,8 +32,9 @@ from sensor_msgs.msg import JointState
 from std_msgs.msg import String
 from std_srvs.srv import Trigger
 
-from spine_control.launch.bringup import EXECUTORS as BRINGUP_EXECUTORS
-from spine_control.launch.bringup import GraphConfig, SpineGraph
+from spine_control.launch.config import EXECUTORS as BRINGUP_EXECUTORS
+from spine_control.launch.config import GraphConfig
+from spine_control.launch.graph import SpineGraph
 from spine_control.nodes.common import DEFAULT_EXECUTOR, EXECUTORS, make_joint_state
 
 ROOT = Path(__file__).resolve().parent.parent

@@ -29,7 +29,7 @@ import pytest
 from spine_control.experiment.evaluation import MotionResult, analyse_motion
 from spine_control.experiment.motions import Motion
 from spine_control.experiment.observer import GraphRecorder
-from spine_control.launch.bringup import GraphConfig, default_params_file
+from spine_control.launch.config import GraphConfig, default_params_file
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 from ros_harness import domain_id_for, isolated_environment, poll_until, start_graph, stop_graph

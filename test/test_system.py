@@ -33,7 +33,8 @@ from std_srvs.srv import Trigger
 from spine_control.experiment.evaluation import MotionResult, analyse_motion
 from spine_control.experiment.motions import Motion
 from spine_control.experiment.observer import GraphRecorder
-from spine_control.launch.bringup import GraphConfig, SpineGraph
+from spine_control.launch.config import GraphConfig
+from spine_control.launch.graph import SpineGraph
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 from ros_harness import domain_id_for, poll_until, start_graph, stop_graph

@@ -42,7 +42,8 @@ from spine_control.experiment.bag_check import recorder_argv
 from spine_control.experiment.evaluation import analyse_motion
 from spine_control.experiment.motions import Motion
 from spine_control.experiment.observer import GraphRecorder
-from spine_control.launch.bringup import GraphConfig, SpineGraph
+from spine_control.launch.config import GraphConfig
+from spine_control.launch.graph import SpineGraph
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 from ros_harness import domain_id_for, pid_alive, poll_until

@@ -37,7 +37,9 @@ from websockets.sync.client import ClientConnection, connect
 
 from spine_control.core.params import load_spine_params
 from spine_control.core.resources import urdf_path
-from spine_control.launch.bringup import GraphConfig, GraphProbe, SpineGraph
+from spine_control.launch.config import GraphConfig
+from spine_control.launch.graph import SpineGraph
+from spine_control.launch.probe import GraphProbe
 from spine_sim.chain_model import build_mjcf
 
 DOMAIN_ID = domain_id_for(__file__)

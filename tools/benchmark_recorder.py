@@ -56,7 +56,9 @@ import numpy as np
 ROOT = Path(__file__).resolve().parent.parent
 sys.path.insert(0, str(ROOT))
 
-from spine_control.launch.bringup import GraphConfig, GraphProbe, SpineGraph  # noqa: E402
+from spine_control.launch.config import GraphConfig  # noqa: E402
+from spine_control.launch.graph import SpineGraph  # noqa: E402
+from spine_control.launch.probe import GraphProbe  # noqa: E402
 from spine_control.launch.process_group import ProcessGroup  # noqa: E402
 
 SWING = [math.radians(3.0), 1.0, 0.0, 0.0]

@@ -27,13 +27,12 @@ from spine_control.experiment.run import (
     run_experiment,
     save_run,
 )
-from spine_control.launch.bringup import (
+from spine_control.launch.bringup import add_viewer_arguments, viewer_config
+from spine_control.launch.config import (
     DEFAULT_DISCOVERY_RANGE,
     DISCOVERY_RANGE_VARIABLE,
     GraphConfig,
     ParameterValue,
-    add_viewer_arguments,
-    viewer_config,
 )
 
 

@@ -32,11 +32,9 @@ from spine_control.experiment.bag_check import (
 from spine_control.experiment.evaluation import MotionResult, analyse_motion
 from spine_control.experiment.motions import Motion
 from spine_control.experiment.observer import GraphRecorder
-from spine_control.launch.bringup import (
-    GraphConfig,
-    GraphProbe,
-    SpineGraph,
-)
+from spine_control.launch.config import GraphConfig
+from spine_control.launch.graph import SpineGraph
+from spine_control.launch.probe import GraphProbe
 from spine_control.launch.process_group import ChildExited
 
 
