@@ -18,7 +18,7 @@ import numpy as np
 import pytest
 from rosbags.rosbag2 import Reader
 
-from spine_control.analysis import analyze, report
+from spine_control.analysis import analyze, numerics, plots, recorded, report
 from spine_control.analysis.report_plots import find_line
 from spine_control.core.actuator import default_torque_map
 from spine_control.core.allocation import COIL_LAYOUT
@@ -377,13 +377,13 @@ def test_demo_npz_loads_like_a_bag(tmp_path, run_data, bag):
 def test_acceleration_estimate_is_exact_for_linear_velocity_and_known_for_a_sine():
     t = np.arange(2001) / 1000.0
     linear = np.outer(0.3 + 2.5 * t, np.arange(1, 6))
-    velocity, acceleration = report.estimate_acceleration(t, linear, 0.1)
+    velocity, acceleration = numerics.estimate_acceleration(t, linear, 0.1)
     np.testing.assert_allclose(acceleration, np.tile(2.5 * np.arange(1, 6), (t.size, 1)),
                                rtol=1e-9)
     np.testing.assert_allclose(velocity, linear, rtol=1e-9)
     omega = 2 * math.pi
     sine = np.tile(np.sin(omega * t)[:, None], (1, 5))
-    _, acceleration = report.estimate_acceleration(t, sine, 0.1)
+    _, acceleration = numerics.estimate_acceleration(t, sine, 0.1)
     x = math.pi * 0.1
     gain = 3 * (math.sin(x) - x * math.cos(x)) / x**3  # documented attenuation (0.990)
     interior = slice(60, -60)
@@ -506,7 +506,7 @@ def test_plotted_series_are_the_bag_data(bag, run_data, tmp_path):
         peak = np.max(np.abs(analytic[:, j - 1]))
         np.testing.assert_allclose(model.get_ydata()[interior], analytic[interior, j - 1],
                                    rtol=0, atol=0.05 * peak + 1e-4)
-    angles, positive, negative = report.capability_curves_deg(TORQUE_MAP, PARAMS)
+    angles, positive, negative = plots.capability_curves_deg(TORQUE_MAP, PARAMS)
     np.testing.assert_array_equal(find_line(view, 'capability_coil1').get_ydata(), positive)
     np.testing.assert_array_equal(find_line(view, 'capability_coil2').get_ydata(), negative)
     np.testing.assert_array_equal(find_line(view, 'capability_coil2').get_xdata(), angles)
@@ -702,7 +702,7 @@ def test_motion_tracking_reports_each_wave_over_its_full_amplitude_part():
         (5.0, [amplitude / 2, 2.0, 1.0472, 0.0]),   # until stopped: 5.5 s .. the next command
         (8.0, [math.radians(9.0), 1.0, 0.0, 1.0]),  # refused by the generator: never moved
     ], error_fraction=0.02)
-    first, second = report.motion_tracking(data)
+    first, second = recorded.motion_tracking(data)
     # The quintic ramp leaves zero velocity slowly: the start is found a few ms late.
     assert first.start_s == pytest.approx(1.0, abs=0.01)
     assert first.tracking.window_s == pytest.approx((2.0, 3.0), abs=0.01)
@@ -727,15 +727,15 @@ def test_a_motion_command_the_recorder_received_late_gives_the_same_window():
     on_time = _run_with_motions([(1.0, [amplitude, 1.0, 0.0, 3.0]),
                                  (5.0, [amplitude, 1.0, 0.0, 0.0]),
                                  (6.5, [amplitude / 2, 1.0, 0.0, 2.0])], error_fraction=0.02)
-    [first, second, third] = report.motion_tracking(on_time)
+    [first, second, third] = recorded.motion_tracking(on_time)
     late = replace(on_time, motion_command_times_s=np.add(on_time.motion_command_times_s,
                                                           [0.05, 0.0, 0.1]))
     # (The quintic ramp leaves rest slowly: its last rest sample is a few ms after 1 s.)
-    assert report.command_time(late, 1.05) == pytest.approx(first.start_s, abs=1e-12)
+    assert recorded.command_time(late, 1.05) == pytest.approx(first.start_s, abs=1e-12)
     # Not further back than RECEIVE_LAG_S, nor than the previous command or motion.
-    assert report.command_time(late, 1.5) == 1.5
-    assert report.command_time(late, 1.05, floor_s=1.02) == 1.05
-    again = report.motion_tracking(late)
+    assert recorded.command_time(late, 1.5) == 1.5
+    assert recorded.command_time(late, 1.05, floor_s=1.02) == 1.05
+    again = recorded.motion_tracking(late)
     assert again[0].start_s == first.start_s and again[0].tracking.samples == (
         first.tracking.samples)
     np.testing.assert_array_equal(again[0].tracking.rms_error_rad, first.tracking.rms_error_rad)

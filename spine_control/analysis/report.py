@@ -13,25 +13,28 @@ or, without a bag, from the model and the multibody engine.
   curves (:func:`spine_control.analysis.plots.capability_curves_deg`), with the recorded torque
   commands as dots at the angle each was computed for (the command's ``position``, where the
   allocator evaluates the torque map; the measured angle at the command's time for commands
-  without one). θ̈ is estimated from the recorded velocity by :func:`estimate_acceleration`;
+  without one). θ̈ is estimated from the recorded velocity by
+  :func:`~spine_control.analysis.numerics.estimate_acceleration`;
 * ``tracking_error.png`` — θ_ref − θ per joint over time;
 * ``limits.png`` — samples at a limit: coil current ≥ 3 A, torque command at 1.5 N·m,
   |θ| at the 4.5 deg stop, stale diagnostics;
 * ``loop_latency.png`` — the plant's measured state → application latency over time, when
   the bag holds ``loop_latency``.
 
-and ``summary.txt`` / ``summary.json``: duration, per-joint RMS and peak tracking error over the
-whole run (or ``--window``), the same **per recorded motion** (:func:`motion_tracking`: every
-wave ``motion_command`` in the bag, over its full-amplitude part, as ``spine_demo`` reports
-it; a motion that is all ramp over its whole length), peak current per coil, limit hits, the
-loop latency when recorded, the torque requirement of the recorded motion, and the figures.
+and ``summary.txt`` / ``summary.json``: duration, per-joint RMS and peak tracking error over
+the whole run (or ``--window``), the same **per recorded motion**
+(:func:`~spine_control.analysis.recorded.motion_tracking`: every wave ``motion_command`` in the
+bag, over its full-amplitude part, as ``spine_demo`` reports it; a motion that is all ramp over
+its whole length), peak current per coil, limit hits, the loop latency when recorded, the
+torque requirement of the recorded motion, and the figures.
 
-**Model only** (no bag; ``--out`` default ``output/report``): the paper's Section III check
-for the 4.5 deg / 2 Hz in-phase swing and π/3 motions. The paper model (Eq. 2) is compared
-with the inverse dynamics of the MuJoCo multibody chain (:class:`MultibodyInverseDynamics`,
-the same MJCF the simulated plant uses, top I-core included), the independent engine that
-plays Simscape's part: ``fig4_torque_traces.png``, ``fig10_model_vs_multibody.png``,
-``fig11_capability.png`` and one four-panel ``requirement_<motion>.png`` per motion
+**Model only** (no bag; ``--out`` default ``output/report``): the paper's Section III check for
+the 4.5 deg / 2 Hz in-phase swing and π/3 motions. The paper model (Eq. 2) is compared with the
+inverse dynamics of the MuJoCo multibody chain
+(:class:`~spine_control.analysis.numerics.MultibodyInverseDynamics`, the same MJCF the
+simulated plant uses, top I-core included), the independent engine that plays Simscape's part:
+``fig4_torque_traces.png``, ``fig10_model_vs_multibody.png``, ``fig11_capability.png`` and one
+four-panel ``requirement_<motion>.png`` per motion
 (:func:`spine_control.analysis.plots.plot_requirement`, its dashed curves the MuJoCo torque).
 """
 
@@ -47,10 +50,20 @@ from typing import Any
 
 import numpy as np
 from matplotlib.figure import Figure
-from numpy.typing import ArrayLike, NDArray
+from numpy.typing import NDArray
 
 from spine_control.analysis import report_plots
+from spine_control.analysis.numerics import DEFAULT_SMOOTHING_S, MultibodyInverseDynamics
 from spine_control.analysis.plots import capability_curves_deg, plot_requirement
+from spine_control.analysis.recorded import (
+    DEFAULT_RAMP_CYCLES,
+    command_angles,
+    find_limit_hits,
+    latency_summary,
+    motion_tracking,
+    recorded_requirement,
+    run_tracking,
+)
 from spine_control.core import metrics
 from spine_control.core.actuator import TorqueMap, default_torque_map, load_torque_map_csv
 from spine_control.core.allocation import COIL_LAYOUT
@@ -62,25 +75,13 @@ from spine_control.core.requirement import (
     sinusoidal_motion,
     torque_requirement,
 )
-from spine_control.experiment.evaluation import analysis_ramp_cycles
 from spine_control.recording.reader import load_run
 from spine_control.recording.run_data import BagError, RunData
 
 FloatArray = NDArray[np.float64]
 
-DEFAULT_SMOOTHING_S = 0.1
-"""Window of the velocity fit that gives θ̈ from a recording, s (see
-:func:`estimate_acceleration`)."""
-
 DEFAULT_MODEL_OUT = Path('output/report')
 """Output directory of the model-only report."""
-
-STALE_WORDS = ('stale', 'timeout', 'timed out')
-"""An ERROR diagnostics message containing one of these counts as a stale input (as the demo
-counts them); a status of level STALE (3) always does."""
-
-LEVEL_ERROR = 2
-LEVEL_STALE = 3
 
 MODEL_MOTIONS = (
     ('in-phase swing, 4.5 deg, 2 Hz', 'swing_4p5deg_2hz', 4.5, 2.0, 0.0),
@@ -169,135 +170,6 @@ def default_bag_out(bag: Path) -> Path:
     return bag / 'report'
 
 
-# --------------------------------------------------------------------------- numerics
-
-
-def estimate_acceleration(
-    times_s: ArrayLike, velocities: ArrayLike, smoothing_s: float = DEFAULT_SMOOTHING_S
-) -> tuple[FloatArray, FloatArray]:
-    """Smoothed velocity and acceleration from a recorded velocity series.
-
-    At every sample a least-squares straight line is fitted to the velocity samples within
-    ``±smoothing_s / 2`` (by sample count from the median step: ``h = round(smoothing_s /
-    (2·median Δt))`` samples each side, fewer at the ends, where the window is one-sided).
-    The line's slope is θ̈ and its value at the sample the smoothed θ̇. This rejects the
-    encoder velocity noise (≈ 0.06 rad/s rms at 2 kHz, which a plain finite difference
-    would turn into tens of rad/s²), is exact for a linear velocity, and scales a sinusoid's
-    acceleration by ``3(sin x − x cos x)/x³`` with ``x = π f · smoothing_s``: 0.990 at 1 Hz
-    and 0.961 at 2 Hz for the default 0.1 s.
-
-    Args:
-        times_s: s, (N,), non-decreasing.
-        velocities: rad/s, (N, 5).
-        smoothing_s: window length, s, > 0.
-
-    Returns:
-        ``(velocity rad/s, acceleration rad/s²)``, each (N, 5).
-    """
-    t = np.asarray(times_s, dtype=float)
-    v = np.asarray(velocities, dtype=float)
-    count = t.size
-    if count < 2:
-        return v.copy(), np.zeros_like(v)
-    steps = np.diff(t)
-    positive = steps[steps > 0.0]
-    step = float(np.median(positive)) if positive.size else 1.0
-    half = max(1, round(smoothing_s / (2.0 * step)))
-    index = np.arange(count)
-    weight = np.zeros(count)
-    sum_t = np.zeros(count)
-    sum_v = np.zeros_like(v)
-    for offset in range(-half, half + 1):
-        other = index + offset
-        valid = ((other >= 0) & (other < count)).astype(float)
-        other = np.clip(other, 0, count - 1)
-        weight += valid
-        sum_t += valid * t[other]
-        sum_v += valid[:, None] * v[other]
-    mean_t = sum_t / weight
-    mean_v = sum_v / weight[:, None]
-    s_tt = np.zeros(count)
-    s_tv = np.zeros_like(v)
-    for offset in range(-half, half + 1):
-        other = index + offset
-        valid = ((other >= 0) & (other < count)).astype(float)
-        other = np.clip(other, 0, count - 1)
-        dt = valid * (t[other] - mean_t)
-        s_tt += dt * dt
-        s_tv += dt[:, None] * (v[other] - mean_v)
-    with np.errstate(invalid='ignore', divide='ignore'):
-        slope = np.where(s_tt[:, None] > 0.0, s_tv / s_tt[:, None], 0.0)
-    smoothed = mean_v + slope * (t - mean_t)[:, None]
-    return smoothed, slope
-
-
-class MultibodyInverseDynamics:
-    """Joint torques of the MuJoCo multibody chain (``mujoco.mj_inverse``), N·m.
-
-    The chain is :func:`spine_sim.chain_model.build_mjcf` — the model the simulated plant
-    integrates — without springs, damping or hard stops, so ``qfrc_inverse = M(θ) θ̈ + c + g``
-    is the torque the joints must supply, in the sign convention of
-    :class:`~spine_control.core.dynamics.ExactModel`. An engine independent of our analytic
-    chain: it plays the part of the paper's Simscape model. Satisfies the
-    :class:`~spine_control.core.dynamics.DynamicsModel` protocol (batched, ``(..., 5)``).
-    """
-
-    def __init__(self, params: SpineParams, include_top_core: bool = True) -> None:
-        import mujoco
-
-        from spine_sim.chain_model import build_mjcf
-
-        self._mujoco = mujoco
-        self.model = mujoco.MjModel.from_xml_string(build_mjcf(
-            params, include_top_core=include_top_core, springs=False, damping=False,
-            joint_limits=False))
-        self.data = mujoco.MjData(self.model)
-
-    def _rows(self, *arrays: ArrayLike) -> tuple[tuple[int, ...], list[FloatArray]]:
-        broadcast = np.broadcast_arrays(*(np.asarray(a, dtype=float) for a in arrays))
-        shape = broadcast[0].shape
-        if not shape or shape[-1] != N_JOINTS:
-            raise ValueError(f'expected shape (..., {N_JOINTS}), got {shape}')
-        return shape, [a.reshape(-1, N_JOINTS) for a in broadcast]
-
-    def inverse_dynamics(
-        self, theta: ArrayLike, dtheta: ArrayLike, ddtheta: ArrayLike
-    ) -> FloatArray:
-        """τ = M(θ) θ̈ + c(θ, θ̇) + g(θ) by ``mj_inverse``, N·m, shape ``(..., 5)``."""
-        shape, (q, dq, ddq) = self._rows(theta, dtheta, ddtheta)
-        out = np.empty_like(q)
-        for row in range(q.shape[0]):
-            self.data.qpos[:], self.data.qvel[:], self.data.qacc[:] = q[row], dq[row], ddq[row]
-            self._mujoco.mj_inverse(self.model, self.data)
-            out[row] = self.data.qfrc_inverse
-        return out.reshape(shape)
-
-    def gravity(self, theta: ArrayLike) -> FloatArray:
-        """g(θ), N·m (inverse dynamics at rest)."""
-        zeros = np.zeros_like(np.asarray(theta, dtype=float))
-        return self.inverse_dynamics(theta, zeros, zeros)
-
-    def coriolis(self, theta: ArrayLike, dtheta: ArrayLike) -> FloatArray:
-        """c(θ, θ̇), N·m."""
-        theta = np.asarray(theta, dtype=float)
-        zeros = np.zeros(np.broadcast_shapes(theta.shape, np.shape(dtheta)))
-        return self.inverse_dynamics(theta, dtheta, zeros) - self.gravity(theta + zeros)
-
-    def mass_matrix(self, theta: ArrayLike) -> FloatArray:
-        """M(θ), kg·m², ``(..., 5, 5)`` (``mj_fullM``)."""
-        shape, (q,) = self._rows(theta)
-        out = np.empty((q.shape[0], N_JOINTS, N_JOINTS))
-        for row in range(q.shape[0]):
-            self.data.qpos[:] = q[row]
-            self._mujoco.mj_forward(self.model, self.data)
-            self._mujoco.mj_fullM(self.model, out[row], self.data.qM)
-        return out.reshape(*shape, N_JOINTS)
-
-
-def _capabilities(torque_map: TorqueMap, params: SpineParams) -> tuple[Any, Any]:
-    return capability_curves(torque_map, params)
-
-
 def _jsonable(value: Any) -> Any:
     """Plain JSON data: NaN/inf → None, numpy → Python."""
     if isinstance(value, dict):
@@ -313,263 +185,6 @@ def _jsonable(value: Any) -> Any:
     return value
 
 
-# --------------------------------------------------------------------------- bag report
-
-
-@dataclass(frozen=True)
-class LimitHits:
-    """Samples of a run at a limit (times in s on the run's clock).
-
-    Attributes:
-        current_command: times of commands with some coil ≥ 3 A, and the coils per sample.
-        current_measured: the same for the measured currents.
-        torque: times of torque commands with some joint at ±1.5 N·m, and the joints.
-        hard_stop: times of joint states with some |θ| at the 4.5 deg stop, and the joints.
-        stale: times, names and messages of stale diagnostics.
-    """
-
-    current_command: tuple[FloatArray, list[list[str]]]
-    current_measured: tuple[FloatArray, list[list[str]]]
-    torque: tuple[FloatArray, list[list[int]]]
-    hard_stop: tuple[FloatArray, list[list[int]]]
-    stale: tuple[FloatArray, list[str], list[str]]
-
-    def describe(self) -> list[str]:
-        """One line per kind of limit that was hit."""
-        lines = []
-        for label, (times, items) in (
-            ('coil current command at/above 3 A', self.current_command),
-            ('measured coil current at/above 3 A', self.current_measured),
-            ('torque command at the 1.5 N·m limit', self.torque),
-            ('joint at the ±4.5 deg hard stop', self.hard_stop),
-        ):
-            if times.size:
-                which = sorted({str(item) for row in items for item in row})
-                unit = 'joints' if label.startswith(('torque', 'joint')) else 'coils'
-                lines.append(f'{label}: {times.size} samples, first at t = {times[0]:.3f} s '
-                             f'({unit} {", ".join(which)})')
-        times, names, _ = self.stale
-        if times.size:
-            lines.append(f'stale input reported {times.size} times, first at t = '
-                         f'{times[0]:.3f} s ({", ".join(sorted(set(names)))})')
-        return lines
-
-    def as_dict(self) -> dict[str, Any]:
-        def entry(times: FloatArray, items: list[list[Any]]) -> dict[str, Any]:
-            return {'samples': int(times.size),
-                    'first_time_s': float(times[0]) if times.size else None,
-                    'which': sorted({item for row in items for item in row})}
-
-        times, names, messages = self.stale
-        return {
-            'current_command_at_limit': entry(*self.current_command),
-            'current_measured_at_limit': entry(*self.current_measured),
-            'torque_at_limit': entry(*self.torque),
-            'hard_stop': entry(*self.hard_stop),
-            'stale_diagnostics': {'count': int(times.size),
-                                  'first_time_s': float(times[0]) if times.size else None,
-                                  'names': sorted(set(names)),
-                                  'messages': sorted(set(messages))},
-        }
-
-
-def find_limit_hits(data: RunData, params: SpineParams) -> LimitHits:
-    """Every sample at a limit: current ≥ ``current_limit_a`` (within 1e-9 A, the allocator
-    clamps exactly), |τ| ≥ ``torque_limit_nm`` (within 1e-9 N·m), |θ| within 0.02 deg of
-    the ±``joint_range_deg`` stop, and diagnostics of level STALE, or ERROR with a stale /
-    timeout message."""
-
-    def coils(times: FloatArray, values: FloatArray) -> tuple[FloatArray, list[list[str]]]:
-        at = np.abs(values) >= params.current_limit_a - metrics.CURRENT_TOLERANCE_A
-        rows = np.flatnonzero(at.any(axis=1)) if values.size else np.empty(0, int)
-        return times[rows], [[COIL_LAYOUT[c] for c in np.flatnonzero(at[r])] for r in rows]
-
-    def joints(times: FloatArray, at: NDArray[np.bool_]) -> tuple[FloatArray, list[list[int]]]:
-        rows = np.flatnonzero(at.any(axis=1)) if at.size else np.empty(0, int)
-        return times[rows], [[int(j) + 1 for j in np.flatnonzero(at[r])] for r in rows]
-
-    torque_at = (np.abs(data.torque_commands_nm)
-                 >= params.torque_limit_nm - metrics.TORQUE_TOLERANCE_NM)
-    stop_at = (np.abs(data.positions_rad)
-               >= params.joint_range_rad - metrics.HARD_STOP_MARGIN_RAD)
-    stale = [
-        index for index, (level, message) in enumerate(
-            zip(data.diagnostics_levels, data.diagnostics_messages, strict=True))
-        if level == LEVEL_STALE
-        or (level >= LEVEL_ERROR and any(word in message.lower() for word in STALE_WORDS))
-    ]
-    return LimitHits(
-        current_command=coils(data.current_command_times_s, data.current_commands_a),
-        current_measured=coils(data.current_times_s, data.currents_a),
-        torque=joints(data.torque_times_s, torque_at),
-        hard_stop=joints(data.times_s, stop_at),
-        stale=(data.diagnostics_times_s[stale] if stale else np.empty(0),
-               [data.diagnostics_names[i] for i in stale],
-               [data.diagnostics_messages[i] for i in stale]),
-    )
-
-
-def run_tracking(
-    data: RunData, window_s: tuple[float, float] | None = None
-) -> metrics.TrackingMetrics:
-    """RMS and peak of ``θ_ref − θ`` per joint over the joint states in ``window_s`` that
-    have a reference (default: all of them). The percentages refer to the largest |θ_ref|
-    in the window (the motion's amplitude; the joint range if the reference is all zero).
-
-    Raises:
-        BagError: no joint state with a reference in the window.
-    """
-    errors = data.tracking_errors_rad
-    usable = np.all(np.isfinite(errors), axis=1)
-    if window_s is not None:
-        usable &= metrics.in_window(data.times_s, window_s)
-    if not usable.any():
-        where = '' if window_s is None else f' in [{window_s[0]:g}, {window_s[1]:g}] s'
-        raise BagError(f'{data.source}: no joint state with a recorded reference{where}; '
-                       'was joint_reference recorded? (or widen --window)')
-    times = data.times_s[usable]
-    inside = errors[usable]
-    amplitude = float(np.max(np.abs(data.references_rad[usable])))
-    if amplitude <= 0.0:
-        amplitude = math.radians(4.5)
-    return metrics.TrackingMetrics(
-        window_s=(float(times[0]), float(times[-1])),
-        samples=int(times.size),
-        amplitude_rad=amplitude,
-        rms_error_rad=np.sqrt(np.mean(inside**2, axis=0)),
-        peak_error_rad=np.max(np.abs(inside), axis=0),
-    )
-
-
-DEFAULT_RAMP_CYCLES = 1.0
-"""The trajectory generator's default ``ramp_cycles`` (envelope ramp, periods). A bag does not
-record the generator's parameters, so :func:`motion_tracking` assumes this one."""
-
-
-@dataclass(frozen=True)
-class RecordedMotion:
-    """One wave ``motion_command`` of a run and the tracking error over its full amplitude.
-
-    Attributes:
-        command: ``(amplitude_rad, frequency_hz, phase_shift_rad, cycles)`` as recorded.
-        commanded_s: when it was recorded (the latest joint-state time), s.
-        start_s: when the reference started moving, s.
-        tracking: error over the full-amplitude window, % of the commanded amplitude.
-    """
-
-    command: tuple[float, float, float, float]
-    commanded_s: float
-    start_s: float
-    tracking: metrics.TrackingMetrics
-
-    def describe(self) -> str:
-        amplitude, frequency, phase, cycles = self.command
-        count = f'{cycles:g} cycles' if cycles > 0 else 'until stopped'
-        return (f'{math.degrees(amplitude):.2f} deg at {frequency:g} Hz, phase '
-                f'{math.degrees(phase):.0f} deg, {count}')
-
-    def as_dict(self) -> dict[str, Any]:
-        return {'command': list(self.command), 'description': self.describe(),
-                'commanded_s': self.commanded_s, 'start_s': self.start_s,
-                'tracking': self.tracking.as_dict()}
-
-
-RECEIVE_LAG_S = 0.2
-"""How much later than the trajectory generator a recorder may receive a ``motion_command``,
-s of the run's clock (seen: 90 ms of sim time, on a busy 2-core machine with the recorder
-on ``/clock``): the command's recorded time may follow the motion it started by this much."""
-
-REST_VELOCITY_RAD_S = 1e-6
-"""A reference velocity at most this counts as at rest, rad/s (as
-:func:`~spine_control.core.metrics.detect_motion_start` decides)."""
-
-
-def command_time(data: RunData, commanded_s: float, floor_s: float = -math.inf) -> float:
-    """When a recorded ``motion_command`` reached the generator at the latest, s.
-
-    A message without a header is timed by the latest joint state the recorder had received
-    (:mod:`spine_control.recording.reader`): a busy recorder can receive the command after the
-    generator has already started the motion, which the start detection would then miss by
-    a sample or more. So when the reference is moving at ``commanded_s`` and was at rest less
-    than :data:`RECEIVE_LAG_S` before (and not before ``floor_s``: the previous command or
-    the previous motion's end), the last rest sample is the command's time; otherwise
-    ``commanded_s``.
-    """
-    t = data.reference_times_s
-    moving = np.any(np.abs(data.reference_velocities_rad_s) > REST_VELOCITY_RAD_S, axis=1)
-    at = int(np.searchsorted(t, commanded_s, side='right')) - 1
-    if at < 0 or not moving[at]:
-        return commanded_s
-    rest = np.flatnonzero(~moving[:at])
-    if rest.size and t[rest[-1]] >= max(floor_s, commanded_s - RECEIVE_LAG_S):
-        return float(t[rest[-1]])
-    return commanded_s
-
-
-def motion_tracking(data: RunData,
-                    ramp_cycles: float = DEFAULT_RAMP_CYCLES) -> list[RecordedMotion]:
-    """The tracking error of every wave motion the run recorded, one window per motion.
-
-    For each ``motion_command`` with a positive amplitude and frequency: the start is the
-    first reference sample moving after the command (as ``spine_demo`` finds it; the
-    command's time as :func:`command_time` corrects it), the window its full-amplitude part
-    (:func:`~spine_control.core.metrics.wave_tracking` with ``ramp_cycles`` periods of ramp,
-    or the whole motion when it is all ramp:
-    :func:`spine_control.experiment.evaluation.analysis_ramp_cycles`; a motion ``until
-    stopped`` or cut short by the next command ends there), the percentages
-    refer to the commanded amplitude. Commands the reference never followed (refused, or a
-    stop) and windows without samples are left out.
-    """
-    motions = []
-    times = data.motion_command_times_s.tolist()
-    floor = -math.inf
-    for index, (commanded_s, row) in enumerate(zip(times, data.motion_commands.tolist(),
-                                                   strict=True)):
-        amplitude, frequency, phase, cycles = row
-        after = command_time(data, commanded_s, floor)
-        floor = max(floor, commanded_s)
-        if not (amplitude > 0.0 and frequency > 0.0 and cycles >= 0.0):
-            continue
-        until = times[index + 1] if index + 1 < len(times) else None
-        try:
-            found = metrics.wave_tracking(data.times_s, data.positions_rad,
-                                          data.reference_times_s, data.reference_positions_rad,
-                                          data.reference_velocities_rad_s, after, row,
-                                          analysis_ramp_cycles(cycles, ramp_cycles), until)
-        except ValueError:  # all ramp, or no samples / reference in the window
-            continue
-        if found is not None:
-            start, tracking = found
-            if cycles > 0.0:
-                floor = max(floor, start + cycles / frequency)
-            motions.append(RecordedMotion((amplitude, frequency, phase, cycles), commanded_s,
-                                          start, tracking))
-    return motions
-
-
-def recorded_requirement(
-    data: RunData, params: SpineParams, torque_map: TorqueMap,
-    smoothing_s: float = DEFAULT_SMOOTHING_S,
-) -> tuple[RequirementReport, FloatArray, FloatArray]:
-    """Torque requirement of the recorded motion (paper model and exact chain with the top
-    core) and the actuator torque τ + Kθ with its 3 A capability margin.
-
-    θ̈ and the smoothed θ̇ come from :func:`estimate_acceleration` of the recorded velocity
-    (of the recorded position when the velocity was not sent); θ is the recorded position.
-
-    Returns:
-        ``(report, smoothed velocity rad/s (N, 5), acceleration rad/s² (N, 5))``.
-    """
-    source = data.velocities_rad_s
-    if not np.all(np.isfinite(source)):
-        _, source = estimate_acceleration(data.times_s, data.positions_rad, smoothing_s)
-    velocity, acceleration = estimate_acceleration(data.times_s, source, smoothing_s)
-    positive, negative = _capabilities(torque_map, params)
-    report = torque_requirement(data.times_s, data.positions_rad, velocity, acceleration, params,
-                                positive_capability=positive, negative_capability=negative)
-    return report, velocity, acceleration
-
-
 @dataclass
 class Report:
     """A written report: its summary (JSON-able), figures and their files."""
@@ -579,26 +194,6 @@ class Report:
     paths: dict[str, Path] = field(default_factory=dict)
     requirements: dict[str, RequirementReport] = field(default_factory=dict)
     extra: dict[str, Any] = field(default_factory=dict)
-
-
-def command_angles(data: RunData) -> FloatArray:
-    """The angle of each torque command, rad, (P, 5): the look-up angle it carried
-    (:attr:`RunData.torque_angles_rad`), else the measured angle interpolated to its time
-    (old bags, stale-input zeros, a hand-built RunData without angles)."""
-    measured = np.column_stack([np.interp(data.torque_times_s, data.times_s,
-                                          data.positions_rad[:, j]) for j in range(N_JOINTS)])
-    if data.torque_angles_rad.shape != measured.shape:
-        return measured
-    return np.where(np.isnan(data.torque_angles_rad), measured, data.torque_angles_rad)
-
-
-def latency_summary(data: RunData) -> dict[str, float] | None:
-    """Samples, median and maximum of the recorded ``loop_latency`` (ms), None without any."""
-    values = data.latencies_s[np.isfinite(data.latencies_s)]
-    if not values.size:
-        return None
-    return {'samples': int(values.size), 'median': float(np.median(values)) * 1e3,
-            'max': float(values.max()) * 1e3}
 
 
 def _coil_peaks(values: FloatArray) -> dict[str, float | None]:
@@ -782,7 +377,7 @@ def model_report(params: SpineParams, torque_map: TorqueMap, out_dir: Path | str
     multibody = MultibodyInverseDynamics(params, include_top_core=True)
     exact = ExactModel(params, include_top_core=True)
     paper = PaperModel(params)
-    positive, negative = _capabilities(torque_map, params)
+    positive, negative = capability_curves(torque_map, params)
     capability = capability_curves_deg(torque_map, params)
     report = Report(summary={})
     motions_summary = []
@@ -868,4 +463,3 @@ def format_model_summary(summary: dict[str, Any]) -> str:
     lines.append(f"Figures in {summary['out_dir']}:")
     lines += [f'  {path}' for path in summary['figures'].values()]
     return '\n'.join(lines)
-
