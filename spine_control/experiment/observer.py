@@ -58,13 +58,12 @@ class GraphRecorder:
         node_name: str = 'spine_demo_observer',
         topics: Sequence[str] | None = None,
     ) -> None:
-        import rclpy
         from diagnostic_msgs.msg import DiagnosticArray
         from rclpy.qos import QoSProfile, ReliabilityPolicy
-        from rclpy.signals import SignalHandlerOptions
         from sensor_msgs.msg import JointState
         from std_msgs.msg import Float64, Float64MultiArray
 
+        from spine_control.launch.probe import private_node
         from spine_control.nodes.common import (
             COIL_LABELS,
             CONTROL_QOS,
@@ -75,14 +74,7 @@ class GraphRecorder:
             create_executor,
         )
 
-        self.context = rclpy.Context()
-        init_kwargs: dict[str, Any] = {'context': self.context}
-        if domain_id is not None:
-            init_kwargs['domain_id'] = domain_id
-        rclpy.init(signal_handler_options=SignalHandlerOptions.NO, **init_kwargs)
-        self.node = rclpy.create_node(
-            node_name, namespace=namespace, context=self.context, start_parameter_services=False
-        )
+        self.context, self.node = private_node(node_name, namespace, domain_id)
         qos = QoSProfile(depth=depth, reliability=ReliabilityPolicy.RELIABLE)
         self.lock = threading.Lock()
         self.recording = True

@@ -1,5 +1,6 @@
-"""The bringup's observer: an rclpy node in a private context that tells when the graph is
-up (:class:`GraphProbe`)."""
+"""Observers of the graph from this process: an rclpy node in a private context
+(:func:`private_node`, also the demo's observer's) and the bringup's readiness probe
+(:class:`GraphProbe`)."""
 
 from __future__ import annotations
 
@@ -7,6 +8,32 @@ from collections.abc import Sequence
 from typing import Any
 
 from spine_control.launch.config import DEFAULT_NAMESPACE, NODE_MODULES
+
+
+def private_node(node_name: str, namespace: str, domain_id: int | None = None) -> tuple[Any, Any]:
+    """An rclpy node in a context of its own, for an observer beside the graph in this
+    process: rclpy installs no signal handlers in it and the node serves no parameters.
+
+    Args:
+        node_name: the node's name.
+        namespace: its namespace (the graph's).
+        domain_id: ROS domain (``ROS_DOMAIN_ID`` of this process when ``None``).
+
+    Returns:
+        ``(context, node)``; the caller destroys the node and shuts the context down.
+    """
+    import rclpy
+    from rclpy.signals import SignalHandlerOptions
+
+    context = rclpy.Context()
+    init_kwargs: dict[str, Any] = {'context': context}
+    if domain_id is not None:
+        init_kwargs['domain_id'] = domain_id
+    rclpy.init(signal_handler_options=SignalHandlerOptions.NO, **init_kwargs)
+    node = rclpy.create_node(
+        node_name, namespace=namespace, context=context, start_parameter_services=False
+    )
+    return context, node
 
 
 class GraphProbe:
@@ -27,26 +54,14 @@ class GraphProbe:
         nodes: Sequence[str] = tuple(NODE_MODULES),
         domain_id: int | None = None,
     ) -> None:
-        import rclpy
         from rclpy.executors import SingleThreadedExecutor
-        from rclpy.signals import SignalHandlerOptions
         from sensor_msgs.msg import JointState
 
         from spine_control.nodes.common import CONTROL_QOS
 
         self.namespace = namespace
         self.expected = tuple(nodes)
-        self.context = rclpy.Context()
-        init_kwargs: dict[str, Any] = {'context': self.context}
-        if domain_id is not None:
-            init_kwargs['domain_id'] = domain_id
-        rclpy.init(signal_handler_options=SignalHandlerOptions.NO, **init_kwargs)
-        self.node = rclpy.create_node(
-            'spine_bringup_probe',
-            namespace=namespace,
-            context=self.context,
-            start_parameter_services=False,
-        )
+        self.context, self.node = private_node('spine_bringup_probe', namespace, domain_id)
         self.states_received = 0
         self._subscription = self.node.create_subscription(
             JointState, 'joint_states', self._on_state, CONTROL_QOS
