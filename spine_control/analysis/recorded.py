@@ -21,14 +21,10 @@ from spine_control.core.requirement import (
     capability_curves,
     torque_requirement,
 )
-from spine_control.experiment.evaluation import analysis_ramp_cycles
+from spine_control.experiment.evaluation import STALE_WORDS, analysis_ramp_cycles
 from spine_control.recording.run_data import BagError, RunData
 
 FloatArray = NDArray[np.float64]
-
-STALE_WORDS = ('stale', 'timeout', 'timed out')
-"""An ERROR diagnostics message containing one of these counts as a stale input (as the demo
-counts them); a status of level STALE (3) always does."""
 
 LEVEL_ERROR = 2
 LEVEL_STALE = 3

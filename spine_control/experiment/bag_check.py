@@ -41,10 +41,6 @@ RECORDER_STOP_TIMEOUT_S = 30.0
 """Wall time the recorder gets after SIGINT to drain its queue and write metadata.yaml."""
 
 
-def _stamp_s(stamp: Any) -> float:
-    return stamp.sec + stamp.nanosec * 1e-9
-
-
 class BagDirectoryError(ValueError):
     """The bag directory cannot be used; the message says what to do."""
 
@@ -159,12 +155,12 @@ def read_state_stamps(bag: Path, topic: str) -> np.ndarray:
     from rosbags.rosbag2 import Reader
     from rosbags.typesys import Stores, get_typestore
 
-    from spine_control.recording.reader import deserialize
+    from spine_control.recording.reader import deserialize, header_stamp_s
 
     typestore = get_typestore(Stores.ROS2_JAZZY)
     with Reader(bag) as reader:
         connections = [c for c in reader.connections if c.topic == topic]
-        stamps = [_stamp_s(deserialize(typestore, raw, c.msgtype).header.stamp)
+        stamps = [header_stamp_s(deserialize(typestore, raw, c.msgtype).header)
                   for c, _, raw in reader.messages(connections=connections)]
     return np.sort(np.array(stamps, dtype=float))
 

@@ -17,7 +17,9 @@ TARGET_RMS_PERCENT = 5.0
 """Issue target: per-joint RMS tracking error after the start ramp, % of the amplitude."""
 
 STALE_WORDS = ('stale', 'timeout', 'timed out')
-"""A diagnostics message at ERROR level containing one of these counts as a stale input."""
+"""A diagnostics message at ERROR level containing one of these counts as a stale input (the
+demo's observer and ``spine_analyze report`` count them so; the report also counts every status
+of level STALE)."""
 
 
 

@@ -123,7 +123,8 @@ class ProgressBar:
 # --------------------------------------------------------------------------- loading
 
 
-def _stamp(header: Any) -> float:
+def header_stamp_s(header: Any) -> float:
+    """A message header's stamp (builtin_interfaces/Time) as float seconds."""
     return float(header.stamp.sec) + float(header.stamp.nanosec) * 1e-9
 
 
@@ -213,7 +214,7 @@ def _command(msg: Any, names: Sequence[str], *,
     if effort is None:
         return None
     stamp = msg.header.stamp
-    answered = _stamp(msg.header) if stamp.sec or stamp.nanosec else math.nan
+    answered = header_stamp_s(msg.header) if stamp.sec or stamp.nanosec else math.nan
     if not angles:
         return answered, effort, []
     return answered, effort, _named_vector(msg.name, msg.position, names) or [math.nan] * len(
@@ -332,10 +333,10 @@ def _read(
                 ok = False
             elif key == 'states':
                 effort = _named_vector(msg.name, msg.effort) or [math.nan] * N_JOINTS
-                states.append((log_time, _stamp(msg.header), position, velocity, effort))
+                states.append((log_time, header_stamp_s(msg.header), position, velocity, effort))
             else:
                 velocity = [0.0 if math.isnan(v) else v for v in velocity]
-                refs.append((_stamp(msg.header), position, velocity))
+                refs.append((header_stamp_s(msg.header), position, velocity))
         elif key == 'diagnostics':
             for status in msg.status:
                 diagnostics.append((log_time, _level(status.level), str(status.name),
