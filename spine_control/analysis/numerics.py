@@ -4,6 +4,8 @@
 
 from __future__ import annotations
 
+from collections.abc import Iterator
+
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
@@ -14,6 +16,16 @@ FloatArray = NDArray[np.float64]
 DEFAULT_SMOOTHING_S = 0.1
 """Window of the velocity fit that gives θ̈ from a recording, s (see
 :func:`estimate_acceleration`)."""
+
+
+def _neighbours(count: int, half: int) -> Iterator[tuple[NDArray[np.intp], FloatArray]]:
+    """For each offset ``-half..half``: every sample's neighbour at that offset (its index,
+    clipped to the series) and 1.0 where that neighbour exists, else 0.0."""
+    index = np.arange(count)
+    for offset in range(-half, half + 1):
+        other = index + offset
+        valid = ((other >= 0) & (other < count)).astype(float)
+        yield np.clip(other, 0, count - 1), valid
 
 
 def estimate_acceleration(
@@ -47,14 +59,10 @@ def estimate_acceleration(
     positive = steps[steps > 0.0]
     step = float(np.median(positive)) if positive.size else 1.0
     half = max(1, round(smoothing_s / (2.0 * step)))
-    index = np.arange(count)
     weight = np.zeros(count)
     sum_t = np.zeros(count)
     sum_v = np.zeros_like(v)
-    for offset in range(-half, half + 1):
-        other = index + offset
-        valid = ((other >= 0) & (other < count)).astype(float)
-        other = np.clip(other, 0, count - 1)
+    for other, valid in _neighbours(count, half):
         weight += valid
         sum_t += valid * t[other]
         sum_v += valid[:, None] * v[other]
@@ -62,10 +70,7 @@ def estimate_acceleration(
     mean_v = sum_v / weight[:, None]
     s_tt = np.zeros(count)
     s_tv = np.zeros_like(v)
-    for offset in range(-half, half + 1):
-        other = index + offset
-        valid = ((other >= 0) & (other < count)).astype(float)
-        other = np.clip(other, 0, count - 1)
+    for other, valid in _neighbours(count, half):
         dt = valid * (t[other] - mean_t)
         s_tt += dt * dt
         s_tv += dt[:, None] * (v[other] - mean_v)
