@@ -33,9 +33,11 @@ from rosgraph_msgs.msg import Clock
 from sensor_msgs.msg import JointState
 from std_msgs.msg import Float64MultiArray
 
+from spine_control.launch.process_group import ProcessGroup
 from spine_control.nodes.bag_recorder import adapted_qos, to_bag_qos
-from spine_control.process_group import ProcessGroup
-from spine_control.recording import BagWriter, make_qos, qos_time, read_metadata, recover_bag
+from spine_control.recording.metadata import make_qos, qos_time, read_metadata
+from spine_control.recording.recovery import recover_bag
+from spine_control.recording.writer import BagWriter
 
 DOMAIN_ID = domain_id_for(__file__)
 ROOT = Path(__file__).resolve().parent.parent
@@ -390,8 +392,8 @@ def test_command_topics_and_the_latched_latency_are_recorded_as_published(
     of them) is recorded with its publisher's type."""
     from std_msgs.msg import Float64
 
-    from spine_control.bag_data import deserialize
     from spine_control.nodes.common import CONTROL_QOS, JOINT_NAMES, LATENCY_QOS
+    from spine_control.recording.reader import deserialize
 
     latency = ros.publisher(Float64, LATENCY, LATENCY_QOS)
     latency.publish(Float64(data=0.003))  # before the recorder exists

@@ -56,8 +56,10 @@ import numpy as np
 ROOT = Path(__file__).resolve().parent.parent
 sys.path.insert(0, str(ROOT))
 
-from spine_control.bringup import GraphConfig, GraphProbe, SpineGraph  # noqa: E402
-from spine_control.process_group import ProcessGroup  # noqa: E402
+from spine_control.launch.config import GraphConfig  # noqa: E402
+from spine_control.launch.graph import SpineGraph  # noqa: E402
+from spine_control.launch.probe import GraphProbe  # noqa: E402
+from spine_control.launch.process_group import ProcessGroup  # noqa: E402
 
 SWING = [math.radians(3.0), 1.0, 0.0, 0.0]
 """motion_command of the load: the 3 deg / 1 Hz in-phase swing until stopped."""
@@ -99,7 +101,7 @@ def analyse_bag(bag: Path, rate_hz: int, namespace: str = '/spine') -> tuple[lis
     from rosbags.rosbag2 import Reader
     from rosbags.typesys import Stores, get_typestore
 
-    from spine_control.recording import read_metadata
+    from spine_control.recording.metadata import read_metadata
 
     metadata = read_metadata(bag)
     custom = metadata.get('custom_data') or {}

@@ -1,7 +1,7 @@
 """bag_recorder: ``ros2 bag record`` for machines without rosbag2 (README, 'The node graph').
 
 Writes a rosbag2 bag — MCAP storage, ``metadata.yaml`` version 9 (Jazzy), the offered QoS
-profiles of every recorded topic — through :class:`spine_control.recording.BagWriter`
+profiles of every recorded topic — through :class:`spine_control.recording.writer.BagWriter`
 (the ``rosbags`` library). ``ros2 bag info`` / ``ros2 bag play``, Foxglove, rosbags and the
 ``mcap`` package read it.
 
@@ -59,13 +59,8 @@ from spine_control.nodes.executors import (
 from spine_control.nodes.health import Diagnostics, steady_clock
 from spine_control.nodes.parameter_tables import BAG_RECORDER
 from spine_control.nodes.parameters import ParameterError, declare_table
-from spine_control.recording import (
-    COMPRESSION_MODES,
-    BagSummary,
-    BagWriter,
-    RecordingError,
-    make_qos,
-)
+from spine_control.recording.metadata import COMPRESSION_MODES, BagSummary, RecordingError, make_qos
+from spine_control.recording.writer import BagWriter
 
 NODE_NAME = 'bag_recorder'
 DEFAULT_NAMESPACE_PREFIX = '/spine/'
@@ -538,9 +533,9 @@ def main(args: list[str] | None = None) -> int:
     parser = build_parser(Path(argv[0]).name if argv else None)
     options = parser.parse_args(argv[1:ros_start])
     if options.recover is not None:
-        from spine_control import recording
+        from spine_control.recording import recovery
 
-        return recording.main(['recover', str(options.recover)])
+        return recovery.main(['recover', str(options.recover)])
     node: BagRecorderNode | None = None
     executor: Any = None
     code = 0

@@ -13,8 +13,8 @@ from typing import Any
 
 from rclpy.node import Node
 
+from spine_control.core.params_file import ParamsFileError, params_files, read_params_file
 from spine_control.nodes.parameters import ParameterError, undeclared_parameters
-from spine_control.params_file import ParamsFileError, params_files, read_params_file
 
 EXECUTORS: tuple[str, ...] = ('events', 'single', 'multi')
 """Executors a spine process can spin: rclpy's ``experimental.EventsExecutor`` (callbacks

@@ -45,7 +45,7 @@ from rclpy.parameter import Parameter
 from spine_control.core.actuator import TorqueMap, default_torque_map, load_torque_map_csv
 from spine_control.core.parameter_spec import ParameterSpec, list_lengths, list_ranges
 from spine_control.core.params import ConfigError
-from spine_control.params_file import node_pattern_matches
+from spine_control.core.params_file import node_pattern_matches
 
 
 class ParameterError(ValueError):
