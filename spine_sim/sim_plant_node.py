@@ -47,9 +47,10 @@ Modes (parameter ``mode``):
 * ``paced``: a steady-clock timer steps the plant one period (1/``rate_hz`` of sim time)
   per tick, at ``real_time_factor`` × wall speed, applying the latest command, or zero
   current when there is none or it is older than ``input_timeout_s`` (the MCU watchdog).
-  A late tick catches up by several steps (at most :data:`MAX_CATCH_UP_STEPS`); a longer
-  backlog is dropped and counted (``dropped_steps``) and its time skipped: the stamps jump
-  over it, so they stay on the wall clock.
+  A late tick catches up by several steps (at most
+  :data:`~spine_sim.pacing.MAX_CATCH_UP_STEPS`); a longer backlog is dropped and counted
+  (``dropped_steps``) and its time skipped: the stamps jump over it, so they stay on the
+  wall clock.
 * ``lockstep``: the state at t_k is published; the command whose stamp is t_k is applied
   for exactly one period, then ``/clock`` and the state at t_k+1 are published: the plant
   advances once per answered state. Commands that answer no state (stamp 0: the
@@ -66,10 +67,10 @@ Latency (both modes): when a stamped command starts acting (the step it is first
 to), the plant records ``step time − command stamp``, the loop's state → application
 latency as the plant sees it: 0 in lockstep, whole periods in paced mode.
 ``/diagnostics`` reports ``latency_p50_ms``, ``latency_p99_ms`` and ``latency_max_ms`` over
-the last :data:`LATENCY_WINDOW` applied commands (``latency_samples``); ``response_p50_ms``,
-``response_p99_ms``, ``response_max_ms``: a state's publication → the arrival of the command
-stamped with it (steady clock, the states answered before the next one), the graph's own
-response time, before any playout; and
+the last :data:`~spine_sim.command_pairing.LATENCY_WINDOW` applied commands
+(``latency_samples``); ``response_p50_ms``, ``response_p99_ms``, ``response_max_ms``: a
+state's publication → the arrival of the command stamped with it (steady clock, the states
+answered before the next one), the graph's own response time, before any playout; and
 ``loop_latency`` the recent 90th percentile. A command replaced by a newer one before any
 step applied it counts in ``overwritten_commands``; a state with no answer before the next
 one in ``unanswered_states`` (in paced mode its cycle ran on the previous command).
@@ -83,11 +84,9 @@ from __future__ import annotations
 import math
 import sys
 import time
-from collections import deque
 from collections.abc import Sequence
 from typing import Any
 
-import numpy as np
 from builtin_interfaces.msg import Time as TimeMsg
 from rcl_interfaces.msg import SetParametersResult
 from rclpy.node import Node
@@ -99,9 +98,8 @@ from std_msgs.msg import Float64, Float64MultiArray
 from std_srvs.srv import Trigger
 
 from spine_control.core.actuator import TorqueMap
-from spine_control.core.allocation import both_coils_text
 from spine_control.core.cdr import Float64MultiArrayCodec, JointStateCodec, encode_clock
-from spine_control.core.params import N_COILS, N_JOINTS, ConfigError, SpineParams, load_spine_params
+from spine_control.core.params import N_JOINTS, ConfigError, SpineParams, load_spine_params
 from spine_control.nodes.common import (
     CLOCK_QOS,
     COIL_LABELS,
@@ -120,6 +118,8 @@ from spine_control.nodes.common import (
     run_node,
     steady_clock,
 )
+from spine_sim.command_pairing import CommandPairing
+from spine_sim.pacing import NS_PER_S, SimClock, steps_per_period
 from spine_sim.plant import (
     PLANT_CONFIG_FIELDS,
     PlantConfig,
@@ -127,82 +127,26 @@ from spine_sim.plant import (
     SpinePlant,
     plant_config_from_mapping,
 )
+from spine_sim.plant_events import PlantEvents
 
 NODE_NAME = 'sim_plant'
 MODES = ('paced', 'lockstep')
-NS_PER_S = 1_000_000_000
-MAX_CATCH_UP_STEPS = 10
-"""Paced mode: most steps one late timer tick may take to catch up with wall time."""
-CURRENT_TOLERANCE_A = 1e-9
-"""Slack on the current limit so that a set-point clamped to exactly the limit passes."""
 DIAGNOSTICS_PERIOD_S = 0.5
 """Period of /diagnostics, s; the achieved real-time factor is averaged over it."""
-LATENCY_WINDOW = 20_000
-"""Applied commands over which /diagnostics reports the latency percentiles (20 s at 1 kHz)."""
 INITIAL_POSITIONS = 'initial_positions_deg'
 
 LATENCY_PERIOD_S = 0.1
 """Period of ``loop_latency`` and of the playout latency's refresh, s (10 Hz)."""
-MAX_PLAYOUT_NS = 100_000_000
-"""Arrival latencies beyond this (a stalled graph) do not count for the playout latency, ns."""
 
 PLANT_FIELDS = tuple(item for item in PLANT_CONFIG_FIELDS if item.name != 'initial_positions_rad')
 """Plant options declared as parameters under their dotted names (``current_loop.kp_v_per_a``,
 nested YAML ``current_loop: {kp_v_per_a: …}``); start positions are ``initial_positions_deg``."""
-
-def parse_current_command(data: Sequence[float], limit_a: float) -> list[float]:
-    """Validate the set-points of a ``coil_current_command`` (its ``effort``, in
-    :data:`COIL_LABELS` order); return the 10 set-points, A.
-
-    Raises:
-        MessageError: naming the element (index and coil label) that is missing, not
-            finite, negative or above ``limit_a``.
-    """
-    if len(data) != N_COILS:
-        raise MessageError(
-            f'effort: expected {N_COILS} coil currents ({",".join(COIL_LABELS)}), '
-            f'got {len(data)}')
-    currents = [float(value) for value in data]
-    ceiling = limit_a + CURRENT_TOLERANCE_A
-    if min(currents) >= 0.0 and max(currents) <= ceiling and math.isfinite(sum(currents)):
-        return currents
-    for index, value in enumerate(currents):
-        where = f'effort[{index}] ({COIL_LABELS[index]})'
-        if not math.isfinite(value):
-            raise MessageError(f'{where}: not a finite number ({value})')
-        if value < 0.0:
-            raise MessageError(
-                f'{where}: negative current {value:g} A (set-points are magnitudes; '
-                'coil 1 pushes positive, coil 2 negative)'
-            )
-        if value > ceiling:
-            raise MessageError(f'{where}: {value:g} A above the {limit_a:g} A limit')
-    return currents
-
 
 
 def stamp_from_ns(nanoseconds: int) -> TimeMsg:
     """A ``builtin_interfaces/Time`` from integer nanoseconds (exact, no float rounding)."""
     seconds, rest = divmod(int(nanoseconds), NS_PER_S)
     return TimeMsg(sec=seconds, nanosec=rest)
-
-
-def steps_per_period(rate_hz: int, physics_timestep_s: float) -> int:
-    """Physics steps in one period 1/``rate_hz``; the period must be a whole multiple.
-
-    Raises:
-        ParameterError: naming ``rate_hz`` and ``physics_timestep_s`` when it is not.
-    """
-    ratio = 1.0 / (rate_hz * physics_timestep_s)
-    steps = round(ratio)
-    if steps < 1 or abs(ratio - steps) > 1e-6 * ratio:
-        raise ParameterError(
-            f'rate_hz: the period 1/{rate_hz} s must be a whole multiple of '
-            f'physics_timestep_s = {physics_timestep_s:g} s (e.g. rate_hz '
-            f'{", ".join(str(round(1 / (k * physics_timestep_s))) for k in (1, 2, 4))}, or '
-            'change physics_timestep_s)'
-        )
-    return steps
 
 
 class SimPlantNode(Node):
@@ -230,55 +174,23 @@ class SimPlantNode(Node):
         self._advance_when_idle = bool(get('lockstep_advance_when_idle').value)
 
         self._params: SpineParams = self._load_model()
-        self._current_limit_a = float(self._params.current_limit_a)
         checked = self._check_positions([get(INITIAL_POSITIONS)])
         if not checked.successful:
             raise ParameterError(checked.reason)
         config = self._plant_config()
-        steps_per_period(rate_hz, config.physics_timestep_s)
+        try:
+            steps_per_period(rate_hz, config.physics_timestep_s)
+        except ConfigError as error:
+            raise ParameterError(str(error)) from None
         self._plant = SpinePlant(self._params, self._load_torque_map(), config)
-        self._bus_voltage_v = config.current_loop.bus_voltage_v
-
-        self._period_ns = round(NS_PER_S / rate_hz)
-        self._period_s = self._period_ns / NS_PER_S
-        self._steps = 0
+        self._events = PlantEvents(config.current_loop.bus_voltage_v)
         # Stamps: steps × period after the origin. Paced, the origin is the system clock at
-        # start (a whole number of periods), so that nodes on wall time and nodes on /clock
-        # see the same stamps as this plant; lockstep runs its own time from 0.
-        self._origin_ns = 0  # paced: set when pacing starts (_start_timers)
-        self._zero = [0.0] * N_COILS
-        # The command the steps apply and its stamp (0: it answers no state); paced, the
-        # stamped commands wait in _pending for their playout time (see _on_pace_tick).
-        self._command: tuple[list[float], int] = (self._zero, 0)
-        self._pending: deque[tuple[int, int, list[float]]] = deque()  # stamp, step, currents
-        self._playout = bool(get('command_playout').value)
-        self._arrivals: deque[int] = deque(maxlen=max(1, rate_hz))  # state → arrival, ns
-        self._responses_s: deque[float] = deque(maxlen=LATENCY_WINDOW)
-        self._playout_ns = 0  # the playout latency beyond the next step, ns
-        self._applied_stamp_ns = 0  # stamp of the command the last step applied
-        self._last_command_s = -math.inf  # steady time of the last accepted command
-        self._last_step_s = time.monotonic()  # steady time of the last advance or publish
-
-        # Counters for /diagnostics (formatted only when it is published).
-        self._received = 0
-        self._unstamped = 0  # commands answering no state (stamp 0: watchdog zeros, CLI)
-        self._late = 0  # commands answering a state already left behind
-        self._unknown = 0  # stamps of no state this plant published (another plant's?)
-        self._overwritten = 0  # stamped commands replaced by a newer one before acting
-        self._answered = False  # the current state got its answer
-        self._last_answer_s = -math.inf  # steady time of the last answer
-        self._latencies_s: deque[float] = deque(maxlen=LATENCY_WINDOW)
-        self._recent_latencies_s: deque[float] = deque(maxlen=max(1, rate_hz))
-        self._unanswered = 0  # states with no command before the next state was published
-        self._refused = 0
-        self._last_refusal = ''
-        self._idle_steps = 0
-        self._dropped_steps = 0
-        self._stale_steps = 0
-        self._hard_stop_hits = np.zeros(N_JOINTS, dtype=int)
-        self._at_hard_stop = np.zeros(N_JOINTS, dtype=bool)
-        self._voltage_limited_steps = 0
-        self._both_coils = 0
+        # start (see SimClock.start_pacing); lockstep runs its own time from 0.
+        self._sim_clock = SimClock(rate_hz)
+        self._pairing = CommandPairing(
+            self._sim_clock, lockstep=self._mode == 'lockstep',
+            playout=bool(get('command_playout').value), rate_hz=rate_hz,
+            current_limit_a=float(self._params.current_limit_a), now_s=time.monotonic())
         self._report_wall = time.monotonic()
         self._report_steps = 0
 
@@ -321,8 +233,9 @@ class SimPlantNode(Node):
             else f'idle advance after {self._lockstep_idle_s:g} s'
         )
         self.get_logger().info(
-            f'{self._mode} simulation at {rate_hz} Hz ({self._period_s * 1e3:g} ms of sim '
-            f'time per step, {detail}); publishing joint_states, coil_currents, /clock'
+            f'{self._mode} simulation at {rate_hz} Hz '
+            f'({self._sim_clock.period_s * 1e3:g} ms of sim time per step, {detail}); '
+            'publishing joint_states, coil_currents, /clock'
         )
 
     # ----------------------------------------------------------------------- parameters
@@ -446,14 +359,10 @@ class SimPlantNode(Node):
                 self.destroy_timer(timer)
         self._pace_timer = self._idle_timer = None
         if self._mode == 'paced':
-            self._pace_origin_s = time.monotonic()
-            self._pace_origin_steps = self._steps
-            # Stamps on the wall clock from here: the current state is "now" (the start-up
-            # time is not carried over as an offset; stamps never go back).
-            now_ns = time.time_ns() // self._period_ns * self._period_ns
-            self._origin_ns = max(self._origin_ns, now_ns - self._steps * self._period_ns)
+            self._sim_clock.start_pacing(time.monotonic(), time.time_ns(), self._real_time_factor)
             self._pace_timer = self.create_timer(
-                self._period_s / self._real_time_factor, self._on_pace_tick, clock=self._steady
+                self._sim_clock.period_s / self._real_time_factor, self._on_pace_tick,
+                clock=self._steady
             )
         else:
             self._idle_timer = self.create_timer(
@@ -466,167 +375,68 @@ class SimPlantNode(Node):
         A command arriving during [t_k, t_k+1] acts from t_k+1 at the earliest, as an MCU
         latches set-points at its control tick, never back in time over an interval already
         begun. With ``command_playout`` it waits further, until its state's stamp + the
-        playout latency (see :meth:`_next_command`).
+        playout latency (see :meth:`CommandPairing.next_command`).
         """
         now = time.monotonic()
-        sim_elapsed_s = (now - self._pace_origin_s) * self._real_time_factor
-        due = self._pace_origin_steps + int(sim_elapsed_s / self._period_s) - self._steps
+        due = self._sim_clock.due_steps(now)
         if due <= 0:
             return
-        if due > MAX_CATCH_UP_STEPS:
-            # The dropped steps' time is skipped, not simulated: the stamps jump with it, so
-            # they stay on the wall clock (and sim time never falls behind wall time).
-            skipped = due - MAX_CATCH_UP_STEPS
-            self._dropped_steps += skipped
-            self._origin_ns += skipped * self._period_ns
-            self._pace_origin_steps -= skipped
-            due = MAX_CATCH_UP_STEPS
-        stale = now - self._last_command_s > self._input_timeout_s
-        if stale:
-            self._stale_steps += due
-            self._pending.clear()
+        pairing = self._pairing
+        stale = pairing.check_stale(now, self._input_timeout_s, due)
         for _ in range(due):
-            self._advance(*((self._zero, 0) if stale else self._next_command()))
-
-    def _next_command(self) -> tuple[list[float], int]:
-        """The command for the step starting now: the newest pending one due by now (its
-        stamp + the playout latency; without playout, any that arrived), else the last one.
-        Commands passed over by a newer due one never act (``overwritten_commands``)."""
-        pending = self._pending
-        if not pending:
-            return self._command
-        limit = self._stamp_ns() - (self._playout_ns if self._playout else 0)
-        chosen = None
-        # A command that arrived while the current state was the newest arrived during the
-        # interval this step integrates: it may act from the next step on, not back in time.
-        while pending and pending[0][0] <= limit and pending[0][1] < self._steps:
-            if chosen is not None:
-                self._overwritten += 1
-            chosen = pending.popleft()
-        if chosen is not None:
-            self._command = (chosen[2], chosen[0])
-        return self._command
+            self._advance(*((pairing.zero, 0) if stale else pairing.next_command()))
 
     def _on_idle_tick(self) -> None:
         """Lockstep mode: keep the graph (and /clock) going when no command comes."""
-        now = time.monotonic()
-        if now - self._last_step_s < self._lockstep_idle_s:
+        if not self._pairing.should_idle(time.monotonic(), self._lockstep_idle_s,
+                                         self._stall_tolerance_s):
             return
-        if now - self._last_answer_s < self._stall_tolerance_s:
-            return  # a controller that answered this recently is stalled, not gone
         if self._advance_when_idle:
-            self._idle_steps += 1
-            self._advance(self._zero)
+            self._advance(self._pairing.idle_step())
         else:
             self._publish_state(self._plant.measure())
 
     def _on_command(self, data: bytes) -> None:
         try:
             command = self._command_reader.read(data)
-            currents = parse_current_command(command.effort, self._current_limit_a)
-            reason = both_coils_text(currents)
-            if reason is not None:
-                self._both_coils += 1
-                raise MessageError(reason)
+            currents = self._pairing.validate(command.effort)
         except MessageError as error:
-            self._refused += 1
-            self._last_refusal = str(error)
+            refused = self._pairing.refuse(error)
             self.get_logger().warning(
-                f'coil_current_command refused ({self._refused} so far): {error}',
+                f'coil_current_command refused ({refused} so far): {error}',
                 throttle_duration_sec=1.0
             )
             return
-        self._received += 1
-        self._last_command_s = time.monotonic()
-        stamp_ns = command.stamp_ns
-        if not stamp_ns:
-            # A stop or a hand-made command: it answers nothing and acts at the next step.
-            self._unstamped += 1
-            self._pending.clear()
-            self._command = (currents, 0)
-            return
-        current_ns = self._stamp_ns()
-        if stamp_ns != current_ns:
-            # Not the answer to the current state: a late one (applied, it is the newest
-            # command) or a stamp this plant never published.
-            if stamp_ns < current_ns and (current_ns - stamp_ns) % self._period_ns == 0:
-                self._late += 1
-            else:
-                self._unknown += 1
-            if self._mode == 'lockstep':
-                return
-        elif self._answered:
-            return  # a second answer to one state (two controllers?): the first one counts
-        else:
-            self._answered = True
-            self._last_answer_s = self._last_command_s
-            self._responses_s.append(self._last_command_s - self._last_step_s)
-        if self._mode == 'lockstep':
-            self._command = (currents, stamp_ns)
-            self._advance(currents, stamp_ns)
-            return
-        if 0 <= current_ns - stamp_ns <= MAX_PLAYOUT_NS:
-            self._arrivals.append(current_ns - stamp_ns)
-        self._pending.append((stamp_ns, self._steps, currents))
-
-    def _stamp_ns(self) -> int:
-        """Stamp of the current state (the time the next step starts from), ns."""
-        return self._origin_ns + self._steps * self._period_ns
+        if self._pairing.receive(currents, command.stamp_ns, time.monotonic()):
+            self._advance(currents, command.stamp_ns)
 
     def _advance(self, currents: Sequence[float], stamp_ns: int = 0) -> None:
         """Apply ``currents`` (A), the command stamped ``stamp_ns`` (0: none), for one period
         of sim time, then publish the new state."""
-        if stamp_ns and stamp_ns != self._applied_stamp_ns:
-            # The command starts acting now: its state → application latency.
-            latency_s = (self._stamp_ns() - stamp_ns) / NS_PER_S
-            self._latencies_s.append(latency_s)
-            self._recent_latencies_s.append(latency_s)
-        self._applied_stamp_ns = stamp_ns
-        self._plant.step(currents, self._period_s)
-        self._steps += 1
+        self._pairing.apply(stamp_ns)
+        self._plant.step(currents, self._sim_clock.period_s)
+        self._sim_clock.advance()
         measurement = self._plant.measure()
-        at_stop = measurement.at_hard_stop
-        if at_stop.any() or self._at_hard_stop.any():
-            self._hard_stop_hits += at_stop & ~self._at_hard_stop
-            self._at_hard_stop = at_stop.copy()
-        if max(self._plant.coil_voltages_v) >= self._bus_voltage_v:
-            self._voltage_limited_steps += 1
+        self._events.record(measurement.at_hard_stop, self._plant.coil_voltages_v)
         self._publish_state(measurement)
 
     def _publish_state(self, measurement: PlantMeasurement) -> None:
         """Publish /clock, joint_states and coil_currents stamped with the current sim time."""
-        seconds, nanoseconds = divmod(self._stamp_ns(), NS_PER_S)
-        if not self._answered and self._received:
-            self._unanswered += 1
-        self._answered = False
+        seconds, nanoseconds = divmod(self._sim_clock.stamp_ns, NS_PER_S)
+        self._pairing.begin_state()
         self._clock_pub.publish(encode_clock(seconds, nanoseconds))
         self._state_pub.publish(self._state_codec.encode(
             seconds, nanoseconds, measurement.positions_rad.tolist(),
             measurement.velocities_rad_s.tolist(), measurement.effort_nm.tolist()))
         self._currents_pub.publish(
             self._currents_codec.encode(measurement.coil_currents_a.tolist()))
-        self._last_step_s = time.monotonic()
+        self._pairing.state_sent(time.monotonic())
 
     def _publish_latency(self) -> None:
-        """Refresh the playout latency from the last second's arrivals (their 90th
-        percentile + one period) and publish ``loop_latency``: with playout the playout
-        latency (what every command on time gets), else the 90th percentile of the last
-        second's state → application latencies (nothing before the first stamped command
-        arrived)."""
-        if self._arrivals:
-            arrivals = sorted(self._arrivals)
-            # + one period: a command arriving during [t_k, t_k+1] can act from t_k+1.
-            self._playout_ns = (arrivals[min(len(arrivals) - 1, int(0.9 * len(arrivals)))]
-                                + self._period_ns)
-        if self._mode == 'paced' and self._playout and self._arrivals:
-            # What every on-time command gets: the latency to compensate.
-            self._latency_msg.data = self._playout_ns / NS_PER_S
-            self._latency_pub.publish(self._latency_msg)
-            return
-        recent = self._recent_latencies_s
-        if recent:
-            ordered = sorted(recent)
-            self._latency_msg.data = ordered[min(len(ordered) - 1, int(0.9 * len(ordered)))]
+        """Publish ``loop_latency`` (see :meth:`CommandPairing.loop_latency_s`)."""
+        latency_s = self._pairing.loop_latency_s()
+        if latency_s is not None:
+            self._latency_msg.data = latency_s
             self._latency_pub.publish(self._latency_msg)
 
     def _on_reset(self, request: Trigger.Request, response: Trigger.Response) -> Trigger.Response:
@@ -637,10 +447,8 @@ class SimPlantNode(Node):
             response.success = False
             response.message = f'reset refused: {error}'
             return response
-        self._command = (self._zero, 0)
-        self._pending.clear()
-        self._last_command_s = -math.inf
-        self._at_hard_stop = np.zeros(N_JOINTS, dtype=bool)
+        self._pairing.clear()
+        self._events.reset()
         self._publish_state(self._plant.measure())
         degrees = ', '.join(f'{math.degrees(angle):g}' for angle in positions)
         response.success = True
@@ -655,66 +463,50 @@ class SimPlantNode(Node):
     @property
     def sim_time_s(self) -> float:
         """Current simulation time, s (steps × period; monotonic across resets)."""
-        return self._steps * self._period_ns / NS_PER_S
+        return self._sim_clock.sim_time_s
 
     def _report(self) -> None:
         """Refresh the /diagnostics status (called just before each publish)."""
         now = time.monotonic()
+        clock, pairing, events = self._sim_clock, self._pairing, self._events
         wall_s = now - self._report_wall
-        sim_s = (self._steps - self._report_steps) * self._period_s
+        sim_s = (clock.steps - self._report_steps) * clock.period_s
         achieved = sim_s / wall_s if wall_s > 0 else 0.0
-        self._report_wall, self._report_steps = now, self._steps
-        stale = self._mode == 'paced' and now - self._last_command_s > self._input_timeout_s
+        self._report_wall, self._report_steps = now, clock.steps
+        stale = self._mode == 'paced' and pairing.is_stale(now, self._input_timeout_s)
         level, message = Diagnostics.OK, f'{self._mode} simulation running'
         if stale:
             level = Diagnostics.WARN
             message = 'no fresh coil_current_command: applying zero current (watchdog)'
-        elif self._refused:
+        elif pairing.refused:
             level = Diagnostics.WARN
-            message = f'{self._refused} commands refused, last: {self._last_refusal}'
+            message = f'{pairing.refused} commands refused, last: {pairing.last_refusal}'
         self._diagnostics.update(
             level,
             message,
             mode=self._mode,
             sim_time_s=self.sim_time_s,
-            rate_hz=1.0 / self._period_s,
+            rate_hz=1.0 / clock.period_s,
             real_time_factor_achieved=achieved,
-            steps=self._steps,
-            commands_received=self._received,
-            commands_refused=self._refused,
-            last_refusal=self._last_refusal or 'none',
-            idle_steps=self._idle_steps,
-            stale_command_steps=self._stale_steps,
-            dropped_steps=self._dropped_steps,
-            both_coils_commands=self._both_coils,
-            unstamped_commands=self._unstamped,
-            late_commands=self._late,
-            unknown_stamp_commands=self._unknown,
-            overwritten_commands=self._overwritten,
-            unanswered_states=self._unanswered,
-            **self._latency_summary(),
-            hard_stop_hits=[int(count) for count in self._hard_stop_hits],
-            at_hard_stop=[bool(flag) for flag in self._at_hard_stop],
-            voltage_limited_steps=self._voltage_limited_steps,
-            stamp_origin_s=self._origin_ns / NS_PER_S,
+            steps=clock.steps,
+            commands_received=pairing.received,
+            commands_refused=pairing.refused,
+            last_refusal=pairing.last_refusal or 'none',
+            idle_steps=pairing.idle_steps,
+            stale_command_steps=pairing.stale_steps,
+            dropped_steps=clock.dropped_steps,
+            both_coils_commands=pairing.both_coils,
+            unstamped_commands=pairing.unstamped,
+            late_commands=pairing.late,
+            unknown_stamp_commands=pairing.unknown,
+            overwritten_commands=pairing.overwritten,
+            unanswered_states=pairing.unanswered,
+            **pairing.latency_summary(),
+            hard_stop_hits=[int(count) for count in events.hard_stop_hits],
+            at_hard_stop=[bool(flag) for flag in events.at_hard_stop],
+            voltage_limited_steps=events.voltage_limited_steps,
+            stamp_origin_s=clock.origin_ns / NS_PER_S,
         )
-
-    def _latency_summary(self) -> dict[str, float]:
-        """p50/p99/max of the state → application latency, ms (NaN before any)."""
-        if not self._latencies_s:
-            nan = float('nan')
-            return {'latency_samples': 0, 'latency_p50_ms': nan, 'latency_p99_ms': nan,
-                    'latency_max_ms': nan}
-        values = np.fromiter(self._latencies_s, float) * 1e3
-        p50, p99 = np.percentile(values, (50.0, 99.0))
-        summary = {'latency_samples': int(values.size), 'latency_p50_ms': float(p50),
-                   'latency_p99_ms': float(p99), 'latency_max_ms': float(values.max())}
-        if self._responses_s:
-            responses = np.fromiter(self._responses_s, float) * 1e3
-            p50, p99 = np.percentile(responses, (50.0, 99.0))
-            summary |= {'response_p50_ms': float(p50), 'response_p99_ms': float(p99),
-                        'response_max_ms': float(responses.max())}
-        return summary
 
 
 HELP_DESCRIPTION = (

@@ -27,14 +27,9 @@ from sensor_msgs.msg import JointState
 from std_msgs.msg import Float64, Float64MultiArray
 from std_srvs.srv import Trigger
 
-from spine_control.nodes.common import COIL_LABELS, CONTROL_QOS, LATENCY_QOS, MessageError
-from spine_sim.sim_plant_node import (
-    N_COILS,
-    ParameterError,
-    parse_current_command,
-    stamp_from_ns,
-    steps_per_period,
-)
+from spine_control.core.params import N_COILS
+from spine_control.nodes.common import COIL_LABELS, CONTROL_QOS, LATENCY_QOS
+from spine_sim.sim_plant_node import stamp_from_ns
 
 ROOT = Path(__file__).resolve().parent.parent
 DOMAIN_ID = domain_id_for(__file__)
@@ -237,34 +232,9 @@ def paced(tmp_path_factory) -> Iterator[tuple[PlantProcess, Probe]]:
 # --------------------------------------------------------------------------- pure helpers
 
 
-def test_parse_current_command_names_the_bad_element():
-    good = parse_current_command(currents(j1c1=3.0, j5c2=0.5), 3.0)
-    assert good[0] == 3.0 and good[9] == 0.5
-    cases = {
-        'effort: expected 10': [0.0] * 9,
-        'effort[3] (j2c2): not a finite number': currents(j2c2=math.nan),
-        'effort[4] (j3c1): negative current': currents(j3c1=-0.1),
-        'effort[9] (j5c2): 3.5 A above the 3 A limit': currents(j5c2=3.5),
-        'effort[0] (j1c1): not a finite': currents(j1c1=math.inf),
-    }
-    for expected, data in cases.items():
-        with pytest.raises(MessageError) as error:
-            parse_current_command(data, 3.0)
-        assert str(error.value).startswith(expected)
-
-
 def test_stamp_from_ns_is_exact():
     stamp = stamp_from_ns(12_345_000_001_000)
     assert (stamp.sec, stamp.nanosec) == (12_345, 1_000)
-
-
-def test_the_period_must_be_a_whole_number_of_physics_steps():
-    assert steps_per_period(1000, 5e-4) == 2
-    assert steps_per_period(2000, 5e-4) == 1
-    assert steps_per_period(250, 5e-4) == 8
-    for rate_hz in (3000, 5000, 300):
-        with pytest.raises(ParameterError, match='rate_hz'):
-            steps_per_period(rate_hz, 5e-4)
 
 
 def test_help_lists_topics_and_parameters_without_ros():
