@@ -120,13 +120,8 @@ from spine_control.nodes.common import (
 )
 from spine_sim.command_pairing import CommandPairing
 from spine_sim.pacing import NS_PER_S, SimClock, steps_per_period
-from spine_sim.plant import (
-    PLANT_CONFIG_FIELDS,
-    PlantConfig,
-    PlantMeasurement,
-    SpinePlant,
-    plant_config_from_mapping,
-)
+from spine_sim.plant import PlantMeasurement, SpinePlant
+from spine_sim.plant_config import PLANT_CONFIG_FIELDS, PlantConfig, plant_config_from_mapping
 from spine_sim.plant_events import PlantEvents
 
 NODE_NAME = 'sim_plant'

@@ -12,12 +12,12 @@ from spine_control.core.actuator import ReluctanceModel, TorqueMap, default_torq
 from spine_control.core.allocation import COIL_LAYOUT
 from spine_control.core.dynamics import ExactModel
 from spine_control.core.params import N_JOINTS, ConfigError, SpringSpec, load_spine_params
-from spine_sim.plant import (
+from spine_sim.plant import SpinePlant
+from spine_sim.plant_config import (
     PLANT_CONFIG_FIELDS,
     CurrentLoopConfig,
     EncoderConfig,
     PlantConfig,
-    SpinePlant,
     plant_config_from_mapping,
 )
 

@@ -54,7 +54,8 @@ from spine_control.core.control import ControlOptions, Gains, JointController, m
 from spine_control.core.params import SpineParams, load_spine_params
 from spine_control.core.resources import config_path
 from spine_control.core.trajectory import WaveMotion
-from spine_sim.plant import PlantConfig, SpinePlant
+from spine_sim.plant import SpinePlant
+from spine_sim.plant_config import PlantConfig
 
 PERIOD_S = 1e-3
 """Control period of the benchmark, s (1 kHz)."""
