@@ -24,7 +24,8 @@
   torque uses the joint angle at the start of the step and the coil currents averaged over
   the step's electrical sub-steps. The map is evaluated by a scalar re-implementation of
   :meth:`TorqueGrid.interpolate <spine_control.core.actuator.TorqueGrid.interpolate>` with
-  the same arithmetic (:func:`_grid_torque`; the test checks equality with ``map.torque``).
+  the same arithmetic (:func:`~spine_control.core.kernels.interpolate_grid`, shared with the
+  controller's kernels; the test checks equality with ``map.torque``).
 * **Coil current loops** (the F28379D's PI loop per coil feeding a buck converter), one per
   coil, simulated at :attr:`~spine_sim.plant_config.CurrentLoopConfig.rate_hz` (default
   20 kHz, i.e. 10 electrical sub-steps per physics step) — see

@@ -4,6 +4,10 @@ checks, the coil current loops, the torque map, the hard-stop margins and the en
 
 The state and parameter vector layouts (the ``_``-prefixed indices below) are the interface
 between these kernels and :class:`~spine_sim.plant.SpinePlant` only.
+
+numba's cache (``cache=True``) notices edits of this file only: after an edit of
+:func:`spine_control.core.kernels.interpolate_grid`, which these kernels call, clear the
+``__pycache__`` numba index files of this module (``*.nbi``/``*.nbc``) to recompile.
 """
 
 from __future__ import annotations
@@ -15,6 +19,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from spine_control.core.actuator import TorqueMap
+from spine_control.core.kernels import interpolate_grid
 from spine_control.core.params import N_COILS, N_JOINTS
 
 HARD_STOP_TOLERANCE_RAD = math.radians(0.01)
@@ -104,46 +109,15 @@ _STOP_EPSILON_RAD = 1e-9
 
 
 @numba.njit(cache=True)
-def _bisect_right(values: NDArray[np.float64], start: int, count: int, x: float) -> int:
-    """``bisect.bisect_right`` on ``values[start:start + count]``."""
-    low, high = 0, count
-    while low < high:
-        middle = (low + high) // 2
-        if x < values[start + middle]:
-            high = middle
-        else:
-            low = middle + 1
-    return low
-
-
-@numba.njit(cache=True)
 def _grid_torque(params: NDArray[np.float64], grid: int, theta: float, current: float) -> float:
-    """:class:`~spine_control.core.actuator.ScalarTorqueGrid` of grid ``grid`` in ``params``:
-    the same clamping, bracketing and arithmetic as ``TorqueGrid.interpolate``, N·m."""
+    """:func:`~spine_control.core.kernels.interpolate_grid` of grid ``grid`` in ``params``
+    (the arithmetic of ``TorqueGrid.interpolate``), N·m."""
     header = _GRIDS + _GRID_HEADER * grid
     n_angles, n_currents = int(params[header]), int(params[header + 1])
     angles, currents = int(params[header + 3]), int(params[header + 4])
     table = int(params[header + 5])
-    if theta < params[angles]:
-        theta = params[angles]
-    elif theta > params[angles + n_angles - 1]:
-        theta = params[angles + n_angles - 1]
-    if current < 0.0:
-        current = -current
-    if current < params[currents]:
-        current = params[currents]
-    elif current > params[currents + n_currents - 1]:
-        current = params[currents + n_currents - 1]
-    row = min(max(_bisect_right(params, angles, n_angles, theta) - 1, 0), n_angles - 2)
-    col = min(max(_bisect_right(params, currents, n_currents, current) - 1, 0), n_currents - 2)
-    low_angle, low_current = params[angles + row], params[currents + col]
-    u = (theta - low_angle) / (params[angles + row + 1] - low_angle)
-    v = (current - low_current) / (params[currents + col + 1] - low_current)
-    lower = table + row * n_currents + col
-    upper = lower + n_currents
-    low = (1.0 - v) * params[lower] + v * params[lower + 1]
-    high = (1.0 - v) * params[upper] + v * params[upper + 1]
-    return (1.0 - u) * low + u * high
+    return interpolate_grid(params, angles, n_angles, currents, n_currents, table, theta,
+                            current)
 
 
 @numba.njit(cache=True)

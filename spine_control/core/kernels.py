@@ -67,24 +67,36 @@ def _interval(values: FloatArray, start: int, count: int, x: float) -> int:
 
 
 @numba.njit(cache=True)
+def interpolate_grid(values: FloatArray, angles: int, n_angles: int, currents: int,
+                     n_currents: int, table: int, theta: float, current: float) -> float:
+    """Bilinear ``TorqueGrid.interpolate`` (the same clamping, bracketing and arithmetic) of a
+    grid stored in ``values``: its ``n_angles`` angles (rad, increasing) from index
+    ``angles``, its ``n_currents`` currents (A, increasing) from ``currents`` and its torque
+    table (N·m, row-major, one row per angle) from ``table``. The angle is clamped to the
+    grid, the current's magnitude too; returns N·m."""
+    theta = min(max(theta, values[angles]), values[angles + n_angles - 1])
+    current = min(max(abs(current), values[currents]), values[currents + n_currents - 1])
+    row = _interval(values, angles, n_angles, theta)
+    col = _interval(values, currents, n_currents, current)
+    u = (theta - values[angles + row]) / (values[angles + row + 1] - values[angles + row])
+    v = (current - values[currents + col]) / (values[currents + col + 1]
+                                              - values[currents + col])
+    lower = table + row * n_currents + col
+    upper = lower + n_currents
+    low = (1.0 - v) * values[lower] + v * values[lower + 1]
+    high = (1.0 - v) * values[upper] + v * values[upper + 1]
+    return (1.0 - u) * low + u * high
+
+
+@numba.njit(cache=True)
 def _grid_torque(packed: FloatArray, offset: int, theta: float, current: float) -> float:
     """Bilinear ``TorqueGrid.interpolate`` of the grid at ``packed[offset:]``, N·m."""
     n_angles, n_currents = int(packed[offset]), int(packed[offset + 1])
     angles = offset + 2
     currents = angles + n_angles
     table = currents + n_currents
-    theta = min(max(theta, packed[angles]), packed[angles + n_angles - 1])
-    current = min(max(abs(current), packed[currents]), packed[currents + n_currents - 1])
-    row = _interval(packed, angles, n_angles, theta)
-    col = _interval(packed, currents, n_currents, current)
-    u = (theta - packed[angles + row]) / (packed[angles + row + 1] - packed[angles + row])
-    v = (current - packed[currents + col]) / (packed[currents + col + 1]
-                                              - packed[currents + col])
-    lower = table + row * n_currents + col
-    upper = lower + n_currents
-    low = (1.0 - v) * packed[lower] + v * packed[lower + 1]
-    high = (1.0 - v) * packed[upper] + v * packed[upper + 1]
-    return (1.0 - u) * low + u * high
+    return interpolate_grid(packed, angles, n_angles, currents, n_currents, table, theta,
+                            current)
 
 
 @numba.njit(cache=True)
