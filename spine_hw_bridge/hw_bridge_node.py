@@ -160,6 +160,7 @@ from spine_control.core.actuator import (
 )
 from spine_control.core.allocation import both_coils_text
 from spine_control.core.cdr import Float64MultiArrayCodec, JointStateCodec, encode_clock
+from spine_control.core.filters import VelocityFilter
 from spine_control.core.params import N_COILS, N_JOINTS
 from spine_control.nodes.common import (
     CLOCK_QOS,
@@ -207,7 +208,6 @@ from spine_hw_bridge.timing import (
     LoopLatency,
     McuClock,
     PlayoutStep,
-    VelocityFilter,
     host_time_us,
 )
 

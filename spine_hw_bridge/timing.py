@@ -1,6 +1,6 @@
-"""Time on the serial link, ROS-free: the MCU's clock unwrapped, the encoder velocity filter
-over MCU sample times, and the loop latency of the set-points (samples, percentiles, the
-MCU playout's arrival ages)."""
+"""Time on the serial link, ROS-free: the MCU's clock unwrapped and the loop latency of the
+set-points (samples, percentiles, the MCU playout's arrival ages). The encoder velocity
+filter over MCU sample times is :class:`spine_control.core.filters.VelocityFilter`."""
 
 from __future__ import annotations
 
@@ -8,17 +8,12 @@ import collections
 import math
 import threading
 import time
-from collections.abc import Sequence
 
 import numpy as np
-
-from spine_control.core.params import N_JOINTS
 
 NS_PER_S = 1_000_000_000
 SEQ_MODULUS = 1 << 16
 """Host and MCU sequence numbers are u16 and wrap (protocol §5)."""
-MAX_VELOCITY_GAP_S = 0.1
-"""Samples further apart than this (MCU time) restart the velocity filter at zero, s."""
 LATENCY_WINDOW = 20_000
 """Loop-latency samples kept for the percentiles on /diagnostics (20 s at 1 kHz)."""
 RECENT_LATENCY_S = 1.0
@@ -44,51 +39,6 @@ U32_MODULUS = 1 << 32
 def host_time_us() -> int:
     """Host steady clock, µs, modulo 2³² (the HEARTBEAT timestamp)."""
     return (time.monotonic_ns() // 1000) % U32_MODULUS
-
-
-class VelocityFilter:
-    """First-order low-pass filtered finite difference over the MCU sample times.
-
-    ``v_k = v_{k−1} + α_k·((θ_k − θ_{k−1})/Δt_k − v_{k−1})`` with
-    ``α_k = 1 − exp(−2π·f_c·Δt_k)`` and ``Δt_k = (t_k − t_{k−1}) mod 2³² µs`` (the MCU clock
-    wraps). A repeated timestamp leaves the estimate unchanged; the first sample, and a
-    sample more than :data:`MAX_VELOCITY_GAP_S` after the previous one (a link loss),
-    restart the filter at zero velocity. Plain floats: it runs once per STATE.
-
-    Args:
-        cutoff_hz: cutoff frequency ``f_c``, Hz, > 0.
-        n: channels.
-    """
-
-    def __init__(self, cutoff_hz: float, n: int = N_JOINTS) -> None:
-        self.cutoff_hz = float(cutoff_hz)
-        self._n = n
-        self.reset()
-
-    def reset(self) -> None:
-        """Forget the history: the next sample restarts at zero velocity."""
-        self._time_us: int | None = None
-        self._position = [0.0] * self._n
-        self._velocity = [0.0] * self._n
-
-    def update(self, time_us: int, position: Sequence[float]) -> list[float]:
-        """Account for ``position`` (rad, ``n`` values) sampled at MCU time ``time_us`` (µs);
-        return the velocity estimate, rad/s (a new list)."""
-        position = [float(value) for value in position]
-        if self._time_us is not None:
-            dt = ((time_us - self._time_us) % U32_MODULUS) * 1e-6
-            if dt == 0.0:
-                return list(self._velocity)
-            if dt <= MAX_VELOCITY_GAP_S:
-                alpha = -math.expm1(-2.0 * math.pi * self.cutoff_hz * dt)
-                self._velocity = [
-                    v + alpha * ((p - p0) / dt - v)
-                    for v, p, p0 in zip(self._velocity, position, self._position, strict=True)]
-            else:
-                self._velocity = [0.0] * self._n
-        self._time_us = time_us
-        self._position = position
-        return list(self._velocity)
 
 
 class McuClock:

@@ -67,6 +67,7 @@ from numpy.typing import ArrayLike, NDArray
 
 from spine_control.core.actuator import ReluctanceModel, TorqueMap
 from spine_control.core.allocation import COIL_LAYOUT
+from spine_control.core.filters import low_pass_gain
 from spine_control.core.params import N_COILS, N_JOINTS, SpineParams
 from spine_sim.chain_model import build_mjcf
 from spine_sim.plant_config import PlantConfig
@@ -224,7 +225,7 @@ class SpinePlant:
         values[_RANGE] = self._range
         values[_SIGMA] = enc.noise_std_rad
         values[_RESOLUTION] = enc.resolution_rad
-        values[_ALPHA] = -math.expm1(-2.0 * math.pi * enc.velocity_cutoff_hz * self._h)
+        values[_ALPHA] = low_pass_gain(enc.velocity_cutoff_hz, self._h)
         values[_IDEAL] = float(config.ideal_current)
         self._params = np.array(values + _pack_grids(torque_map))
         self._state = np.zeros(_STATE_SIZE)

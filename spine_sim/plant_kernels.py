@@ -6,7 +6,8 @@ The state and parameter vector layouts (the ``_``-prefixed indices below) are th
 between these kernels and :class:`~spine_sim.plant.SpinePlant` only.
 
 numba's cache (``cache=True``) notices edits of this file only: after an edit of
-:func:`spine_control.core.kernels.interpolate_grid`, which these kernels call, clear the
+:func:`spine_control.core.kernels.interpolate_grid` or
+:func:`spine_control.core.filters.low_pass_step`, which these kernels call, clear the
 ``__pycache__`` numba index files of this module (``*.nbi``/``*.nbc``) to recompile.
 """
 
@@ -19,6 +20,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from spine_control.core.actuator import TorqueMap
+from spine_control.core.filters import low_pass_step
 from spine_control.core.kernels import interpolate_grid
 from spine_control.core.params import N_COILS, N_JOINTS
 
@@ -239,6 +241,10 @@ def _electrical(
         state[_MEAN + index] = total / n_sub
 
 
+_low_pass_step = numba.njit(cache=True)(low_pass_step)
+""":func:`~spine_control.core.filters.low_pass_step` compiled for the encoder kernel."""
+
+
 @numba.njit(cache=True)
 def _sample_encoder(
     state: NDArray[np.float64], params: NDArray[np.float64], theta: NDArray[np.float64],
@@ -259,10 +265,8 @@ def _sample_encoder(
         if step != 0.0:
             value = step * math.floor(value / step + 0.5)
         if filter_velocity:
-            velocity = state[_ENC_VEL + joint]
-            state[_ENC_VEL + joint] = velocity + alpha * (
-                (value - state[_ENC_POS + joint]) * rate - velocity
-            )
+            state[_ENC_VEL + joint] = _low_pass_step(
+                state[_ENC_VEL + joint], (value - state[_ENC_POS + joint]) * rate, alpha)
         state[_ENC_POS + joint] = value
 
 

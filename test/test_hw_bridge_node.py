@@ -70,7 +70,6 @@ from spine_hw_bridge.timing import (
     LoopLatency,
     McuClock,
     PlayoutStep,
-    VelocityFilter,
 )
 
 DOMAIN_ID = domain_id_for(__file__)
@@ -397,16 +396,6 @@ def test_loop_latency_memory_is_bounded_and_recent_p90_covers_the_last_second() 
         seq += 1
     assert latency.recent_p90() == pytest.approx(0.019)  # nearest rank above 90 %, as sim_plant
     assert latency.summary()['latency_max_ms'] == pytest.approx(50.0)
-
-
-def test_velocity_filter_tracks_a_ramp_across_the_mcu_clock_wrap() -> None:
-    velocity = VelocityFilter(cutoff_hz=50.0, n=1)
-    t0 = (1 << 32) - 50_000  # wraps 50 ms into the ramp
-    for k in range(200):
-        estimate = velocity.update((t0 + 1000 * k) % (1 << 32), np.array([0.2 * k * 1e-3]))
-    assert estimate[0] == pytest.approx(0.2, rel=1e-6)
-    # A gap longer than MAX_VELOCITY_GAP_S restarts at zero.
-    assert velocity.update((t0 + 1000 * 200 + 500_000) % (1 << 32), np.array([5.0]))[0] == 0.0
 
 
 def test_mcu_clock_unwraps_and_never_runs_backwards_over_a_new_link() -> None:
