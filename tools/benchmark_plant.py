@@ -50,10 +50,10 @@ sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
 
 from spine_control.core.actuator import TorqueMap, default_torque_map
 from spine_control.core.allocation import allocate, flatten_currents
-from spine_control.core.control import ControlOptions, Gains, JointController, make_dynamics_model
 from spine_control.core.params import SpineParams, load_spine_params
 from spine_control.core.resources import config_path
 from spine_control.core.trajectory import WaveMotion
+from spine_sim.closed_loop import build_controller
 from spine_sim.plant import SpinePlant
 from spine_sim.plant_config import PlantConfig
 
@@ -86,15 +86,10 @@ def record_swing(params: SpineParams, torque_map: TorqueMap, seconds: float) -> 
     """Coil set-points (A, shape (n, 10)) of a closed-loop swing, one per 1 ms period."""
     values = yaml.safe_load(config_path('spine.yaml').read_text())
     options = values['/**/joint_controller']['ros__parameters']
-    controller = JointController(
-        make_dynamics_model(params, str(options['dynamics_model'])),
-        params.spring_rates_nm_per_rad,
-        Gains(kp=tuple(options['kp']), kd=tuple(options['kd'])),
-        ControlOptions(gravity_compensation=bool(options['gravity_compensation']),
-                       spring_compensation=bool(options['spring_compensation']),
-                       inertial_feedforward=bool(options['inertial_feedforward']),
-                       torque_limit_nm=float(options['torque_limit_nm'])),
-    )
+    # The recorded swing has always run without swing damping and delay compensation, so
+    # that the benchmark's numbers stay comparable.
+    controller, _ = build_controller(
+        params, torque_map, {**options, 'swing_damping_ratio': 0.0, 'delay_compensation': False})
     motion = WaveMotion(AMPLITUDE_RAD, 1.0, 0.0, cycles=seconds, start_time=0.0)
     plant = SpinePlant(params, torque_map)
     commands = []
