@@ -67,39 +67,22 @@ from numpy.typing import ArrayLike, NDArray
 
 from spine_control.core.actuator import ReluctanceModel, TorqueMap
 from spine_control.core.allocation import COIL_LAYOUT
-from spine_control.core.filters import low_pass_gain
 from spine_control.core.params import N_COILS, N_JOINTS, SpineParams
 from spine_sim.chain_model import build_mjcf
 from spine_sim.plant_config import PlantConfig
 from spine_sim.plant_kernels import (
-    _ALPHA,
     _CLAMPED,
-    _COIL_RANGE,
     _CURRENT,
-    _DT_E,
     _ENC_POS,
     _ENC_VEL,
-    _GAP,
-    _GRIDS,
-    _H,
-    _IDEAL,
     _INTEGRATOR,
     _KI_DT,
     _KP,
-    _L0,
-    _L_SIGMA,
-    _LIMIT,
     _MEASUREMENT_SIZE,
-    _N_SUB,
     _NEAR_STOP,
     _NOISE,
     _NOISE_INDEX,
-    _RANGE,
     _REFILL,
-    _RESISTANCE,
-    _RESOLUTION,
-    _SIGMA,
-    _SIN_RANGE,
     _STATE_SIZE,
     _STOP_MASK,
     _TORQUE,
@@ -109,9 +92,9 @@ from spine_sim.plant_kernels import (
     _coil_torques,
     _finish_sample,
     _load_setpoints,
-    _pack_grids,
     _restart_encoder,
     _secure_stops,
+    pack_params,
 )
 
 _DEFAULT = PlantConfig()
@@ -204,30 +187,9 @@ class SpinePlant:
         self.data = mujoco.MjData(self.model)
         self._h = config.physics_timestep_s
         self._range = params.joint_range_rad
-        self._limit = params.current_limit_a
-        loop, coil, enc = config.current_loop, self.coil_model, config.encoder
-        n_sub = config.electrical_substeps
-        self._dt_e = self._h / n_sub
-        values = [0.0] * _GRIDS
-        values[_KP] = loop.kp_v_per_a
-        values[_KI_DT] = loop.ki_v_per_a_s * self._dt_e
-        values[_VBUS] = loop.bus_voltage_v
-        values[_DT_E] = self._dt_e
-        values[_N_SUB] = n_sub
-        values[_LIMIT] = self._limit
-        values[_GAP] = coil.gap_coefficient
-        values[_L0] = coil.l0_h
-        values[_L_SIGMA] = coil.l_sigma_h
-        values[_RESISTANCE] = coil.resistance_ohm
-        values[_SIN_RANGE] = math.sin(math.radians(coil.range_deg))
-        values[_COIL_RANGE] = math.radians(coil.range_deg)
-        values[_H] = self._h
-        values[_RANGE] = self._range
-        values[_SIGMA] = enc.noise_std_rad
-        values[_RESOLUTION] = enc.resolution_rad
-        values[_ALPHA] = low_pass_gain(enc.velocity_cutoff_hz, self._h)
-        values[_IDEAL] = float(config.ideal_current)
-        self._params = np.array(values + _pack_grids(torque_map))
+        self._dt_e = self._h / config.electrical_substeps
+        self._params = pack_params(config, self.coil_model, self._range,
+                                   params.current_limit_a, torque_map)
         self._state = np.zeros(_STATE_SIZE)
         self._noise = self._state[_NOISE:]
         # Zero-copy views of the MuJoCo arrays the kernels read and write (valid for the

@@ -19,10 +19,11 @@ import numba
 import numpy as np
 from numpy.typing import NDArray
 
-from spine_control.core.actuator import TorqueMap
-from spine_control.core.filters import low_pass_step
+from spine_control.core.actuator import ReluctanceModel, TorqueMap
+from spine_control.core.filters import low_pass_gain, low_pass_step
 from spine_control.core.kernels import interpolate_grid
 from spine_control.core.params import N_COILS, N_JOINTS
+from spine_sim.plant_config import PlantConfig
 
 HARD_STOP_TOLERANCE_RAD = math.radians(0.01)
 """A joint counts as at its hard stop when its true angle is within this of ±range, rad.
@@ -438,3 +439,33 @@ def _pack_grids(torque_map: TorqueMap) -> list[float]:
     header[_COIL2_GRID - _GRIDS:] = [1.0, 1.0] if torque_map.coil2 is not None else [0.0, -1.0]
     return header + data
 
+
+def pack_params(config: PlantConfig, coil: ReluctanceModel, joint_range_rad: float,
+                current_limit_a: float, torque_map: TorqueMap) -> NDArray[np.float64]:
+    """The kernels' parameter vector: the current loops of ``config`` with the coil's ``L(θ)``
+    and ``R``, the physics step, the joint range (rad), the current limit (A), the encoder
+    model and the torque grids."""
+    h = config.physics_timestep_s
+    loop, enc = config.current_loop, config.encoder
+    n_sub = config.electrical_substeps
+    dt_e = h / n_sub
+    values = [0.0] * _GRIDS
+    values[_KP] = loop.kp_v_per_a
+    values[_KI_DT] = loop.ki_v_per_a_s * dt_e
+    values[_VBUS] = loop.bus_voltage_v
+    values[_DT_E] = dt_e
+    values[_N_SUB] = n_sub
+    values[_LIMIT] = current_limit_a
+    values[_GAP] = coil.gap_coefficient
+    values[_L0] = coil.l0_h
+    values[_L_SIGMA] = coil.l_sigma_h
+    values[_RESISTANCE] = coil.resistance_ohm
+    values[_SIN_RANGE] = math.sin(math.radians(coil.range_deg))
+    values[_COIL_RANGE] = math.radians(coil.range_deg)
+    values[_H] = h
+    values[_RANGE] = joint_range_rad
+    values[_SIGMA] = enc.noise_std_rad
+    values[_RESOLUTION] = enc.resolution_rad
+    values[_ALPHA] = low_pass_gain(enc.velocity_cutoff_hz, h)
+    values[_IDEAL] = float(config.ideal_current)
+    return np.array(values + _pack_grids(torque_map))
