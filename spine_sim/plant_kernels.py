@@ -25,6 +25,8 @@ from spine_control.core.kernels import interpolate_grid
 from spine_control.core.params import N_COILS, N_JOINTS
 from spine_sim.plant_config import PlantConfig
 
+FloatArray = NDArray[np.float64]
+
 HARD_STOP_TOLERANCE_RAD = math.radians(0.01)
 """A joint counts as at its hard stop when its true angle is within this of ±range, rad.
 The rigid stops hold a pressed joint within 2e-4 deg of ±range; 0.01 deg also covers the
@@ -112,7 +114,7 @@ _STOP_EPSILON_RAD = 1e-9
 
 
 @numba.njit(cache=True)
-def _grid_torque(params: NDArray[np.float64], grid: int, theta: float, current: float) -> float:
+def _grid_torque(params: FloatArray, grid: int, theta: float, current: float) -> float:
     """:func:`~spine_control.core.kernels.interpolate_grid` of grid ``grid`` in ``params``
     (the arithmetic of ``TorqueGrid.interpolate``), N·m."""
     header = _GRIDS + _GRID_HEADER * grid
@@ -124,12 +126,8 @@ def _grid_torque(params: NDArray[np.float64], grid: int, theta: float, current: 
 
 
 @numba.njit(cache=True)
-def _coil_torques(
-    params: NDArray[np.float64],
-    theta: NDArray[np.float64],
-    currents: NDArray[np.float64],
-    torque: NDArray[np.float64],
-) -> None:
+def _coil_torques(params: FloatArray, theta: FloatArray, currents: FloatArray,
+                  torque: FloatArray) -> None:
     """Net coil torque per joint (N·m) into ``torque`` (5,), for angles (5,) and currents (10,):
     ``τ_j = map.torque(1, θ_j, i_j1) + map.torque(2, θ_j, i_j2)``."""
     coil2_grid, coil2_sign = int(params[_COIL2_GRID]), params[_COIL2_SIGN]
@@ -145,12 +143,8 @@ def _coil_torques(
 
 
 @numba.njit(cache=True)
-def _electrical(
-    state: NDArray[np.float64],
-    params: NDArray[np.float64],
-    theta: NDArray[np.float64],
-    omega: NDArray[np.float64],
-) -> None:
+def _electrical(state: FloatArray, params: FloatArray, theta: FloatArray,
+                omega: FloatArray) -> None:
     """Advance every coil's PI loop over one physics step
     (:class:`~spine_sim.plant_config.CurrentLoopConfig`); the mean currents go to
     ``state[_MEAN:]``. Idle coils (zero set-point, integrator and
@@ -247,10 +241,8 @@ _low_pass_step = numba.njit(cache=True)(low_pass_step)
 
 
 @numba.njit(cache=True)
-def _sample_encoder(
-    state: NDArray[np.float64], params: NDArray[np.float64], theta: NDArray[np.float64],
-    filter_velocity: bool,
-) -> None:
+def _sample_encoder(state: FloatArray, params: FloatArray, theta: FloatArray,
+                    filter_velocity: bool) -> None:
     """One encoder reading of the true angles (:class:`~spine_sim.plant_config.EncoderConfig`):
     noise, ADC quantisation, then (``filter_velocity``) the low-passed finite-difference
     velocity."""
@@ -272,12 +264,8 @@ def _sample_encoder(
 
 
 @numba.njit(cache=True)
-def _stop_margins(
-    params: NDArray[np.float64],
-    qpos: NDArray[np.float64],
-    qvel: NDArray[np.float64],
-    margin: NDArray[np.float64],
-) -> bool:
+def _stop_margins(params: FloatArray, qpos: FloatArray, qvel: FloatArray,
+                  margin: FloatArray) -> bool:
     """Per-step MuJoCo limit margins of the hard stops (speculative stops); True when a joint
     is near enough to a stop for the step to be secured by :func:`_secure_stops`.
 
@@ -309,13 +297,8 @@ def _stop_margins(
 
 
 @numba.njit(cache=True)
-def _secure_stops(
-    params: NDArray[np.float64],
-    qpos: NDArray[np.float64],
-    qvel: NDArray[np.float64],
-    qacc: NDArray[np.float64],
-    margin: NDArray[np.float64],
-) -> bool:
+def _secure_stops(params: FloatArray, qpos: FloatArray, qvel: FloatArray, qacc: FloatArray,
+                  margin: FloatArray) -> bool:
     """Second pass of a step near a stop, after ``mj_forward`` with :func:`_stop_margins`:
     a joint without a stop row whose predicted end-of-step position (``qacc`` includes what
     the other constraints do to it through the chain) passes its landing target gets a row
@@ -337,9 +320,7 @@ def _secure_stops(
 
 
 @numba.njit(cache=True)
-def _load_setpoints(
-    state: NDArray[np.float64], params: NDArray[np.float64], setpoints: NDArray[np.float64]
-) -> int:
+def _load_setpoints(state: FloatArray, params: FloatArray, setpoints: FloatArray) -> int:
     """Clamp and store the set-points of a ``step()``; return the index of the first
     invalid one (not finite or negative: nothing is stored) or −1."""
     for index in range(N_COILS):
@@ -355,15 +336,9 @@ def _load_setpoints(
 
 
 @numba.njit(cache=True)
-def _begin_physics_step(
-    state: NDArray[np.float64],
-    params: NDArray[np.float64],
-    setpoints: NDArray[np.float64],
-    qpos: NDArray[np.float64],
-    qvel: NDArray[np.float64],
-    qfrc_applied: NDArray[np.float64],
-    margin: NDArray[np.float64],
-) -> int:
+def _begin_physics_step(state: FloatArray, params: FloatArray, setpoints: FloatArray,
+                        qpos: FloatArray, qvel: FloatArray, qfrc_applied: FloatArray,
+                        margin: FloatArray) -> int:
     """Everything of one physics step but the multibody: the set-points (as
     :func:`_load_setpoints`; an invalid one returns ``−1 − index`` with the state untouched),
     the encoder sample of the previous step (if pending), the current loops (or ideal
@@ -391,9 +366,7 @@ def _begin_physics_step(
 
 
 @numba.njit(cache=True)
-def _finish_sample(
-    state: NDArray[np.float64], params: NDArray[np.float64], qpos: NDArray[np.float64]
-) -> int:
+def _finish_sample(state: FloatArray, params: FloatArray, qpos: FloatArray) -> int:
     """Bring the measurement part of ``state`` up to date (the pending encoder sample).
     Returns the hard-stop flags (_STOP_MASK bits: true angle within HARD_STOP_TOLERANCE_RAD
     of, or beyond, ±range) and the _REFILL bit."""
@@ -409,9 +382,7 @@ def _finish_sample(
 
 
 @numba.njit(cache=True)
-def _restart_encoder(
-    state: NDArray[np.float64], params: NDArray[np.float64], qpos: NDArray[np.float64]
-) -> None:
+def _restart_encoder(state: FloatArray, params: FloatArray, qpos: FloatArray) -> None:
     """Encoder after a reset: one sample of the rest pose, velocity estimate 0."""
     _sample_encoder(state, params, qpos, False)
     for joint in range(N_JOINTS):
@@ -441,7 +412,7 @@ def _pack_grids(torque_map: TorqueMap) -> list[float]:
 
 
 def pack_params(config: PlantConfig, coil: ReluctanceModel, joint_range_rad: float,
-                current_limit_a: float, torque_map: TorqueMap) -> NDArray[np.float64]:
+                current_limit_a: float, torque_map: TorqueMap) -> FloatArray:
     """The kernels' parameter vector: the current loops of ``config`` with the coil's ``L(θ)``
     and ``R``, the physics step, the joint range (rad), the current limit (A), the encoder
     model and the torque grids."""
