@@ -40,6 +40,7 @@ from spine_control.core.actuator import (
     scalar_coil_torques,
 )
 from spine_control.core.cdr import encode_clock
+from spine_control.core.filters import VelocityFilter
 from spine_control.core.parameter_spec import render_help
 from spine_control.nodes.common import (
     CLOCK_QOS,
@@ -89,7 +90,6 @@ from spine_hw_bridge.timing import (
     LoopLatency,
     McuClock,
     PlayoutStep,
-    VelocityFilter,
     host_time_us,
 )
 
