@@ -99,6 +99,7 @@ from std_srvs.srv import Trigger
 
 from spine_control.core.actuator import TorqueMap
 from spine_control.core.cdr import Float64MultiArrayCodec, JointStateCodec, encode_clock
+from spine_control.core.parameter_spec import render_help
 from spine_control.core.params import N_JOINTS, ConfigError, SpineParams, load_spine_params
 from spine_control.nodes.common import (
     CLOCK_QOS,
@@ -113,30 +114,24 @@ from spine_control.nodes.common import (
     MessageError,
     ParameterError,
     check_ranges,
-    declare,
     load_torque_map,
     run_node,
     steady_clock,
 )
+from spine_control.nodes.parameters import declare_table
 from spine_sim.command_pairing import CommandPairing
 from spine_sim.pacing import NS_PER_S, SimClock, steps_per_period
 from spine_sim.plant import PlantMeasurement, SpinePlant
-from spine_sim.plant_config import PLANT_CONFIG_FIELDS, PlantConfig, plant_config_from_mapping
+from spine_sim.plant_config import PlantConfig, plant_config_from_mapping
 from spine_sim.plant_events import PlantEvents
+from spine_sim.plant_parameters import INITIAL_POSITIONS, MODES, PLANT_FIELDS, SIM_PLANT
 
 NODE_NAME = 'sim_plant'
-MODES = ('paced', 'lockstep')
 DIAGNOSTICS_PERIOD_S = 0.5
 """Period of /diagnostics, s; the achieved real-time factor is averaged over it."""
-INITIAL_POSITIONS = 'initial_positions_deg'
 
 LATENCY_PERIOD_S = 0.1
 """Period of ``loop_latency`` and of the playout latency's refresh, s (10 Hz)."""
-
-PLANT_FIELDS = tuple(item for item in PLANT_CONFIG_FIELDS if item.name != 'initial_positions_rad')
-"""Plant options declared as parameters under their dotted names (``current_loop.kp_v_per_a``,
-nested YAML ``current_loop: {kp_v_per_a: …}``); start positions are ``initial_positions_deg``."""
-
 
 def stamp_from_ns(nanoseconds: int) -> TimeMsg:
     """A ``builtin_interfaces/Time`` from integer nanoseconds (exact, no float rounding)."""
@@ -245,43 +240,7 @@ class SimPlantNode(Node):
             self.set_parameters([Parameter('use_sim_time', Parameter.Type.BOOL, False)])
 
     def _declare_parameters(self) -> None:
-        declare(self, 'mode', 'paced', "'paced' (wall-time timer) or 'lockstep' (one step "
-                'per received coil_current_command)', read_only=True)
-        declare(self, 'rate_hz', 1000, 'step rate, Hz: each step advances 1/rate_hz of sim '
-                'time and publishes the state; a whole multiple of physics_timestep_s',
-                value_range=(100, 5000), read_only=True)
-        declare(self, 'real_time_factor', 1.0, 'paced mode: sim seconds per wall second '
-                '(1.0 = wall time)', value_range=(0.01, 100.0))
-        declare(self, 'input_timeout_s', 0.05, 'paced mode: a command older than this '
-                '(steady clock) is replaced by zero current, s', value_range=(0.001, 10.0))
-        declare(self, 'lockstep_idle_s', 0.1, 'lockstep mode: after this long without a '
-                'step (steady clock) the plant idles, see lockstep_advance_when_idle, s',
-                value_range=(0.005, 10.0))
-        declare(self, 'lockstep_stall_tolerance_s', 1.0, 'lockstep mode: once a controller '
-                'has answered, wait at least this long (steady clock) after its last answer '
-                'before idling, so a controller stalled by a busy machine finds its state '
-                'still waiting, s', value_range=(0.0, 10.0))
-        declare(self, 'command_playout', True, 'paced mode: a stamped command acts at its '
-                "state's stamp + the playout latency (the 90th percentile of the last second's "
-                'state → arrival latencies, whole periods), not as soon as it arrives: a '
-                'jitter buffer, so the latency the controller predicts over is the latency '
-                'every on-time command gets; false = the newest command at the next step',
-                read_only=True)
-        declare(self, 'lockstep_advance_when_idle', True, 'lockstep mode, when idle: advance '
-                'one step with zero current (true) or only re-publish the state (false)')
-        declare(self, 'model_file', '', "spine model YAML ('' = shipped "
-                'config/spine_model.yaml)', read_only=True)
-        declare(self, 'torque_map_file', '', "coil-1 torque map CSV ('' = shipped "
-                'config/torque_map_coil1.csv)', read_only=True)
-        declare(self, 'torque_map_coil2_file', '', "coil-2 torque map CSV, signed torque "
-                "('' = mirror of coil 1)", read_only=True)
-        for item in PLANT_FIELDS:
-            declare(self, item.name, item.default, item.description,
-                    value_range=item.value_range, read_only=True)
-        declare(self, INITIAL_POSITIONS, [0.0] * N_JOINTS, 'joint 1..5 angles at start and '
-                'after ~/reset, deg from straight, each within ±joint range',
-                value_range=(-90.0, 90.0))
-
+        declare_table(self, SIM_PLANT)
         mode = self.get_parameter('mode').value
         if mode not in MODES:
             raise ParameterError(f"mode: {mode!r} is not one of {', '.join(MODES)}")
@@ -510,16 +469,7 @@ HELP_DESCRIPTION = (
 )
 
 
-def _plant_help() -> str:
-    lines = []
-    for item in PLANT_FIELDS:
-        value = item.default
-        default = str(value).lower() if isinstance(value, bool) else f'{value:.3g}'
-        lines.append(f'  {item.name:<28}{default:<10}{item.description}')
-    return '\n'.join(lines)
-
-
-HELP_EPILOG = f"""\
+HELP_EPILOG = """\
 topics (relative names, run with --ros-args -r __ns:=/spine):
   sub  coil_current_command  sensor_msgs/JointState      name j1c1..j5c2, effort = current A;
                                                          stamp = the joint_states it answers
@@ -534,21 +484,8 @@ topics (relative names, run with --ros-args -r __ns:=/spine):
   pub  /diagnostics          diagnostic_msgs/DiagnosticArray
   srv  ~/reset               std_srvs/Trigger            back to initial_positions_deg at rest
 
-parameters (-p name:=value or --params-file config/spine.yaml):
-  mode                        paced     'paced' (wall timer) | 'lockstep' (step per command)
-  rate_hz                     1000      step rate, Hz (integer, 100..5000)
-  real_time_factor            1.0       paced: sim s per wall s
-  input_timeout_s             0.05      paced: older command -> zero current (steady clock)
-  lockstep_idle_s             0.1       lockstep: idle step after this long without a step
-  lockstep_stall_tolerance_s  1.0       lockstep: but not sooner after a controller's last answer
-  lockstep_advance_when_idle  true      lockstep idle: step with zero current | re-publish
-  model_file                  ''        spine model YAML ('' = shipped)
-  torque_map_file             ''        coil-1 torque map CSV ('' = shipped)
-  torque_map_coil2_file       ''        coil-2 torque map CSV ('' = mirror of coil 1)
-  initial_positions_deg       [0]*5     joint 1..5 start/reset angles, deg
-plant model (read only):
-{_plant_help()}
-
+""" + render_help(SIM_PLANT, 'parameters (-p name:=value or --params-file config/spine.yaml; '
+                      'run-time changeable unless read only)') + """
 use_sim_time:=true is ignored: this node is the /clock source.
 
 examples:

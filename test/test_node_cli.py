@@ -10,14 +10,12 @@ import subprocess
 import sys
 import time
 from pathlib import Path
-from typing import Any
 
 import pytest
 from ros_harness import RosHarness, domain_id_for, isolated_environment
 
 from spine_control.core.parameter_spec import (
     RCLPY_PARAMETERS,
-    ParameterSpec,
     find,
     value_problem,
 )
@@ -26,6 +24,7 @@ from spine_control.core.resources import config_path
 from spine_control.nodes.parameter_tables import TABLES
 from spine_control.nodes.parameters import undeclared_parameters
 from spine_hw_bridge.bridge_params import HW_BRIDGE
+from spine_sim.plant_parameters import SIM_PLANT
 
 DOMAIN_ID = domain_id_for(__file__)
 NODE_MODULES = {
@@ -46,10 +45,11 @@ TABLE_MODULES = {
     **EXTRA_MODULES,
     'bag_recorder': 'spine_control.nodes.bag_recorder',
     'hw_bridge': NODE_MODULES['hw_bridge'],
+    'sim_plant': NODE_MODULES['sim_plant'],
 }
 """The nodes whose parameters are a table."""
-ALL_TABLES = {**TABLES, 'hw_bridge': HW_BRIDGE}
-"""Every node's table: spine_control's (nodes.parameter_tables) and the bridge's."""
+ALL_TABLES = {**TABLES, 'hw_bridge': HW_BRIDGE, 'sim_plant': SIM_PLANT}
+"""Every node's table: spine_control's (nodes.parameter_tables), the bridge's, the plant's."""
 SHIPPED = str(config_path('spine.yaml'))
 
 
@@ -130,22 +130,10 @@ def test_a_params_file_key_no_parameter_matches_is_warned_about(tmp_path: Path) 
     assert process.returncode == 0, output
 
 
-def declared_spec(node: Any, name: str) -> ParameterSpec:
-    """The spec of a parameter as ``node`` declared it (type, default, scalar range), for
-    the nodes that have no table yet."""
-    descriptor = node.describe_parameter(name)
-    value = node.get_parameter(name).value
-    ranges = list(descriptor.floating_point_range) + list(descriptor.integer_range)
-    value_range = (ranges[0].from_value, ranges[0].to_value) if ranges else None
-    if value is not None and not isinstance(value, bool | int | float | str):
-        value = list(value)
-    return ParameterSpec(name, value, descriptor.description, value_range=value_range)
-
-
 def test_the_shipped_params_file_names_only_declared_parameters_with_valid_values() -> None:
     """Every key of config/spine.yaml is a parameter its node declares (no warning at start),
-    and its value is valid for the parameter's spec (type, range, list length): the node's
-    table, or (sim_plant) the type and range the node declares."""
+    and its value is valid for the parameter's spec in the node's table (type, range, list
+    length)."""
     from spine_control.nodes.current_allocator import CurrentAllocatorNode
     from spine_control.nodes.joint_controller import JointControllerNode
     from spine_control.nodes.trajectory_generator import TrajectoryGeneratorNode
@@ -161,13 +149,12 @@ def test_the_shipped_params_file_names_only_declared_parameters_with_valid_value
             node = node_class(**ros.node_kwargs())
             try:
                 assert undeclared_parameters(node, sections) == [], node.get_name()
-                table = ALL_TABLES.get(node.get_name())
+                table = ALL_TABLES[node.get_name()]
                 for pattern, values in sections.items():
                     if pattern.rsplit('/', 1)[-1] != node.get_name():
                         continue
                     for key, value in values.items():
-                        spec = find(table, key) if table else declared_spec(node, key)
-                        assert value_problem(spec, value) == '', (pattern, key)
+                        assert value_problem(find(table, key), value) == '', (pattern, key)
             finally:
                 node.destroy_node()
 
@@ -181,6 +168,7 @@ def test_help_lists_every_declared_parameter(tmp_path: Path) -> None:
     from spine_control.nodes.spine_viewer import SpineViewerNode
     from spine_control.nodes.trajectory_generator import TrajectoryGeneratorNode
     from spine_hw_bridge.hw_bridge_node import HwBridgeNode
+    from spine_sim.sim_plant_node import SimPlantNode
 
     nodes = {
         'joint_controller': (JointControllerNode, {}),
@@ -190,6 +178,7 @@ def test_help_lists_every_declared_parameter(tmp_path: Path) -> None:
         'robot_description': (RobotDescriptionNode, {}),
         'spine_viewer': (SpineViewerNode, {'port': 0}),
         'hw_bridge': (HwBridgeNode, {'autostart': False}),
+        'sim_plant': (SimPlantNode, {}),
     }
     assert set(nodes) == set(ALL_TABLES)
     declared: dict[str, list[str]] = {}
@@ -205,7 +194,7 @@ def test_help_lists_every_declared_parameter(tmp_path: Path) -> None:
         assert {spec.name for spec in ALL_TABLES[name]} | rclpy_names == set(names), name
         result = run(TABLE_MODULES[name], '--help')
         assert result.returncode == 0, result
-        listed = set(re.findall(r'^  (\w+)[ =]', result.stdout.split('\nparameters', 1)[1],
+        listed = set(re.findall(r'^  ([\w.]+)[ =]', result.stdout.split('\nparameters', 1)[1],
                                 re.MULTILINE))
         assert set(names) <= listed, (name, set(names) - listed)
 
