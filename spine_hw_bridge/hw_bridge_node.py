@@ -49,15 +49,17 @@ from spine_control.nodes.common import (
     LATENCY_QOS,
     NEWEST_QOS,
     STREAM_QOS,
-    Diagnostics,
     JointStateReader,
     MessageError,
-    ParameterError,
-    load_torque_map,
-    run_node,
-    steady_clock,
 )
-from spine_control.nodes.parameters import check_table, declare_table
+from spine_control.nodes.executors import run_node
+from spine_control.nodes.health import Diagnostics, steady_clock
+from spine_control.nodes.parameters import (
+    ParameterError,
+    check_table,
+    declare_table,
+    load_torque_map,
+)
 from spine_hw_bridge.backoff import Backoff
 from spine_hw_bridge.bridge_params import (
     CALIBRATION_PARAMETERS,

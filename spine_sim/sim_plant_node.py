@@ -109,16 +109,17 @@ from spine_control.nodes.common import (
     LATENCY_QOS,
     NEWEST_QOS,
     STREAM_QOS,
-    Diagnostics,
     JointStateReader,
     MessageError,
+)
+from spine_control.nodes.executors import run_node
+from spine_control.nodes.health import Diagnostics, steady_clock
+from spine_control.nodes.parameters import (
     ParameterError,
     check_ranges,
+    declare_table,
     load_torque_map,
-    run_node,
-    steady_clock,
 )
-from spine_control.nodes.parameters import declare_table
 from spine_sim.command_pairing import CommandPairing
 from spine_sim.pacing import NS_PER_S, SimClock, steps_per_period
 from spine_sim.plant import PlantMeasurement, SpinePlant

@@ -45,7 +45,8 @@ from std_msgs.msg import Float64, Float64MultiArray
 from std_srvs.srv import SetBool
 
 from spine_control.core.actuator import default_torque_map
-from spine_control.nodes.common import COIL_LABELS, LATENCY_QOS, ParameterError
+from spine_control.nodes.common import COIL_LABELS, LATENCY_QOS
+from spine_control.nodes.parameters import ParameterError
 from spine_hw_bridge.commands import parse_current_command
 from spine_hw_bridge.hw_bridge_node import HwBridgeNode
 from spine_hw_bridge.protocol import (

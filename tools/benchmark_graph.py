@@ -66,7 +66,7 @@ ROOT = Path(__file__).resolve().parent.parent
 sys.path.insert(0, str(ROOT))
 
 from spine_control.launch.process_group import cpu_seconds  # noqa: E402
-from spine_control.nodes.common import EXECUTORS  # noqa: E402
+from spine_control.nodes.executors import EXECUTORS  # noqa: E402
 
 SWING = [math.radians(3.0), 1.0, 0.0, 0.0]
 """motion_command of the load: the 3 deg / 1 Hz in-phase swing until stopped."""
@@ -171,17 +171,14 @@ def _pingpong_child(role: str, executor_kind: str, seconds: float) -> int:
     from sensor_msgs.msg import JointState
     from std_msgs.msg import Float64MultiArray
 
-    from spine_control.nodes.common import (
-        COIL_LABELS,
-        CONTROL_QOS,
+    from spine_control.nodes.common import COIL_LABELS, CONTROL_QOS, make_array, make_joint_state
+    from spine_control.nodes.executors import (
         ShutdownRequest,
         create_executor,
-        make_array,
-        make_joint_state,
         shutdown_executor,
         spin_until_shutdown,
-        steady_clock,
     )
+    from spine_control.nodes.health import steady_clock
 
     class Ping:
         """Times each round trip; stops the spin (``request``) when the window is over."""

@@ -71,8 +71,8 @@ class GraphRecorder:
             LATENCY_QOS,
             ArrayReader,
             JointStateReader,
-            create_executor,
         )
+        from spine_control.nodes.executors import create_executor
 
         self.context, self.node = private_node(node_name, namespace, domain_id)
         qos = QoSProfile(depth=depth, reliability=ReliabilityPolicy.RELIABLE)
@@ -217,7 +217,7 @@ class GraphRecorder:
         from rclpy.impl.implementation_singleton import rclpy_implementation
         from rclpy.task import Future
 
-        from spine_control.nodes.common import SPIN_SLICE_S
+        from spine_control.nodes.executors import SPIN_SLICE_S
 
         never = Future()  # the EventsExecutor spins in slices (common.SPIN_SLICE_S)
         while self.context.ok():

@@ -52,7 +52,7 @@ def run_single_process(config: GraphConfig, *, quiet: bool = False) -> int:
     from rclpy.parameter import Parameter
     from rclpy.signals import SignalHandlerOptions
 
-    from spine_control.nodes.common import (
+    from spine_control.nodes.executors import (
         ShutdownRequest,
         create_executor,
         shutdown_executor,

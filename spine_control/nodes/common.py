@@ -27,26 +27,6 @@ from spine_control.core.cdr import (
 from spine_control.core.errors import MessageError
 from spine_control.core.params import N_JOINTS
 
-# Re-exported for the importers outside spine_control/nodes (sim_plant_node, hw_bridge_node,
-# bringup, demo, tools, tests) until they import from the modules that define the names.
-from spine_control.nodes.executors import (  # noqa: F401
-    DEFAULT_EXECUTOR,
-    EXECUTORS,
-    SPIN_SLICE_S,
-    ShutdownRequest,
-    create_executor,
-    run_node,
-    shutdown_executor,
-    spin_until_shutdown,
-)
-from spine_control.nodes.health import Diagnostics, steady_clock  # noqa: F401
-from spine_control.nodes.parameters import (  # noqa: F401
-    ParameterError,
-    check_ranges,
-    declare,
-    load_torque_map,
-)
-
 JOINT_NAMES: tuple[str, ...] = tuple(f'joint_{index}' for index in range(1, N_JOINTS + 1))
 """Actuated joints, bottom to top, in the order of every array on the wire."""
 
