@@ -65,9 +65,10 @@ import mujoco
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
-from spine_control.core.actuator import ReluctanceModel, TorqueMap
+from spine_control.core.actuator import TorqueMap
 from spine_control.core.allocation import COIL_LAYOUT
 from spine_control.core.params import N_COILS, N_JOINTS, SpineParams
+from spine_control.core.reluctance import ReluctanceModel
 from spine_sim.chain_model import build_mjcf
 from spine_sim.plant_config import PlantConfig
 from spine_sim.plant_kernels import (

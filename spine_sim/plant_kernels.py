@@ -19,10 +19,11 @@ import numba
 import numpy as np
 from numpy.typing import NDArray
 
-from spine_control.core.actuator import ReluctanceModel, TorqueMap
+from spine_control.core.actuator import TorqueMap
 from spine_control.core.filters import low_pass_gain, low_pass_step
 from spine_control.core.kernels import interpolate_grid
 from spine_control.core.params import N_COILS, N_JOINTS
+from spine_control.core.reluctance import ReluctanceModel
 from spine_sim.plant_config import PlantConfig
 
 FloatArray = NDArray[np.float64]

@@ -12,7 +12,6 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 
 from spine_control.core.actuator import (
-    ReluctanceModel,
     TorqueGrid,
     TorqueMap,
     default_torque_map,
@@ -21,6 +20,7 @@ from spine_control.core.actuator import (
     write_torque_map_csv,
 )
 from spine_control.core.params import TABLE_I_NM_PER_DEG, ConfigError
+from spine_control.core.reluctance import ReluctanceModel
 from spine_control.core.resources import config_path
 
 REPO = Path(__file__).resolve().parent.parent

@@ -8,10 +8,11 @@ import math
 import numpy as np
 import pytest
 
-from spine_control.core.actuator import ReluctanceModel, TorqueMap, default_torque_map
+from spine_control.core.actuator import TorqueMap, default_torque_map
 from spine_control.core.allocation import COIL_LAYOUT
 from spine_control.core.dynamics import ExactModel
 from spine_control.core.params import N_JOINTS, ConfigError, SpringSpec, load_spine_params
+from spine_control.core.reluctance import ReluctanceModel
 from spine_sim.plant import SpinePlant
 from spine_sim.plant_config import (
     PLANT_CONFIG_FIELDS,

@@ -182,8 +182,8 @@ def test_predicted_coil_currents_follow_the_plants_current_loops() -> None:
     """The prediction's coil model (fast rise, L(θ)/R free-wheeling fall) against the
     plant's PI loops on a set-point step up and back to zero: within 0.02 A of a 1 A step
     (the set-point itself is 0.88 A off one millisecond after the step down)."""
-    from spine_control.core.actuator import ReluctanceModel
     from spine_control.core.prediction import CURRENT_RISE_TIME_CONSTANT_S
+    from spine_control.core.reluctance import ReluctanceModel
     from spine_sim.plant import SpinePlant
 
     plant = SpinePlant(PARAMS, TORQUE_MAP)

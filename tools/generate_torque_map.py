@@ -3,7 +3,7 @@
 
 The paper's FEA map (Fig. 5) is not published as numbers, so the shipped
 ``config/torque_map_coil1.csv`` is sampled from
-:class:`spine_control.core.actuator.ReluctanceModel` (docs/model.md, "The reluctance model").
+:class:`spine_control.core.reluctance.ReluctanceModel` (docs/model.md, "The reluctance model").
 Re-run after changing the model; ``test/test_actuator.py`` checks that the shipped file is
 exactly what this script produces with its defaults.
 
@@ -24,10 +24,10 @@ import numpy as np
 
 from spine_control.core.actuator import (
     DEFAULT_MAP_FILE,
-    ReluctanceModel,
     TorqueMap,
     write_torque_map_csv,
 )
+from spine_control.core.reluctance import ReluctanceModel
 
 DEFAULT_OUT = Path(__file__).resolve().parent.parent / 'config' / DEFAULT_MAP_FILE
 SIGNIFICANT_DIGITS = 6

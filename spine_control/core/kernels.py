@@ -18,9 +18,10 @@ import numba
 import numpy as np
 from numpy.typing import NDArray
 
-from spine_control.core.actuator import ReluctanceModel, TorqueMap
+from spine_control.core.actuator import TorqueMap
 from spine_control.core.dynamics import ZERO_CONFIGURATION_OFFSET_RAD, chain_bodies
 from spine_control.core.params import N_JOINTS, SpineParams
+from spine_control.core.reluctance import ReluctanceModel
 
 FloatArray = NDArray[np.float64]
 
@@ -188,7 +189,7 @@ def forward_dynamics(chain: FloatArray, theta: FloatArray, dtheta: FloatArray,
 
 
 def pack_coil_model(model: ReluctanceModel, rise_time_constant_s: float) -> FloatArray:
-    """The coil's ``L(θ)`` and ``R`` (:class:`~spine_control.core.actuator.ReluctanceModel`)
+    """The coil's ``L(θ)`` and ``R`` (:class:`~spine_control.core.reluctance.ReluctanceModel`)
     and the current loop's rise time constant, s, as a flat array for :func:`integrate`."""
     return np.array([model.gap_coefficient, math.sin(math.radians(model.range_deg)),
                      model.l0_h, model.l_sigma_h, model.resistance_ohm, rise_time_constant_s,

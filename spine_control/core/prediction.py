@@ -26,7 +26,7 @@ at 10 ms latency failed (6-136 % RMS error instead of 1-3 %; half or twice the d
 1-3.3 %). The coil currents follow their set-points as the MCU's current loops make them:
 a rise within ≈ 1 ms (first order, :data:`CURRENT_RISE_TIME_CONSTANT_S`), a fall only with
 the coil's ``L(θ)/R`` decay (8-19 ms: a buck converter cannot reverse the voltage), from the
-coil model of :class:`~spine_control.core.actuator.ReluctanceModel`. The slow fall matters
+coil model of :class:`~spine_control.core.reluctance.ReluctanceModel`. The slow fall matters
 at long horizons: with the currents taken as their set-points the π/3 wave at 250 Hz and
 20 ms of latency hit the stops (26-77 % RMS error).
 
@@ -47,9 +47,10 @@ from collections.abc import Sequence
 import numpy as np
 
 from spine_control.core import kernels
-from spine_control.core.actuator import ReluctanceModel, TorqueMap, scalar_unit_current_torques
+from spine_control.core.actuator import TorqueMap, scalar_unit_current_torques
 from spine_control.core.allocation import allocate_currents
 from spine_control.core.params import N_COILS, N_JOINTS, SpineParams
+from spine_control.core.reluctance import ReluctanceModel
 
 DEFAULT_SUBSTEP_S = 5e-4
 """Longest integration sub-step of the prediction, s."""
@@ -103,7 +104,7 @@ class DelayCompensator:
         velocity_gain: β, in [0, 1].
         substep_s: longest integration sub-step, s, > 0.
         coil_model: the coils' ``L(θ)`` and ``R`` for the currents' decay (default: the
-            :class:`~spine_control.core.actuator.ReluctanceModel` estimates the plant uses).
+            :class:`~spine_control.core.reluctance.ReluctanceModel` estimates the plant uses).
 
     Raises:
         ValueError: naming a gain or ``substep_s`` out of range.
