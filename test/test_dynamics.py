@@ -19,11 +19,11 @@ from spine_control.core.dynamics import (
     DynamicsModel,
     ExactModel,
     PaperModel,
-    ScalarExactModel,
     fit_link_inertia,
     relative_error_percent,
 )
 from spine_control.core.params import N_JOINTS, SpineParams, load_spine_params
+from spine_control.core.scalar_dynamics import ScalarExactModel
 from spine_sim.chain_model import ChainGeometry, build_mjcf
 
 PARAMS = load_spine_params()

@@ -11,9 +11,10 @@ import pytest
 from spine_control.core import kernels
 from spine_control.core.actuator import default_torque_map, scalar_unit_current_torques
 from spine_control.core.allocation import allocate_currents
-from spine_control.core.dynamics import ExactModel, ScalarExactModel
+from spine_control.core.dynamics import ExactModel
 from spine_control.core.params import N_JOINTS, load_spine_params
 from spine_control.core.prediction import DelayCompensator
+from spine_control.core.scalar_dynamics import ScalarExactModel
 from spine_sim.closed_loop import LoopConfig, simulate
 
 PARAMS = load_spine_params()

@@ -29,9 +29,9 @@ from spine_control.core.dynamics import (
     ZERO_CONFIGURATION_OFFSET_RAD,
     ExactModel,
     PaperModel,
-    ScalarExactModel,
 )
 from spine_control.core.params import N_JOINTS, SpineParams
+from spine_control.core.scalar_dynamics import ScalarExactModel
 
 FloatArray = NDArray[np.float64]
 

@@ -4,7 +4,7 @@ The delay compensation integrates the exact chain over the loop latency every pe
 forward-dynamics and torque-map evaluations per period, ~40 µs per millisecond of latency in
 plain Python (``ScalarExactModel``), i.e. a third of a core at 1 kHz with 10 ms of latency,
 which would itself add latency. These kernels do the same arithmetic compiled; the tests
-check them against :class:`~spine_control.core.dynamics.ScalarExactModel` and
+check them against :class:`~spine_control.core.scalar_dynamics.ScalarExactModel` and
 :class:`~spine_control.core.actuator.TorqueMap`.
 
 Data are flat float64 arrays built once by :func:`pack_chain` and :func:`pack_torque_map`.
