@@ -20,6 +20,8 @@ from spine_control.core.allocation import (
     TORQUE_DEAD_BAND_NM,
     allocate,
     allocate_currents,
+    both_coils_text,
+    enforce_output,
     flatten_currents,
     unflatten_currents,
 )
@@ -386,10 +388,25 @@ def test_allocate_currents_refuses_bad_shapes_and_limits(kwargs, message):
 
 
 def test_both_coils_text_names_the_first_joint_with_both_coils_on() -> None:
-    from spine_control.core.allocation import both_coils_text
-
     assert both_coils_text([1.0, 0.0] * 5) is None
     assert both_coils_text([0.0] * 10) is None
     text = both_coils_text([0.0, 0.0, 0.0, 0.0, 0.5, 3.0, 1.0, 1.0, 0.0, 0.0])
     assert text is not None and text.startswith('effort[4], effort[5] (j3c1, j3c2)')
     assert 'joint 3' in text and '0.5 A, 3 A' in text
+
+
+def test_enforce_output_clamps_and_never_drives_both_coils() -> None:
+    currents = [4.0, 0.0, 0.5, 0.7, 0.0, -1.0, math.nan, 1.0, 0.0, 2.0]
+    violations = enforce_output(currents, 3.0)
+    assert currents == [3.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 1.0, 0.0, 2.0]
+    assert violations == 1
+
+
+@settings(max_examples=200, deadline=None)
+@given(st.lists(st.floats(allow_nan=True, allow_infinity=True), min_size=10, max_size=10))
+def test_enforce_output_leaves_nothing_both_coils_text_refuses(values: list[float]) -> None:
+    currents = list(values)
+    violations = enforce_output(currents, 3.0)
+    assert both_coils_text(currents) is None
+    assert all(0.0 <= current <= 3.0 for current in currents)
+    assert violations == sum(values[k] > 0.0 and values[k + 1] > 0.0 for k in range(0, 10, 2))

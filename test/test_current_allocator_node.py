@@ -18,7 +18,7 @@ from sensor_msgs.msg import JointState
 from spine_control.core.actuator import default_torque_map
 from spine_control.core.allocation import COIL_LAYOUT, allocate, flatten_currents
 from spine_control.nodes.common import make_joint_state
-from spine_control.nodes.current_allocator import ANGLE_RUN, CurrentAllocatorNode, enforce_output
+from spine_control.nodes.current_allocator import ANGLE_RUN, CurrentAllocatorNode
 
 DOMAIN_ID = domain_id_for(__file__)
 NAME = '/spine/current_allocator'
@@ -128,13 +128,6 @@ def test_a_coil2_map_of_its_own_is_allocated_with(ros, tmp_path):
     negative = [2 * k + 1 for k in range(5) if torque[k] < 0]
     np.testing.assert_allclose(currents[negative], math.sqrt(2.0) * np.array(mirrored)[negative],
                                rtol=1e-3)
-
-
-def test_enforce_output_clamps_and_never_drives_both_coils():
-    currents = [4.0, 0.0, 0.5, 0.7, 0.0, -1.0, math.nan, 1.0, 0.0, 2.0]
-    violations = enforce_output(currents, 3.0)
-    assert currents == [3.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 1.0, 0.0, 2.0]
-    assert violations == 1
 
 
 def test_current_limit_parameter(ros):

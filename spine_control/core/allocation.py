@@ -64,6 +64,27 @@ def both_coils_text(currents: Sequence[float]) -> str | None:
     return None
 
 
+def enforce_output(currents: list[float], current_limit_a: float) -> int:
+    """Make wire-layout currents ``[j1c1, j1c2, …]`` (A) safe in place: each clamped to
+    [0, limit] (NaN → 0), and both coils of a joint that has both on set to zero.
+
+    The last line of defence of the invariant :func:`both_coils_text` checks on the receiving
+    side: the current allocator applies it to every command it publishes.
+
+    Returns the number of joints that had both coils on.
+    """
+    both = 0
+    for index in range(0, len(currents), 2):
+        coil1, coil2 = currents[index], currents[index + 1]
+        coil1 = min(coil1, current_limit_a) if coil1 > 0.0 else 0.0  # NaN > 0 is False
+        coil2 = min(coil2, current_limit_a) if coil2 > 0.0 else 0.0
+        if coil1 > 0.0 and coil2 > 0.0:
+            coil1 = coil2 = 0.0
+            both += 1
+        currents[index], currents[index + 1] = coil1, coil2
+    return both
+
+
 @dataclass(frozen=True, eq=False)
 class Allocation:
     """Coil currents for one torque command.

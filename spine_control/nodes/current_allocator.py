@@ -38,7 +38,7 @@ from rclpy.parameter import Parameter
 from sensor_msgs.msg import JointState
 
 from spine_control.core.actuator import TorqueMap, scalar_unit_current_torques
-from spine_control.core.allocation import allocate_currents
+from spine_control.core.allocation import allocate_currents, enforce_output
 from spine_control.core.cdr import JointStateCodec
 from spine_control.core.parameter_spec import render_help
 from spine_control.core.params import N_JOINTS
@@ -69,24 +69,6 @@ WATCHDOG_PERIOD_S = 0.01
 ANGLE_RUN = 100
 """Consecutive commands with their own angles after which joint_states is unsubscribed."""
 _LOG_THROTTLE_S = 1.0
-
-
-def enforce_output(currents: list[float], current_limit_a: float) -> int:
-    """Make wire-layout currents ``[j1c1, j1c2, …]`` (A) safe in place: each clamped to
-    [0, limit] (NaN → 0), and both coils of a joint that has both on set to zero.
-
-    Returns the number of joints that had both coils on.
-    """
-    both = 0
-    for index in range(0, len(currents), 2):
-        coil1, coil2 = currents[index], currents[index + 1]
-        coil1 = min(coil1, current_limit_a) if coil1 > 0.0 else 0.0  # NaN > 0 is False
-        coil2 = min(coil2, current_limit_a) if coil2 > 0.0 else 0.0
-        if coil1 > 0.0 and coil2 > 0.0:
-            coil1 = coil2 = 0.0
-            both += 1
-        currents[index], currents[index + 1] = coil1, coil2
-    return both
 
 
 class CurrentAllocatorNode(Node):
