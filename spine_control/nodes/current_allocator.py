@@ -40,6 +40,7 @@ from sensor_msgs.msg import JointState
 from spine_control.core.actuator import TorqueMap, scalar_unit_current_torques
 from spine_control.core.allocation import allocate_currents, enforce_output
 from spine_control.core.cdr import JointStateCodec
+from spine_control.core.input_health import StaleInput, ZeroOutputSince
 from spine_control.core.parameter_spec import render_help
 from spine_control.core.params import N_JOINTS
 from spine_control.nodes.common import (
@@ -49,13 +50,7 @@ from spine_control.nodes.common import (
     JointStateReader,
 )
 from spine_control.nodes.executors import run_node
-from spine_control.nodes.health import (
-    Diagnostics,
-    RefusalLog,
-    StaleInput,
-    ZeroOutputSince,
-    steady_clock,
-)
+from spine_control.nodes.health import Diagnostics, RefusalLog, steady_clock
 from spine_control.nodes.parameter_tables import (  # noqa: F401 - the limits stay public here
     CURRENT_ALLOCATOR,
     MAX_CURRENT_A,

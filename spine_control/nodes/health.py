@@ -1,73 +1,22 @@
-"""Health of the spine nodes: input staleness, the safety stop's start, ``/diagnostics``.
+"""Health of the spine nodes, the ROS side: ``/diagnostics``, the steady ROS clock, the
+refusal warnings.
 
-:class:`StaleInput` and :class:`ZeroOutputSince` run on the steady (monotonic) clock, also
-under ``use_sim_time``; :class:`Diagnostics` publishes one DiagnosticStatus per node;
-:class:`RefusalLog` counts and logs the input messages a node refuses.
+:class:`Diagnostics` publishes one DiagnosticStatus per node; :class:`RefusalLog` counts and
+logs the input messages a node refuses. The ROS-free parts (input staleness, the safety
+stop's start, the refusal count) are in :mod:`spine_control.core.input_health`.
 """
 
 from __future__ import annotations
 
-import math
-import time
 from collections.abc import Callable, Mapping
-from typing import Any, Protocol, TypeVar
+from typing import Any
 
 import numpy as np
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
 from rclpy.clock import Clock, ClockType
 from rclpy.node import Node
 
-from spine_control.core.errors import MessageError
-
-T = TypeVar('T')
-
-
-class StaleInput:
-    """Tracks the age of an input on the steady (monotonic) clock.
-
-    Steady time is used on purpose, also under ``use_sim_time``: a paused or dead simulator
-    stops ``/clock``, and the safety stop must still fire.
-    """
-
-    def __init__(self, timeout_s: float, clock: Callable[[], float] = time.monotonic) -> None:
-        self.timeout_s = timeout_s
-        self._clock = clock
-        self._last: float | None = None
-
-    def mark(self) -> None:
-        """Record that a good message has just arrived."""
-        self._last = self._clock()
-
-    def age_s(self) -> float:
-        """Seconds since the last good message; infinity before the first one."""
-        return math.inf if self._last is None else self._clock() - self._last
-
-    @property
-    def is_stale(self) -> bool:
-        return self.age_s() > self.timeout_s
-
-
-class ZeroOutputSince:
-    """Since when a node's output has been all zeros, on the steady clock (s): the node's own
-    record of when its safety stop began, reported on ``/diagnostics`` as
-    ``zero_output_since_s`` (-1 while the last output was not all zeros), so the stop can be
-    timed without the delivery delay to whoever observes the output."""
-
-    def __init__(self, clock: Callable[[], float] = time.monotonic) -> None:
-        self._clock = clock
-        self._since: float | None = None
-
-    def note(self, nonzero: bool) -> None:
-        """Record one published output: whether any of its values was non-zero."""
-        if nonzero:
-            self._since = None
-        elif self._since is None:
-            self._since = self._clock()
-
-    def report(self) -> str:
-        """Steady time of the first of the current run of all-zero outputs, s, to the
-        microsecond (``.6g`` would round a steady time of hours to 0.1 s); '-1' if none."""
-        return '-1' if self._since is None else f'{self._since:.6f}'
+from spine_control.core.input_health import RefusalCount
 
 
 class Diagnostics:
@@ -137,17 +86,13 @@ def steady_clock() -> Clock:
     return Clock(clock_type=ClockType.STEADY_TIME)
 
 
-class _Reader(Protocol[T]):
-    def read(self, data: bytes) -> T: ...
-
-
 REFUSAL_TEXT = '{topic} refused ({count} refused so far): {error}'
 """The log line of a refused message (fields ``topic``, ``count``, ``error``)."""
 
 
-class RefusalLog:
-    """The input messages a node refuses (malformed, NaN, a missing field): counted per
-    topic, the last reason kept (``'topic: reason'``), each logged as a throttled warning.
+class RefusalLog(RefusalCount):
+    """:class:`~spine_control.core.input_health.RefusalCount` that also logs each refused
+    message as a throttled warning of the node.
 
     Args:
         node: whose logger warns.
@@ -160,46 +105,13 @@ class RefusalLog:
 
     def __init__(self, node: Node, throttle_s: float, text: str = REFUSAL_TEXT,
                  groups: Mapping[str, str] | None = None) -> None:
+        super().__init__(groups)
         self._logger = node.get_logger()
         self._throttle_s = throttle_s
         self._text = text
-        self._groups = dict(groups or {})
-        self._counts: dict[str, int] = {}
-        self._last = ''
-
-    @property
-    def last(self) -> str:
-        """``'topic: reason'`` of the last refused message, '' before the first."""
-        return self._last
-
-    def count(self, *topics: str) -> int:
-        """Messages refused on ``topics`` (all topics when none is named)."""
-        if not topics:
-            return sum(self._counts.values())
-        return sum(self._counts.get(topic, 0) for topic in topics)
 
     def refuse(self, topic: str, error: Exception) -> None:
         """Count, keep and log one refused message on ``topic``."""
-        self._counts[topic] = self._counts.get(topic, 0) + 1
-        self._last = f'{topic}: {error}'
-        group = self._groups.get(topic, '')
-        count = sum(value for name, value in self._counts.items()
-                    if self._groups.get(name, '') == group)
+        count = self.record(topic, error)
         self._logger.warning(self._text.format(topic=topic, count=count, error=error),
                              throttle_duration_sec=self._throttle_s)
-
-    def read(self, reader: _Reader[T], data: bytes, topic: str) -> T | None:
-        """``reader.read(data)``, or ``None`` with the message refused (MessageError)."""
-        try:
-            return reader.read(data)
-        except MessageError as error:
-            self.refuse(topic, error)
-            return None
-
-    def attempt(self, topic: str, action: Callable[..., object], *args: Any,
-                errors: tuple[type[Exception], ...] = (MessageError,)) -> None:
-        """Run ``action(*args)``; the message is refused if it raises one of ``errors``."""
-        try:
-            action(*args)
-        except errors as error:
-            self.refuse(topic, error)

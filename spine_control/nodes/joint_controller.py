@@ -79,6 +79,7 @@ from spine_control.core.control import (
     JointController,
     make_dynamics_model,
 )
+from spine_control.core.input_health import StaleInput, ZeroOutputSince
 from spine_control.core.parameter_spec import list_lengths, list_ranges, render_help
 from spine_control.core.params import N_JOINTS, ConfigError, load_spine_params
 from spine_control.core.prediction import MAX_HORIZON_S, DelayCompensator
@@ -107,13 +108,7 @@ from spine_control.nodes.common import (
     JointStateReader,
 )
 from spine_control.nodes.executors import run_node
-from spine_control.nodes.health import (
-    Diagnostics,
-    RefusalLog,
-    StaleInput,
-    ZeroOutputSince,
-    steady_clock,
-)
+from spine_control.nodes.health import Diagnostics, RefusalLog, steady_clock
 from spine_control.nodes.parameter_tables import JOINT_CONTROLLER
 from spine_control.nodes.parameters import (
     ParameterError,
