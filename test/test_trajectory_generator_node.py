@@ -190,7 +190,7 @@ def test_foreign_joint_states_behind_in_time_are_refused_and_the_motion_continue
     """Following joint_states (lockstep): a state stamped behind the reference time among
     the plant's own (another publisher, stamp 0) is refused and counted, the motion goes on;
     BACKWARD_RUN such states in a row, rising, are a restarted plant: the reference holds."""
-    from spine_control.nodes.trajectory_generator import BACKWARD_RUN
+    from spine_control.core.motion_commands import BACKWARD_RUN
 
     node = ros.add_node(TrajectoryGeneratorNode(
         **ros.node_kwargs(follow_joint_states=True, publish_rate_hz=500.0)))

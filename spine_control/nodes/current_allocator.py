@@ -51,11 +51,7 @@ from spine_control.nodes.common import (
 )
 from spine_control.nodes.executors import run_node
 from spine_control.nodes.health import Diagnostics, RefusalLog, steady_clock
-from spine_control.nodes.parameter_tables import (  # noqa: F401 - the limits stay public here
-    CURRENT_ALLOCATOR,
-    MAX_CURRENT_A,
-    MAX_TORQUE_NM,
-)
+from spine_control.nodes.parameter_tables import CURRENT_ALLOCATOR
 from spine_control.nodes.parameters import declare_table, load_torque_map
 
 NODE_NAME = 'current_allocator'

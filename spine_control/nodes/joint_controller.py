@@ -83,21 +83,7 @@ from spine_control.core.input_health import StaleInput, ZeroOutputSince
 from spine_control.core.parameter_spec import list_lengths, list_ranges, render_help
 from spine_control.core.params import N_JOINTS, ConfigError, load_spine_params
 from spine_control.core.prediction import MAX_HORIZON_S, DelayCompensator
-from spine_control.core.reference import (  # noqa: F401 - the constants stay public here
-    CLOCK_AHEAD_S,
-    CLOCK_BEHIND_S,
-    DEFAULT_PERIOD_S,
-    MAX_ACCELERATION_DT_S,
-    MAX_EXTRAPOLATION_S,
-    REFERENCE_GAPS,
-    REFERENCE_WAIT_S,
-    STAMP_TOLERANCE_S,
-    STATE_GAPS,
-    LoopPeriod,
-    ReferenceTrack,
-    ReferenceWait,
-    clock_mismatch,
-)
+from spine_control.core.reference import LoopPeriod, ReferenceTrack, ReferenceWait, clock_mismatch
 from spine_control.nodes.common import (
     CONTROL_QOS,
     JOINT_NAMES,

@@ -68,11 +68,7 @@ from spine_control.nodes.common import (
 )
 from spine_control.nodes.executors import run_node
 from spine_control.nodes.health import steady_clock
-from spine_control.nodes.parameter_tables import (  # noqa: F401 - the defaults stay public here
-    DEFAULT_HOST,
-    DEFAULT_PORT,
-    SPINE_VIEWER,
-)
+from spine_control.nodes.parameter_tables import SPINE_VIEWER
 from spine_control.nodes.parameters import ParameterError, declare_table
 from spine_control.nodes.robot_description import DESCRIPTION_QOS, load_model
 from spine_control.viewer.frames import FrameTransform, LinkFrames

@@ -57,8 +57,7 @@ from trajectory_msgs.msg import JointTrajectory
 
 from spine_control.core.cdr import JointStateCodec
 from spine_control.core.joint_trajectory import ChainedTrajectory, Waypoint, schedule_waypoints
-from spine_control.core.motion_commands import (  # noqa: F401 - BACKWARD_RUN stays public here
-    BACKWARD_RUN,
+from spine_control.core.motion_commands import (
     StateStampFilter,
     check_joint_positions,
     check_motion_command,
