@@ -9,6 +9,7 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
+from spine_control.core.errors import TrajectoryError
 from spine_control.core.joint_trajectory import Waypoint, WaypointTrajectory
 from spine_control.core.trajectory import (
     DEFAULT_POSITION_LIMIT_RAD,
@@ -16,7 +17,6 @@ from spine_control.core.trajectory import (
     Hold,
     SetpointMove,
     Trajectory,
-    TrajectoryError,
     TrajectoryPoint,
     WaveMotion,
     stop_from,

@@ -2,9 +2,11 @@
 shift of a trajectory stamped in the past or the future, and chaining two trajectories.
 
 :class:`WaypointTrajectory` follows the sampling contract of
-:mod:`spine_control.core.trajectory` (whose helpers it shares); :func:`schedule_waypoints`
-is what the trajectory_generator node does with a ``joint_trajectory`` message once it has
-turned it into :class:`Waypoint` s. Times are absolute seconds on the caller's clock.
+:mod:`spine_control.core.trajectory`, with the same input checks
+(:mod:`~spine_control.core.trajectory_checks`) and quintic segments
+(:mod:`~spine_control.core.splines`); :func:`schedule_waypoints` is what the
+trajectory_generator node does with a ``joint_trajectory`` message once it has turned it into
+:class:`Waypoint` s. Times are absolute seconds on the caller's clock.
 """
 
 from __future__ import annotations
@@ -16,22 +18,22 @@ from dataclasses import dataclass
 import numpy as np
 from numpy.typing import ArrayLike
 
-from spine_control.core.errors import MessageError
+from spine_control.core.errors import MessageError, TrajectoryError
 from spine_control.core.params import N_JOINTS
+from spine_control.core.splines import evaluate_quintic, quintic_coefficients
 from spine_control.core.trajectory import (
     DEFAULT_POSITION_LIMIT_RAD,
     FloatArray,
     Hold,
     Trajectory,
-    TrajectoryError,
     TrajectoryPoint,
-    _check_polynomial_range,
-    _check_range,
-    _evaluate,
-    _limit,
-    _quintic_coefficients,
-    _scalar,
-    _vector,
+)
+from spine_control.core.trajectory_checks import (
+    check_number,
+    check_polynomial_range,
+    check_position_limit,
+    check_range,
+    check_vector,
 )
 
 SAME_POSITION_RAD = 1e-6
@@ -120,11 +122,11 @@ class WaypointTrajectory(Trajectory):
         *,
         position_limit_rad: float = DEFAULT_POSITION_LIMIT_RAD,
     ) -> None:
-        limit = _limit(position_limit_rad)
-        self._t0 = _scalar('start_time', start_time)
+        limit = check_position_limit(position_limit_rad)
+        self._t0 = check_number('start_time', start_time)
         if not isinstance(start_state, TrajectoryPoint):
             raise TrajectoryError(f'start_state: expected a TrajectoryPoint, got {start_state!r}')
-        _check_range('start_state.positions', start_state.positions, limit)
+        check_range('start_state.positions', start_state.positions, limit)
         if len(points) == 0:
             raise TrajectoryError('points: at least one point is required')
         has_velocities = points[0].velocities is not None
@@ -135,7 +137,7 @@ class WaypointTrajectory(Trajectory):
         zero = np.zeros(N_JOINTS)
         for i, point in enumerate(points):
             name = f'points[{i}]'
-            t = _scalar(f'{name}.time_from_start', point.time_from_start, minimum=0.0)
+            t = check_number(f'{name}.time_from_start', point.time_from_start, minimum=0.0)
             if times and t <= times[-1]:
                 raise TrajectoryError(
                     f'{name}.time_from_start: must be > the previous point\'s {times[-1]}, got {t}'
@@ -150,10 +152,11 @@ class WaypointTrajectory(Trajectory):
                 )
             if has_accelerations and not has_velocities:
                 raise TrajectoryError(f'{name}.accelerations: given without velocities')
-            p = _vector(f'{name}.positions', point.positions)
-            _check_range(f'{name}.positions', p, limit)
-            v = _vector(f'{name}.velocities', point.velocities) if has_velocities else zero
-            a = _vector(f'{name}.accelerations', point.accelerations) if has_accelerations else zero
+            p = check_vector(f'{name}.positions', point.positions)
+            check_range(f'{name}.positions', p, limit)
+            v = check_vector(f'{name}.velocities', point.velocities) if has_velocities else zero
+            a = (check_vector(f'{name}.accelerations', point.accelerations)
+                 if has_accelerations else zero)
             times.append(t)
             states.append(TrajectoryPoint(p, v, a))
 
@@ -166,7 +169,7 @@ class WaypointTrajectory(Trajectory):
         for i in range(len(times) - 1):
             a, b, dt = states[i], states[i + 1], times[i + 1] - times[i]
             if has_accelerations:
-                c = _quintic_coefficients(
+                c = quintic_coefficients(
                     a.positions, a.velocities, a.accelerations,
                     b.positions, b.velocities, b.accelerations, dt,
                 )
@@ -175,7 +178,7 @@ class WaypointTrajectory(Trajectory):
             else:
                 c = _linear_coefficients(a.positions, b.positions, dt)
             point_index = i + len(points) - (len(times) - 1)
-            _check_polynomial_range(f'points[{point_index}].positions', c, dt, limit)
+            check_polynomial_range(f'points[{point_index}].positions', c, dt, limit)
             self._segments.append(c)
         self._before = TrajectoryPoint.at_rest(start_state.positions)
         self._after = TrajectoryPoint.at_rest(states[-1].positions)
@@ -196,7 +199,7 @@ class WaypointTrajectory(Trajectory):
         if tau >= self._times[-1]:
             return self._after
         i = int(np.searchsorted(self._times, tau, side='right')) - 1
-        return _evaluate(self._segments[i], tau - float(self._times[i]))
+        return TrajectoryPoint(*evaluate_quintic(self._segments[i], tau - float(self._times[i])))
 
 
 def schedule_waypoints(

@@ -18,9 +18,9 @@ Sampling contract (all generators, tested):
 - at and after ``end_time``: the final positions held with zero velocity and acceleration.
 
 Sampled positions never leave ±``position_limit_rad`` (default the ±4.5 deg joint range):
-inputs beyond it are refused with :class:`TrajectoryError`, and each generator is built so
-that it cannot overshoot (WaveMotion blends convexly; SetpointMove and waypoint splines are
-checked on a fine grid).
+inputs beyond it are refused with :class:`~spine_control.core.errors.TrajectoryError`, and
+each generator is built so that it cannot overshoot (WaveMotion blends convexly; SetpointMove
+and waypoint splines are checked on a fine grid).
 
 Wave convention: joint k (k = 1..5, bottom to top) follows
 ``A·sin(2π·f·(t − t0) − (k − 1)·φ)``. φ = 0 is the in-phase swing; φ > 0 (the paper's π/3)
@@ -36,7 +36,17 @@ from dataclasses import dataclass
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
+from spine_control.core.errors import TrajectoryError
 from spine_control.core.params import N_JOINTS
+from spine_control.core.splines import evaluate_quintic, quintic_coefficients, smoothstep
+from spine_control.core.trajectory_checks import (
+    RANGE_TOLERANCE_RAD,
+    check_number,
+    check_polynomial_range,
+    check_position_limit,
+    check_range,
+    check_vector,
+)
 
 FloatArray = NDArray[np.float64]
 
@@ -55,14 +65,6 @@ DEFAULT_MAX_DECELERATION_RAD_S2 = 2.0
 MIN_MOVE_DURATION_S = 0.05
 """Shortest derived SetpointMove / stop, s."""
 
-_RANGE_TOLERANCE_RAD = 1e-9
-_CHECK_SAMPLES_PER_SEGMENT = 64
-
-
-class TrajectoryError(ValueError):
-    """A trajectory request is invalid. The message starts with the offending field."""
-
-
 @dataclass(frozen=True)
 class TrajectoryPoint:
     """Reference state of joints 1..5 at one instant (read-only arrays of shape (5,)).
@@ -79,7 +81,7 @@ class TrajectoryPoint:
 
     def __post_init__(self) -> None:
         for name in ('positions', 'velocities', 'accelerations'):
-            array = _vector(name, getattr(self, name))
+            array = check_vector(name, getattr(self, name))
             array.setflags(write=False)
             object.__setattr__(self, name, array)
 
@@ -105,120 +107,6 @@ class Trajectory(ABC):
         """True at and after :attr:`end_time`."""
         end = self.end_time
         return end is not None and t >= end
-
-
-# --------------------------------------------------------------------------- validation
-
-
-def _vector(name: str, value: ArrayLike, n: int = N_JOINTS) -> FloatArray:
-    try:
-        array = np.array(value, dtype=float)
-    except (TypeError, ValueError):
-        raise TrajectoryError(f'{name}: expected {n} numbers, got {value!r}') from None
-    if array.shape != (n,):
-        raise TrajectoryError(
-            f'{name}: expected {n} values (joints 1..{n}), got shape {array.shape}'
-        )
-    bad = np.flatnonzero(~np.isfinite(array))
-    if bad.size:
-        i = int(bad[0])
-        raise TrajectoryError(f'{name}[{i}] (joint {i + 1}): must be finite, got {array[i]!r}')
-    return array
-
-
-def _scalar(
-    name: str, value: float, *, minimum: float | None = None, strict: bool = False
-) -> float:
-    if isinstance(value, bool) or not isinstance(value, int | float | np.floating | np.integer):
-        raise TrajectoryError(f'{name}: expected a number, got {value!r}')
-    number = float(value)
-    if not math.isfinite(number):
-        raise TrajectoryError(f'{name}: must be finite, got {number!r}')
-    if minimum is not None and (number <= minimum if strict else number < minimum):
-        relation = '>' if strict else '>='
-        raise TrajectoryError(f'{name}: must be {relation} {minimum}, got {number!r}')
-    return number
-
-
-def _limit(value: float) -> float:
-    return _scalar('position_limit_rad', value, minimum=0.0, strict=True)
-
-
-def _check_range(name: str, positions: FloatArray, limit: float) -> None:
-    over = np.flatnonzero(np.abs(positions) > limit + _RANGE_TOLERANCE_RAD)
-    if over.size:
-        i = int(over[0])
-        raise TrajectoryError(
-            f'{name}[{i}] (joint {i + 1}): {math.degrees(positions[i]):.3f} deg is beyond the '
-            f'joint range ±{math.degrees(limit):.3f} deg'
-        )
-
-
-# ------------------------------------------------------------------------ smooth shapes
-
-
-def _smoothstep(x: float) -> tuple[float, float, float]:
-    """Quintic 10x³ − 15x⁴ + 6x⁵ clamped to [0, 1], with its 1st and 2nd derivative in x."""
-    if x <= 0.0:
-        return 0.0, 0.0, 0.0
-    if x >= 1.0:
-        return 1.0, 0.0, 0.0
-    x2 = x * x
-    return (
-        x2 * x * (10.0 + x * (-15.0 + 6.0 * x)),
-        30.0 * x2 * (1.0 - x) ** 2,
-        60.0 * x * (1.0 - x) * (1.0 - 2.0 * x),
-    )
-
-
-def _quintic_coefficients(
-    p0: FloatArray,
-    v0: FloatArray,
-    a0: FloatArray,
-    p1: FloatArray,
-    v1: FloatArray,
-    a1: FloatArray,
-    duration: float,
-) -> FloatArray:
-    """Coefficients c[0..5] (rows) of p(τ) = Σ c_i τ^i matching both end states."""
-    t = duration
-    c0, c1, c2 = p0, v0, a0 / 2.0
-    d_p = p1 - (c0 + c1 * t + c2 * t * t)
-    d_v = v1 - (c1 + 2.0 * c2 * t)
-    d_a = a1 - 2.0 * c2
-    c3 = (10.0 * d_p - 4.0 * d_v * t + 0.5 * d_a * t * t) / t**3
-    c4 = (-15.0 * d_p + 7.0 * d_v * t - d_a * t * t) / t**4
-    c5 = (6.0 * d_p - 3.0 * d_v * t + 0.5 * d_a * t * t) / t**5
-    return np.vstack([c0, c1, c2, c3, c4, c5])
-
-
-def _evaluate(coefficients: FloatArray, tau: float) -> TrajectoryPoint:
-    c = coefficients
-    p = c[0] + tau * (c[1] + tau * (c[2] + tau * (c[3] + tau * (c[4] + tau * c[5]))))
-    v = c[1] + tau * (2.0 * c[2] + tau * (3.0 * c[3] + tau * (4.0 * c[4] + tau * 5.0 * c[5])))
-    a = 2.0 * c[2] + tau * (6.0 * c[3] + tau * (12.0 * c[4] + tau * 20.0 * c[5]))
-    return TrajectoryPoint(p, v, a)
-
-
-def _polynomial_extremes(coefficients: FloatArray, duration: float) -> FloatArray:
-    """Largest |p(τ)| per joint over τ ∈ [0, duration], on a fine grid plus both ends."""
-    tau = np.linspace(0.0, duration, _CHECK_SAMPLES_PER_SEGMENT + 1)
-    powers = np.vander(tau, 6, increasing=True)
-    return np.max(np.abs(powers @ coefficients), axis=0)
-
-
-def _check_polynomial_range(
-    name: str, coefficients: FloatArray, duration: float, limit: float
-) -> None:
-    extremes = _polynomial_extremes(coefficients, duration)
-    over = np.flatnonzero(extremes > limit + _RANGE_TOLERANCE_RAD)
-    if over.size:
-        i = int(over[0])
-        raise TrajectoryError(
-            f'{name}[{i}] (joint {i + 1}): the interpolated motion reaches '
-            f'{math.degrees(extremes[i]):.3f} deg, beyond the joint range '
-            f'±{math.degrees(limit):.3f} deg'
-        )
 
 
 # ----------------------------------------------------------------------------- motions
@@ -263,30 +151,30 @@ class WaveMotion(Trajectory):
         position_limit_rad: float = DEFAULT_POSITION_LIMIT_RAD,
         max_frequency_hz: float = DEFAULT_MAX_FREQUENCY_HZ,
     ) -> None:
-        limit = _limit(position_limit_rad)
-        max_f = _scalar('max_frequency_hz', max_frequency_hz, minimum=0.0, strict=True)
-        amplitude = _scalar('amplitude_rad', amplitude_rad, minimum=0.0)
-        if amplitude > limit + _RANGE_TOLERANCE_RAD:
+        limit = check_position_limit(position_limit_rad)
+        max_f = check_number('max_frequency_hz', max_frequency_hz, minimum=0.0, strict=True)
+        amplitude = check_number('amplitude_rad', amplitude_rad, minimum=0.0)
+        if amplitude > limit + RANGE_TOLERANCE_RAD:
             raise TrajectoryError(
                 f'amplitude_rad: {math.degrees(amplitude):.3f} deg is beyond the joint range '
                 f'±{math.degrees(limit):.3f} deg'
             )
-        frequency = _scalar('frequency_hz', frequency_hz, minimum=0.0, strict=True)
+        frequency = check_number('frequency_hz', frequency_hz, minimum=0.0, strict=True)
         if frequency > max_f:
             raise TrajectoryError(f'frequency_hz: must be <= {max_f} Hz, got {frequency!r}')
-        self._phase = _scalar('phase_shift_rad', phase_shift_rad)
-        cycles_v = _scalar('cycles', cycles, minimum=0.0)
-        self._t0 = _scalar('start_time', start_time)
+        self._phase = check_number('phase_shift_rad', phase_shift_rad)
+        cycles_v = check_number('cycles', cycles, minimum=0.0)
+        self._t0 = check_number('start_time', start_time)
         p0 = (
             np.zeros(N_JOINTS)
             if start_positions is None
-            else _vector('start_positions', start_positions)
+            else check_vector('start_positions', start_positions)
         )
-        _check_range('start_positions', p0, limit)
+        check_range('start_positions', p0, limit)
         ramp = (
             1.0 / frequency
             if ramp_time is None
-            else _scalar('ramp_time', ramp_time, minimum=0.0, strict=True)
+            else check_number('ramp_time', ramp_time, minimum=0.0, strict=True)
         )
         if cycles_v > 0.0:
             ramp = min(ramp, 0.5 * cycles_v / frequency)
@@ -349,7 +237,7 @@ class WaveMotion(Trajectory):
         motion: the start positions are held. ``t`` should not precede the last sampled time,
         or the reference already sent would jump.
         """
-        t = _scalar('t', t)
+        t = check_number('t', t)
         if t <= self._t0:
             self._cancelled = True
         elif self._down_start is None or t < self._down_start:
@@ -363,12 +251,12 @@ class WaveMotion(Trajectory):
             return TrajectoryPoint.at_rest(self._p0)
         tau = t - self._t0
         r = self._ramp
-        u, du, ddu = _smoothstep(tau / r)
+        u, du, ddu = smoothstep(tau / r)
         du, ddu = du / r, ddu / (r * r)
         if self._down_start is None:
             d, dd, ddd = 1.0, 0.0, 0.0
         else:
-            s, ds, dds = _smoothstep((t - self._down_start) / r)
+            s, ds, dds = smoothstep((t - self._down_start) / r)
             d, dd, ddd = 1.0 - s, -ds / r, -dds / (r * r)
         envelope = u * d
         d_envelope = du * d + u * dd
@@ -422,21 +310,21 @@ class SetpointMove(Trajectory):
         *,
         position_limit_rad: float = DEFAULT_POSITION_LIMIT_RAD,
     ) -> None:
-        limit = _limit(position_limit_rad)
-        p0 = _vector('start_positions', start_positions)
-        v0 = _vector('start_velocities', start_velocities)
-        p1 = _vector('target_positions', target_positions)
-        _check_range('start_positions', p0, limit)
-        _check_range('target_positions', p1, limit)
-        self._t0 = _scalar('start_time', start_time)
-        v_max = _scalar('max_velocity', max_velocity, minimum=0.0, strict=True)
+        limit = check_position_limit(position_limit_rad)
+        p0 = check_vector('start_positions', start_positions)
+        v0 = check_vector('start_velocities', start_velocities)
+        p1 = check_vector('target_positions', target_positions)
+        check_range('start_positions', p0, limit)
+        check_range('target_positions', p1, limit)
+        self._t0 = check_number('start_time', start_time)
+        v_max = check_number('max_velocity', max_velocity, minimum=0.0, strict=True)
         if duration is None:
             # 1.875 = peak of the quintic smoothstep's derivative.
             duration = max(MIN_MOVE_DURATION_S, 1.875 * float(np.max(np.abs(p1 - p0))) / v_max)
-        self._duration = _scalar('duration', duration, minimum=0.0, strict=True)
+        self._duration = check_number('duration', duration, minimum=0.0, strict=True)
         zero = np.zeros(N_JOINTS)
-        self._coefficients = _quintic_coefficients(p0, v0, zero, p1, zero, zero, self._duration)
-        _check_polynomial_range('target_positions', self._coefficients, self._duration, limit)
+        self._coefficients = quintic_coefficients(p0, v0, zero, p1, zero, zero, self._duration)
+        check_polynomial_range('target_positions', self._coefficients, self._duration, limit)
         self._start = TrajectoryPoint.at_rest(p0)
         self._target = TrajectoryPoint.at_rest(p1)
 
@@ -459,7 +347,7 @@ class SetpointMove(Trajectory):
             return self._start
         if t >= self.end_time:
             return self._target
-        return _evaluate(self._coefficients, t - self._t0)
+        return TrajectoryPoint(*evaluate_quintic(self._coefficients, t - self._t0))
 
 
 class Hold(Trajectory):
@@ -468,8 +356,8 @@ class Hold(Trajectory):
     def __init__(
         self, positions: ArrayLike, *, position_limit_rad: float = DEFAULT_POSITION_LIMIT_RAD
     ) -> None:
-        p = _vector('positions', positions)
-        _check_range('positions', p, _limit(position_limit_rad))
+        p = check_vector('positions', positions)
+        check_range('positions', p, check_position_limit(position_limit_rad))
         self._point = TrajectoryPoint.at_rest(p)
 
     @property
@@ -504,11 +392,11 @@ def stop_from(
     Raises:
         TrajectoryError: naming the field for non-finite input or a bad ``max_deceleration``.
     """
-    limit = _limit(position_limit_rad)
-    decel = _scalar('max_deceleration', max_deceleration, minimum=0.0, strict=True)
-    t = _scalar('t', t)
-    p = np.clip(_vector('state.positions', state.positions), -limit, limit)
-    v = _vector('state.velocities', state.velocities).copy()
+    limit = check_position_limit(position_limit_rad)
+    decel = check_number('max_deceleration', max_deceleration, minimum=0.0, strict=True)
+    t = check_number('t', t)
+    p = np.clip(check_vector('state.positions', state.positions), -limit, limit)
+    v = check_vector('state.velocities', state.velocities).copy()
     duration = max(MIN_MOVE_DURATION_S, _STOP_PEAK_DECEL_FACTOR * float(np.max(np.abs(v))) / decel)
     gap = np.where(v > 0.0, limit - p, limit + p)
     speed = np.abs(v)

@@ -56,6 +56,7 @@ from std_srvs.srv import Trigger
 from trajectory_msgs.msg import JointTrajectory
 
 from spine_control.core.cdr import JointStateCodec
+from spine_control.core.errors import MessageError, TrajectoryError
 from spine_control.core.joint_trajectory import ChainedTrajectory, Waypoint, schedule_waypoints
 from spine_control.core.motion_commands import (
     StateStampFilter,
@@ -67,7 +68,6 @@ from spine_control.core.params import N_JOINTS
 from spine_control.core.trajectory import (
     SetpointMove,
     Trajectory,
-    TrajectoryError,
     TrajectoryPoint,
     WaveMotion,
     stop_from,
@@ -78,7 +78,6 @@ from spine_control.nodes.common import (
     STREAM_QOS,
     JointSample,
     JointStateReader,
-    MessageError,
     finite_vector,
     joint_state_to_arrays,
     stamp_to_seconds,
