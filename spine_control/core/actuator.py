@@ -150,6 +150,20 @@ class TorqueGrid:
         return self.interpolate(self.angles_rad, UNIT_CURRENT_A)
 
 
+def _check_unit_torque(coil: int, magnitude: FloatArray, angles_rad: FloatArray) -> None:
+    """Refuse a 1 A curve (``magnitude``, N·m, the coil's torque times its sign) that is not
+    > 0 at every grid angle, naming the coil, the signed torque and the angle."""
+    bad = np.flatnonzero(~(magnitude > 0.0))
+    if bad.size:
+        k = bad[0]
+        rule = '> 0 (counter-clockwise)' if coil == 1 else '< 0 (clockwise, signed)'
+        torque = magnitude[k] if coil == 1 else -magnitude[k]
+        raise ConfigError(
+            f'coil {coil}: torque at {UNIT_CURRENT_A} A must be {rule} at every angle, got '
+            f'{torque!r} N·m at {math.degrees(angles_rad[k])!r} deg'
+        )
+
+
 @dataclass(frozen=True, eq=False)
 class TorqueMap:
     """Actuator torque map of one joint: coil 1 on a grid, coil 2 on a grid or mirrored.
@@ -177,24 +191,12 @@ class TorqueMap:
 
     def __post_init__(self) -> None:
         unit1 = self.coil1.unit_current_column()
-        bad = np.flatnonzero(~(unit1 > 0.0))
-        if bad.size:
-            raise ConfigError(
-                f'coil 1: torque at {UNIT_CURRENT_A} A must be > 0 (counter-clockwise) at every '
-                f'angle, got {unit1[bad[0]]!r} N·m at '
-                f'{math.degrees(self.coil1.angles_rad[bad[0]])!r} deg'
-            )
+        _check_unit_torque(1, unit1, self.coil1.angles_rad)
         if self.coil2 is None:
             unit2 = unit1
         else:
             unit2 = -self.coil2.unit_current_column()
-            bad = np.flatnonzero(~(unit2 > 0.0))
-            if bad.size:
-                raise ConfigError(
-                    f'coil 2: torque at {UNIT_CURRENT_A} A must be < 0 (clockwise, signed) at '
-                    f'every angle, got {-unit2[bad[0]]!r} N·m at '
-                    f'{math.degrees(self.coil2.angles_rad[bad[0]])!r} deg'
-                )
+            _check_unit_torque(2, unit2, self.coil2.angles_rad)
         for unit in (unit1, unit2):
             unit.setflags(write=False)
         object.__setattr__(self, '_unit', (unit1, unit2))
