@@ -1,19 +1,27 @@
 """Suite-wide safety net: no process a test started outlives the test session; and the
 test tiers (markers ``core``, ``node``, ``system``, by module: ``pytest -m core`` runs the
-fast ROS-free tier alone).
+fast ROS-free tier alone); and the fixtures several test modules share (``ros``, ``mcus``
+of test/fake_mcu.py).
 
 Every child a test starts inherits ``SPINE_TEST_RUN`` (set here, once per pytest process);
 after each test module any process still carrying this run's marker is killed and
 reported, so one failing test cannot leave a graph running that slows down the rest.
 """
 
+from __future__ import annotations
+
 import contextlib
 import os
 import signal
 import uuid
+from collections.abc import Iterator
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 import pytest
+
+if TYPE_CHECKING:
+    from fake_mcu import FakeMcu
 
 MARKER = 'SPINE_TEST_RUN'
 os.environ.setdefault(MARKER, uuid.uuid4().hex)
@@ -53,7 +61,8 @@ SYSTEM_MODULES = frozenset({
 """Whole graphs of processes (and the package build): minutes, CPU-hungry."""
 NODE_MODULES = frozenset({
     'test_bag_recorder', 'test_cdr', 'test_current_allocator_node', 'test_executor',
-    'test_hw_bridge_node', 'test_joint_controller_node', 'test_node_cli', 'test_report',
+    'test_hw_bridge_lifecycle', 'test_hw_bridge_link', 'test_hw_bridge_node',
+    'test_joint_controller_node', 'test_node_cli', 'test_report',
     'test_robot_description', 'test_sim_plant_node', 'test_trajectory_generator_node',
 })
 """One node (or rclpy itself) at a time. Every other module is ``core``: no ROS."""
@@ -79,3 +88,14 @@ def ros(request: pytest.FixtureRequest):
     kwargs = {'probe_name': probe} if probe else {}
     with RosHarness(domain_id_for(request.module.__file__), **kwargs) as harness:
         yield harness
+
+
+@pytest.fixture
+def mcus() -> Iterator[list[FakeMcu]]:
+    """The :class:`fake_mcu.FakeMcu` s a test makes (``fake_mcu.new_mcu(mcus)``), closed
+    after it."""
+    created: list[FakeMcu] = []
+    yield created
+    for mcu in created:
+        mcu.close()
+

@@ -392,7 +392,7 @@ def test_emulator_killed_the_bridge_reports_the_loss_and_resumes_on_restart(
     graph.group.signal('mcu_emulator', signal.SIGKILL, expected=True)
     arrival, values = emulated.first_report(killed_at, lambda v: v['link'] == 'down', 5.0,
                                             'the bridge to report the link down')
-    # The 100 ms bound itself is shown on a quiet link in test_hw_bridge_node.py; here, with
+    # The 100 ms bound itself is shown on a quiet link in test_hw_bridge_link.py; here, with
     # six busy processes, only that the report comes promptly and on its own.
     assert arrival - killed_at < 1.0, f'loss reported after {arrival - killed_at:.3f} s'
     assert int(values['link_losses']) >= 1, values
