@@ -1,7 +1,8 @@
 """Suite-wide safety net: no process a test started outlives the test session; and the
 test tiers (markers ``core``, ``node``, ``system``, by module: ``pytest -m core`` runs the
 fast ROS-free tier alone); and the fixtures several test modules share (``ros``, ``mcus``
-of test/fake_mcu.py).
+of test/fake_mcu.py, the report tests' ``run_data``/``bag``/``legacy_bag`` of
+test/synthetic_bag.py).
 
 Every child a test starts inherits ``SPINE_TEST_RUN`` (set here, once per pytest process);
 after each test module any process still carrying this run's marker is killed and
@@ -21,6 +22,7 @@ from typing import TYPE_CHECKING
 import pytest
 
 if TYPE_CHECKING:
+    import numpy as np
     from fake_mcu import FakeMcu
 
 MARKER = 'SPINE_TEST_RUN'
@@ -62,7 +64,7 @@ SYSTEM_MODULES = frozenset({
 NODE_MODULES = frozenset({
     'test_bag_recorder', 'test_cdr', 'test_current_allocator_node', 'test_executor',
     'test_hw_bridge_lifecycle', 'test_hw_bridge_link', 'test_hw_bridge_node',
-    'test_joint_controller_node', 'test_node_cli', 'test_report',
+    'test_joint_controller_node', 'test_node_cli', 'test_report', 'test_report_loader',
     'test_robot_description', 'test_sim_plant_node', 'test_trajectory_generator_node',
 })
 """One node (or rclpy itself) at a time. Every other module is ``core``: no ROS."""
@@ -99,3 +101,27 @@ def mcus() -> Iterator[list[FakeMcu]]:
     for mcu in created:
         mcu.close()
 
+
+@pytest.fixture(scope='module')
+def run_data() -> dict[str, np.ndarray]:
+    """The synthetic run of the report tests (``synthetic_bag.synthetic_run``)."""
+    from synthetic_bag import synthetic_run
+
+    return synthetic_run()
+
+
+@pytest.fixture(scope='module')
+def bag(tmp_path_factory: pytest.TempPathFactory, run_data: dict[str, np.ndarray]) -> Path:
+    """``run_data`` as a rosbag2 MCAP bag (``synthetic_bag.write_bag``)."""
+    from synthetic_bag import write_bag
+
+    return write_bag(tmp_path_factory.mktemp('bags') / 'run', run_data)
+
+
+@pytest.fixture(scope='module')
+def legacy_bag(tmp_path_factory: pytest.TempPathFactory,
+               run_data: dict[str, np.ndarray]) -> Path:
+    """``run_data`` as a bag of the old Float64MultiArray commands."""
+    from synthetic_bag import write_bag
+
+    return write_bag(tmp_path_factory.mktemp('bags') / 'legacy', run_data, legacy=True)
