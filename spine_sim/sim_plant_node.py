@@ -3,80 +3,16 @@
 A thin ROS layer over :class:`spine_sim.plant.SpinePlant` (the ROS-free plant: six-link
 chain, springs, rigid hard stops, pin damping, PI current loops with L(θ), R and the 48 V
 limit, 2-D torque map with saturation, encoder model). This node only converts messages,
-keeps the simulation time and decides *when* the plant advances.
+keeps the simulation time (:mod:`spine_sim.pacing`) and decides *when* the plant advances
+(:mod:`spine_sim.command_pairing`).
 
-Topics (relative names; the nodes run in ``/spine`` by default):
-
-* subscribes ``coil_current_command`` (sensor_msgs/JointState): ``name`` the coils
-  ``j1c1, j1c2, …, j5c2`` (any order), ``effort`` their current set-points, A;
-  ``header.stamp`` the stamp of the ``joint_states`` the command answers (the allocator
-  copies it from the controller's torque command), or zero for a command that answers no
-  state (the stale-input zeros of the controller and allocator, a hand-made
-  ``ros2 topic pub``). Refused (logged, counted, last good command kept) when a coil is
-  missing or unknown, or a set-point is NaN/inf, negative (set-points are magnitudes; the
-  coil decides the direction) or above ``current_limit_a`` of the model file (3 A), or both
-  coils of a joint are on (never both: counted as ``both_coils_commands``).
-* publishes ``joint_states`` (sensor_msgs/JointState): ``joint_1``..``joint_5`` encoder
-  position (rad), velocity estimate (rad/s) and net actuator (coil) torque (N·m);
-  ``header.stamp`` = time of the sample (see "Time").
-* publishes ``coil_currents`` (std_msgs/Float64MultiArray): 10 measured coil currents, A,
-  labelled with the COIL_LAYOUT.
-* publishes ``loop_latency`` (std_msgs/Float64, 10 Hz, keep-last 10, transient local): the
-  90th percentile of the last second's state → application latencies, s, for the joint
-  controller's delay compensation (``latency_s: -1``).
-* publishes ``/clock`` (rosgraph_msgs/Clock) on every step, so the other nodes can run with
-  ``use_sim_time:=true``. QoS reliable, keep-last 1: rclpy's and rclcpp's TimeSource
-  subscribe best-effort depth 1, which a reliable writer serves, as it serves reliable
-  readers (``ros2 topic echo``, bags).
-* publishes ``/diagnostics``: mode, sim time, achieved real-time factor, steps, commands
-  received/refused (and the last reason), unstamped/late/overwritten commands, unanswered
-  states, idle/stale/dropped steps, the latency percentiles, hard-stop contacts, coils at
-  the bus-voltage limit.
-* service ``~/reset`` (std_srvs/Trigger): plant back to ``initial_positions_deg`` at rest,
-  command cleared. Simulation time keeps running forward (``/clock`` never jumps back); the
-  reset state is published at the current time.
-
-Time. Stamps are ``origin + steps × period``. In ``paced`` mode the origin is the system
-clock at start-up (rounded to a period), so with ``real_time_factor`` 1 the stamps are wall
-time: nodes on wall time and nodes on ``/clock`` agree with them (and with a hardware
-bridge's host stamps). ``lockstep`` time starts at 0; the nodes must then follow ``/clock``
-(``spine_bringup --mode lockstep`` sets ``use_sim_time``).
-
-Modes (parameter ``mode``):
-
-* ``paced``: a steady-clock timer steps the plant one period (1/``rate_hz`` of sim time)
-  per tick, at ``real_time_factor`` × wall speed, applying the latest command, or zero
-  current when there is none or it is older than ``input_timeout_s`` (the MCU watchdog).
-  A late tick catches up by several steps (at most
-  :data:`~spine_sim.pacing.MAX_CATCH_UP_STEPS`); a longer backlog is dropped and counted
-  (``dropped_steps``) and its time skipped: the stamps jump over it, so they stay on the
-  wall clock.
-* ``lockstep``: the state at t_k is published; the command whose stamp is t_k is applied
-  for exactly one period, then ``/clock`` and the state at t_k+1 are published: the plant
-  advances once per answered state. Commands that answer no state (stamp 0: the
-  stale-input zeros) or an older one (a controller catching up after a stall) do not
-  advance it (``unstamped_commands``, ``late_commands``). When nothing advanced for
-  ``lockstep_idle_s`` (steady clock), the plant advances one period with zero current
-  (``lockstep_advance_when_idle``, default) or only re-publishes the current state, and
-  repeats that every ``lockstep_idle_s``: a graph that starts later gets going, and a dead
-  controller cannot freeze a test. Once a controller has answered, the plant idles no
-  sooner than ``lockstep_stall_tolerance_s`` (1 s) after its last answer, so a controller
-  stalled by a busy machine finds its state still waiting.
-
-Latency (both modes): when a stamped command starts acting (the step it is first applied
-to), the plant records ``step time − command stamp``, the loop's state → application
-latency as the plant sees it: 0 in lockstep, whole periods in paced mode.
-``/diagnostics`` reports ``latency_p50_ms``, ``latency_p99_ms`` and ``latency_max_ms`` over
-the last :data:`~spine_sim.command_pairing.LATENCY_WINDOW` applied commands
-(``latency_samples``); ``response_p50_ms``, ``response_p99_ms``, ``response_max_ms``: a
-state's publication → the arrival of the command stamped with it (steady clock, the states
-answered before the next one), the graph's own response time, before any playout; and
-``loop_latency`` the recent 90th percentile. A command replaced by a newer one before any
-step applied it counts in ``overwritten_commands``; a state with no answer before the next
-one in ``unanswered_states`` (in paced mode its cycle ran on the previous command).
-
-The node is the clock source and never runs on simulated time itself: ``use_sim_time:=true``
-is reset to false with a warning (and refused at run time); its timers use the steady clock.
+Subscribes ``coil_current_command`` (coil set-points, A, stamped with the state they
+answer); publishes ``joint_states`` (rad, rad/s, N·m), ``coil_currents`` (A),
+``loop_latency`` (s), ``/clock`` and ``/diagnostics``; service ``~/reset``. ``mode``:
+``paced`` (one period per steady-clock tick at ``real_time_factor`` × wall speed, stamps on
+the wall clock) or ``lockstep`` (one period per answered state, time from 0: the nodes
+follow ``/clock``). The node is the clock source and never runs on simulated time itself.
+docs/sim_plant.md describes the topics, the time, the modes and the latency in full.
 """
 
 from __future__ import annotations
