@@ -1,59 +1,21 @@
 """ROS-free simulated spine: MuJoCo multibody, coil current loops and encoders.
 
-:class:`SpinePlant` is the plant of docs/model.md, "The plant model". It is built from the same
-:class:`~spine_sim.chain_model.ChainGeometry` as the URDF and contains:
-
-* **Multibody** (MuJoCo, :func:`~spine_sim.chain_model.build_mjcf`): six links (the I-core
-  of module 6 welded to link 5, i.e. joint 6 held at 0), Table I torsion springs as joint
-  stiffness with spring reference 0, the pin damping, and hard stops at ±``joint_range_deg``
-  (steel pins: rigid, see below). Integrator ``implicitfast``, step
-  :attr:`~spine_sim.plant_config.PlantConfig.physics_timestep_s` (default 0.5 ms).
-* **Hard stops**: rigid MuJoCo limit rows whose margins the plant sets before every physics
-  step (:func:`~spine_sim.plant_kernels._stop_margins`), so that a joint due to reach its
-  stop within the step lands on it at the end of that step instead of travelling one step
-  beyond (MuJoCo instantiates a limit only once it is violated). A step with a joint near a stop
-  gets a second constraint pass (:meth:`SpinePlant._secured_physics_step`) for a joint pushed in
-  through the chain by another stop's impulse. The stop takes energy out and never puts it in
-  (perfectly inelastic). Measured: ≤ 0.012 deg beyond ±range for impacts up to 31 rad/s
-  (3 A from the opposite stop), ≤ 0.021 deg at 30-41 rad/s in an unstable closed loop
-  slamming the stops (the previous stiff-spring stops: 0.17-0.44 and 0.9-1.3 deg), a joint
-  held by 3 A sits 2e-5 to 1.5e-4 deg in.
-* **Actuator torque** from the full 2-D :class:`~spine_control.core.actuator.TorqueMap`
-  (angle × current, including its saturation region), applied through ``qfrc_applied``:
-  ``τ_j = map.torque(1, θ_j, i_j1) + map.torque(2, θ_j, i_j2)``. Within a physics step the
-  torque uses the joint angle at the start of the step and the coil currents averaged over
-  the step's electrical sub-steps. The map is evaluated by a scalar re-implementation of
-  :meth:`TorqueGrid.interpolate <spine_control.core.actuator.TorqueGrid.interpolate>` with
-  the same arithmetic (:func:`~spine_control.core.kernels.interpolate_grid`, shared with the
-  controller's kernels; the test checks equality with ``map.torque``).
-* **Coil current loops** (the F28379D's PI loop per coil feeding a buck converter), one per
-  coil, simulated at :attr:`~spine_sim.plant_config.CurrentLoopConfig.rate_hz` (default
-  20 kHz, i.e. 10 electrical sub-steps per physics step) — see
-  :class:`~spine_sim.plant_config.CurrentLoopConfig` for the model.
-* **Encoders**: Gaussian noise, ADC quantisation and a low-pass filtered finite-difference
-  velocity, sampled once per physics step — see :class:`~spine_sim.plant_config.EncoderConfig`.
+:class:`SpinePlant` is the plant of docs/model.md, "The plant model" (how it steps:
+"How the plant steps" there). It is built from the same
+:class:`~spine_sim.chain_model.ChainGeometry` as the URDF and contains the six-link
+multibody (:func:`~spine_sim.chain_model.build_mjcf`: Table I springs, pin damping, rigid
+hard stops at ±``joint_range_deg``; step
+:attr:`~spine_sim.plant_config.PlantConfig.physics_timestep_s`, default 0.5 ms), the
+actuator torque of the full 2-D :class:`~spine_control.core.actuator.TorqueMap`
+(``τ_j = map.torque(1, θ_j, i_j1) + map.torque(2, θ_j, i_j2)``, N·m), one PI current loop
+per coil (:class:`~spine_sim.plant_config.CurrentLoopConfig`, A, V) and the encoders
+(:class:`~spine_sim.plant_config.EncoderConfig`, rad, rad/s). The inner loops are the numba
+kernels of :mod:`spine_sim.plant_kernels`.
 
 Safety: every coil set-point is clamped to ``params.current_limit_a`` (3 A, the firmware
 limit) before it reaches the current loop, in both the modelled and the ideal-current mode,
 and the modelled converter trips at that current
 (:class:`~spine_sim.plant_config.CurrentLoopConfig`).
-
-Implementation note. Everything of a physics step but MuJoCo itself (set-point checks, the
-10 × 10 electrical sub-steps, the torque map, the stop margins, the encoder) runs in numba-
-compiled kernels (:mod:`spine_sim.plant_kernels`, ``cache=True``: compiled once per machine,
-then loaded from ``__pycache__``), on one float64 state vector and one parameter vector,
-with MuJoCo's arrays passed as zero-copy views: one kernel call and one ``mj_step`` per physics
-step, and one kernel call per :meth:`SpinePlant.measure`. The kernels keep the arithmetic of the
-earlier plain-Python loops (identical results to the last bit over a 4 s closed-loop swing,
-measured). Idle coils (zero set-point, current and integrator, which provably stay zero)
-are skipped and a free-wheeling coil (PI output ≤ 0 all step) is advanced in closed form.
-Measured (``tools/benchmark_plant.py``, this 2-vCPU VM shared with other jobs): a 1 ms step
-(2 physics steps) + ``measure()`` on a closed-loop swing with switching coils costs 19-28 µs
-of CPU (real-time factor 35-50), about 3× the 6.5-10 µs of its two ``mj_step`` calls alone;
-the plain-Python loops took 185-267 µs. The kernels are compiled once per machine and per
-edit of spine_sim/plant_kernels.py (4.4-6.9 s), then loaded from the cache when a plant is
-first built and stepped (0.45 s; importing numba adds 0.5 s). The test module cross-checks the
-current loops against an independent vectorised numpy implementation.
 """
 
 from __future__ import annotations
