@@ -1,62 +1,19 @@
 """joint_controller: the paper's Eq. 7 on every ``joint_states`` message (README, 'The node graph').
 
-Event driven, no control timer: each ``joint_states`` (sensor_msgs/JointState, all of
-joint_1..joint_5 in any order, position rad and velocity rad/s) gives one evaluation of the
-core :class:`~spine_control.core.control.JointController`::
+Event driven, no control timer: each ``joint_states`` (all of joint_1..joint_5, position rad
+and velocity rad/s) gives one evaluation of the core
+:class:`~spine_control.core.control.JointController`::
 
     τ = Kp·(θ_ref − θ) + Kd·(θ̇_ref − θ̇) [+ D·(θ̇_ref − θ̇)] + g(θ) + K·θ  [+ M·θ̈_ref]
 
-clipped to ±torque_limit_nm, with the model chosen by ``dynamics_model``: ``'paper'``
-(default; Eq. 5 g(θ), constant Eq. 3 M, as in the paper) or ``'exact'`` (the exact chain
-including the top I-core: exact g(θ), and the feed-forward becomes M(θ)·θ̈_ref + c(θ, θ̇)),
-and ``D`` the modal damping of the slowest mode (``swing_damping_ratio``, 0 = none).
-
-Delay compensation (``delay_compensation``, read only; off in the code, on in the shipped
-``config/spine.yaml``; core :mod:`spine_control.core.prediction`): the law is evaluated at the
-state *predicted* for when the command will act, ``stamp + L``, with the reference at that
-time; ``L`` is ``latency_s``, or with ``latency_s: -1`` the plant's measurement
-(``loop_latency``, std_msgs/Float64, s), rounded to whole loop periods (the period is the
-shortest recent gap between state stamps). The prediction integrates the exact chain from a
-model-based observer's estimate over the commands still in flight. Off, the law acts on the
-measured state (the paper).
-
-Output: one ``joint_torque_command`` (sensor_msgs/JointState) per state: ``header.stamp`` the
-state's stamp (the plant measures the latency from it and pairs it in lockstep), ``name``
-joint_1..joint_5, ``effort`` the torques N·m after the limit, ``position`` the angle the
-torque is for (the predicted angle, or the measured one without compensation), where the
-allocator looks the torque map up. The stale-input zeros are stamped 0 (they answer no
-state) and carry no angle.
-
-The reference is the latest ``joint_reference`` extrapolated to the time wanted,
-``θ_ref = p + v·dt + ½a·dt²``, ``θ̇_ref = v + a·dt`` with ``dt`` clamped to ±0.05 s; ``a``,
-also the inertial feed-forward's θ̈_ref, is the difference of consecutive reference
-velocities over their stamps. Stamps and this node's clock must be one clock (paced
-``sim_plant`` and ``hw_bridge`` stamp with wall time; lockstep needs ``use_sim_time``); joint
-states stamped more than 1 s ahead of or 10 s behind the node's clock are reported as
-another clock (WARN on /diagnostics and in the log, naming the fix).
-
-- No reference yet: the first measured position is held (zero reference velocity), so the
-  spine does not jump. A reference not refreshed for 0.5 s (steady clock) is held at its last
-  position with zero velocity (WARN on /diagnostics).
-- Safety: if the latest joint_states is older than ``input_timeout_s`` on the steady clock
-  (also under ``use_sim_time``: a dead simulator stops /clock), a 100 Hz watchdog publishes
-  zero torques and reports ERROR ``joint_states stale for X ms``; the next good joint_states
-  resumes control.
-- Bad messages (missing joint, NaN, no velocity) are refused, counted and logged (throttled)
-  naming the field; the last good state is kept.
-- ``wait_for_reference`` (read only, default false; ``spine_bringup --mode lockstep`` sets it):
-  a joint_states whose reference the generator has not published yet (the newest reference
-  is a whole reference period, the shortest recent gap between reference stamps, before
-  it) is held until that reference arrives, at most half of ``input_timeout_s`` (25 ms by
-  default; never above 0.1 s) of steady time, so the stale-input stop still holds, then answered
-  with the extrapolation above (counted as ``reference_wait_timeouts``). In lockstep the
-  plant waits for this node, so the reference generator joins the step instead of falling
-  behind on a busy machine, where extrapolating its stale references disturbed the
-  feed-forward (the demo with the bag recorder running measured twice the error without).
-- Parameters ``kp``, ``kd``, the compensation switches, ``dynamics_model``,
-  ``swing_damping_ratio``, ``torque_limit_nm``, ``input_timeout_s`` and ``latency_s`` can be
-  changed at run time (``ros2 param set``); bad values are refused with a reason and the old
-  controller stays in use.
+clipped to ±torque_limit_nm and published as one ``joint_torque_command`` (``effort`` N·m,
+``header.stamp`` the state's stamp, ``position`` the angle the torque is for). With
+``delay_compensation`` the law acts on the state predicted for ``stamp + L``
+(:mod:`spine_control.core.prediction`; ``L`` = ``latency_s`` or the measured
+``loop_latency``, s). A 100 Hz watchdog publishes zero torques (stamp 0) while
+``joint_states`` is older than ``input_timeout_s``. docs/joint_controller.md describes the
+models, the delay compensation, the output, the reference extrapolation, holding, the
+safety stop, ``wait_for_reference`` and the run-time parameters in full.
 """
 
 from __future__ import annotations
