@@ -1,73 +1,16 @@
 """ROS-free CDR codec of the control-path messages, for raw (``bytes``) publish and subscribe.
 
-rclpy converts every message between its C and its Python form on each publish and take;
-a node can skip that by subscribing with ``raw=True`` (the callback gets the serialized
-``bytes``) and publishing ``bytes`` (``Publisher.publish`` sends them as they are). This
-module reads and writes that serialized form for
-
-* ``sensor_msgs/msg/JointState``: header (stamp sec/nanosec, frame_id), name[], position[],
-  velocity[], effort[];
-* ``std_msgs/msg/Float64MultiArray``: layout (dim[] of {label, size, stride}, data_offset),
-  data[].
-
-Wire format: XCDR1 (plain CDR) little endian, as rmw_fastrtps puts on the wire and
-``rclpy.serialization.serialize_message`` returns:
-
-* a 4-byte encapsulation header ``00 01 00 00`` (CDR little endian, options 0);
-* each primitive aligned to its own size, counted from the first byte after the header;
-* string: uint32 length including the terminating NUL, the UTF-8 bytes, the NUL;
-* sequence: uint32 element count, then the elements (float64 aligned to 8; an empty
-  sequence has no padding after its count).
-
-Reading follows what every CDR reader does and is otherwise strict:
-
-* padding bytes are ignored (Fast-CDR leaves them uninitialised; we write zeros);
-* bytes after the last field are ignored (``serialize_message`` returns a buffer as long as
-  its size estimate, up to a few bytes beyond the data);
-* anything else that is not a well-formed message raises :class:`CdrError` naming the
-  field: truncation, another encapsulation, a sequence count larger than the bytes left
-  (checked before anything is allocated, so a corrupt count costs nothing), a string without
-  its NUL, with a NUL inside, or not UTF-8 (rclpy would silently cut or alter such a string).
-  NaN and infinite floats are valid CDR: checking them is the caller's job.
-
-Hot path: :class:`JointStateCodec` and :class:`Float64MultiArrayCodec` fix a layout (joint
-names, frame_id, which arrays, their lengths, the array layout) once; ``encode`` is then a
-single ``struct.Struct.pack`` of the stamp and the floats around precomputed constant bytes,
-and ``decode`` checks the constant bytes and unpacks stamp and floats with one
-``unpack_from``, falling back to the general :func:`decode_joint_state` /
-:func:`decode_float64_multi_array` for any other layout (e.g. ``ros2 topic pub``).
-
-Measured per call on this shared 2-core machine (CPython 3.11, ``timeit`` 7 × 20,000, min /
-median µs, quietest of three runs): a 5-joint JointState with position, velocity and
-effort, and the 5- and 10-element arrays ``nodes.common.make_array`` publishes; rclpy's
-``serialize_message`` / ``deserialize_message`` of the same message (its Python ↔ C
-conversion, what a typed publish or take adds) in the last column:
-
-====================================== ============= ============================
-call                                    µs            rclpy µs
-====================================== ============= ============================
-JointStateCodec.encode                  0.79 / 0.80   serialize 7.5 / 7.7
-JointStateCodec.decode (fast path)      1.4 / 1.5     deserialize 18.6 / 19.0
-decode_joint_state (any layout)         14.3 / 14.8
-Float64MultiArrayCodec.encode (5)       0.33 / 0.34   serialize 6.5 / 6.6
-Float64MultiArrayCodec.decode (5)       0.81 / 0.82   deserialize 12.9 / 13.1
-Float64MultiArrayCodec.encode (10)      0.38 / 0.39   serialize 6.5 / 6.7
-Float64MultiArrayCodec.decode (10)      0.89 / 0.90   deserialize 12.6 / 12.8
-decode_float64_multi_array (10)         6.6 / 6.8
-====================================== ============= ============================
-
-Typical use in a node::
-
-    STATES = JointStateCodec(JOINT_NAMES, effort=True)
-    TORQUES = Float64MultiArrayCodec.labelled(TORQUE_LABELS)
-    node.create_subscription(JointState, 'joint_states', on_state, qos, raw=True)
-    publisher = node.create_publisher(Float64MultiArray, 'joint_torque_command', qos)
-
-    def on_state(raw: bytes) -> None:
-        state = STATES.decode(raw)          # CdrError on malformed input
-        if state.name is not STATES.name:   # another layout: reorder by state.name
-            ...
-        publisher.publish(TORQUES.encode(torques))
+Reads and writes the serialized form (XCDR1, plain CDR little endian, as rmw_fastrtps puts on
+the wire and ``rclpy.serialization.serialize_message`` returns) of ``sensor_msgs/JointState``
+(stamp, frame_id, name[], position[] rad, velocity[] rad/s, effort[] N·m or A) and
+``std_msgs/Float64MultiArray`` (layout, data[]), so a node can subscribe with ``raw=True`` and
+publish ``bytes``, skipping rclpy's per-message conversion. Reading ignores padding and bytes
+after the last field and is otherwise strict: anything that is not a well-formed message
+raises :class:`CdrError` naming the field (NaN and infinite floats are valid CDR: checking
+them is the caller's job). :class:`JointStateCodec` and :class:`Float64MultiArrayCodec` fix a
+layout once for a one-``struct`` fast path, falling back to :func:`decode_joint_state` /
+:func:`decode_float64_multi_array` for any other layout. docs/design.md, "Raw messages",
+describes the wire format, the reading rules and the fast path in full.
 """
 
 from __future__ import annotations
