@@ -1,40 +1,14 @@
 #!/usr/bin/env python3
 """Benchmark the simulated graph's real-time loop against this machine's rclpy floor.
 
-Not a test: it prints what it measured (and writes it as JSON with ``--json``). On a shared
-machine the absolute numbers move from run to run; the ratios to the floor, measured in the
-same run, are what to compare.
-
-1. **Floor** (per executor): two processes ping-pong as fast as they can, ``JointState``
-   (five joints: position, velocity, effort) out and ``Float64MultiArray`` (ten values) back,
-   i.e. one rclpy hop each way with the graph's message types. Reported: round trips per
-   second, round-trip time p50 / p99 / max (ms) and the CPU per round of each process (µs,
-   from ``/proc/<pid>/stat`` over the window).
-2. **Graph**: ``spine_bringup`` itself (the real supervisor and node processes, or
-   ``--single-process``) for each layout × executor × rate, paced plant, at rest and during
-   the 3 deg / 1 Hz swing; then lockstep (``--lockstep-rate``). Measured over a window of
-   ``--seconds`` after a warm-up, from the plant's own ``/diagnostics`` (the only ROS traffic
-   this process takes, about 8 messages per second: no 1 kHz observer loads the machine):
-
-   * achieved rate: plant steps per wall second; lockstep: simulated seconds per wall second;
-   * missed cycles: steps the paced plant dropped (``dropped_steps``: never simulated nor
-     published) and states answered by no command before the next one
-     (``unanswered_states``: the plant ran that cycle on the previous command), both counted
-     over the window, and in % of the rate × window;
-   * state → current-command latency p50 / p99 / max, ms: the plant's own measurement from
-     the commands' stamps (the state each answers), see ``spine_sim.sim_plant_node``:
-     *response* (a state's publication → the arrival of the command stamped with it, the
-     plant's steady clock; states answered before the next one) and *applied* (state stamp →
-     the step the command starts acting in: whole periods, and with the command playout the
-     jitter buffer's latency). The plant keeps these over its last
-     20,000 commands, so they cover the run since the loop closed (warm-up included), not
-     only the window; a loop that falls behind also shows as unanswered states: read the
-     two together;
-   * CPU cores of every process the layout starts (supervisor included) over the window;
-     CPU per cycle = all of them / the achieved rate, and its ratio to the floor's CPU per
-     round trip (ping + pong) of the same executor; the latency p50's ratio to the floor's
-     round-trip p50;
-   * the exit code of ``spine_bringup`` after SIGINT (0 = every node stopped cleanly).
+Not a test: it prints what it measured (and writes it as JSON with ``--json``): the floor, a
+two-process ping-pong per executor (round trips per second, round-trip time ms, CPU µs per
+round), then ``spine_bringup`` itself for each layout × executor × rate, paced (at rest and
+during the 3 deg / 1 Hz swing) and lockstep (achieved rate Hz, missed cycles, the plant's
+state → command latency ms, CPU cores per process, the ratios to the floor, the exit code).
+The ratios to the floor, measured in the same run, are what to compare. docs/benchmarks.md,
+"What tools/benchmark_graph.py measures", defines every figure; the result tables are
+:mod:`graph_report`.
 
 Usage::
 
