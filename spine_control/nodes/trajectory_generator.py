@@ -4,38 +4,13 @@ Publishes ``joint_reference`` (sensor_msgs/JointState: position rad, velocity ra
 joint_1..joint_5, stamp = now on the node clock, which follows ``/clock`` under
 ``use_sim_time``) at ``publish_rate_hz``. The motion comes from the ROS-free core
 (:mod:`spine_control.core.trajectory`); this node only turns messages into core generators and
-samples them.
-
-Inputs (all relative names, QoS :data:`~spine_control.nodes.common.CONTROL_QOS`):
-
-- ``motion_command`` (std_msgs/Float64MultiArray ``[amplitude_rad, frequency_hz,
-  phase_shift_rad, cycles]``): a :class:`~spine_control.core.trajectory.WaveMotion`. Joint k
-  follows ``A·sin(2πf(t − t0) − (k − 1)·φ)``; the envelope ramps up over ``ramp_cycles``
-  periods. ``cycles`` 0 runs until stopped, otherwise the wave ramps down inside the given
-  periods and ends straight. Amplitude 0 means "come to rest smoothly": a running wave ramps
-  its envelope down to straight; any other motion decelerates and holds (like ``~/stop``).
-- ``joint_trajectory`` (trajectory_msgs/JointTrajectory), joint_trajectory_controller topic
-  semantics: replaces the current trajectory; ``header.stamp`` 0 = start now, a future stamp
-  lets the current motion run until then, a past stamp drops the points already due; any joint
-  order; joints not named hold their reference position; points give ``time_from_start``,
-  ``positions`` and optionally ``velocities`` (cubic) and ``accelerations`` (quintic), else
-  linear interpolation (velocity steps at the waypoints, as in JTC). An empty ``points`` list
-  stops (decelerate and hold). A first point at ``time_from_start`` 0 must equal the current
-  reference (it would make the reference jump).
-- ``setpoint`` (sensor_msgs/JointState, ``name`` + ``position``): move smoothly (quintic, peak
-  speed ``setpoint_max_velocity_rad_s``) to the positions and hold. A subset of the joints may
-  be named; the others hold their current reference position. ``velocity``/``effort`` are
-  ignored.
-- ``joint_states``: only the first message is used, as the initial reference (clamped to the
-  range); nothing is published before it (or before the first accepted command, which then
-  starts from straight, zeros).
-- service ``~/stop`` (std_srvs/Trigger): decelerate (``stop_deceleration_rad_s2``) and hold.
-
-Every new motion starts from the current reference state — position and velocity — so the
-reference never steps: a wave requested while the spine moves first decelerates to rest and
-then ramps up. A bad command (NaN, wrong length, unknown joint, beyond ±joint_range_deg,
-frequency out of (0, max_frequency_hz], negative cycles, ...) is refused with a logged reason
-naming the field; the current motion continues. Refusals are counted on ``/diagnostics``.
+samples them. Inputs: ``motion_command`` (``[amplitude_rad, frequency_hz, phase_shift_rad,
+cycles]``, a :class:`~spine_control.core.trajectory.WaveMotion`), ``joint_trajectory``
+(joint_trajectory_controller semantics), ``setpoint`` (positions, rad), the first
+``joint_states`` (the initial reference) and the service ``~/stop``. Every new motion starts
+from the current reference state, so the reference never steps; a bad command is refused
+with a reason naming the field and the current motion continues.
+docs/trajectory_generator.md describes every input and the refusals in full.
 """
 
 from __future__ import annotations
