@@ -27,7 +27,6 @@ from collections.abc import Callable
 from typing import Any
 
 from rcl_interfaces.msg import SetParametersResult
-from rclpy.impl.implementation_singleton import rclpy_implementation as _rclpy
 from rclpy.lifecycle import LifecycleNode, LifecycleState, TransitionCallbackReturn
 from rclpy.parameter import Parameter
 from rosgraph_msgs.msg import Clock as ClockMsg
@@ -576,24 +575,14 @@ examples:
 """
 
 
-def main(args: list[str] | None = None) -> None:
+def main(args: list[str] | None = None) -> int:
     """Run the node; ``args`` is a full argv (program name first), default ``sys.argv``.
 
     Exit code 0 on SIGINT/SIGTERM (after zeroing the currents and disabling the MCU), 2 when
     a parameter is refused at start.
-
-    rclpy's ``spin`` can race its own signal-handler shutdown (``RCLError: ... context is
-    not valid``) after ``run_node`` has already destroyed the node (zeroed, disabled,
-    closed): that is a clean exit too.
     """
-    try:
-        code = run_node(HwBridgeNode, args, HELP_DESCRIPTION, HELP_EPILOG)
-    except _rclpy.RCLError as error:
-        if 'context' not in str(error):
-            raise
-        code = 0
-    sys.exit(code)
+    return run_node(HwBridgeNode, args, HELP_DESCRIPTION, HELP_EPILOG)
 
 
 if __name__ == '__main__':
-    main()
+    raise SystemExit(main())

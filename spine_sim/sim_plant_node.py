@@ -82,7 +82,6 @@ is reset to false with a warning (and refused at run time); its timers use the s
 from __future__ import annotations
 
 import math
-import sys
 import time
 from collections.abc import Sequence
 from typing import Any
@@ -496,13 +495,13 @@ examples:
 """
 
 
-def main(args: list[str] | None = None) -> None:
+def main(args: list[str] | None = None) -> int:
     """Run the node; ``args`` is a full argv (program name first), default ``sys.argv``.
 
     Exit code 0 on SIGINT/SIGTERM, 2 when a parameter is refused at start.
     """
-    sys.exit(run_node(SimPlantNode, args, HELP_DESCRIPTION, HELP_EPILOG))
+    return run_node(SimPlantNode, args, HELP_DESCRIPTION, HELP_EPILOG)
 
 
 if __name__ == '__main__':
-    main()
+    raise SystemExit(main())

@@ -247,7 +247,8 @@ def _add_report_command(commands: Any) -> None:
     report.add_subcommand(commands)
 
 
-def main(args: Sequence[str] | None = None) -> int:
+def main(args: list[str] | None = None) -> int:
+    """Entry point of ``spine_analyze``; returns the exit code."""
     options = build_parser().parse_args(args)
     try:
         params = load_spine_params(options.model_file)
@@ -291,4 +292,4 @@ def main(args: Sequence[str] | None = None) -> int:
 
 
 if __name__ == '__main__':
-    sys.exit(main())
+    raise SystemExit(main())

@@ -164,7 +164,7 @@ def graph_config(options: argparse.Namespace) -> GraphConfig:
     )
 
 
-def main(args: Sequence[str] | None = None) -> int:
+def main(args: list[str] | None = None) -> int:
     """Entry point of ``spine_demo``."""
     os.environ.setdefault(DISCOVERY_RANGE_VARIABLE, DEFAULT_DISCOVERY_RANGE)  # and its observer
     parser = build_parser()
@@ -217,4 +217,4 @@ def main(args: Sequence[str] | None = None) -> int:
 
 
 if __name__ == '__main__':
-    sys.exit(main())
+    raise SystemExit(main())

@@ -165,15 +165,34 @@ def run_node(
 ) -> int:
     """The shared ``main`` of the spine nodes; returns the process exit code.
 
-    Parses ``--help`` and ``--executor`` (one of :data:`EXECUTORS`, default
-    :data:`DEFAULT_EXECUTOR`) with argparse before ROS starts (everything else goes to rclpy),
-    builds the node with ``factory``, spins until SIGINT/SIGTERM (:class:`ShutdownRequest`)
-    and shuts down cleanly (exit 0). Exit code 2, with the reason on stderr: an option this
-    executable does not know (ROS arguments belong after ``--ros-args``), a ``--params-file``
-    that is missing or not valid YAML, ROS arguments rcl refuses, a parameter refused at
-    start (out of range, wrong length, unreadable file). Keys of a parameter file that name
-    this node but match none of its parameters are warned about.
+    ``args`` is a full argv (program name first), default ``sys.argv``. Parses ``--help`` and
+    ``--executor`` (one of :data:`EXECUTORS`, default :data:`DEFAULT_EXECUTOR`) with argparse
+    before ROS starts (everything else goes to rclpy), builds the node with ``factory``, spins
+    until SIGINT/SIGTERM (:class:`ShutdownRequest`) and shuts down cleanly (exit 0). Exit code
+    2, with the reason on stderr: an option this executable does not know (ROS arguments
+    belong after ``--ros-args``), a ``--params-file`` that is missing or not valid YAML, ROS
+    arguments rcl refuses, a parameter refused at start (out of range, wrong length,
+    unreadable file). Keys of a parameter file that name this node but match none of its
+    parameters are warned about. rclpy's spin can race its own shutdown (``RCLError: ...
+    context is not valid``) after the node has been destroyed: a clean exit (0) too.
     """
+    from rclpy.impl.implementation_singleton import rclpy_implementation
+
+    try:
+        return _run_node(factory, args, description, epilog)
+    except rclpy_implementation.RCLError as error:
+        if 'context' not in str(error):
+            raise
+        return 0
+
+
+def _run_node(
+    factory: Callable[[], Node],
+    args: Sequence[str] | None,
+    description: str,
+    epilog: str,
+) -> int:
+    """:func:`run_node` without its handling of the shutdown race."""
     import argparse
     import sys
 

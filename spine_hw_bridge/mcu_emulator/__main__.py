@@ -1,8 +1,6 @@
 """``python -m spine_hw_bridge.mcu_emulator``: the ``mcu_emulator`` executable."""
 
-import sys
-
 from spine_hw_bridge.mcu_emulator.cli import main
 
 if __name__ == '__main__':
-    sys.exit(main())
+    raise SystemExit(main())

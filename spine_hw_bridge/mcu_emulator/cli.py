@@ -214,24 +214,26 @@ def _summary(stats: dict[str, Any]) -> str:
     return 'mcu_emulator: summary ' + ' '.join(f'{k}={stats[k]}' for k in keys)
 
 
-def main(argv: list[str] | None = None) -> int:
-    """Entry point of ``mcu_emulator``; returns the exit code."""
+def main(args: list[str] | None = None) -> int:
+    """Entry point of ``mcu_emulator``; ``args`` without the program name (default
+    ``sys.argv[1:]``); returns the exit code."""
     parser = build_parser()
-    args = parser.parse_args(argv)
-    if args.reconnect_after is not None and args.disconnect_after is None:
+    options = parser.parse_args(args)
+    if options.reconnect_after is not None and options.disconnect_after is None:
         parser.error('--reconnect-after needs --disconnect-after')
-    if args.link and args.tcp is not None:
+    if options.link and options.tcp is not None:
         parser.error('--link applies to --pty only')
-    if args.jitter_ms > args.latency_ms:
-        parser.error(f'--jitter-ms {args.jitter_ms:g} exceeds --latency-ms {args.latency_ms:g}')
+    if options.jitter_ms > options.latency_ms:
+        parser.error(f'--jitter-ms {options.jitter_ms:g} exceeds '
+                     f'--latency-ms {options.latency_ms:g}')
     try:
-        runner = _build(args)
+        runner = _build(options)
     except (OSError, ValueError) as error:
         print(f'mcu_emulator: {error}', file=sys.stderr)
         return 2
     signal.signal(signal.SIGINT, runner.request_stop)
     signal.signal(signal.SIGTERM, runner.request_stop)
-    if args.realtime:
+    if options.realtime:
         print(f'mcu_emulator: scheduling: {raise_priority()}', file=sys.stderr, flush=True)
     try:
         runner.run()
@@ -249,4 +251,4 @@ def main(argv: list[str] | None = None) -> int:
 
 
 if __name__ == '__main__':
-    sys.exit(main())
+    raise SystemExit(main())
