@@ -41,6 +41,7 @@ from spine_control.core.actuator import (
 from spine_control.core.cdr import encode_clock
 from spine_control.core.filters import VelocityFilter
 from spine_control.core.parameter_spec import render_help
+from spine_control.core.stamps import NS_PER_S
 from spine_control.nodes.common import (
     CLOCK_QOS,
     COIL_LABELS,
@@ -87,7 +88,6 @@ from spine_hw_bridge.protocol import (
 )
 from spine_hw_bridge.serial_link import LinkEvent, SerialLink
 from spine_hw_bridge.timing import (
-    NS_PER_S,
     LoopLatency,
     McuClock,
     PlayoutStep,

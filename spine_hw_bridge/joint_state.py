@@ -10,9 +10,10 @@ from collections.abc import Callable, Sequence
 
 from spine_control.core.cdr import Float64MultiArrayCodec, JointStateCodec
 from spine_control.core.params import N_COILS, N_JOINTS
+from spine_control.core.stamps import NS_PER_S
 from spine_hw_bridge.bridge_status import BridgeStatus
 from spine_hw_bridge.protocol import EncoderCalibration, State
-from spine_hw_bridge.timing import NS_PER_S, LoopLatency
+from spine_hw_bridge.timing import LoopLatency
 
 STAMP_MEMORY = 512
 """Published states whose MCU time the bridge remembers, to time the commands answering them."""

@@ -11,7 +11,8 @@ import time
 
 import numpy as np
 
-NS_PER_S = 1_000_000_000
+from spine_control.core.stamps import NS_PER_S
+
 SEQ_MODULUS = 1 << 16
 """Host and MCU sequence numbers are u16 and wrap (protocol §5)."""
 LATENCY_WINDOW = 20_000

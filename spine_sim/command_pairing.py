@@ -30,7 +30,8 @@ import numpy as np
 from spine_control.core.allocation import COIL_LAYOUT, both_coils_text
 from spine_control.core.errors import MessageError
 from spine_control.core.params import N_COILS
-from spine_sim.pacing import NS_PER_S, SimClock
+from spine_control.core.stamps import NS_PER_S
+from spine_sim.pacing import SimClock
 
 CURRENT_TOLERANCE_A = 1e-9
 """Slack on the current limit so that a set-point clamped to exactly the limit passes."""

@@ -12,8 +12,8 @@ stay on the wall clock.
 from __future__ import annotations
 
 from spine_control.core.params import ConfigError
+from spine_control.core.stamps import NS_PER_S
 
-NS_PER_S = 1_000_000_000
 MAX_CATCH_UP_STEPS = 10
 """Paced mode: most steps one late timer tick may take to catch up with wall time."""
 

@@ -100,6 +100,7 @@ from spine_control.core.actuator import TorqueMap
 from spine_control.core.cdr import Float64MultiArrayCodec, JointStateCodec, encode_clock
 from spine_control.core.parameter_spec import render_help
 from spine_control.core.params import N_JOINTS, ConfigError, SpineParams, load_spine_params
+from spine_control.core.stamps import NS_PER_S
 from spine_control.nodes.common import (
     CLOCK_QOS,
     COIL_LABELS,
@@ -120,7 +121,7 @@ from spine_control.nodes.parameters import (
     load_torque_map,
 )
 from spine_sim.command_pairing import CommandPairing
-from spine_sim.pacing import NS_PER_S, SimClock, steps_per_period
+from spine_sim.pacing import SimClock, steps_per_period
 from spine_sim.plant import PlantMeasurement, SpinePlant
 from spine_sim.plant_config import PlantConfig, plant_config_from_mapping
 from spine_sim.plant_events import PlantEvents

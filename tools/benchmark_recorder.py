@@ -56,6 +56,7 @@ import numpy as np
 ROOT = Path(__file__).resolve().parent.parent
 sys.path.insert(0, str(ROOT))
 
+from spine_control.core.stamps import stamp_to_seconds  # noqa: E402
 from spine_control.launch.config import GraphConfig  # noqa: E402
 from spine_control.launch.graph import SpineGraph  # noqa: E402
 from spine_control.launch.probe import GraphProbe  # noqa: E402
@@ -212,7 +213,7 @@ class _SimClock:
             probe.executor.spin_once(timeout_sec=0.1)
 
     def _on_state(self, msg: Any) -> None:
-        self.t = msg.header.stamp.sec + msg.header.stamp.nanosec * 1e-9
+        self.t = stamp_to_seconds(msg.header.stamp)
 
     def now_s(self) -> float:
         return self.t

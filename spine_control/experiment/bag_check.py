@@ -13,6 +13,7 @@ from typing import Any
 import numpy as np
 
 from spine_control.core import metrics
+from spine_control.core.stamps import stamp_to_seconds
 from spine_control.experiment.observer import GraphRecorder
 
 DEFAULT_BAG = Path('output/demo_bag')
@@ -155,12 +156,12 @@ def read_state_stamps(bag: Path, topic: str) -> np.ndarray:
     from rosbags.rosbag2 import Reader
     from rosbags.typesys import Stores, get_typestore
 
-    from spine_control.recording.reader import deserialize, header_stamp_s
+    from spine_control.recording.reader import deserialize
 
     typestore = get_typestore(Stores.ROS2_JAZZY)
     with Reader(bag) as reader:
         connections = [c for c in reader.connections if c.topic == topic]
-        stamps = [header_stamp_s(deserialize(typestore, raw, c.msgtype).header)
+        stamps = [stamp_to_seconds(deserialize(typestore, raw, c.msgtype).header.stamp)
                   for c, _, raw in reader.messages(connections=connections)]
     return np.sort(np.array(stamps, dtype=float))
 

@@ -26,6 +26,7 @@ from spine_control.core.cdr import (
 )
 from spine_control.core.errors import MessageError
 from spine_control.core.params import N_JOINTS
+from spine_control.core.stamps import NS_PER_S, stamp_to_seconds
 
 JOINT_NAMES: tuple[str, ...] = tuple(f'joint_{index}' for index in range(1, N_JOINTS + 1))
 """Actuated joints, bottom to top, in the order of every array on the wire."""
@@ -192,12 +193,12 @@ class JointSample(NamedTuple):
     @property
     def stamp_s(self) -> float:
         """header.stamp as float seconds."""
-        return self.sec + self.nanosec * 1e-9
+        return stamp_to_seconds(self)
 
     @property
     def stamp_ns(self) -> int:
         """header.stamp as integer nanoseconds."""
-        return self.sec * 1_000_000_000 + self.nanosec
+        return self.sec * NS_PER_S + self.nanosec
 
 
 def _check_finite(values: tuple[float, ...], field: str) -> None:
@@ -315,6 +316,3 @@ class ArrayReader:
         return values
 
 
-def stamp_to_seconds(stamp: Any) -> float:
-    """A builtin_interfaces/Time as float seconds."""
-    return stamp.sec + stamp.nanosec * 1e-9

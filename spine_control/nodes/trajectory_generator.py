@@ -65,6 +65,7 @@ from spine_control.core.motion_commands import (  # noqa: F401 - BACKWARD_RUN st
 )
 from spine_control.core.parameter_spec import render_help
 from spine_control.core.params import N_JOINTS
+from spine_control.core.stamps import stamp_to_seconds
 from spine_control.core.trajectory import (
     SetpointMove,
     Trajectory,
@@ -82,7 +83,6 @@ from spine_control.nodes.common import (
     MessageError,
     finite_vector,
     joint_state_to_arrays,
-    stamp_to_seconds,
 )
 from spine_control.nodes.executors import run_node
 from spine_control.nodes.health import Diagnostics, RefusalLog
@@ -393,7 +393,7 @@ class TrajectoryGeneratorNode(Node):
         waypoints: list[Waypoint] = []
         for i, point in enumerate(msg.points):
             field = f'points[{i}]'
-            tfs = point.time_from_start.sec + point.time_from_start.nanosec * 1e-9
+            tfs = stamp_to_seconds(point.time_from_start)
             positions = current.positions.copy()
             positions[index] = finite_vector(point.positions, len(names), f'{field}.positions')
             self._check_positions(positions, f'{field}.positions', JOINT_NAMES)

@@ -53,6 +53,7 @@ import numpy as np
 
 from spine_control.core.allocation import COIL_LAYOUT
 from spine_control.core.params import N_COILS, N_JOINTS
+from spine_control.core.stamps import stamp_to_seconds
 from spine_control.recording.run_data import (
     DEFAULT_NAMESPACE,
     DIAGNOSTICS_TOPIC,
@@ -121,11 +122,6 @@ class ProgressBar:
 
 
 # --------------------------------------------------------------------------- loading
-
-
-def header_stamp_s(header: Any) -> float:
-    """A message header's stamp (builtin_interfaces/Time) as float seconds."""
-    return float(header.stamp.sec) + float(header.stamp.nanosec) * 1e-9
 
 
 def _level(value: Any) -> int:
@@ -214,7 +210,7 @@ def _command(msg: Any, names: Sequence[str], *,
     if effort is None:
         return None
     stamp = msg.header.stamp
-    answered = header_stamp_s(msg.header) if stamp.sec or stamp.nanosec else math.nan
+    answered = stamp_to_seconds(msg.header.stamp) if stamp.sec or stamp.nanosec else math.nan
     if not angles:
         return answered, effort, []
     return answered, effort, _named_vector(msg.name, msg.position, names) or [math.nan] * len(
@@ -333,10 +329,11 @@ def _read(
                 ok = False
             elif key == 'states':
                 effort = _named_vector(msg.name, msg.effort) or [math.nan] * N_JOINTS
-                states.append((log_time, header_stamp_s(msg.header), position, velocity, effort))
+                states.append((log_time, stamp_to_seconds(msg.header.stamp), position, velocity,
+                               effort))
             else:
                 velocity = [0.0 if math.isnan(v) else v for v in velocity]
-                refs.append((header_stamp_s(msg.header), position, velocity))
+                refs.append((stamp_to_seconds(msg.header.stamp), position, velocity))
         elif key == 'diagnostics':
             for status in msg.status:
                 diagnostics.append((log_time, _level(status.level), str(status.name),
