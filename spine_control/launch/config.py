@@ -11,6 +11,7 @@ from pathlib import Path
 from typing import Any, Literal
 
 from spine_control.core.params_file import node_pattern_matches, read_params_file
+from spine_control.core.time_scale import check_time_scale
 
 NODE_MODULES: dict[str, str] = {
     'trajectory_generator': 'spine_control.nodes.trajectory_generator',
@@ -101,10 +102,6 @@ def format_parameter(value: ParameterValue) -> str:
         return value if safe and value not in ('true', 'false') else repr(value)
     return '[' + ', '.join(format_parameter(item) for item in value) + ']'
 
-
-MIN_TIME_SCALE = 0.05
-"""Slowest ``--time-scale`` (``mcu_emulator``'s own limit, not imported: ``--help`` stays
-light)."""
 
 STALE_INPUT_MCU_S = 0.05
 """The nodes' declared default of the timeouts a slowed emulator stretches, s (used when no
@@ -199,8 +196,7 @@ class GraphConfig:
         if self.hardware and self.mode == 'lockstep':
             raise ValueError('mode: lockstep needs sim_plant (the MCU runs on its own clock); '
                              'with --emulator, --time-scale F slows the emulated MCU instead')
-        if not MIN_TIME_SCALE <= self.time_scale <= 1.0:
-            raise ValueError(f'time_scale: {self.time_scale!r} is outside [{MIN_TIME_SCALE}, 1]')
+        check_time_scale(self.time_scale)
         if self.time_scale != 1.0 and not self.emulator:
             raise ValueError('time_scale: only with --emulator (it slows the emulated MCU)')
         if not self.nodes:

@@ -91,6 +91,7 @@ calibration files).
 
 from __future__ import annotations
 
+from spine_control.core.time_scale import MIN_TIME_SCALE
 from spine_hw_bridge.mcu_emulator.cli import build_parser, load_calibrations, main, raise_priority
 from spine_hw_bridge.mcu_emulator.firmware import McuFirmware
 from spine_hw_bridge.mcu_emulator.link_faults import (
@@ -108,7 +109,6 @@ from spine_hw_bridge.mcu_emulator.settings import (
     DEFAULT_ENCODER_NOISE_COUNTS,
     LISTEN_PREFIX,
     MAX_CATCH_UP_S,
-    MIN_TIME_SCALE,
     PLANT_COILS,
     PLANT_JOINTS,
     STATS_PERIOD_S,

@@ -14,6 +14,7 @@ import sys
 from pathlib import Path
 from typing import Any
 
+from spine_control.core.time_scale import MIN_TIME_SCALE
 from spine_hw_bridge.mcu_emulator.firmware import FirmwareOptions, McuFirmware
 from spine_hw_bridge.mcu_emulator.link_faults import FaultInjector
 from spine_hw_bridge.mcu_emulator.plant_access import make_default_plant
@@ -22,7 +23,6 @@ from spine_hw_bridge.mcu_emulator.settings import (
     DEFAULT_BUS_VOLTAGE_V,
     DEFAULT_ENCODER_NOISE_COUNTS,
     LISTEN_PREFIX,
-    MIN_TIME_SCALE,
     STATS_PERIOD_S,
     STOP_DRAIN_S,
 )

@@ -13,6 +13,7 @@ from collections import Counter
 from pathlib import Path
 from typing import Any
 
+from spine_control.core.time_scale import check_time_scale
 from spine_hw_bridge.mcu_emulator.firmware import McuFirmware
 from spine_hw_bridge.mcu_emulator.link_faults import (
     FaultInjector,
@@ -22,7 +23,6 @@ from spine_hw_bridge.mcu_emulator.link_faults import (
 )
 from spine_hw_bridge.mcu_emulator.settings import (
     LISTEN_PREFIX,
-    MIN_TIME_SCALE,
     STATS_PERIOD_S,
     STOP_DRAIN_S,
 )
@@ -60,8 +60,7 @@ class EmulatorRunner:
                  reconnect_after_s: float | None = None, duration_s: float | None = None,
                  stats_file: str | None = None, baud: float | None = None,
                  time_scale: float = 1.0) -> None:
-        if not MIN_TIME_SCALE <= time_scale <= 1.0:
-            raise ValueError(f'time_scale: {time_scale!r} is outside [{MIN_TIME_SCALE}, 1]')
+        check_time_scale(time_scale)
         self.firmware = firmware
         self.time_scale = float(time_scale)
         self.baud = baud

@@ -29,9 +29,6 @@ STOP_DRAIN_S = 0.5
 (``--latency-ms``, ``--baud``, a full port) to be written and for the client to read them, s:
 closing a pty master discards whatever the slave has not read yet."""
 
-MIN_TIME_SCALE = 0.05
-"""Slowest ``--time-scale``: 1 MCU second per 20 wall seconds."""
-
 TX_BUFFER_LIMIT = 65536
 """Largest backlog of unwritten bytes a transport keeps; older whole frames are dropped, B."""
 
