@@ -4,12 +4,13 @@ Part of :mod:`spine_hw_bridge.mcu_emulator` (its docstring describes the whole e
 
 from __future__ import annotations
 
+from spine_control.core.params import N_COILS, N_JOINTS
 from spine_hw_bridge.protocol import FaultFlags
 
-PLANT_COILS = 10
+PLANT_COILS = N_COILS
 """Coils the plant models (modules 1..5); wire channels 10 and 11 (module 6) have none."""
 
-PLANT_JOINTS = 5
+PLANT_JOINTS = N_JOINTS
 """Joints the plant models; joint 6 is welded at 0 rad."""
 
 DEFAULT_ENCODER_NOISE_COUNTS = 2.0
