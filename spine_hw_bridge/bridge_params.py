@@ -27,6 +27,8 @@ RUNTIME_PARAMETERS = frozenset(
 """Parameters applied at once; every other one takes effect at the next configure."""
 
 P = ParameterSpec
+_CALIBRATION = EncoderCalibration()
+"""The encoder calibration defaults (one home: :class:`EncoderCalibration`)."""
 
 HW_BRIDGE: tuple[ParameterSpec, ...] = (
     P('port', '/dev/ttyACM0', 'serial device path, pty path or pyserial URL '
@@ -58,11 +60,11 @@ HW_BRIDGE: tuple[ParameterSpec, ...] = (
       value_range=(1, 2000)),
     P('heartbeat_rate_hz', 10.0, 'HEARTBEAT rate for the round-trip latency, '
       'Hz (0 = off); read at configure', value_range=(0.0, 1000.0)),
-    P('encoder_offset', [2048.0] * N_JOINTS, 'joint 1..5 encoder counts at '
+    P('encoder_offset', [_CALIBRATION.offset] * N_JOINTS, 'joint 1..5 encoder counts at '
       'θ = 0, ADC counts', value_range=(1.0, 4094.0), length=N_JOINTS),
-    P('encoder_amplitude', [1800.0] * N_JOINTS, 'joint 1..5 encoder peak '
+    P('encoder_amplitude', [_CALIBRATION.amplitude] * N_JOINTS, 'joint 1..5 encoder peak '
       'deviation from offset, ADC counts', value_range=(1.0, 2047.0), length=N_JOINTS),
-    P('encoder_gain', [10.0] * N_JOINTS, 'joint 1..5 electrical rad per joint '
+    P('encoder_gain', [_CALIBRATION.gain] * N_JOINTS, 'joint 1..5 electrical rad per joint '
       'rad (counts = offset + amplitude·sin(gain·θ))',
       value_range=(0.01, 1000.0), length=N_JOINTS),
     P('velocity_cutoff_hz', 100.0, 'cutoff of the low-pass filtered finite-'
