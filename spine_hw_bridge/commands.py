@@ -7,8 +7,7 @@ from __future__ import annotations
 import math
 from collections.abc import Sequence
 
-from spine_control.core.allocation import COIL_LAYOUT
-from spine_control.core.errors import MessageError
+from spine_control.core.coil_commands import coil_currents
 from spine_control.core.params import N_COILS
 from spine_hw_bridge.protocol import NUM_COILS, FaultFlags, Setpoint
 
@@ -27,19 +26,7 @@ def parse_current_command(data: Sequence[float], limit_a: float) -> tuple[list[f
         MessageError: naming the element (index and coil label) that is missing, not
             finite or negative.
     """
-    if len(data) != N_COILS:
-        raise MessageError(
-            f'effort: expected {N_COILS} coil currents ({",".join(COIL_LAYOUT)}), '
-            f'got {len(data)}')
-    currents = [float(value) for value in data]
-    if min(currents) < 0.0 or not math.isfinite(sum(currents)):
-        for index, value in enumerate(currents):
-            where = f'effort[{index}] ({COIL_LAYOUT[index]})'
-            if not math.isfinite(value):
-                raise MessageError(f'{where}: not a finite number ({value})')
-            if value < 0.0:
-                raise MessageError(f'{where}: negative current {value:g} A (set-points are '
-                                   'magnitudes; coil 1 pushes positive, coil 2 negative)')
+    currents = coil_currents(data)
     if max(currents) <= limit_a:
         return currents, 0
     clamped = sum(1 for value in currents if value > limit_a)

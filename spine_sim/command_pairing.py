@@ -27,7 +27,8 @@ from collections.abc import Sequence
 
 import numpy as np
 
-from spine_control.core.allocation import COIL_LAYOUT, both_coils_text
+from spine_control.core.allocation import both_coils_text
+from spine_control.core.coil_commands import coil_currents
 from spine_control.core.errors import MessageError
 from spine_control.core.params import N_COILS
 from spine_control.core.stamps import NS_PER_S
@@ -49,26 +50,7 @@ def parse_current_command(data: Sequence[float], limit_a: float) -> list[float]:
         MessageError: naming the element (index and coil label) that is missing, not
             finite, negative or above ``limit_a``.
     """
-    if len(data) != N_COILS:
-        raise MessageError(
-            f'effort: expected {N_COILS} coil currents ({",".join(COIL_LAYOUT)}), '
-            f'got {len(data)}')
-    currents = [float(value) for value in data]
-    ceiling = limit_a + CURRENT_TOLERANCE_A
-    if min(currents) >= 0.0 and max(currents) <= ceiling and math.isfinite(sum(currents)):
-        return currents
-    for index, value in enumerate(currents):
-        where = f'effort[{index}] ({COIL_LAYOUT[index]})'
-        if not math.isfinite(value):
-            raise MessageError(f'{where}: not a finite number ({value})')
-        if value < 0.0:
-            raise MessageError(
-                f'{where}: negative current {value:g} A (set-points are magnitudes; '
-                'coil 1 pushes positive, coil 2 negative)'
-            )
-        if value > ceiling:
-            raise MessageError(f'{where}: {value:g} A above the {limit_a:g} A limit')
-    return currents
+    return coil_currents(data, limit_a=limit_a, tolerance_a=CURRENT_TOLERANCE_A)
 
 
 def _p90(values: deque) -> float:
