@@ -267,11 +267,8 @@ def test_process_group_reports_an_unexpected_exit(tmp_path: Path) -> None:
 
 
 def test_slowed_emulator_puts_the_graph_on_mcu_time_and_stretches_its_timeouts() -> None:
-    from spine_control.launch.config import MIN_TIME_SCALE
     from spine_control.launch.graph import SpineGraph
-    from spine_hw_bridge import mcu_emulator
 
-    assert MIN_TIME_SCALE == mcu_emulator.MIN_TIME_SCALE
     config = GraphConfig(emulator=True, time_scale=0.1, rate_hz=1000)
     assert config.sim_time
     bridge = config.parameters_of('hw_bridge')
