@@ -18,7 +18,6 @@ docs/sim_plant.md describes the topics, the time, the modes and the latency in f
 from __future__ import annotations
 
 import math
-import sys
 import time
 from collections.abc import Sequence
 from typing import Any
@@ -37,6 +36,7 @@ from spine_control.core.actuator import TorqueMap
 from spine_control.core.cdr import Float64MultiArrayCodec, JointStateCodec, encode_clock
 from spine_control.core.parameter_spec import render_help
 from spine_control.core.params import N_JOINTS, ConfigError, SpineParams, load_spine_params
+from spine_control.core.stamps import NS_PER_S
 from spine_control.nodes.common import (
     CLOCK_QOS,
     COIL_LABELS,
@@ -57,7 +57,7 @@ from spine_control.nodes.parameters import (
     load_torque_map,
 )
 from spine_sim.command_pairing import CommandPairing
-from spine_sim.pacing import NS_PER_S, SimClock, steps_per_period
+from spine_sim.pacing import SimClock, steps_per_period
 from spine_sim.plant import PlantMeasurement, SpinePlant
 from spine_sim.plant_config import PlantConfig, plant_config_from_mapping
 from spine_sim.plant_events import PlantEvents
@@ -432,13 +432,13 @@ examples:
 """
 
 
-def main(args: list[str] | None = None) -> None:
+def main(args: list[str] | None = None) -> int:
     """Run the node; ``args`` is a full argv (program name first), default ``sys.argv``.
 
     Exit code 0 on SIGINT/SIGTERM, 2 when a parameter is refused at start.
     """
-    sys.exit(run_node(SimPlantNode, args, HELP_DESCRIPTION, HELP_EPILOG))
+    return run_node(SimPlantNode, args, HELP_DESCRIPTION, HELP_EPILOG)
 
 
 if __name__ == '__main__':
-    main()
+    raise SystemExit(main())

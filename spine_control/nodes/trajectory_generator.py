@@ -40,6 +40,7 @@ from spine_control.core.motion_commands import (
 )
 from spine_control.core.parameter_spec import render_help
 from spine_control.core.params import N_JOINTS
+from spine_control.core.stamps import stamp_to_seconds
 from spine_control.core.trajectory import (
     SetpointMove,
     Trajectory,
@@ -55,7 +56,6 @@ from spine_control.nodes.common import (
     JointStateReader,
     finite_vector,
     joint_state_to_arrays,
-    stamp_to_seconds,
 )
 from spine_control.nodes.executors import run_node
 from spine_control.nodes.health import Diagnostics, RefusalLog
@@ -366,7 +366,7 @@ class TrajectoryGeneratorNode(Node):
         waypoints: list[Waypoint] = []
         for i, point in enumerate(msg.points):
             field = f'points[{i}]'
-            tfs = point.time_from_start.sec + point.time_from_start.nanosec * 1e-9
+            tfs = stamp_to_seconds(point.time_from_start)
             positions = current.positions.copy()
             positions[index] = finite_vector(point.positions, len(names), f'{field}.positions')
             self._check_positions(positions, f'{field}.positions', JOINT_NAMES)

@@ -4,12 +4,13 @@ Part of :mod:`spine_hw_bridge.mcu_emulator` (its docstring describes the whole e
 
 from __future__ import annotations
 
+from spine_control.core.params import N_COILS, N_JOINTS
 from spine_hw_bridge.protocol import FaultFlags
 
-PLANT_COILS = 10
+PLANT_COILS = N_COILS
 """Coils the plant models (modules 1..5); wire channels 10 and 11 (module 6) have none."""
 
-PLANT_JOINTS = 5
+PLANT_JOINTS = N_JOINTS
 """Joints the plant models; joint 6 is welded at 0 rad."""
 
 DEFAULT_ENCODER_NOISE_COUNTS = 2.0
@@ -28,9 +29,6 @@ STOP_DRAIN_S = 0.5
 """At a normal exit (signal, ``--duration``), the longest wait for the frames still queued
 (``--latency-ms``, ``--baud``, a full port) to be written and for the client to read them, s:
 closing a pty master discards whatever the slave has not read yet."""
-
-MIN_TIME_SCALE = 0.05
-"""Slowest ``--time-scale``: 1 MCU second per 20 wall seconds."""
 
 TX_BUFFER_LIMIT = 65536
 """Largest backlog of unwritten bytes a transport keeps; older whole frames are dropped, B."""
