@@ -39,6 +39,7 @@ from spine_control.core.actuator import (
     scalar_coil_torques,
 )
 from spine_control.core.cdr import encode_clock
+from spine_control.core.errors import MessageError
 from spine_control.core.filters import VelocityFilter
 from spine_control.core.parameter_spec import render_help
 from spine_control.core.stamps import NS_PER_S
@@ -50,7 +51,6 @@ from spine_control.nodes.common import (
     NEWEST_QOS,
     STREAM_QOS,
     JointStateReader,
-    MessageError,
 )
 from spine_control.nodes.executors import run_node
 from spine_control.nodes.health import Diagnostics, steady_clock

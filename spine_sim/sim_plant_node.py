@@ -34,6 +34,7 @@ from std_srvs.srv import Trigger
 
 from spine_control.core.actuator import TorqueMap
 from spine_control.core.cdr import Float64MultiArrayCodec, JointStateCodec, encode_clock
+from spine_control.core.errors import MessageError
 from spine_control.core.parameter_spec import render_help
 from spine_control.core.params import N_JOINTS, ConfigError, SpineParams, load_spine_params
 from spine_control.core.stamps import NS_PER_S
@@ -46,7 +47,6 @@ from spine_control.nodes.common import (
     NEWEST_QOS,
     STREAM_QOS,
     JointStateReader,
-    MessageError,
 )
 from spine_control.nodes.executors import run_node
 from spine_control.nodes.health import Diagnostics, steady_clock

@@ -132,7 +132,7 @@ class GraphRecorder:
 
     def _read(self, reader: Any, data: bytes, topic: str) -> Any:
         """``reader.read(data)``, or None (counted in :attr:`refused`) when it refuses."""
-        from spine_control.nodes.common import MessageError
+        from spine_control.core.errors import MessageError
 
         try:
             return reader.read(data)

@@ -56,6 +56,7 @@ from rclpy.qos import QoSProfile, ReliabilityPolicy
 from sensor_msgs.msg import JointState
 from std_msgs.msg import Float64MultiArray, String
 
+from spine_control.core.errors import MessageError
 from spine_control.core.parameter_spec import render_help
 from spine_control.nodes.common import (
     COIL_LABELS,
@@ -64,7 +65,6 @@ from spine_control.nodes.common import (
     ArrayReader,
     JointSample,
     JointStateReader,
-    MessageError,
 )
 from spine_control.nodes.executors import run_node
 from spine_control.nodes.health import steady_clock
