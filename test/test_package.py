@@ -92,3 +92,18 @@ def test_ros2_run_finds_and_runs_each_executable(install_tree, name, monkeypatch
                             capture_output=True, text=True, timeout=60, check=False)
     assert result.returncode == 0, result.stderr
     assert 'usage' in result.stdout.lower()
+
+
+@pytest.mark.parametrize('module', [
+    'spine_control.nodes.bag_recorder', 'spine_control.nodes.robot_description',
+    'spine_control.nodes.spine_viewer', 'spine_control.nodes.current_allocator',
+    'spine_control.nodes.trajectory_generator', 'spine_control.nodes.parameter_tables',
+])
+def test_nodes_without_the_prediction_start_without_numba(module):
+    """Only the nodes that run compiled kernels (joint_controller's prediction, the plant,
+    the emulator) import numba: it costs the others ~0.4 s of start-up, which a recorder
+    started just before a motion turns into a late first message."""
+    code = f'import sys, {module}; print("numba" in sys.modules)'
+    result = subprocess.run([sys.executable, '-c', code], capture_output=True, text=True,
+                            timeout=60, check=True)
+    assert result.stdout.strip() == 'False', f'{module} imports numba'

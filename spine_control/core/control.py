@@ -38,6 +38,11 @@ FloatArray = NDArray[np.float64]
 DEFAULT_TORQUE_LIMIT_NM = 1.5
 """Actuator torque limit of the paper (Sec. II-D), N·m."""
 
+MAX_HORIZON_S = 0.1
+"""Longest loop latency the delay compensation accepts, s (a longer one is clamped to it);
+here, not in :mod:`~spine_control.core.prediction`, so the parameter tables can state it
+without importing the compiled prediction."""
+
 
 @runtime_checkable
 class DynamicsModel(Protocol):

@@ -49,14 +49,12 @@ import numpy as np
 from spine_control.core import kernels
 from spine_control.core.actuator import TorqueMap, scalar_unit_current_torques
 from spine_control.core.allocation import allocate_currents
+from spine_control.core.control import MAX_HORIZON_S
 from spine_control.core.params import N_COILS, N_JOINTS, SpineParams
 from spine_control.core.reluctance import ReluctanceModel
 
 DEFAULT_SUBSTEP_S = 5e-4
 """Longest integration sub-step of the prediction, s."""
-
-MAX_HORIZON_S = 0.1
-"""Longest latency the compensator accepts, s (a longer one is clamped to it)."""
 
 MAX_GAP_S = 0.05
 """States further apart than this (or not after the last one) restart the observer from the

@@ -31,6 +31,7 @@ from std_msgs.msg import Float64
 from spine_control.core.cdr import JointStateCodec, JointStateData, encode_joint_state
 from spine_control.core.control import (
     DYNAMICS_MODELS,
+    MAX_HORIZON_S,
     ControlOptions,
     Gains,
     JointController,
@@ -39,7 +40,7 @@ from spine_control.core.control import (
 from spine_control.core.input_health import StaleInput, ZeroOutputSince
 from spine_control.core.parameter_spec import list_lengths, list_ranges, render_help
 from spine_control.core.params import N_JOINTS, ConfigError, load_spine_params
-from spine_control.core.prediction import MAX_HORIZON_S, DelayCompensator
+from spine_control.core.prediction import DelayCompensator
 from spine_control.core.reference import LoopPeriod, ReferenceTrack, ReferenceWait, clock_mismatch
 from spine_control.nodes.common import (
     CONTROL_QOS,

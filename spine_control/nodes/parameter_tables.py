@@ -9,10 +9,9 @@ import rclpy (a launcher or a test can read the tables without starting ROS).
 
 from __future__ import annotations
 
-from spine_control.core.control import DEFAULT_GAINS, DEFAULT_TORQUE_LIMIT_NM
+from spine_control.core.control import DEFAULT_GAINS, DEFAULT_TORQUE_LIMIT_NM, MAX_HORIZON_S
 from spine_control.core.parameter_spec import ParameterSpec
 from spine_control.core.params import N_JOINTS
-from spine_control.core.prediction import MAX_HORIZON_S
 from spine_control.viewer.payloads import DEFAULT_RATE_HZ, MAX_RATE_HZ, MIN_RATE_HZ
 
 P = ParameterSpec
