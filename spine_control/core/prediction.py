@@ -2,41 +2,20 @@
 
 A command computed from the state measured at ``t_s`` acts on the spine only from
 ``t_s + L``, the loop latency (the controller, the allocator, the transport and the plant's
-or MCU's next step). The joint controller therefore controls the state *predicted* for
-``t_s + L``: :class:`DelayCompensator` integrates the exact chain (the controller's model,
-with the top I-core) from an estimate of the state at ``t_s`` over the commands still in
-flight, each acting from its state's stamp + ``L`` until the next one, as the plant applies
-them.
-
-The actuator torque of a command is evaluated at the *predicted* angle from the full torque
-map, ``τ = τ₁(θ, i₁) + τ₂(θ, i₂)`` for the currents the allocator makes of it: the coil
-torque grows steeply as the airgap closes (``d ln τ / dθ`` ≈ 27 /rad at 3 deg with the
-default map), a negative stiffness that exceeds the spring at the swing's peaks and that
-only an allocation at the right angle cancels. That is why the controller sends the
-predicted angle with its torque (``joint_torque_command`` position) for the allocator's
-look-up, and why a delayed angle, not the PD gains, limits the latency a loop without
-prediction tolerates (``docs/control.md``).
+or MCU's next step). :class:`DelayCompensator` therefore estimates the state at ``t_s``
+with a model-based α-β observer and integrates the exact chain (the controller's model, with
+the top I-core) from it over the commands still in flight, each acting from its state's
+stamp + ``L``, to the state predicted for ``t_s + L``.
 
 Model: ``M(θ)θ̈ + c(θ, θ̇) + g(θ) = τ_coils(θ, i) − K·θ − b·θ̇`` (springs of Table I, the pin
 damping ``b`` of the model file), semi-implicit Euler with sub-steps of at most
-``substep_s``, compiled (:mod:`spine_control.core.kernels`: ≈ 2 µs per millisecond of
-latency at 1 kHz instead of ≈ 40 µs in plain Python). The damping matters more than its size
-suggests: without it the predicted upper-joint modes overshoot over 10 ms and the π/3 wave
-at 10 ms latency failed (6-136 % RMS error instead of 1-3 %; half or twice the damping:
-1-3.3 %). The coil currents follow their set-points as the MCU's current loops make them:
-a rise within ≈ 1 ms (first order, :data:`CURRENT_RISE_TIME_CONSTANT_S`), a fall only with
-the coil's ``L(θ)/R`` decay (8-19 ms: a buck converter cannot reverse the voltage), from the
-coil model of :class:`~spine_control.core.reluctance.ReluctanceModel`. The slow fall matters
-at long horizons: with the currents taken as their set-points the π/3 wave at 250 Hz and
-20 ms of latency hit the stops (26-77 % RMS error).
-
-The state at ``t_s`` is estimated by a model-based α-β observer rather than taken from the
-measured velocity: the model advanced from the last estimate by the commands that acted in
-between, corrected by ``position_gain`` (α) and ``velocity_gain`` (β / elapsed time) of the
-measured position's innovation. The encoder velocity is a low-pass filtered difference
-(100 Hz in the plant model and alike on the MCU), 1.6 ms late; started from it, predictions
-of the upper joints' 20-50 Hz modes over 10 ms were wrong enough that the π/3 wave failed at
-250 and 500 Hz (15-165 % RMS error); with the observer 1.2-2.5 %.
+``substep_s``, compiled (:mod:`spine_control.core.kernels`). The actuator torque is the full
+torque map at the *predicted* angle, ``τ = τ₁(θ, i₁) + τ₂(θ, i₂)``, for the currents the
+allocator makes of each command; the currents follow their set-points as the MCU's loops
+make them (a rise within :data:`CURRENT_RISE_TIME_CONSTANT_S`, a fall with the coil's
+``L(θ)/R`` decay of :class:`~spine_control.core.reluctance.ReluctanceModel`). Why each of
+these is needed, with the measurements: docs/control.md, "Why the prediction is built this
+way".
 """
 
 from __future__ import annotations

@@ -1,46 +1,13 @@
 """spine_viewer: the graph, live, on a Foxglove WebSocket server (README, 'Seeing the spine
-live').
+live'; the channels it serves: docs/viewer.md).
 
-Subscribes to the graph and serves, with the Foxglove SDK (``foxglove-sdk``), on
-``ws://<host>:<port>`` (127.0.0.1:8765 by default; the Foxglove app connects to it with
-"Open connection" → Foxglove WebSocket):
-
-============================== ========================== ==================================
-Foxglove topic                 schema                     contents
-============================== ========================== ==================================
-``/spine/joint_states``        foxglove.JointStates       measured angle rad, velocity rad/s,
-                                                          actuator torque N·m per joint
-``/spine/joint_reference``     foxglove.JointStates       reference angle rad, velocity rad/s
-``/spine/tracking``            JSON                       ``reference_deg``, ``measured_deg``,
-                                                          ``error_deg`` (and ``_rad``) [5]
-``/spine/joint_torque_command`` JSON                      ``torque_nm`` [5] (commanded)
-``/spine/coil_current_command`` JSON                      ``current_a`` [10] (set-points)
-``/spine/coil_currents``       JSON                       ``current_a`` [10] (measured)
-``/tf``                        foxglove.FrameTransforms   base_module → link_1 … link_5 →
-                                                          top_core at the measured angles
-``/spine/robot_description``   JSON std_msgs/String       the URDF (``data``), every
-                                                          ``urdf_period_s``
-``/spine/diagnostics``         foxglove.Log               a line per change of a node's
-                                                          /diagnostics level or message
-============================== ========================== ==================================
-
-WARN and ERROR diagnostics also show as the server's status messages (the Foxglove
-"problems" list) until the node is OK again. Stamps (``timestamp``, the messages' log time)
-are the ROS messages' ``header.stamp``.
-
-Cost. The viewer runs in its own process. The control-rate topics are sampled, not
-received: their subscriptions (best effort, depth 1: only the newest sample) are on a
-second node that no executor spins, so no Python runs per message; a steady-clock timer at
-``rate_hz`` (50 Hz) takes the newest serialized sample of each
-(:class:`~spine_control.viewer.payloads.LatestSamples`), decodes and sends it. The link
-frames come from the chain model (:class:`~spine_control.viewer.frames.LinkFrames` of the
-``model_file`` geometry, the one the plant and the URDF are built from). The URDF served
-is the one the graph publishes on ``robot_description`` (transient local) once received,
-until then the one built from ``model_file``.
-
-Started without a graph it serves anyway and says every ``wait_notice_s`` that it waits
-for ``joint_states``. Clients may come, go, or send garbage: the SDK answers a bad client
-message with a status message to that client and drops nothing else.
+Serves joint states, reference, tracking error, torques, coil currents, the link frames
+(``/tf``, from the chain model at the measured angles), the URDF and the diagnostics on
+``ws://<host>:<port>`` with the Foxglove SDK. The control-rate topics are *sampled*, not
+received: their best-effort depth-1 subscriptions are on a second node that no executor
+spins, and a steady-clock timer at ``rate_hz`` takes the newest serialized sample of each,
+so no Python runs per message. Started without a graph it serves anyway and says every
+``wait_notice_s`` that it waits for ``joint_states``; bad client messages change nothing.
 """
 
 from __future__ import annotations
