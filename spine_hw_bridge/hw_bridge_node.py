@@ -171,9 +171,8 @@ class HwBridgeNode(LifecycleNode):
             self._clock_pub = self.create_publisher(ClockMsg, '/clock', CLOCK_QOS)
         self._currents_pub = self.create_publisher(Float64MultiArray, 'coil_currents',
                                                    STREAM_QOS)
-        self._output = StateOutput(  # the velocity filter looked up per STATE, as before
-            self._status, self._latency, self._state_times,
-            lambda time_us, position: self._velocity.update(time_us, position),
+        self._output = StateOutput(
+            self._status, self._latency, self._state_times, self._velocity.update,
             self._state_pub.publish, self._currents_pub.publish, JOINT_NAMES, COIL_LABELS,
             read_calibrations(self._param))
         self._latency_pub = self.create_publisher(Float64, 'loop_latency', LATENCY_QOS)

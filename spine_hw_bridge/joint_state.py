@@ -56,15 +56,14 @@ class StateTimes:
         """MCU time (µs) of the published state stamped ``stamp_ns``, or None if it is not
         among the remembered ones (the reader thread appends meanwhile)."""
         times = self._times
-        try:
-            for back in range(1, len(times) + 1):
-                stamp, mcu_us = times[-back]
-                if stamp == stamp_ns:
-                    return mcu_us
-                if stamp < stamp_ns:
-                    return None
-        except IndexError:  # cleared by a new link meanwhile
-            pass
+        # By index, not by iterating: the reader thread appends meanwhile (an iterator would
+        # raise); the deque never shrinks, so every index up to the length read here exists.
+        for back in range(1, len(times) + 1):
+            stamp, mcu_us = times[-back]
+            if stamp == stamp_ns:
+                return mcu_us
+            if stamp < stamp_ns:
+                return None
         return None
 
 
